@@ -1,0 +1,192 @@
+"""DDPG for P learners batched as one network (thesis Algorithms 2 and 3, ch. 8).
+
+A learner is one experiment of flexible or normal DDPG, or one sub-agent of one experiment
+of decentralized DDPG. Learners share nothing but tensors: each has its own weights (slice
+p of every parameter), masks, replay contents and noise. Losses are summed over learners;
+Adam is elementwise, so each learner's update is exactly the one it would get alone.
+
+Actions inside the learner are normalised to [-1, 1] (the actor's tanh range); the task's
+bounds are applied only when acting in the environment. Masks multiply everything the
+networks see: the states, the actor's output before it reaches the critic, and the
+critic's action input (thesis §4-1).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.nets import Actor, Critic
+from flexrl_core.replay import Batch
+
+
+class UpdateMetrics(NamedTuple):
+    critic_loss: Tensor  # (P,) mean squared TD error per learner
+    actor_loss: Tensor  # (P,) −mean Q(s, π(s)) per learner
+
+
+class LearnerLayout(NamedTuple):
+    """How the P learners' networks are shaped (the static part of the curriculum)."""
+
+    state_groups: np.ndarray  # (P, S) stage each state entry opens for the learner; -1 never
+    action_groups: np.ndarray  # (P, A) likewise for actions
+    action_columns: list[list[int]]  # actor columns as action indices
+
+
+def _zero_init_first_layer(
+    groups: np.ndarray, column_groups: np.ndarray | None
+) -> torch.Tensor:
+    """(P, C, n_in) True where a first-layer weight must start at zero.
+
+    Thesis §4-1: weights from inputs not open in stage 0 start at zero. Thesis Fig. 3
+    (multi-column actor): weights between an input and a column of another curriculum group
+    start at zero too. ``column_groups`` (P, C) is None for a critic (no such rule there).
+    """
+    closed = groups != 0  # (P, n_in)
+    if column_groups is None:
+        return torch.from_numpy(closed[:, None, :])
+    other = groups[:, None, :] != column_groups[:, :, None]  # (P, C, n_in)
+    return torch.from_numpy(closed[:, None, :] | other)
+
+
+class DDPGLearners:
+    """Actor, critic, their targets and optimisers for P learners."""
+
+    def __init__(
+        self,
+        config: ExperimentConfig,
+        layout: LearnerLayout,
+        seeds: list[int],
+        device: torch.device,
+        critic_hidden: int | None = None,
+    ) -> None:
+        spec = config.task_spec()
+        P, S, A = len(seeds), spec.n_observations, spec.n_actions
+        self.P, self.S, self.A, self.device = P, S, A, device
+        self.gamma, self.tau, self.batch_size = config.gamma, config.tau, config.batch_size
+        cols = layout.action_columns
+        column_groups = np.stack(
+            [[min(layout.action_groups[p, a] for a in c) for c in cols] for p in range(P)]
+        )  # (P, C): a column belongs to the earliest group of its actions
+        self.actor = Actor(
+            P,
+            S,
+            cols,
+            config.actor_hidden,
+            config.actor_layers,
+            slope=config.leaky_slope,
+            zero_init=_zero_init_first_layer(layout.state_groups, column_groups),
+        )
+        input_groups = np.concatenate([layout.state_groups, layout.action_groups], axis=1)
+        kind = config.critic
+        hidden = critic_hidden or (
+            config.critic_hidden if kind == "single" else config.critic_column_hidden
+        )
+        self.critic = Critic(
+            P,
+            S + A,
+            torch.from_numpy(input_groups[0]),  # column structure is the same for all learners
+            hidden,
+            config.critic_layers,
+            kind=kind,
+            slope=config.leaky_slope,
+            zero_init=_zero_init_first_layer(input_groups, None),
+        )
+        # Each learner's weights come from its own seed, whatever P is.
+        actor_gens = [torch.Generator().manual_seed(s * 2 + 0) for s in seeds]
+        critic_gens = [torch.Generator().manual_seed(s * 2 + 1) for s in seeds]
+        self.actor.net.reset_parameters(actor_gens)
+        self.critic.net.reset_parameters(critic_gens)
+        self.actor.to(device)
+        self.critic.to(device)
+        self.actor_target = _clone(self.actor)
+        self.critic_target = _clone(self.critic)
+        self._actor_params = list(self.actor.parameters())
+        self._critic_params = list(self.critic.parameters())
+        # No weight decay anywhere: it would move the zero weights of closed inputs.
+        self.actor_opt = torch.optim.Adam(self._actor_params, lr=config.actor_lr)
+        self.critic_opt = torch.optim.Adam(self._critic_params, lr=config.critic_lr)
+        self.state_mask = torch.ones(P, 1, S, device=device)
+        self.action_mask = torch.ones(P, 1, A, device=device)
+
+    def set_masks(self, state_mask: np.ndarray, action_mask: np.ndarray) -> None:
+        """Per-learner masks, (P, S) and (P, A)."""
+        self.state_mask = torch.as_tensor(state_mask, dtype=torch.float32, device=self.device)[:, None]
+        self.action_mask = torch.as_tensor(action_mask, dtype=torch.float32, device=self.device)[:, None]
+
+    @torch.no_grad()
+    def act(self, states: Tensor) -> Tensor:
+        """Deterministic masked policy: states (P, N, S) -> normalised actions (P, N, A)."""
+        return self.actor(states * self.state_mask) * self.action_mask
+
+    @torch.no_grad()
+    def q_value(self, states: Tensor, actions: Tensor) -> Tensor:
+        """Q of normalised actions: (P, N, S), (P, N, A) -> (P, N)."""
+        return self.critic(states * self.state_mask, actions * self.action_mask)
+
+    def update(self, batch: Batch) -> UpdateMetrics:
+        """One DDPG update of every learner on its own minibatch (thesis Alg. 2).
+
+        The batch was stored masked; masks are applied again so a batch from any source
+        respects the current stage."""
+        sm, am = self.state_mask, self.action_mask
+        s, a, s2 = batch.states * sm, batch.actions * am, batch.next_states * sm
+        with torch.no_grad():
+            a2 = self.actor_target(s2) * am
+            y = batch.rewards + self.gamma * batch.not_done * self.critic_target(s2, a2)
+        td = self.critic(s, a) - y  # (P, B)
+        critic_loss = td.pow(2).mean(dim=1)  # (P,)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.sum().backward()
+        self.critic_opt.step()
+
+        q = self.critic(s, self.actor(s) * am)  # (P, B)
+        actor_loss = -q.mean(dim=1)
+        self.actor_opt.zero_grad(set_to_none=True)
+        # Only the actor's gradients are wanted; the critic is not touched here.
+        actor_loss.sum().backward(inputs=self._actor_params)
+        self.actor_opt.step()
+
+        with torch.no_grad():
+            # θ' ← τ θ + (1 − τ) θ' (thesis Alg. 2)
+            torch._foreach_lerp_(list(self.actor_target.parameters()), self._actor_params, self.tau)
+            torch._foreach_lerp_(list(self.critic_target.parameters()), self._critic_params, self.tau)
+        return UpdateMetrics(critic_loss.detach(), actor_loss.detach())
+
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_target": self.actor_target.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.actor_target.load_state_dict(state["actor_target"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+
+    def finite(self) -> Tensor:
+        """(P,) True where every weight of the learner is finite."""
+        ok = torch.ones(self.P, dtype=torch.bool, device=self.device)
+        for p in (*self._actor_params, *self._critic_params):
+            ok &= torch.isfinite(p).flatten(1).all(dim=1)
+        return ok
+
+
+def _clone(module: torch.nn.Module) -> torch.nn.Module:
+    import copy
+
+    target = copy.deepcopy(module)
+    for p in target.parameters():
+        p.requires_grad_(False)
+    return target

@@ -1,0 +1,199 @@
+"""One validated config for an experiment: TOML files, CLI flags and HTTP JSON all become it.
+
+Defaults are the thesis's (Appendix B, Table 4, unless a field says otherwise). The model is
+frozen: derive a changed copy with :meth:`ExperimentConfig.with_overrides`, never mutate.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from flexrl_core.curriculum import Curriculum
+from flexrl_core.tasks import task_names, task_spec
+from flexrl_core.tasks.base import TaskSpec
+
+
+class StageConfig(BaseModel):
+    """One curriculum stage (thesis Tables 2, 3, 6-1 are lists of these)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    start_episode: int = Field(0, ge=0)
+    """First training episode of the stage; the first stage starts at 0."""
+    states: list[str] | list[int] = ["*"]
+    """Observed state entries: names / glob patterns (``cart1/*``) or a 0/1 vector in the
+    task's observation order."""
+    actions: list[str] | list[int] = ["*"]
+    """Controlled actions, written the same way."""
+
+
+class ExperimentConfig(BaseModel):
+    """Everything that defines a training run."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    name: str = ""
+    """Free label shown in listings."""
+    task: str = "pendulum"
+    """A registered task (see ``flexrl_core.tasks.task_names()``)."""
+    algorithm: Literal["ddpg", "decentralized"] = "ddpg"
+    """``ddpg``: normal DDPG without a curriculum, flexible DDPG with one (thesis Alg. 3).
+    ``decentralized``: one independent DDPG per reward component (thesis §3-3, Fig. 7)."""
+    curriculum: list[StageConfig] | None = None
+    """Stages; ``None`` is normal DDPG (one stage, everything observed and controlled)."""
+    critic: Literal["single", "multi_column", "progressive"] = "single"
+    """Critic architecture (thesis §4-2; ch. 5 for multi_column; ch. 5/§9 for progressive)."""
+    action_columns: list[list[str]] | None = None
+    """Actor columns as lists of action names/patterns; default one column per action
+    (thesis §4-2, Fig. 3)."""
+
+    experiments: int = Field(1, ge=1, le=256)
+    """E experiments (seeds) trained together as one batched network (thesis ch. 8)."""
+    episodes: int = Field(100, ge=1)
+    """Training episodes (warm-up episodes come on top)."""
+    episode_steps: int | None = Field(None, ge=1)
+    """Control steps per episode; ``None`` is the task's own time limit."""
+    seed: int = Field(0, ge=0)
+    """Experiment e uses seed ``seed + e``, so a run with E experiments matches E one-
+    experiment runs with seeds seed, seed+1, ..."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """``auto`` takes CUDA when present."""
+
+    batch_size: int = Field(64, ge=1)
+    """Table 4."""
+    actor_lr: float = Field(1e-4, gt=0)
+    """Adam learning rate of the actor, Table 4."""
+    critic_lr: float = Field(1e-4, gt=0)
+    """Adam learning rate of the critic, Table 4."""
+    gamma: float = Field(0.99, ge=0, le=1)
+    """Discount. Not in Table 4; 0.99 as in the DDPG paper (Lillicrap et al. 2016)."""
+    tau: float = Field(0.01, gt=0, le=1)
+    """Soft target update rate ("target network tracking rate", Table 4)."""
+    buffer_size: int = Field(100_000, ge=1)
+    """Replay memory capacity per experiment, Table 4."""
+    ou_mu: float = 0.0
+    """Ornstein–Uhlenbeck mean, Table 4."""
+    ou_sigma: float = Field(0.3, ge=0)
+    """Ornstein–Uhlenbeck σ, Table 4 (in normalised action units)."""
+    ou_theta: float = Field(0.15, ge=0)
+    """Ornstein–Uhlenbeck θ, Table 4."""
+    warmup_episodes: int = Field(1, ge=0)
+    """Episodes at the start of every stage that act (policy + noise) and fill the replay
+    memory without training (thesis Alg. 3). The thesis does not give the count; one
+    episode (1000 transitions on the MuJoCo tasks) is ours."""
+    updates_per_step: int = Field(1, ge=0)
+    """Gradient updates per environment step (thesis Alg. 2/3: one)."""
+
+    actor_hidden: int = Field(100, ge=1)
+    """Units per hidden layer of each actor column, Table 4."""
+    actor_layers: int = Field(3, ge=1)
+    """Hidden layers, Table 4."""
+    critic_hidden: int = Field(200, ge=1)
+    """Units per hidden layer of the single-column critic, Table 4."""
+    critic_column_hidden: int = Field(100, ge=1)
+    """Units per layer per column of the multi-column / progressive critic (thesis §5-1),
+    and of each decentralized critic (Table 4)."""
+    critic_layers: int = Field(3, ge=1)
+    """Hidden layers, Table 4."""
+    leaky_slope: float = Field(0.01, ge=0, lt=1)
+    """Negative slope of the leaky ReLU; 0.01 is Lasagne's default, the thesis's library."""
+
+    eval_interval: int = Field(10, ge=1)
+    """Evaluate every this many episodes (thesis Fig. 7 and 8 captions)."""
+    eval_starts: int = Field(10, ge=1)
+    """Randomised start states per evaluation (thesis Fig. 7 and 8 captions)."""
+    torch_threads: int | None = Field(None, ge=1)
+    """Cap on torch's intra-op threads while training; ``None`` leaves torch's default."""
+
+    @model_validator(mode="after")
+    def _check_against_task(self) -> ExperimentConfig:
+        if self.task not in task_names():
+            raise ValueError(f"unknown task {self.task!r}; known tasks: {', '.join(task_names())}")
+        spec = self.task_spec()
+        curriculum = self.build_curriculum()  # raises with the stage and entry named
+        last = curriculum.stages[-1].start_episode
+        if last >= self.episodes:
+            raise ValueError(
+                f"curriculum stage {curriculum.num_stages - 1} starts at episode {last} but "
+                f"the run has only {self.episodes} episodes"
+            )
+        if self.algorithm == "decentralized":
+            if not spec.subtasks:
+                raise ValueError(
+                    f"algorithm 'decentralized' needs a task whose reward splits into "
+                    f"sub-tasks; {self.task!r} has none"
+                )
+            if self.curriculum is not None:
+                raise ValueError("algorithm 'decentralized' takes no curriculum")
+            if self.critic != "single":
+                raise ValueError("algorithm 'decentralized' uses its own single critics")
+        self.build_action_columns()
+        return self
+
+    def task_spec(self) -> TaskSpec:
+        return task_spec(self.task)
+
+    def build_curriculum(self) -> Curriculum:
+        spec = self.task_spec()
+        if self.curriculum is None:
+            return Curriculum.full(spec)
+        return Curriculum(spec, [s.model_dump() for s in self.curriculum])
+
+    def build_action_columns(self) -> list[list[int]]:
+        """Actor columns as lists of action indices; every action in exactly one column."""
+        spec = self.task_spec()
+        if self.action_columns is None:
+            return [[a] for a in range(spec.n_actions)]
+        columns: list[list[int]] = []
+        seen: dict[int, int] = {}
+        for c, patterns in enumerate(self.action_columns):
+            names = {n for p in patterns for n in spec.match(p)}
+            idx = [i for i, n in enumerate(spec.action_names) if n in names]
+            if not idx:
+                raise ValueError(f"action_columns[{c}]: {patterns} match no action of {spec.name!r}")
+            for i in idx:
+                if i in seen:
+                    raise ValueError(
+                        f"action_columns: {spec.action_names[i]!r} is in columns {seen[i]} and {c}"
+                    )
+                seen[i] = c
+            columns.append(idx)
+        missing = [spec.action_names[i] for i in range(spec.n_actions) if i not in seen]
+        if missing:
+            raise ValueError(f"action_columns: no column for {', '.join(missing)}")
+        return columns
+
+    def episode_length(self) -> int:
+        return self.episode_steps or self.task_spec().episode_steps
+
+    def with_overrides(self, **updates: Any) -> ExperimentConfig:
+        """A validated copy with some fields replaced."""
+        return ExperimentConfig.model_validate({**self.model_dump(), **updates})
+
+
+def parse_config(data: dict[str, Any]) -> ExperimentConfig:
+    """Validate a plain mapping (TOML table, JSON body) into an :class:`ExperimentConfig`."""
+    return ExperimentConfig.model_validate(data)
+
+
+def load_config(path: str | Path) -> ExperimentConfig:
+    """Read and validate a TOML config file."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    return parse_config(data)
+
+
+def describe_error(exc: ValidationError) -> str:
+    """One readable line per problem, naming the field."""
+    lines = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "config"
+        lines.append(f"{loc}: {err['msg']}")
+    return "; ".join(lines)

@@ -1,0 +1,121 @@
+"""The thesis's evaluation protocol and rollout recording.
+
+Evaluation (thesis Fig. 7 and 8 captions, §9-2): every ``eval_interval`` episodes, each
+experiment's deterministic policy (no noise) runs from ``eval_starts`` randomised start
+states under the current stage; we record the mean return and the per-component returns.
+
+A rollout records everything needed to plot it (thesis Figs. 4-1 to 4-8) and replay it in
+the 3D viewer exactly (``qpos`` of every step, the stage's MJCF).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from flexrl_core.agents.agent import Agent
+from flexrl_core.tasks.base import Task
+
+
+class EvalResult(NamedTuple):
+    returns: np.ndarray  # (E, n) undiscounted return per start
+    components: np.ndarray  # (E, n, C)
+
+
+def evaluate(agent: Agent, task: Task, rngs: list[np.random.Generator], steps: int) -> EvalResult:
+    """Run the deterministic policy on ``task``, which holds E x n instances (experiment-
+    major: instances e*n .. e*n+n-1 belong to experiment e)."""
+    E = agent.E
+    n = task.num_instances // E
+    state_mask = agent.experiment_masks(agent.stage)[0]
+    obs = task.reset(rngs)
+    returns = np.zeros(task.num_instances)
+    comps = np.zeros((task.num_instances, len(task.spec.reward_components)))
+    for _ in range(steps):
+        actions = agent.act((obs * state_mask).reshape(E, n, -1))  # (E, n, A)
+        obs, reward, components = task.step(actions.reshape(E * n, -1).astype(np.float64))
+        returns += reward
+        comps += components
+    return EvalResult(returns.reshape(E, n), comps.reshape(E, n, -1))
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """One deterministic episode of one experiment, named for plots and replay."""
+
+    task: str
+    experiment: int
+    stage: int
+    observation_names: list[str]
+    action_names: list[str]
+    reward_components: list[str]
+    control_timestep: float
+    states: np.ndarray  # (T + 1, S) unmasked observations
+    actions: np.ndarray  # (T, A) sent to the task
+    rewards: np.ndarray  # (T,)
+    components: np.ndarray  # (T, C)
+    qpos: np.ndarray  # (T + 1, nq)
+    model_xml: str | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "task": self.task,
+            "experiment": self.experiment,
+            "stage": self.stage,
+            "observation_names": self.observation_names,
+            "action_names": self.action_names,
+            "reward_components": self.reward_components,
+            "control_timestep": self.control_timestep,
+            "states": self.states.tolist(),
+            "actions": self.actions.tolist(),
+            "rewards": self.rewards.tolist(),
+            "components": self.components.tolist(),
+            "qpos": self.qpos.tolist(),
+            "model_xml": self.model_xml,
+        }
+
+
+def record_rollout(
+    agent: Agent, task: Task, experiment: int, seed: int, steps: int | None = None
+) -> Rollout:
+    """Roll out experiment ``experiment``'s deterministic policy on a one-instance ``task``
+    (already set to the agent's stage) from the start drawn with ``seed``."""
+    if not 0 <= experiment < agent.E:
+        raise ValueError(f"experiment must be in [0, {agent.E}), got {experiment}")
+    if task.num_instances != 1:
+        raise ValueError("record_rollout needs a one-instance task")
+    steps = steps or agent.config.episode_length()
+    spec = task.spec
+    state_mask = agent.experiment_masks(agent.stage)[0]
+    obs = task.reset([np.random.default_rng(seed)])
+    states, actions, rewards, comps, qpos = [obs[0]], [], [], [], [task.qpos()[0]]
+    batch = np.zeros((agent.E, 1, spec.n_observations))
+    for _ in range(steps):
+        batch[experiment, 0] = obs[0] * state_mask
+        a = agent.act(batch)[experiment]  # (1, A)
+        obs, reward, comp = task.step(a.astype(np.float64))
+        states.append(obs[0])
+        actions.append(a[0])
+        rewards.append(reward[0])
+        comps.append(comp[0])
+        qpos.append(task.qpos()[0])
+    return Rollout(
+        task=spec.name,
+        experiment=experiment,
+        stage=agent.stage,
+        observation_names=list(spec.observation_names),
+        action_names=list(spec.action_names),
+        reward_components=list(spec.reward_components),
+        control_timestep=spec.control_timestep,
+        states=np.asarray(states),
+        actions=np.asarray(actions),
+        rewards=np.asarray(rewards),
+        components=np.asarray(comps),
+        qpos=np.asarray(qpos),
+        model_xml=task.model_xml(),
+    )
+
+
+__all__ = ["EvalResult", "Rollout", "evaluate", "record_rollout"]

@@ -1,0 +1,79 @@
+"""Typed events the training loop emits; the store, the CLI and the web listen.
+
+The loop knows nothing of where events go (STYLE: pure maths, thin runner). Arrays are
+plain lists so events serialise to JSON as they are: per-experiment values are indexed by
+experiment, per-component values by ``TaskSpec.reward_components``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar, Literal
+
+
+@dataclass(frozen=True)
+class Event:
+    kind: ClassVar[str] = "event"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, **asdict(self)}
+
+
+@dataclass(frozen=True)
+class RunStarted(Event):
+    kind: ClassVar[str] = "started"
+    experiments: int
+    episodes: int
+    stages: list[int]  # start episode of each stage
+    start_episode: int = 0  # > 0 when a run resumes
+
+
+@dataclass(frozen=True)
+class StageSwitch(Event):
+    """A stage begins: replay memory cleared, warm-up follows (thesis §4-2)."""
+
+    kind: ClassVar[str] = "stage"
+    episode: int
+    stage: int
+
+
+@dataclass(frozen=True)
+class EpisodeEnd(Event):
+    """Undiscounted training-episode return (with exploration noise) per experiment."""
+
+    kind: ClassVar[str] = "episode"
+    episode: int
+    stage: int
+    returns: list[float]  # (E,)
+    components: list[list[float]]  # (E, C)
+    critic_loss: list[float] = field(default_factory=list)  # (E,) mean over the episode
+
+
+@dataclass(frozen=True)
+class Evaluation(Event):
+    """Deterministic policy from ``eval_starts`` randomised starts (thesis Fig. 7, 8)."""
+
+    kind: ClassVar[str] = "evaluation"
+    episode: int
+    stage: int
+    returns: list[float]  # (E,) mean over starts
+    returns_std: list[float]  # (E,) std over starts
+    components: list[list[float]]  # (E, C) mean over starts
+
+
+@dataclass(frozen=True)
+class CheckpointSaved(Event):
+    kind: ClassVar[str] = "checkpoint"
+    episode: int
+    stage: int
+    tag: str
+    path: str
+
+
+@dataclass(frozen=True)
+class RunEnded(Event):
+    kind: ClassVar[str] = "ended"
+    status: Literal["finished", "cancelled", "failed", "diverged"]
+    episodes: int  # training episodes completed
+    error: str = ""
+    experiment: int | None = None  # for "diverged": the first experiment that did

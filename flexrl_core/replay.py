@@ -1,0 +1,91 @@
+"""Replay memory with a leading experiment axis (thesis ch. 8-1).
+
+Each of the P learners (experiments, or experiments x sub-agents for decentralized DDPG)
+has its own contents and its own sampling generator, so learners stay independent of each
+other: the batch of learner p is drawn only from p's transitions with p's generator.
+Transitions arrive already masked (thesis Algorithm 3: "append masked state transitions").
+All learners step in lockstep, so one write index serves all of them.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+
+class Batch(NamedTuple):
+    states: Tensor  # (P, B, S)
+    actions: Tensor  # (P, B, A), normalised to [-1, 1]
+    rewards: Tensor  # (P, B)
+    next_states: Tensor  # (P, B, S)
+    not_done: Tensor  # (P, B): 0 only at true terminal states; time limits bootstrap
+
+
+class ReplayMemory:
+    """A ring buffer of ``capacity`` transitions for each of P learners, on ``device``."""
+
+    def __init__(
+        self,
+        P: int,
+        capacity: int,
+        n_states: int,
+        n_actions: int,
+        rngs: list[np.random.Generator],
+        device: torch.device,
+    ) -> None:
+        if len(rngs) != P:
+            raise ValueError(f"need one sampling generator per learner ({P}), got {len(rngs)}")
+        self.P, self.capacity, self.device = P, capacity, device
+        self.rngs = rngs
+        self.states = torch.zeros(P, capacity, n_states, device=device)
+        self.actions = torch.zeros(P, capacity, n_actions, device=device)
+        self.rewards = torch.zeros(P, capacity, device=device)
+        self.next_states = torch.zeros(P, capacity, n_states, device=device)
+        self.not_done = torch.ones(P, capacity, device=device)
+        self._rows = torch.arange(P, device=device)[:, None]  # (P, 1)
+        self.size = 0
+        self._next = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def clear(self) -> None:
+        """Forget everything (thesis §4-2: emptied at every stage switch)."""
+        self.size = 0
+        self._next = 0
+
+    def add(
+        self,
+        states: Tensor,
+        actions: Tensor,
+        rewards: Tensor,
+        next_states: Tensor,
+        not_done: Tensor | None = None,
+    ) -> None:
+        """One transition per learner: states (P, S), actions (P, A), rewards (P,)."""
+        i = self._next
+        self.states[:, i] = states
+        self.actions[:, i] = actions
+        self.rewards[:, i] = rewards
+        self.next_states[:, i] = next_states
+        self.not_done[:, i] = 1.0 if not_done is None else not_done
+        self._next = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int) -> Batch:
+        """A uniform minibatch for every learner, each from its own generator."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay memory")
+        idx = np.stack([rng.integers(0, self.size, size=batch_size) for rng in self.rngs])
+        idx_t = torch.from_numpy(idx).to(self.device)  # (P, B)
+        r = self._rows
+        return Batch(
+            self.states[r, idx_t],
+            self.actions[r, idx_t],
+            self.rewards[r, idx_t],
+            self.next_states[r, idx_t],
+            self.not_done[r, idx_t],
+        )

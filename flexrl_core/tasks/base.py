@@ -1,0 +1,175 @@
+"""The task contract: named entries, reward components, many instances stepped together.
+
+Every task domain lives in one file of this package (dm_control's ``suite/cartpole.py`` is
+the model) and registers itself with :func:`register`. A task object steps ``num_instances``
+independent copies of its MDP together, because the trainer runs E experiments (and E x 10
+evaluation starts) in lockstep (thesis ch. 8). Randomness is always passed in: each instance
+draws its start state from its own ``numpy.random.Generator``, so the same seed gives the
+same trajectory whatever else runs beside it.
+
+All tasks here end only by their time limit (``spec.episode_steps``): episode ends are
+truncations, never terminal states, and the learner bootstraps through them.
+"""
+
+from __future__ import annotations
+
+import abc
+import fnmatch
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """What a task offers, known without building any physics."""
+
+    name: str
+    description: str
+    observation_names: tuple[str, ...]
+    action_names: tuple[str, ...]
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    reward_components: tuple[str, ...]
+    """Named parts of the reward; they sum to the reward (weights already applied)."""
+    episode_steps: int
+    control_timestep: float
+    observation_low: tuple[float, ...] | None = None
+    """Bounds of each observation entry (``None`` means unbounded)."""
+    observation_high: tuple[float, ...] | None = None
+    subtasks: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    """Reward component -> glob patterns over entry names that belong to it. Decentralized
+    DDPG (thesis §3-3) gives each such sub-task its own agent; empty for tasks whose reward
+    does not split into independent parts."""
+    reward_range: tuple[float, float] = (0.0, 1.0)
+    """Bounds of the per-step reward."""
+    uses_mujoco: bool = True
+
+    @property
+    def n_observations(self) -> int:
+        return len(self.observation_names)
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.action_names)
+
+    def entry_names(self) -> tuple[str, ...]:
+        """Observation names followed by action names: the columns of a curriculum table."""
+        return self.observation_names + self.action_names
+
+    def match(self, pattern: str) -> list[str]:
+        """Entry names (observations and actions) matching a name or glob pattern."""
+        return [n for n in self.entry_names() if fnmatch.fnmatchcase(n, pattern)]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "description": self.description,
+            "observation_names": list(self.observation_names),
+            "action_names": list(self.action_names),
+            "action_low": list(self.action_low),
+            "action_high": list(self.action_high),
+            "reward_components": list(self.reward_components),
+            "episode_steps": self.episode_steps,
+            "control_timestep": self.control_timestep,
+            "subtasks": {k: list(v) for k, v in self.subtasks.items()},
+            "reward_range": list(self.reward_range),
+            "uses_mujoco": self.uses_mujoco,
+        }
+
+
+class StepResult(NamedTuple):
+    observation: np.ndarray  # (N, S) float64
+    reward: np.ndarray  # (N,)
+    components: np.ndarray  # (N, C); sums over C to ``reward``
+
+
+class Task(abc.ABC):
+    """``num_instances`` copies of one MDP, stepped together.
+
+    Subclasses accept ``num_instances`` and ``spec`` (passed on to this ``__init__`` by the
+    registry) and implement ``reset``, ``step`` and
+    ``qpos``. Actions arrive already masked and inside ``spec.action_low/high``.
+    """
+
+    spec: TaskSpec
+
+    def __init__(self, num_instances: int = 1, spec: TaskSpec | None = None) -> None:
+        if num_instances < 1:
+            raise ValueError(f"num_instances must be >= 1, got {num_instances}")
+        self.num_instances = num_instances
+        if spec is not None:  # a registered variant (e.g. the sparse TwoCartpoles) has its own
+            self.spec = spec
+
+    def set_stage(self, stage: int, state_mask: np.ndarray, action_mask: np.ndarray) -> None:  # noqa: B027
+        """Curriculum hook, called before the episodes of each stage (and before evaluation).
+
+        Tasks whose MDP changes with the curriculum (the flexible Reacher, thesis §5 Fig. 6)
+        rebuild themselves here; the others ignore it.
+        """
+
+    @abc.abstractmethod
+    def reset(self, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        """Start a new episode in every instance; instance i draws from ``rngs[i]``.
+
+        Returns the observations, shape (N, S)."""
+
+    @abc.abstractmethod
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Apply actions of shape (N, A) for one control step."""
+
+    @abc.abstractmethod
+    def qpos(self) -> np.ndarray:
+        """Generalised positions of every instance, (N, nq): replayed with ``mj_forward``."""
+
+    def model_xml(self) -> str | None:
+        """MJCF of the current stage's model (``None`` for tasks without MuJoCo)."""
+        return None
+
+    def _check_rngs(self, rngs: Sequence[np.random.Generator]) -> None:
+        if len(rngs) != self.num_instances:
+            raise ValueError(
+                f"{self.spec.name}: reset needs one generator per instance "
+                f"({self.num_instances}), got {len(rngs)}"
+            )
+
+
+_REGISTRY: dict[str, Callable[..., Task]] = {}
+_SPECS: dict[str, TaskSpec] = {}
+
+
+def register(name: str, spec: TaskSpec, **fixed_kwargs: Any):
+    """Class decorator: register a task class (or a variant of it via ``fixed_kwargs``)."""
+
+    def decorator(cls: type[Task]) -> type[Task]:
+        if name in _REGISTRY:
+            raise ValueError(f"task {name!r} registered twice")
+
+        def factory(num_instances: int = 1, **kwargs: Any) -> Task:
+            return cls(num_instances=num_instances, spec=spec, **{**fixed_kwargs, **kwargs})
+
+        _REGISTRY[name] = factory
+        _SPECS[name] = spec
+        return cls
+
+    return decorator
+
+
+def task_names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def task_spec(name: str) -> TaskSpec:
+    """The spec of a registered task, without building it."""
+    try:
+        return _SPECS[name]
+    except KeyError:
+        raise ValueError(f"unknown task {name!r}; known tasks: {', '.join(task_names())}") from None
+
+
+def make_task(name: str, num_instances: int = 1, **kwargs: Any) -> Task:
+    """Build ``num_instances`` copies of a registered task."""
+    task_spec(name)  # clear error for unknown names
+    return _REGISTRY[name](num_instances=num_instances, **kwargs)

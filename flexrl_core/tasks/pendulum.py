@@ -1,0 +1,92 @@
+"""The thesis's hand-made inverted pendulum (Examples 2.4 and 2.6, Table 2-2).
+
+Equations of motion (eq. 2-35, 2-36) with θ = 0 upright and ±π hanging down:
+
+    dθ/dt = ω,    dω/dt = sin(θ)·g/l + u/(m l²) − c ω/(m l²)
+
+with m = 1 kg, g = 9.8 m/s², l = 1 m, c = 0.1, u ∈ [−5, 5] N·m, integrated with RK4 at
+dt = 0.05 s (thesis Example 2.4). The torque is too weak to lift the pendulum directly
+(mgl = 9.8 > 5): the agent has to pump energy in, swing up and balance.
+
+The thesis gives no reward for this example; we shape it like dm_control's cartpole
+(``upright * (1 + small_velocity) / 2``): ``upright = (1 + cos θ)/2`` and
+``small_velocity = exp(−(ω / 4)²)``, so the reward is in [0, 1], 1 only when balanced at
+rest upright, and a policy that merely keeps the pendulum spinning earns about 0.3 per
+step: a balancing policy is clearly separated from a spinning one. No MuJoCo: the stepping is
+vectorised numpy over all instances.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from flexrl_core.tasks.base import StepResult, Task, TaskSpec, register
+
+_SPEC = TaskSpec(
+    name="pendulum",
+    description="Hand-made inverted pendulum swing-up (thesis Example 2.4/2.6), no MuJoCo",
+    observation_names=("pole/cos", "pole/sin", "pole/ang_vel"),
+    action_names=("pole/torque",),
+    action_low=(-5.0,),
+    action_high=(5.0,),
+    reward_components=("upright",),
+    episode_steps=200,  # 10 s at dt = 0.05
+    control_timestep=0.05,
+    observation_low=(-1.0, -1.0, -np.inf),
+    observation_high=(1.0, 1.0, np.inf),
+    uses_mujoco=False,
+)
+
+
+@register("pendulum", _SPEC)
+class Pendulum(Task):
+    spec = _SPEC
+
+    _MASS = 1.0
+    _GRAVITY = 9.8
+    _LENGTH = 1.0
+    _FRICTION = 0.1
+    _DT = 0.05
+    _VELOCITY_SCALE = 4.0  # rad/s; see the module docstring for the reward
+    _START_NOISE = 0.1  # rad and rad/s around the rest position, for randomised starts
+
+    def __init__(self, num_instances: int = 1, spec: TaskSpec | None = None) -> None:
+        super().__init__(num_instances, spec)
+        self._state = np.zeros((num_instances, 2))  # (N, [θ, ω])
+
+    def _derivative(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
+        theta, omega = state[:, 0], state[:, 1]
+        ml2 = self._MASS * self._LENGTH**2
+        domega = np.sin(theta) * self._GRAVITY / self._LENGTH + u / ml2 - self._FRICTION * omega / ml2
+        return np.stack([omega, domega], axis=1)
+
+    def _observation(self) -> np.ndarray:
+        theta, omega = self._state[:, 0], self._state[:, 1]
+        return np.stack([np.cos(theta), np.sin(theta), omega], axis=1)
+
+    def reset(self, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        self._check_rngs(rngs)
+        for i, rng in enumerate(rngs):
+            noise = rng.uniform(-self._START_NOISE, self._START_NOISE, size=2)
+            self._state[i] = (np.pi + noise[0], noise[1])  # hanging at rest, perturbed
+        return self._observation()
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        u = np.clip(actions[:, 0], self.spec.action_low[0], self.spec.action_high[0])
+        s, dt = self._state, self._DT
+        k1 = self._derivative(s, u)
+        k2 = self._derivative(s + 0.5 * dt * k1, u)
+        k3 = self._derivative(s + 0.5 * dt * k2, u)
+        k4 = self._derivative(s + dt * k3, u)
+        s = s + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        s[:, 0] = (s[:, 0] + np.pi) % (2 * np.pi) - np.pi  # keep θ in [−π, π)
+        self._state = s
+        upright = (1.0 + np.cos(s[:, 0])) / 2.0
+        small_velocity = np.exp(-((s[:, 1] / self._VELOCITY_SCALE) ** 2))
+        reward = upright * (1.0 + small_velocity) / 2.0
+        return StepResult(self._observation(), reward, reward[:, None].copy())
+
+    def qpos(self) -> np.ndarray:
+        return self._state[:, :1].copy()

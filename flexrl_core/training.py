@@ -1,0 +1,265 @@
+"""The training loop of flexible DDPG (thesis Algorithm 3), for E experiments at once.
+
+For every stage of the curriculum: clear the replay memory, run warm-up episodes (policy +
+noise, stored, no training), then train one update per environment step, evaluating every
+``eval_interval`` episodes. Normal DDPG is the one-stage curriculum; decentralized DDPG is
+the same loop over more learners (see ``agents/agent.py``).
+
+The loop emits typed events (``flexrl_core.events``) to ``on_event`` and stops at the next
+episode boundary once ``stop`` is set. It writes no files itself: where events go is the
+caller's business (the run store, the CLI, the web dashboard).
+"""
+
+from __future__ import annotations
+
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from flexrl_core.agents.agent import Agent
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.evaluation import evaluate
+from flexrl_core.events import (
+    EpisodeEnd,
+    Evaluation,
+    Event,
+    RunEnded,
+    RunStarted,
+    StageSwitch,
+)
+from flexrl_core.noise import OUNoise
+from flexrl_core.replay import ReplayMemory
+from flexrl_core.tasks import make_task
+
+# Stream names for the per-experiment generators: rng([seed + e, STREAM, learner]).
+_ENV, _EVAL, _NOISE, _REPLAY = 1, 2, 3, 4
+
+
+class StopSignal(Protocol):
+    def is_set(self) -> bool: ...
+
+
+class Diverged(RuntimeError):
+    def __init__(self, episode: int, experiment: int, what: str) -> None:
+        super().__init__(f"{what} became NaN/inf in episode {episode}, experiment {experiment}")
+        self.episode, self.experiment = episode, experiment
+
+
+@dataclass
+class TrainResult:
+    status: str
+    episodes: int  # training episodes completed
+    evaluations: list[Evaluation] = field(default_factory=list)
+    episode_returns: list[list[float]] = field(default_factory=list)  # (episodes, E)
+    agent: Agent | None = None
+    error: str = ""
+
+    def final_evaluation(self) -> Evaluation | None:
+        return self.evaluations[-1] if self.evaluations else None
+
+
+class Trainer:
+    """The state of one run: agent, replay, noise, tasks and generators."""
+
+    def __init__(self, config: ExperimentConfig, agent: Agent | None = None) -> None:
+        self.config = config
+        if config.torch_threads:
+            torch.set_num_threads(config.torch_threads)
+        self.agent = agent or Agent(config)
+        E, G = self.agent.E, self.agent.G
+        spec = self.spec = config.task_spec()
+        seeds = [config.seed + e for e in range(E)]
+        self.env_rngs = [np.random.default_rng([s, _ENV]) for s in seeds]
+        self.eval_rngs = [np.random.default_rng([s, _EVAL]) for s in seeds]
+        noise_rngs = [np.random.default_rng([s, _NOISE, g]) for s in seeds for g in range(G)]
+        replay_rngs = [np.random.default_rng([s, _REPLAY, g]) for s in seeds for g in range(G)]
+        dev = self.agent.device
+        P = self.agent.P
+        self.replay = ReplayMemory(
+            P, config.buffer_size, spec.n_observations, spec.n_actions, replay_rngs, dev
+        )
+        self.noise = OUNoise(
+            P,
+            spec.n_actions,
+            noise_rngs,
+            mu=config.ou_mu,
+            sigma=config.ou_sigma,
+            theta=config.ou_theta,
+        )
+        self.task = make_task(config.task, E)
+        self.eval_task = make_task(config.task, E * config.eval_starts)
+        self.curriculum = self.agent.curriculum
+        self.steps = config.episode_length()
+        self.episode = 0  # next training episode
+
+    # -- stages ---------------------------------------------------------------------------
+    def enter_stage(self, stage: int) -> None:
+        """Masks of ``stage`` everywhere; replay emptied (thesis §4-2)."""
+        self.agent.set_stage(stage)
+        s_mask, a_mask = self.agent.experiment_masks(stage)
+        self.task.set_stage(stage, s_mask, a_mask)
+        self.eval_task.set_stage(stage, s_mask, a_mask)
+        self.replay.clear()
+
+    # -- one episode ----------------------------------------------------------------------
+    def run_episode(self, learn: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One episode of every experiment with exploration noise, stored in the replay;
+        with ``learn`` one update per step once a batch is available.
+
+        Returns (returns (E,), component returns (E, C), mean critic loss (P,))."""
+        agent, learners, cfg = self.agent, self.agent.learners, self.config
+        dev = agent.device
+        s_mask, a_mask = agent.experiment_masks(agent.stage)
+        s_mask_t = torch.as_tensor(s_mask, device=dev)
+        a_mask_t = torch.as_tensor(a_mask, device=dev)
+        l_smask = learners.state_mask[:, 0]  # (P, S)
+        l_amask = learners.action_mask[:, 0]  # (P, A)
+        E = agent.E
+        returns = np.zeros(E)
+        comps = np.zeros((E, len(self.spec.reward_components)))
+        loss_sum = torch.zeros(agent.P, device=dev)
+        n_updates = 0
+        self.noise.reset(self.steps)
+        obs = self.task.reset(self.env_rngs)
+        s = torch.from_numpy(obs.astype(np.float32)).to(dev) * s_mask_t  # (E, S)
+        s_l = agent.to_learners(s) * l_smask  # (P, S)
+        for _ in range(self.steps):
+            a_l = learners.act(s_l[:, None])[:, 0]  # (P, A) in [-1, 1]
+            noise = torch.from_numpy(self.noise.sample().astype(np.float32)).to(dev)
+            a_l = (a_l + noise).clamp_(-1.0, 1.0) * l_amask
+            a_e = agent.to_experiments(a_l[:, None])[:, 0] * a_mask_t  # (E, A)
+            obs, reward, components = self.task.step(agent.scale(a_e).cpu().numpy().astype(np.float64))
+            s2 = torch.from_numpy(obs.astype(np.float32)).to(dev) * s_mask_t
+            s2_l = agent.to_learners(s2) * l_smask
+            r_l = torch.from_numpy(agent.learner_rewards(reward, components).astype(np.float32))
+            self.replay.add(s_l, a_l, r_l.to(dev), s2_l)  # masked (thesis Alg. 3)
+            if learn and len(self.replay) >= cfg.batch_size:
+                for _ in range(cfg.updates_per_step):
+                    metrics = learners.update(self.replay.sample(cfg.batch_size))
+                    loss_sum += metrics.critic_loss
+                    n_updates += 1
+            returns += reward
+            comps += components
+            s_l = s2_l
+        return returns, comps, (loss_sum / max(n_updates, 1)).cpu().numpy()
+
+    def check_finite(self, episode: int, critic_loss: np.ndarray, returns: np.ndarray) -> None:
+        """Raise :class:`Diverged` naming the first experiment whose learner went NaN/inf."""
+        G = self.agent.G
+        bad_loss = ~np.isfinite(critic_loss)
+        bad_weights = ~self.agent.learners.finite().cpu().numpy()
+        bad_return = np.repeat(~np.isfinite(returns), G)
+        for what, bad in (
+            ("critic loss", bad_loss),
+            ("network weights", bad_weights),
+            ("episode return", bad_return),
+        ):
+            if bad.any():
+                raise Diverged(episode, int(np.argmax(bad)) // G, what)
+
+    def evaluate_now(self, episode: int) -> Evaluation:
+        cfg = self.config
+        n = cfg.eval_starts
+        rngs = [
+            np.random.default_rng(seed)
+            for rng in self.eval_rngs
+            for seed in rng.integers(0, 2**63 - 1, size=n)
+        ]
+        result = evaluate(self.agent, self.eval_task, rngs, self.steps)
+        return Evaluation(
+            episode=episode,
+            stage=self.agent.stage,
+            returns=result.returns.mean(axis=1).tolist(),
+            returns_std=result.returns.std(axis=1).tolist(),
+            components=result.components.mean(axis=1).tolist(),
+        )
+
+    def eval_due(self, episode: int) -> bool:
+        cfg = self.config
+        last_of_stage = episode + 1 == cfg.episodes or self.curriculum.is_switch(episode + 1)
+        return (episode + 1) % cfg.eval_interval == 0 or last_of_stage
+
+    # -- the loop -------------------------------------------------------------------------
+    def run(
+        self,
+        emit: Callable[[Event], None],
+        stop: StopSignal | None = None,
+        after_episode: Callable[[Trainer, Evaluation | None], None] | None = None,
+    ) -> TrainResult:
+        cfg = self.config
+        result = TrainResult(status="finished", episodes=self.episode, agent=self.agent)
+        emit(
+            RunStarted(
+                experiments=self.agent.E,
+                episodes=cfg.episodes,
+                stages=[s.start_episode for s in self.curriculum.stages],
+                start_episode=self.episode,
+            )
+        )
+        fresh_stage = True  # a (re)started run needs its stage entered and warmed up
+        try:
+            while self.episode < cfg.episodes:
+                if stop is not None and stop.is_set():
+                    result.status = "cancelled"
+                    break
+                ep = self.episode
+                stage = self.curriculum.stage(ep)
+                if fresh_stage or self.curriculum.is_switch(ep):
+                    self.enter_stage(stage)
+                    if ep > 0 or stage > 0:
+                        emit(StageSwitch(episode=ep, stage=stage))
+                    for _ in range(cfg.warmup_episodes):  # thesis Alg. 3: warm-up
+                        self.run_episode(learn=False)
+                    fresh_stage = False
+                returns, comps, loss = self.run_episode(learn=True)
+                self.check_finite(ep, loss, returns)
+                emit(
+                    EpisodeEnd(
+                        episode=ep,
+                        stage=stage,
+                        returns=returns.tolist(),
+                        components=comps.tolist(),
+                        critic_loss=loss.reshape(self.agent.E, -1).sum(axis=1).tolist(),
+                    )
+                )
+                result.episode_returns.append(returns.tolist())
+                evaluation = None
+                if self.eval_due(ep):
+                    evaluation = self.evaluate_now(ep)
+                    result.evaluations.append(evaluation)
+                    emit(evaluation)
+                self.episode = ep + 1
+                result.episodes = self.episode
+                if after_episode is not None:
+                    after_episode(self, evaluation)
+        except Diverged as exc:
+            result.status, result.error = "diverged", str(exc)
+            emit(RunEnded("diverged", self.episode, str(exc), exc.experiment))
+            return result
+        except Exception as exc:
+            result.status = "failed"
+            result.error = f"{type(exc).__name__}: {exc}"
+            emit(RunEnded("failed", self.episode, result.error + "\n" + traceback.format_exc()))
+            raise
+        emit(RunEnded(result.status, self.episode))  # type: ignore[arg-type]
+        return result
+
+
+def train(
+    config: ExperimentConfig,
+    on_event: Callable[[Event], None] | None = None,
+    stop: StopSignal | None = None,
+    **kwargs: Any,
+) -> TrainResult:
+    """Train ``config`` to the end (or until ``stop`` is set) and return the result.
+
+    Every event goes to ``on_event``. The run store (``data_dir=``) is layered on top in
+    ``flexrl_core.store``."""
+    if kwargs:
+        raise TypeError(f"train() got unexpected arguments {sorted(kwargs)}")
+    trainer = Trainer(config)
+    return trainer.run(on_event or (lambda event: None), stop)

@@ -1,0 +1,70 @@
+"""Shared fixtures. ``twin_pendulums`` is a fast, MuJoCo-free analogue of TwoCartpoles for
+engine tests: two independent copies of the thesis's pendulum, reward 0.5 r1 + 0.5 r2,
+named in TwoCartpoles' style (positions of both first, then velocities), so curricula,
+decentralized agents and masks can be tested in milliseconds."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pytest
+
+from flexrl_core.tasks import task_names
+from flexrl_core.tasks.base import StepResult, Task, TaskSpec, register
+from flexrl_core.tasks.pendulum import Pendulum
+
+TWIN_SPEC = TaskSpec(
+    name="twin_pendulums",
+    description="test task: two independent pendulums",
+    observation_names=("p1/cos", "p1/sin", "p2/cos", "p2/sin", "p1/ang_vel", "p2/ang_vel"),
+    action_names=("p1/torque", "p2/torque"),
+    action_low=(-5.0, -5.0),
+    action_high=(5.0, 5.0),
+    reward_components=("p1", "p2"),
+    episode_steps=40,
+    control_timestep=0.05,
+    subtasks={"p1": ("p1/*",), "p2": ("p2/*",)},
+    uses_mujoco=False,
+)
+
+
+class TwinPendulums(Task):
+    spec = TWIN_SPEC
+
+    def __init__(self, num_instances: int = 1, spec: TaskSpec | None = None) -> None:
+        super().__init__(num_instances, spec)
+        self.poles = [Pendulum(num_instances), Pendulum(num_instances)]
+        self.sent_actions: list[np.ndarray] = []  # every action the task received
+
+    def _obs(self, o1: np.ndarray, o2: np.ndarray) -> np.ndarray:
+        return np.concatenate([o1[:, :2], o2[:, :2], o1[:, 2:], o2[:, 2:]], axis=1)
+
+    def reset(self, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        self._check_rngs(rngs)
+        return self._obs(self.poles[0].reset(rngs), self.poles[1].reset(rngs))
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        self.sent_actions.append(actions.copy())
+        r1 = self.poles[0].step(actions[:, :1])
+        r2 = self.poles[1].step(actions[:, 1:])
+        comps = np.stack([0.5 * r1.reward, 0.5 * r2.reward], axis=1)
+        return StepResult(self._obs(r1.observation, r2.observation), comps.sum(1), comps)
+
+    def qpos(self) -> np.ndarray:
+        return np.concatenate([p.qpos() for p in self.poles], axis=1)
+
+
+if "twin_pendulums" not in task_names():
+    register("twin_pendulums", TWIN_SPEC)(TwinPendulums)
+
+# Thesis Table 2 written for the twin pendulums: stage 0 observes/controls pole 1 only.
+TWIN_CURRICULUM = [
+    {"start_episode": 0, "states": [1, 1, 0, 0, 1, 0], "actions": [1, 0]},
+    {"start_episode": 2, "states": ["*"], "actions": ["*"]},
+]
+
+
+@pytest.fixture
+def twin_curriculum() -> list[dict]:
+    return [dict(s) for s in TWIN_CURRICULUM]
