@@ -1,0 +1,18 @@
+"""Tasks: one file per domain, each registering itself on import."""
+
+from flexrl_core.tasks import (
+    cartpole,  # noqa: F401  (registers "cartpole", "two_cartpoles", "two_cartpoles_sparse")
+    pendulum,  # noqa: F401  (registers "pendulum")
+    reacher,  # noqa: F401  (registers "reacher")
+)
+from flexrl_core.tasks.base import (
+    StepResult,
+    Task,
+    TaskSpec,
+    make_task,
+    register,
+    task_names,
+    task_spec,
+)
+
+__all__ = ["StepResult", "Task", "TaskSpec", "make_task", "register", "task_names", "task_spec"]
