@@ -154,7 +154,9 @@ class ExperimentConfig(BaseModel):
             names = {n for p in patterns for n in spec.match(p)}
             idx = [i for i, n in enumerate(spec.action_names) if n in names]
             if not idx:
-                raise ValueError(f"action_columns[{c}]: {patterns} match no action of {spec.name!r}")
+                raise ValueError(
+                    f"action_columns[{c}]: {patterns} match no action of {spec.name!r}"
+                )
             for i in idx:
                 if i in seen:
                     raise ValueError(

@@ -21,6 +21,7 @@ Two kinds of zero are kept apart:
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import torch
@@ -62,8 +63,7 @@ class ColumnMLP(nn.Module):
         self.slope = slope
         sizes = [n_in] + [hidden] * layers + [n_out]
         self.weights = nn.ParameterList(
-            nn.Parameter(torch.empty(E, C, a, b))
-            for a, b in zip(sizes[:-1], sizes[1:], strict=True)
+            nn.Parameter(torch.empty(E, C, a, b)) for a, b in itertools.pairwise(sizes)
         )
         self.biases = nn.ParameterList(nn.Parameter(torch.zeros(E, C, 1, b)) for b in sizes[1:])
         connect = torch.ones(C, n_in, dtype=torch.bool) if connect is None else connect.bool()
@@ -77,10 +77,9 @@ class ColumnMLP(nn.Module):
             # Lateral into layer l (l = 1..layers) from layer l-1 of earlier columns:
             # a (C*h_in, C*h_out) block matrix whose blocks j -> k exist only for j < k.
             self.laterals = nn.ParameterList(
-                nn.Parameter(torch.zeros(E, C * a, C * b))
-                for a, b in zip(sizes[1:-1], sizes[2:], strict=True)
+                nn.Parameter(torch.zeros(E, C * a, C * b)) for a, b in itertools.pairwise(sizes)
             )
-            for i, (a, b) in enumerate(zip(sizes[1:-1], sizes[2:], strict=True)):
+            for i, (a, b) in enumerate(itertools.pairwise(sizes)):
                 block = torch.ones(C, C).tril(-1).T  # block[j, k] = 1 for j < k
                 self.register_buffer(
                     f"lateral_mask{i}", block.repeat_interleave(a, 0).repeat_interleave(b, 1)[None]

@@ -43,7 +43,7 @@ class StopSignal(Protocol):
     def is_set(self) -> bool: ...
 
 
-class Diverged(RuntimeError):
+class DivergedError(RuntimeError):
     def __init__(self, episode: int, experiment: int, what: str) -> None:
         super().__init__(f"{what} became NaN/inf in episode {episode}, experiment {experiment}")
         self.episode, self.experiment = episode, experiment
@@ -96,6 +96,39 @@ class Trainer:
         self.steps = config.episode_length()
         self.episode = 0  # next training episode
 
+    # -- checkpoints ----------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue at ``self.episode``: networks, targets, optimiser
+        moments and every generator's state. The replay memory is *not* included (it can
+        hold 100 000 transitions per experiment): a resumed run re-enters its stage with an
+        empty memory and warm-up episodes, exactly as at a stage switch (thesis §4-2)."""
+        gens = {
+            "env": self.env_rngs,
+            "eval": self.eval_rngs,
+            "noise": self.noise.rngs,
+            "replay": self.replay.rngs,
+        }
+        return {
+            "episode": self.episode,
+            "stage": self.curriculum.stage(min(self.episode, self.config.episodes - 1)),
+            "learners": self.agent.learners.state_dict(),
+            "rngs": {k: [g.bit_generator.state for g in v] for k, v in gens.items()},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.agent.learners.load_state_dict(state["learners"])
+        gens = {
+            "env": self.env_rngs,
+            "eval": self.eval_rngs,
+            "noise": self.noise.rngs,
+            "replay": self.replay.rngs,
+        }
+        for key, rngs in gens.items():
+            for g, st in zip(rngs, state["rngs"][key], strict=True):
+                g.bit_generator.state = st
+        self.episode = int(state["episode"])
+        self.agent.set_stage(int(state["stage"]))
+
     # -- stages ---------------------------------------------------------------------------
     def enter_stage(self, stage: int) -> None:
         """Masks of ``stage`` everywhere; replay emptied (thesis §4-2)."""
@@ -132,7 +165,9 @@ class Trainer:
             noise = torch.from_numpy(self.noise.sample().astype(np.float32)).to(dev)
             a_l = (a_l + noise).clamp_(-1.0, 1.0) * l_amask
             a_e = agent.to_experiments(a_l[:, None])[:, 0] * a_mask_t  # (E, A)
-            obs, reward, components = self.task.step(agent.scale(a_e).cpu().numpy().astype(np.float64))
+            obs, reward, components = self.task.step(
+                agent.scale(a_e).cpu().numpy().astype(np.float64)
+            )
             s2 = torch.from_numpy(obs.astype(np.float32)).to(dev) * s_mask_t
             s2_l = agent.to_learners(s2) * l_smask
             r_l = torch.from_numpy(agent.learner_rewards(reward, components).astype(np.float32))
@@ -148,7 +183,7 @@ class Trainer:
         return returns, comps, (loss_sum / max(n_updates, 1)).cpu().numpy()
 
     def check_finite(self, episode: int, critic_loss: np.ndarray, returns: np.ndarray) -> None:
-        """Raise :class:`Diverged` naming the first experiment whose learner went NaN/inf."""
+        """Raise :class:`DivergedError` naming the first experiment whose learner went NaN/inf."""
         G = self.agent.G
         bad_loss = ~np.isfinite(critic_loss)
         bad_weights = ~self.agent.learners.finite().cpu().numpy()
@@ -159,7 +194,7 @@ class Trainer:
             ("episode return", bad_return),
         ):
             if bad.any():
-                raise Diverged(episode, int(np.argmax(bad)) // G, what)
+                raise DivergedError(episode, int(np.argmax(bad)) // G, what)
 
     def evaluate_now(self, episode: int) -> Evaluation:
         cfg = self.config
@@ -236,7 +271,7 @@ class Trainer:
                 result.episodes = self.episode
                 if after_episode is not None:
                     after_episode(self, evaluation)
-        except Diverged as exc:
+        except DivergedError as exc:
             result.status, result.error = "diverged", str(exc)
             emit(RunEnded("diverged", self.episode, str(exc), exc.experiment))
             return result

@@ -21,7 +21,7 @@ TWO_CARTPOLES = TaskSpec(
         "cart1/pole_ang_vel",
         "cart2/x_vel",
         "cart2/pole_ang_vel",
-    ),  # fmt: skip
+    ),
     action_names=("cart1/force", "cart2/force"),
     action_low=(-1.0, -1.0),
     action_high=(1.0, 1.0),

@@ -198,8 +198,8 @@ def test_decentralized_agents_see_only_their_subtask():
         learner1, learner2 = e * 2, e * 2 + 1
         assert torch.count_nonzero(w_actor[learner1][:, p2_entries]) == 0
         assert torch.count_nonzero(w_actor[learner2][:, p1_entries]) == 0
-        assert torch.count_nonzero(w_critic[learner1][:, p2_entries + [7]]) == 0
-        assert torch.count_nonzero(w_critic[learner2][:, p1_entries + [6]]) == 0
+        assert torch.count_nonzero(w_critic[learner1][:, [*p2_entries, 7]]) == 0
+        assert torch.count_nonzero(w_critic[learner2][:, [*p1_entries, 6]]) == 0
     # each learner is trained on its own component: rewards in the replay equal them
     comps_stored = trainer.replay.rewards[:, : len(trainer.replay)]
     assert torch.all(comps_stored <= 0.5 + 1e-6)  # components are 0.5 * r, not the total

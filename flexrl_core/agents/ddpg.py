@@ -37,9 +37,7 @@ class LearnerLayout(NamedTuple):
     action_columns: list[list[int]]  # actor columns as action indices
 
 
-def _zero_init_first_layer(
-    groups: np.ndarray, column_groups: np.ndarray | None
-) -> torch.Tensor:
+def _zero_init_first_layer(groups: np.ndarray, column_groups: np.ndarray | None) -> torch.Tensor:
     """(P, C, n_in) True where a first-layer weight must start at zero.
 
     Thesis §4-1: weights from inputs not open in stage 0 start at zero. Thesis Fig. 3
@@ -107,6 +105,8 @@ class DDPGLearners:
         self.critic_target = _clone(self.critic)
         self._actor_params = list(self.actor.parameters())
         self._critic_params = list(self.critic.parameters())
+        self._actor_target_params = list(self.actor_target.parameters())
+        self._critic_target_params = list(self.critic_target.parameters())
         # No weight decay anywhere: it would move the zero weights of closed inputs.
         self.actor_opt = torch.optim.Adam(self._actor_params, lr=config.actor_lr)
         self.critic_opt = torch.optim.Adam(self._critic_params, lr=config.critic_lr)
@@ -115,8 +115,12 @@ class DDPGLearners:
 
     def set_masks(self, state_mask: np.ndarray, action_mask: np.ndarray) -> None:
         """Per-learner masks, (P, S) and (P, A)."""
-        self.state_mask = torch.as_tensor(state_mask, dtype=torch.float32, device=self.device)[:, None]
-        self.action_mask = torch.as_tensor(action_mask, dtype=torch.float32, device=self.device)[:, None]
+        self.state_mask = torch.as_tensor(state_mask, dtype=torch.float32, device=self.device)[
+            :, None
+        ]
+        self.action_mask = torch.as_tensor(action_mask, dtype=torch.float32, device=self.device)[
+            :, None
+        ]
 
     @torch.no_grad()
     def act(self, states: Tensor) -> Tensor:
@@ -153,8 +157,8 @@ class DDPGLearners:
 
         with torch.no_grad():
             # θ' ← τ θ + (1 − τ) θ' (thesis Alg. 2)
-            torch._foreach_lerp_(list(self.actor_target.parameters()), self._actor_params, self.tau)
-            torch._foreach_lerp_(list(self.critic_target.parameters()), self._critic_params, self.tau)
+            torch._foreach_lerp_(self._actor_target_params, self._actor_params, self.tau)
+            torch._foreach_lerp_(self._critic_target_params, self._critic_params, self.tau)
         return UpdateMetrics(critic_loss.detach(), actor_loss.detach())
 
     def state_dict(self) -> dict:

@@ -26,70 +26,14 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
-from functools import cache, lru_cache
+from functools import cache
 
-import mujoco
 import numpy as np
 from dm_control.utils import rewards
 from lxml import etree
 
 from flexrl_core.tasks.base import StepResult, Task, TaskSpec, register
-
-
-class MujocoBatch:
-    """``num_instances`` copies of one MuJoCo model: one shared ``MjModel``, one ``MjData`` each.
-
-    The hot loop of every MuJoCo task here: set the controls, ``mj_step`` each instance and
-    gather ``qpos``/``qvel`` into (N, nq)/(N, nv) arrays, so that the task computes
-    observations and rewards with numpy over all instances at once. After ``step`` the
-    position-derived fields of the ``MjData`` (``xpos``, ``xmat``) are one step stale, as
-    after any ``mj_step``; the arrays here are not.
-    """
-
-    def __init__(self, xml: str, num_instances: int, n_substeps: int = 1) -> None:
-        self.xml = xml
-        # a private copy of a cached compile: compiling costs ~50 ms (dm_control's skybox
-        # texture), copying a few; no two tasks share a mutable model
-        self.model = copy.copy(_compile(xml))
-        self.datas = [mujoco.MjData(self.model) for _ in range(num_instances)]
-        self.n_substeps = n_substeps
-        self.qpos = np.zeros((num_instances, self.model.nq))  # (N, nq)
-        self.qvel = np.zeros((num_instances, self.model.nv))  # (N, nv)
-        # the MjData arrays are views of its buffers, valid for its lifetime: fetching them
-        # once saves an attribute lookup and a wrapper per array per instance per step
-        self._views = [(d, d.ctrl, d.qpos, d.qvel) for d in self.datas]
-
-    def set_state(self, i: int, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        """Start instance ``i`` afresh (time 0, controls 0, no warm start) at this state."""
-        m, d = self.model, self.datas[i]
-        mujoco.mj_resetData(m, d)
-        d.qpos[:] = qpos
-        d.qvel[:] = qvel
-        mujoco.mj_forward(m, d)  # derived fields valid at the start, as after dm_control's reset
-        self.qpos[i] = d.qpos
-        self.qvel[i] = d.qvel
-
-    def step(self, ctrl: np.ndarray) -> None:
-        """Apply ``ctrl`` (N, nu) for ``n_substeps`` physics steps in every instance."""
-        m, n = self.model, self.n_substeps
-        for i, (d, d_ctrl, d_qpos, d_qvel) in enumerate(self._views):
-            d_ctrl[:] = ctrl[i]
-            mujoco.mj_step(m, d, n)
-            self.qpos[i] = d_qpos
-            self.qvel[i] = d_qvel
-
-    def body_positions(self) -> np.ndarray:
-        """World positions of every body, (N, nbody, 3), from the current ``qpos``."""
-        out = np.empty((len(self.datas), self.model.nbody, 3))
-        for i, d in enumerate(self.datas):
-            mujoco.mj_kinematics(self.model, d)
-            out[i] = d.xpos
-        return out
-
-
-@lru_cache(maxsize=16)
-def _compile(xml: str) -> mujoco.MjModel:
-    return mujoco.MjModel.from_xml_string(xml)
+from flexrl_core.tasks.mujoco import MujocoBatch, flatten_mjcf
 
 
 def _dm_control_cartpole() -> tuple[bytes, dict[str, bytes]]:
@@ -99,12 +43,6 @@ def _dm_control_cartpole() -> tuple[bytes, dict[str, bytes]]:
     from dm_control.suite import cartpole
 
     return cartpole.get_model_and_assets()
-
-
-def flatten_mjcf(xml: bytes | str, assets: dict[str, bytes]) -> str:
-    """Resolve ``<include>``s so the MJCF loads with ``MjModel.from_xml_string`` alone."""
-    text = xml.decode() if isinstance(xml, bytes) else xml
-    return mujoco.MjSpec.from_string(text, include=assets).to_xml()
 
 
 def _shift_x(element: etree._Element, dx: float) -> None:

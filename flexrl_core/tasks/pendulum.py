@@ -59,7 +59,9 @@ class Pendulum(Task):
     def _derivative(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
         theta, omega = state[:, 0], state[:, 1]
         ml2 = self._MASS * self._LENGTH**2
-        domega = np.sin(theta) * self._GRAVITY / self._LENGTH + u / ml2 - self._FRICTION * omega / ml2
+        domega = (
+            np.sin(theta) * self._GRAVITY / self._LENGTH + u / ml2 - self._FRICTION * omega / ml2
+        )
         return np.stack([omega, domega], axis=1)
 
     def _observation(self) -> np.ndarray:

@@ -42,7 +42,7 @@ from functools import cache
 import numpy as np
 
 from flexrl_core.tasks.base import StepResult, Task, TaskSpec, register
-from flexrl_core.tasks.cartpole import MujocoBatch, flatten_mjcf
+from flexrl_core.tasks.mujoco import MujocoBatch, flatten_mjcf
 
 _SPEC = TaskSpec(
     name="reacher",
