@@ -77,9 +77,9 @@ class ColumnMLP(nn.Module):
             # Lateral into layer l (l = 1..layers) from layer l-1 of earlier columns:
             # a (C*h_in, C*h_out) block matrix whose blocks j -> k exist only for j < k.
             self.laterals = nn.ParameterList(
-                nn.Parameter(torch.zeros(E, C * a, C * b)) for a, b in itertools.pairwise(sizes)
+                nn.Parameter(torch.zeros(E, C * a, C * b)) for a, b in itertools.pairwise(sizes[1:])
             )
-            for i, (a, b) in enumerate(itertools.pairwise(sizes)):
+            for i, (a, b) in enumerate(itertools.pairwise(sizes[1:])):
                 block = torch.ones(C, C).tril(-1).T  # block[j, k] = 1 for j < k
                 self.register_buffer(
                     f"lateral_mask{i}", block.repeat_interleave(a, 0).repeat_interleave(b, 1)[None]

@@ -123,12 +123,14 @@ def test_masked_actions_sent_to_the_task_are_zero(twin_curriculum):
     trainer = Trainer(twin_config(twin_curriculum, episodes=3))
     trainer.run(lambda e: None)
     sent = np.concatenate(trainer.task.sent_actions)
-    sent_eval = np.concatenate(trainer.eval_task.sent_actions)
     steps0 = 40 * 3  # warm-up + 2 episodes of stage 0
     assert np.all(sent[:steps0, 1] == 0.0) and np.any(sent[:steps0, 0] != 0.0)
     assert np.any(sent[steps0:, 1] != 0.0)  # stage 1 controls it
-    first_eval = sent_eval[: 40 * trainer.eval_task.num_instances // 1]
-    assert np.all(first_eval[:, 1] == 0.0) or trainer.config.eval_interval > 2
+    # the first evaluation (end of stage 0) runs 40 steps of every evaluation instance
+    first_eval = np.concatenate(trainer.eval_task.sent_actions[:40])
+    assert np.all(first_eval[:, 1] == 0.0) and np.any(first_eval[:, 0] != 0.0)
+    last_eval = np.concatenate(trainer.eval_task.sent_actions[40:])
+    assert np.any(last_eval[:, 1] != 0.0)
 
 
 def test_replay_holds_masked_transitions_and_is_cleared_at_a_switch(twin_curriculum):

@@ -23,6 +23,9 @@ from flexrl_core.config import ExperimentConfig
 from flexrl_core.nets import Actor, Critic
 from flexrl_core.replay import Batch
 
+# One fused kernel per parameter for Adam's elementwise maths (it was ~40% of an update).
+_ADAM = {"fused": True}
+
 
 class UpdateMetrics(NamedTuple):
     critic_loss: Tensor  # (P,) mean squared TD error per learner
@@ -108,8 +111,8 @@ class DDPGLearners:
         self._actor_target_params = list(self.actor_target.parameters())
         self._critic_target_params = list(self.critic_target.parameters())
         # No weight decay anywhere: it would move the zero weights of closed inputs.
-        self.actor_opt = torch.optim.Adam(self._actor_params, lr=config.actor_lr)
-        self.critic_opt = torch.optim.Adam(self._critic_params, lr=config.critic_lr)
+        self.actor_opt = torch.optim.Adam(self._actor_params, lr=config.actor_lr, **_ADAM)
+        self.critic_opt = torch.optim.Adam(self._critic_params, lr=config.critic_lr, **_ADAM)
         self.state_mask = torch.ones(P, 1, S, device=device)
         self.action_mask = torch.ones(P, 1, A, device=device)
 

@@ -12,7 +12,13 @@ The thesis gives no reward for this example; we shape it like dm_control's cartp
 (``upright * (1 + small_velocity) / 2``): ``upright = (1 + cos θ)/2`` and
 ``small_velocity = exp(−(ω / 4)²)``, so the reward is in [0, 1], 1 only when balanced at
 rest upright, and a policy that merely keeps the pendulum spinning earns about 0.3 per
-step: a balancing policy is clearly separated from a spinning one. No MuJoCo: the stepping is
+step: a balancing policy is clearly separated from a spinning one.
+
+Start states: θ ~ U(−π, π), ω ~ U(−1, 1) rad/s, as in Gymnasium's Pendulum. This departs
+from the thesis, whose evaluation starts at rest hanging down: from rest, DDPG with
+Table 4's exploration often settles in the local optimum of a constant saturated torque
+(about 20 per episode here), while random starts show it upright states from the first
+episode. No MuJoCo: the stepping is
 vectorised numpy over all instances.
 """
 
@@ -50,7 +56,6 @@ class Pendulum(Task):
     _FRICTION = 0.1
     _DT = 0.05
     _VELOCITY_SCALE = 4.0  # rad/s; see the module docstring for the reward
-    _START_NOISE = 0.1  # rad and rad/s around the rest position, for randomised starts
 
     def __init__(self, num_instances: int = 1, spec: TaskSpec | None = None) -> None:
         super().__init__(num_instances, spec)
@@ -71,8 +76,7 @@ class Pendulum(Task):
     def reset(self, rngs: Sequence[np.random.Generator]) -> np.ndarray:
         self._check_rngs(rngs)
         for i, rng in enumerate(rngs):
-            noise = rng.uniform(-self._START_NOISE, self._START_NOISE, size=2)
-            self._state[i] = (np.pi + noise[0], noise[1])  # hanging at rest, perturbed
+            self._state[i] = (rng.uniform(-np.pi, np.pi), rng.uniform(-1.0, 1.0))
         return self._observation()
 
     def step(self, actions: np.ndarray) -> StepResult:
