@@ -5,6 +5,15 @@ decentralized agents and masks can be tested in milliseconds."""
 
 from __future__ import annotations
 
+import os
+
+# One intra-op thread per process, set before torch is imported, inherited by the CLI
+# subprocesses the tests start. The networks here gain nothing from a second thread on
+# two cores, and several processes each spinning two OpenMP threads slowed the suite
+# thirtyfold (measured: tests/test_engine.py 7.5 s alone, 238 s beside another run).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
 from collections.abc import Sequence
 
 import numpy as np
