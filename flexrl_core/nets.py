@@ -70,6 +70,7 @@ class ColumnMLP(nn.Module):
         if connect.shape != (C, n_in):
             raise ValueError(f"connect mask must be ({C}, {n_in}), got {tuple(connect.shape)}")
         self.register_buffer("connect", connect[None, :, :, None].float())  # (1, C, in, 1)
+        self._structural = not bool(connect.all())  # skip the multiply when all connect
         zero_init = torch.zeros(E, C, n_in, dtype=torch.bool) if zero_init is None else zero_init
         self.register_buffer("zero_init", zero_init.expand(E, C, n_in).bool().clone())
         self.lateral = lateral and C > 1
@@ -118,9 +119,10 @@ class ColumnMLP(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         """x (E, B, n_in) -> (E, C, B, n_out)."""
         E, B = x.shape[0], x.shape[1]
-        h = torch.matmul(x.unsqueeze(1), self.weights[0] * self.connect) + self.biases[0]
+        w0 = self.weights[0] * self.connect if self._structural else self.weights[0]
+        h = torch.matmul(x.unsqueeze(1), w0) + self.biases[0]  # (E, C, B, H)
         for i in range(1, len(self.weights)):
-            h = F.leaky_relu(h, self.slope)  # (E, C, B, H)
+            h = F.leaky_relu(h, self.slope)
             z = torch.matmul(h, self.weights[i]) + self.biases[i]
             if self.lateral:
                 lat = self.laterals[i - 1] * getattr(self, f"lateral_mask{i - 1}")
