@@ -43,6 +43,7 @@ format: install
 
 bench: install
 	$(PY) benchmarks/tasks_stepping.py
+	$(PY) benchmarks/throughput.py  # vs Stable-Baselines3 when the `bench` extra is installed
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

@@ -57,6 +57,7 @@ class TrainResult:
     episode_returns: list[list[float]] = field(default_factory=list)  # (episodes, E)
     agent: Agent | None = None
     error: str = ""
+    run_id: str | None = None  # the run in the store, when trained with data_dir
 
     def final_evaluation(self) -> Evaluation | None:
         return self.evaluations[-1] if self.evaluations else None
@@ -285,16 +286,69 @@ class Trainer:
 
 
 def train(
-    config: ExperimentConfig,
+    config: ExperimentConfig | None,
+    *,
+    data_dir: Any = None,
     on_event: Callable[[Event], None] | None = None,
     stop: StopSignal | None = None,
-    **kwargs: Any,
+    run_id: str | None = None,
+    name: str | None = None,
+    checkpoint_every: int = 1,
 ) -> TrainResult:
     """Train ``config`` to the end (or until ``stop`` is set) and return the result.
 
-    Every event goes to ``on_event``. The run store (``data_dir=``) is layered on top in
-    ``flexrl_core.store``."""
-    if kwargs:
-        raise TypeError(f"train() got unexpected arguments {sorted(kwargs)}")
-    trainer = Trainer(config)
-    return trainer.run(on_event or (lambda event: None), stop)
+    Every event goes to ``on_event``. Without ``data_dir`` nothing is written anywhere.
+
+    With ``data_dir`` (a folder, str or path) the run lives in the run store there
+    (``flexrl_core.store``): a new run is created (labelled ``name``), or ``run_id`` starts
+    a queued run or resumes an interrupted / cancelled one from its newest good checkpoint
+    (``config`` may then be ``None``; if given it must equal the stored one up to
+    ``device`` and ``torch_threads``). Events and metrics are committed as they come,
+    before ``on_event`` sees them; checkpoints are written at every evaluation, at the end
+    of every stage and every ``checkpoint_every`` episodes (``latest``; 0: only those).
+    The replay memory is not checkpointed: a resumed run re-enters its stage with an empty
+    memory and warm-up episodes, as at a stage switch (thesis §4-2). The result carries
+    ``run_id``."""
+    if data_dir is None:
+        if run_id is not None:
+            raise TypeError("train(): run_id= needs data_dir=")
+        if config is None:
+            raise TypeError("train(): config is required without a stored run to resume")
+        trainer = Trainer(config)
+        return trainer.run(on_event or (lambda event: None), stop)
+
+    from flexrl_core.store import RunRecorder, RunStore  # the store builds on this module
+
+    with RunStore(data_dir) as store:
+        if run_id is None:
+            if config is None:
+                raise TypeError("train(): give a config, or run_id= of a stored run")
+            run = store.create_run(config, name=name)
+        else:
+            run = store.get_run(run_id)
+            stored = run.experiment_config()
+            if config is not None:
+                runtime = {"device": config.device, "torch_threads": config.torch_threads}
+                if stored.with_overrides(**runtime) != config:
+                    raise ValueError(
+                        f"run {run.id} was created with another config; resume it without "
+                        "one (only device and torch_threads may differ)"
+                    )
+                stored = config
+            config = stored
+        trainer = Trainer(config)
+        found = store.latest_good_checkpoint(run.id, map_location=trainer.agent.device)
+        store.start_run(run.id, resume_after=found[0].episode if found else None)
+        if found:
+            trainer.load_state_dict(found[1])
+        recorder = RunRecorder(store, run.id, on_event, checkpoint_every)
+        error: BaseException | None = None
+        try:
+            result = trainer.run(recorder.emit, stop, recorder.after_episode)
+        except BaseException as exc:  # Ctrl-C included: the run must not stay "running"
+            error = exc
+            raise
+        finally:
+            recorder.finish(trainer, error)
+        result.run_id = run.id
+        return result

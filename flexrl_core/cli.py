@@ -1,0 +1,696 @@
+"""The ``flexrl`` command line: presets, train, runs, show, resume, export.
+
+Every command works on one data folder (``--data``, else ``$FLEXRL_DATA``, else
+``./flexrl-data``; see ``flexrl_core/store.py``). Progress and messages go to stderr;
+``--json`` output goes to stdout, so it can be piped.
+
+Exit codes: 0 finished (or the command succeeded), 1 a run failed or diverged or the
+command could not be done (unknown run id, damaged store), 2 an invalid config or
+command line (the message names the field), 130 stopped by Ctrl-C (resumable).
+
+This module only parses, formats and wires: training is ``flexrl_core.train``, storage is
+``flexrl_core.store``. A new command (``flexrl serve``, by the web dashboard in ``app/``)
+is one ``_add_<name>`` function registered in :data:`COMMANDS`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import difflib
+import json
+import math
+import signal
+import sys
+import threading
+import time
+import tomllib
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, TextIO
+
+from pydantic import ValidationError
+
+from flexrl_core.config import ExperimentConfig, parse_config
+from flexrl_core.events import EpisodeEnd, Evaluation, Event, RunEnded, RunStarted, StageSwitch
+from flexrl_core.presets import preset, presets
+from flexrl_core.store import RunRecord, RunStore, StoreError, default_data_dir
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+REPLAY_NOTE = (
+    "The replay memory is not checkpointed: a resumed run re-enters its stage with an "
+    "empty memory and warm-up episodes, as at a stage switch (thesis §4-2), so it does not "
+    "continue bit-for-bit as an uninterrupted run would."
+)
+
+
+class UsageError(Exception):
+    """Invalid command line or config: exit code 2, no traceback."""
+
+
+# -- configs from presets, files and flags ------------------------------------------------
+def parse_literal(raw: str) -> Any:
+    """A ``--set`` value: a TOML literal (``1e-3``, ``true``, ``[1, 0]``,
+    ``[{start_episode = 0}]``), else JSON (``null``), else the plain string."""
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        pass
+    try:
+        return json.loads(raw)
+    except json.JSONDecodeError:
+        return raw
+
+
+def parse_assignments(items: list[str]) -> dict[str, Any]:
+    """``["key=value", ...]`` -> {key: value}; keys must be ExperimentConfig fields."""
+    fields = list(ExperimentConfig.model_fields)
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            raise UsageError(f"--set {item!r}: write key=value, e.g. --set critic_lr=1e-3")
+        if key not in fields:
+            close = difflib.get_close_matches(key, fields, n=1)
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            raise UsageError(f"--set {key}: unknown field{hint}; fields are: {', '.join(fields)}")
+        out[key] = parse_literal(raw.strip())
+    return out
+
+
+def describe_validation(exc: ValidationError, source: str) -> str:
+    """One line per problem, naming the field, its allowed values and what was given."""
+    lines = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "extra_forbidden":
+            msg = f"unknown field; fields are: {', '.join(ExperimentConfig.model_fields)}"
+        elif loc and err["type"] != "missing":
+            msg += f" (got {err['input']!r})"
+        lines.append(f"{source}: {loc + ': ' if loc else ''}{msg}")
+    return "\n".join(lines)
+
+
+def build_config(args: argparse.Namespace) -> ExperimentConfig:
+    """Preset or TOML file, then the flag overrides, then ``--set``; validated once."""
+    if args.preset:
+        try:
+            base = preset(args.preset).model_dump()
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        source = f"preset {args.preset}"
+    else:
+        path = Path(args.config)
+        try:
+            base = tomllib.loads(path.read_text())
+        except OSError as exc:
+            raise UsageError(f"--config {path}: {exc.strerror or exc}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise UsageError(f"{path}: not valid TOML: {exc}") from None
+        source = str(path)
+    flags = {
+        "experiments": args.experiments,
+        "episodes": args.episodes,
+        "episode_steps": args.episode_steps,
+        "seed": args.seed,
+        "device": args.device,
+    }
+    overrides = {k: v for k, v in flags.items() if v is not None}
+    overrides.update(parse_assignments(args.set or []))
+    if overrides.get("device") == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError(
+                "device: 'cuda' was asked for but torch sees no CUDA device "
+                "(allowed: auto, cpu, cuda)"
+            )
+    if overrides:
+        source += " with " + ", ".join(f"{k}={v!r}" for k, v in overrides.items())
+    try:
+        return parse_config({**base, **overrides})
+    except ValidationError as exc:
+        raise UsageError(describe_validation(exc, source)) from None
+
+
+def config_to_toml(config: ExperimentConfig) -> str:
+    """The config as a TOML file ``flexrl train --config`` reads back (fields left at
+    ``None`` are omitted: TOML has no null, and ``None`` is their default)."""
+
+    def literal(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(literal(x) for x in v) + "]"
+        raise TypeError(f"cannot write {v!r} as TOML")
+
+    data = config.model_dump()
+    stages = data.pop("curriculum")
+    lines = [f"{k} = {literal(v)}" for k, v in data.items() if v is not None]
+    for stage in stages or []:
+        lines += ["", "[[curriculum]]"] + [f"{k} = {literal(v)}" for k, v in stage.items()]
+    return "\n".join(lines) + "\n"
+
+
+# -- progress on stderr -------------------------------------------------------------------
+def _fmt_duration(seconds: float | None) -> str:
+    if seconds is None or not math.isfinite(seconds):
+        return "-:--:--"
+    s = int(seconds)
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class ProgressView:
+    """Episode, stage, latest evaluation mean ± std and ETA: a rich progress bar on a
+    terminal, one line per evaluation otherwise (logs, CI)."""
+
+    def __init__(self, run_id: str, stream: TextIO = sys.stderr) -> None:
+        from rich.console import Console
+
+        self.run_id = run_id
+        self.console = Console(file=stream, highlight=False, soft_wrap=True)
+        self.live = self.console.is_terminal
+        self.progress: Any = None
+        self.task: Any = None
+        self.total = 0
+        self.started_at = time.monotonic()
+        self.first_episode = 0
+        self.done = 0
+        self.stage = 0
+        self.eval_text = "eval —"
+
+    def on_event(self, event: Event) -> None:
+        if isinstance(event, RunStarted):
+            self._start(event)
+        elif isinstance(event, StageSwitch):
+            self.stage = event.stage
+            self.say(
+                f"stage {event.stage} from episode {event.episode}: replay memory cleared, "
+                "warm-up episodes first (thesis §4-2)"
+            )
+        elif isinstance(event, EpisodeEnd):
+            self.done = event.episode + 1
+            self.stage = event.stage
+            self._update()
+        elif isinstance(event, Evaluation):
+            mean, std = _pooled(event.returns, event.returns_std)
+            self.eval_text = f"eval {mean:.1f} ± {std:.1f}"
+            if not self.live:
+                self.say(
+                    f"{event.episode + 1}/{self.total} episodes, stage {event.stage}, "
+                    f"{self.eval_text} (episode {event.episode}), elapsed "
+                    f"{_fmt_duration(self._elapsed())}, eta {_fmt_duration(self._eta())}"
+                )
+            self._update()
+        elif isinstance(event, RunEnded):
+            self.close()
+
+    def _start(self, event: RunStarted) -> None:
+        self.total, self.first_episode, self.done = (
+            event.episodes,
+            event.start_episode,
+            event.start_episode,
+        )
+        self.started_at = time.monotonic()
+        where = f" from episode {event.start_episode}" if event.start_episode else ""
+        self.say(
+            f"run {self.run_id}: {event.experiments} experiment(s), {event.episodes} "
+            f"episodes{where}; Ctrl-C stops after the current episode (resumable)"
+        )
+        if self.live:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self.progress = Progress(
+                TextColumn("episode"),
+                MofNCompleteColumn(),
+                BarColumn(),
+                TextColumn("stage {task.fields[stage]}"),
+                TextColumn("{task.fields[eval]}"),
+                TimeElapsedColumn(),
+                TextColumn("eta"),
+                TimeRemainingColumn(),
+                console=self.console,
+            )
+            self.progress.start()
+            self.task = self.progress.add_task(
+                "train",
+                total=event.episodes,
+                completed=event.start_episode,
+                stage=0,
+                eval=self.eval_text,
+            )
+
+    def _update(self) -> None:
+        if self.progress is not None:
+            self.progress.update(
+                self.task, completed=self.done, stage=self.stage, eval=self.eval_text
+            )
+
+    def _elapsed(self) -> float:
+        return time.monotonic() - self.started_at
+
+    def _eta(self) -> float | None:
+        trained = self.done - self.first_episode
+        if trained <= 0:
+            return None
+        return self._elapsed() / trained * (self.total - self.done)
+
+    def say(self, text: str) -> None:
+        if self.progress is not None:
+            self.progress.console.print(text)
+        else:
+            self.console.print(text)
+
+    def close(self) -> None:
+        if self.progress is not None:
+            self.progress.stop()
+            self.progress = None
+
+
+def _pooled(means: list[float], stds: list[float]) -> tuple[float, float]:
+    """Mean over experiments, and std over every experiment and start."""
+    m = sum(means) / len(means)
+    var = sum(s * s + (x - m) ** 2 for x, s in zip(means, stds, strict=True)) / len(means)
+    return m, math.sqrt(var)
+
+
+@contextmanager
+def _stop_on_signals(stop: threading.Event, say: Callable[[str], None]) -> Iterator[None]:
+    """First Ctrl-C (or SIGTERM): stop after the current episode, cleanly (``cancelled``,
+    resumable). A second one: stop now (``interrupted``, resumable from the last
+    checkpoint)."""
+
+    def handler(signum: int, frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+        say("stopping after the current episode (press Ctrl-C again to stop at once)")
+
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signals can only be handled in the main thread
+        return
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+# -- commands -----------------------------------------------------------------------------
+def _open_store(args: argparse.Namespace) -> RunStore:
+    return RunStore(args.data or default_data_dir())
+
+
+def _run_training(args: argparse.Namespace, run: RunRecord, config: ExperimentConfig | None) -> int:
+    """Train ``run`` (new or resumed) with progress and Ctrl-C handling; the exit code."""
+    from flexrl_core.training import train
+
+    view = ProgressView(run.id)
+    stop = threading.Event()
+    status = "interrupted"
+    crash: Exception | None = None
+    try:
+        with _stop_on_signals(stop, view.say):
+            result = train(
+                config, data_dir=args.data_dir, on_event=view.on_event, stop=stop, run_id=run.id
+            )
+        status = result.status
+    except KeyboardInterrupt:
+        pass
+    except StoreError:
+        raise
+    except Exception as exc:  # the run is marked failed (its traceback is in the store)
+        crash = exc
+    finally:
+        view.close()
+    with RunStore(args.data_dir) as store:
+        final = store.get_run(run.id)
+        if crash is not None and final.status in ("queued", "running"):
+            # it failed before training started (e.g. building the task)
+            store.set_status(run.id, "failed", f"{type(crash).__name__}: {crash}")
+            final = store.get_run(run.id)
+        summary = store.latest_evaluation(run.id)
+    line = f"run {final.id} {final.status} after {final.episodes_done}/{final.episodes} episodes"
+    if summary is not None:
+        line += f"; evaluation at episode {summary.episode}: {summary.mean:.1f} ± {summary.std:.1f}"
+    if final.status in ("cancelled", "interrupted"):
+        line += f". `flexrl resume {final.id}` continues it."
+    elif final.error:
+        line += f": {final.error.splitlines()[0]}"
+    print(line, file=sys.stderr)
+    if args.json:
+        out = {
+            "run_id": final.id,
+            "status": final.status,
+            "episodes": final.episodes_done,
+            "final_eval_mean": summary.mean if summary else None,
+            "final_eval_std": summary.std if summary else None,
+        }
+        print(json.dumps(out), flush=True)
+    if status == "finished":
+        return EXIT_OK
+    if final.status in ("cancelled", "interrupted"):
+        return EXIT_INTERRUPTED
+    return EXIT_FAILED
+
+
+def cmd_presets(args: argparse.Namespace) -> int:
+    table = presets()
+    if args.name:
+        try:
+            print(config_to_toml(preset(args.name)), end="")
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        return EXIT_OK
+    if args.json:
+        print(json.dumps([{"name": p.name, "description": p.description} for p in table.values()]))
+        return EXIT_OK
+    width = max(len(n) for n in table)
+    for p in table.values():
+        print(f"{p.name:<{width}}  {p.description}")
+    return EXIT_OK
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    config = build_config(args)
+    if args.dry_run:
+        print(config_to_toml(config), end="")
+        return EXIT_OK
+    with _open_store(args) as store:
+        run = store.create_run(config, name=args.name or config.name or args.preset)
+    return _run_training(args, run, config)
+
+
+def cmd_resume(args: argparse.Namespace) -> int:
+    with _open_store(args) as store:
+        run = store.get_run(args.run)
+        config = run.experiment_config()
+        if args.device:
+            config = config.with_overrides(device=args.device)
+        print(f"resuming run {run.id} ({run.status}). {REPLAY_NOTE}", file=sys.stderr)
+    return _run_training(args, run, config if args.device else None)
+
+
+def _eval_cell(store: RunStore, run: RunRecord) -> str:
+    s = store.latest_evaluation(run.id)
+    return "" if s is None else f"{s.mean:.1f} ± {s.std:.1f} (ep {s.episode})"
+
+
+def cmd_runs(args: argparse.Namespace) -> int:
+    with _open_store(args) as store:
+        runs = store.list_runs(args.status)
+        if args.json:
+            out = []
+            for r in runs:
+                d = r.to_dict()
+                s = store.latest_evaluation(r.id)
+                d["latest_evaluation"] = s._asdict() if s else None
+                out.append(d)
+            print(json.dumps(out))
+            return EXIT_OK
+        if not runs:
+            print(f"no runs in {store.data_dir}", file=sys.stderr)
+            return EXIT_OK
+        rows = [
+            (
+                r.id,
+                r.name,
+                r.task,
+                r.status,
+                f"{r.episodes_done}/{r.episodes}",
+                str(r.experiments),
+                _eval_cell(store, r),
+                time.strftime("%Y-%m-%d %H:%M", time.localtime(r.created_at)),
+            )
+            for r in runs
+        ]
+    _print_table(("ID", "NAME", "TASK", "STATUS", "EPISODES", "E", "EVAL", "CREATED"), rows)
+    return EXIT_OK
+
+
+def _print_table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> None:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)] if rows else []
+    for line in (header, *rows):
+        print("  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)).rstrip())
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    with _open_store(args) as store:
+        run = store.get_run(args.run)
+        evals = store.evaluations(run.id)
+        checkpoints = store.checkpoints(run.id)
+    config = run.experiment_config()
+    if args.toml:
+        print(config_to_toml(config), end="")
+        return EXIT_OK
+    if args.json:
+        out = run.to_dict()
+        out["evaluations"] = [e._asdict() for e in evals]
+        out["checkpoints"] = [{**c._asdict(), "path": str(c.path)} for c in checkpoints]
+        print(json.dumps(out))
+        return EXIT_OK
+    spec = config.task_spec()
+    print(f"run {run.id}  {run.name}")
+    print(
+        f"  status    {run.status}"
+        + (f" (pid {run.pid} on {run.host})" if run.status == "running" else "")
+    )
+    print(f"  task      {run.task}, {config.algorithm}, critic {config.critic}")
+    print(
+        f"  progress  {run.episodes_done}/{run.episodes} episodes, {run.experiments} experiment(s)"
+    )
+    print(f"  created   {_local(run.created_at)}   ended {_local(run.ended_at)}")
+    if run.error:
+        print("  error     " + run.error.replace("\n", "\n            "))
+    print("  curriculum")
+    for k, st in enumerate(config.build_curriculum().stages):
+        states = [n for n, m in zip(spec.observation_names, st.state_mask, strict=True) if m]
+        actions = [n for n, m in zip(spec.action_names, st.action_mask, strict=True) if m]
+        opened = f"{', '.join(states)} | {', '.join(actions)}"
+        print(f"    stage {k} from episode {st.start_episode}: {opened}")
+    defaults = ExperimentConfig().model_dump()
+    changed = {
+        k: v
+        for k, v in config.model_dump().items()
+        if k not in ("curriculum", "name", "task") and v != defaults[k]
+    }
+    print(
+        "  settings  " + (", ".join(f"{k}={v}" for k, v in changed.items()) or "Table 4 defaults")
+    )
+    if evals:
+        print(
+            "  evaluations after episode (0-based, as in tags and exports): mean over "
+            "experiments ± std over every experiment and start"
+        )
+        for e in evals:
+            print(f"    episode {e.episode:>5}  stage {e.stage}  {e.mean:9.2f} ± {e.std:.2f}")
+    if checkpoints:
+        print("  checkpoints (weights after the episode; a resume starts at the next one)")
+        for c in checkpoints:
+            size = f"{c.size / 1e6:.1f} MB"
+            print(f"    {c.tag:<16} episode {c.episode:>5}  stage {c.stage}  {size}")
+    return EXIT_OK
+
+
+def _local(t: float | None) -> str:
+    return "—" if t is None else time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t))
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    with _open_store(args) as store:
+        run = store.get_run(args.run)
+        rows = store.metrics(run.id, args.kind)
+    components = list(run.experiment_config().task_spec().reward_components)
+    records = [
+        {
+            "run_id": m.run_id,
+            "kind": m.kind,
+            "episode": m.episode,
+            "stage": m.stage,
+            "experiment": m.experiment,
+            "return": m.value,
+            "return_std": m.std,
+            **{f"return/{c}": v for c, v in zip(components, m.components, strict=True)},
+            "critic_loss": m.critic_loss,
+        }
+        for m in rows
+    ]
+    if args.output:
+        with open(args.output, "w", newline="") as f:
+            _write_export(f, args.format, run, components, records)
+    else:
+        _write_export(sys.stdout, args.format, run, components, records)
+    return EXIT_OK
+
+
+def _write_export(
+    out: TextIO, fmt: str, run: RunRecord, components: list[str], records: list[dict]
+) -> None:
+    if fmt == "json":
+        json.dump({"run": run.to_dict(), "reward_components": components, "metrics": records}, out)
+        out.write("\n")
+        return
+    fields = ["run_id", "kind", "episode", "stage", "experiment", "return", "return_std"]
+    fields += [f"return/{c}" for c in components] + ["critic_loss"]
+    writer = csv.DictWriter(out, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(records)
+
+
+# -- the parser ---------------------------------------------------------------------------
+def _data_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--data",
+        metavar="DIR",
+        default=argparse.SUPPRESS,
+        help="data folder (default: $FLEXRL_DATA, else ./flexrl-data)",
+    )
+
+
+def _add_presets(sub: Any) -> None:
+    p = sub.add_parser("presets", help="list the thesis's experiments as presets")
+    p.add_argument("name", nargs="?", help="print this preset's config as TOML")
+    p.add_argument("--json", action="store_true", help="print JSON to stdout")
+    p.set_defaults(func=cmd_presets)
+
+
+def _add_train(sub: Any) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train a preset or a TOML config into the data folder",
+        description="Train a preset or a TOML config file (fields of ExperimentConfig). "
+        "Ctrl-C stops after the current episode; the run is resumable. "
+        "Checkpoints are written every episode (latest), at every evaluation and at the end "
+        "of every stage. " + REPLAY_NOTE,
+    )
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--preset", metavar="NAME", help="a preset (`flexrl presets` lists them)")
+    what.add_argument("--config", metavar="FILE", help="a TOML file of ExperimentConfig fields")
+    p.add_argument("--experiments", type=int, metavar="E", help="experiments (seeds) batched")
+    p.add_argument("--episodes", type=int, metavar="N", help="training episodes")
+    p.add_argument("--episode-steps", type=int, metavar="T", help="control steps per episode")
+    p.add_argument("--seed", type=int, help="seed of experiment 0 (experiment e: seed + e)")
+    p.add_argument("--device", help="auto, cpu or cuda")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="any config field; VALUE is a TOML/JSON literal (repeatable), e.g. "
+        "--set critic=multi_column --set actor_lr=1e-3",
+    )
+    p.add_argument("--name", help="label of the run (default: the preset's name)")
+    p.add_argument("--json", action="store_true", help="print one final JSON line to stdout")
+    p.add_argument(
+        "--dry-run", action="store_true", help="print the validated config as TOML and exit"
+    )
+    _data_option(p)
+    p.set_defaults(func=cmd_train)
+
+
+def _add_runs(sub: Any) -> None:
+    p = sub.add_parser("runs", help="list runs (marks dead 'running' runs interrupted)")
+    p.add_argument("--status", help="only runs with this status")
+    p.add_argument("--json", action="store_true", help="print JSON to stdout")
+    _data_option(p)
+    p.set_defaults(func=cmd_runs)
+
+
+def _add_show(sub: Any) -> None:
+    p = sub.add_parser("show", help="one run: status, curriculum, evaluations, checkpoints")
+    p.add_argument("run", help="run id (or a unique prefix)")
+    p.add_argument("--json", action="store_true", help="print JSON to stdout")
+    p.add_argument("--toml", action="store_true", help="print the run's config as TOML")
+    _data_option(p)
+    p.set_defaults(func=cmd_show)
+
+
+def _add_resume(sub: Any) -> None:
+    p = sub.add_parser(
+        "resume",
+        help="continue an interrupted or cancelled run from its latest checkpoint",
+        description="Continue an interrupted, cancelled (or queued) run from its newest "
+        "checkpoint that verifies. " + REPLAY_NOTE,
+    )
+    p.add_argument("run", help="run id (or a unique prefix)")
+    p.add_argument("--device", help="train on another device (auto, cpu, cuda)")
+    p.add_argument("--json", action="store_true", help="print one final JSON line to stdout")
+    _data_option(p)
+    p.set_defaults(func=cmd_resume)
+
+
+def _add_export(sub: Any) -> None:
+    p = sub.add_parser("export", help="metrics per episode and experiment, with the stage")
+    p.add_argument("run", help="run id (or a unique prefix)")
+    p.add_argument("--format", choices=("csv", "json"), default="csv")
+    p.add_argument("--kind", choices=("train", "eval"), help="only training or evaluation rows")
+    p.add_argument("--output", "-o", metavar="FILE", help="write here instead of stdout")
+    _data_option(p)
+    p.set_defaults(func=cmd_export)
+
+
+COMMANDS: list[Callable[[Any], None]] = [
+    _add_presets,
+    _add_train,
+    _add_runs,
+    _add_show,
+    _add_resume,
+    _add_export,
+    # `flexrl serve` (the web dashboard) registers here: an _add_serve(sub) from app/.
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flexrl",
+        description="Flexible curriculum learning for deep RL (flexible DDPG, Dorscheidt "
+        "2018). Runs live in a data folder: an SQLite database plus checkpoints.",
+        epilog="exit codes: 0 ok, 1 run failed/diverged or command failed, 2 invalid config "
+        "or usage, 130 stopped by Ctrl-C (resumable)",
+    )
+    parser.add_argument(
+        "--data", metavar="DIR", help="data folder (default: $FLEXRL_DATA, else ./flexrl-data)"
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in COMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args.data_dir = Path(args.data) if args.data else default_data_dir()
+    args.data = args.data_dir
+    try:
+        return args.func(args)
+    except UsageError as exc:
+        print(f"flexrl {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except StoreError as exc:
+        print(f"flexrl {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print("flexrl: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:  # `flexrl export RUN | head`
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

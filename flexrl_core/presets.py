@@ -1,0 +1,209 @@
+"""The thesis's experiments as configs: ``preset(name)``, ``presets()``.
+
+Every hyperparameter not named here is Table 4's (the :class:`ExperimentConfig` defaults).
+Episode counts come from the thesis's figures: TwoCartpoles 500 episodes (Fig. 5-5 and
+7-3 show the final policies "after 500 episodes"; Fig. 7's axis is not in the text, we use
+the same length), Reacher 300 (Figs. 14, 16, 17), the weakly observable Cartpole 300 with
+the switch at 100 (Figs. 6-2, 6-3), sparse TwoCartpoles 500 with the switch at 200
+(Figs. 7-2, 7-3). Experiment counts are the figure captions': 15 for TwoCartpoles (Fig. 7),
+30 for the Reacher (Fig. 8); the chapters 5-7 experiments do not say, and use 15.
+
+Each thesis preset has a ``<name>-quick`` variant (2 experiments, tens of episodes,
+learning rates 1e-3 instead of Table 4's 1e-4, switch points scaled down) that runs on a
+2-core CPU within minutes; it is a demonstration, not a reproduction. Measured (2 cores,
+shared): the TwoCartpoles and weakly observable Cartpole quick runs learn visibly (cart 1
+from ~100 to ~250-300 of 500 before the switch; the Cartpole from ~150 to ~320 after its
+velocities open, as in Fig. 6-1). The Reacher and sparse TwoCartpoles quick runs do not
+improve within their episodes (the Reacher stays at the zero-action policy's ~38 per 200
+steps even after 100 short episodes of normal DDPG; the sparse reward needs most of the
+thesis's 200-episode first stage): they are smoke tests of the protocol, and say so.
+"""
+
+from __future__ import annotations
+
+import difflib
+from typing import Any, NamedTuple
+
+from flexrl_core.config import ExperimentConfig
+
+
+class Preset(NamedTuple):
+    name: str
+    description: str  # one line, citing the thesis figure / table
+    config: ExperimentConfig
+
+
+# -- curricula (thesis Appendix A and ch. 6), written over the tasks' entry names ---------
+def _table_2(switch: int) -> list[dict[str, Any]]:
+    """TwoCartpoles: cart 1 first (its 5 states and its force), then everything."""
+    return [
+        {"start_episode": 0, "states": ["cart1/*"], "actions": ["cart1/force"]},
+        {"start_episode": switch, "states": ["*"], "actions": ["*"]},
+    ]
+
+
+def _table_3(switch: int) -> list[dict[str, Any]]:
+    """Flexible Reacher: the inner link (4 states, its torque) first, then both links."""
+    return [
+        {"start_episode": 0, "states": ["inner/*"], "actions": ["inner/torque"]},
+        {"start_episode": switch, "states": ["*"], "actions": ["*"]},
+    ]
+
+
+def _table_6_1(switch: int) -> list[dict[str, Any]]:
+    """Weakly observable Cartpole: positions only (both velocities hidden), then all."""
+    return [
+        {
+            "start_episode": 0,
+            "states": ["cart/x", "cart/pole_cos", "cart/pole_sin"],
+            "actions": ["*"],
+        },
+        {"start_episode": switch, "states": ["*"], "actions": ["*"]},
+    ]
+
+
+# Quick variants: few experiments and episodes; 1e-3 learning rates (on the pendulum DDPG
+# balances after ~15 episodes at 1e-3 and not within 60 at Table 4's 1e-4).
+_QUICK = {"experiments": 2, "actor_lr": 1e-3, "critic_lr": 1e-3, "eval_interval": 5}
+
+_PRESETS: dict[str, Preset] = {}
+
+
+def _add(name: str, description: str, **fields: Any) -> None:
+    _PRESETS[name] = Preset(name, description, ExperimentConfig(name=name, **fields))
+
+
+def _add_pair(
+    name: str, description: str, full: dict[str, Any], quick: dict[str, Any], learns: bool = True
+) -> None:
+    """``name`` and ``name-quick``; the quick one's description says what it shrank, and
+    (``learns=False``) that it was measured not to improve within its few episodes."""
+    _add(name, description, **full)
+    fields = {**full, **_QUICK, **quick}
+    cfg = ExperimentConfig(**fields)
+    switch = [s.start_episode for s in cfg.build_curriculum().stages[1:]]
+    what = f"{cfg.experiments} experiments x {cfg.episodes} episodes"
+    what += f", switch at {switch[0]}" if switch else ""
+    cite = description[description.rfind("(") :] if description.endswith(")") else ""
+    what += ", lr 1e-3" if learns else ", lr 1e-3, smoke test only (too short to learn)"
+    _add(f"{name}-quick", f"quick demo of {name}: {what} {cite}".rstrip(), **fields)
+
+
+# -- chapter 5 of Part I: TwoCartpoles (Fig. 7) and the Reacher (Fig. 8) ------------------
+_TC = {"task": "two_cartpoles", "experiments": 15, "episodes": 500}
+_TC_QUICK = {"episodes": 30}
+_add_pair(
+    "two-cartpoles-ddpg",
+    "normal DDPG on TwoCartpoles (thesis Fig. 7)",
+    _TC,
+    _TC_QUICK,
+)
+_add_pair(
+    "two-cartpoles-flexible",
+    "flexible DDPG on TwoCartpoles, Table 2 curriculum, switch at episode 50 (thesis Fig. 7)",
+    {**_TC, "curriculum": _table_2(50)},
+    {**_TC_QUICK, "curriculum": _table_2(15)},
+)
+_add_pair(
+    "two-cartpoles-decentralized",
+    "decentralized DDPG, one agent per cartpole, critics 3x100 (thesis Fig. 7, §3-3)",
+    {**_TC, "algorithm": "decentralized"},
+    _TC_QUICK,
+)
+_add_pair(
+    "two-cartpoles-multi-column",
+    "flexible DDPG with the multi-column critic, 100 units per column (thesis Fig. 5-3)",
+    {**_TC, "curriculum": _table_2(50), "critic": "multi_column"},
+    {**_TC_QUICK, "curriculum": _table_2(15)},
+)
+_add_pair(
+    "two-cartpoles-progressive",
+    "variant: flexible DDPG with a progressive critic (thesis §5-1 end, ch. 9; Rusu 2016)",
+    {**_TC, "curriculum": _table_2(50), "critic": "progressive"},
+    {**_TC_QUICK, "curriculum": _table_2(15)},
+)
+
+_RE = {"task": "reacher", "experiments": 30, "episodes": 300}
+_RE_QUICK = {"episodes": 30}
+_add_pair(
+    "reacher-ddpg",
+    "normal DDPG on the two-link Reacher (thesis Fig. 8, Fig. 17)",
+    _RE,
+    _RE_QUICK,
+    learns=False,
+)
+_add_pair(
+    "reacher-flexible-50",
+    "flexible DDPG on the flexible Reacher, Table 3 curriculum, switch at 50 (Fig. 8, 13-14)",
+    {**_RE, "curriculum": _table_3(50)},
+    {**_RE_QUICK, "curriculum": _table_3(10)},
+    learns=False,
+)
+_add_pair(
+    "reacher-flexible-80",
+    "flexible DDPG on the flexible Reacher, Table 3 curriculum, switch at 80 (Figs. 15-16)",
+    {**_RE, "curriculum": _table_3(80)},
+    {**_RE_QUICK, "curriculum": _table_3(15)},
+    learns=False,
+)
+
+# -- chapters 6 and 7 ---------------------------------------------------------------------
+_add_pair(
+    "cartpole-weakly-observable",
+    "flexible DDPG, Cartpole, velocities hidden until episode 100 (Table 6-1, Figs. 6-1..6-3)",
+    {"task": "cartpole", "experiments": 15, "episodes": 300, "curriculum": _table_6_1(100)},
+    {"episodes": 30, "curriculum": _table_6_1(10)},
+)
+_SP = {"task": "two_cartpoles_sparse", "experiments": 15, "episodes": 500}
+_add_pair(
+    "two-cartpoles-sparse",
+    "flexible DDPG on sparse TwoCartpoles, single critic, switch at 200 (Figs. 7-1..7-3)",
+    {**_SP, "curriculum": _table_2(200)},
+    {"episodes": 40, "curriculum": _table_2(25)},
+    learns=False,
+)
+_add_pair(
+    "two-cartpoles-sparse-multi-column",
+    "flexible DDPG on sparse TwoCartpoles, multi-column critic, switch at 200 (Fig. 7-1)",
+    {**_SP, "curriculum": _table_2(200), "critic": "multi_column"},
+    {"episodes": 40, "curriculum": _table_2(25)},
+    learns=False,
+)
+
+# -- the pendulum of Part II, Example 2.6 -------------------------------------------------
+# 1e-3 learning rates, not Table 4's (which are for the MuJoCo tasks): measured to balance
+# after ~15 episodes; with 1e-4 it does not within 60.
+_PENDULUM = {"task": "pendulum", "actor_lr": 1e-3, "critic_lr": 1e-3}
+_add(
+    "pendulum",
+    "normal DDPG swings up the hand-made pendulum (thesis Example 2.6, Figs. 2-22..2-24)",
+    **_PENDULUM,
+    experiments=5,
+    episodes=60,
+)
+_add(
+    "pendulum-quick",
+    "quick demo: normal DDPG on the pendulum, 2 experiments x 30 episodes (Example 2.6)",
+    **_PENDULUM,
+    experiments=2,
+    episodes=30,
+    eval_interval=5,
+)
+
+
+def presets() -> dict[str, Preset]:
+    """Every preset by name, in a stable order (thesis experiments, then the pendulum)."""
+    return dict(_PRESETS)
+
+
+def preset(name: str) -> ExperimentConfig:
+    """The config of preset ``name``; an unknown name raises ``ValueError`` listing them."""
+    try:
+        return _PRESETS[name].config
+    except KeyError:
+        close = difflib.get_close_matches(name, _PRESETS, n=3)
+        hint = f" Did you mean {', '.join(close)}?" if close else ""
+        raise ValueError(f"unknown preset {name!r}.{hint} Presets: {', '.join(_PRESETS)}") from None
+
+
+__all__ = ["Preset", "preset", "presets"]
