@@ -1,0 +1,549 @@
+"""What the 3D viewer draws: replayed rollouts (with ghosts) and surfaces, on a viser server.
+
+Nothing here knows about runs, checkpoints or GUI controls; ``app/viewer.py`` decides what
+to show and calls these from its one worker thread.
+
+- :class:`ReplayScene` replays one or more recorded rollouts side by side in one MuJoCo
+  scene drawn by mjviser's ``ViserMujocoScene``. One rollout is replayed on its own stage's
+  model (the Reacher's stage-0 arm has one link); several are attached into one model with
+  ``MjSpec.attach`` (each copy keeps its own stage's model, names prefixed ``c0/``, ``c1/``
+  ...) and laid out in rows, so that two checkpoints run from the same start state next to
+  each other. A frame sets each copy's recorded ``qpos`` and calls ``mj_forward``.
+- Ghosts: the thesis's policy visualisations (Figs. 9-17, "snapshots taken every 10
+  timesteps, starting from the first timestep") as semi-transparent copies of every moving
+  body, one batched mesh per body, instances coloured from light (early) to dark (late).
+- :class:`SurfacePlot`: a height-field of an :class:`~flexrl_core.inspection.Surface` in
+  the scene beside its copy, coloured by height, with a box, labelled axes and ticks.
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import trimesh
+import viser
+from mjviser import ViserMujocoScene
+from mjviser.conversions import get_body_name, is_fixed_body, merge_geoms
+
+from flexrl_core.evaluation import Rollout
+from flexrl_core.inspection import Surface
+
+GHOST_EVERY = 10  # thesis Figs. 9-17: "snapshots taken every 10 timesteps"
+GHOST_OPACITY = 0.3
+_GHOST_EARLY = np.array([205, 215, 240])  # RGB of the first snapshot ...
+_GHOST_LATE = np.array([35, 60, 170])  # ... and of the last
+_MAX_GHOSTS = 400  # instances per body; beyond it snapshots are thinned evenly
+
+# Where mjviser puts a scene's nodes (ViserMujocoScene names them from the root); removing
+# these roots removes a scene. Checked by tests/test_viewer.py.
+_MJVISER_ROOTS = ("/bodies", "/fixed_bodies", "/hull", "/decor")
+
+PENDULUM_DRAWING = """
+<mujoco model="pendulum (drawing)">
+  <!-- A drawing of the thesis's hand-made pendulum (Example 2.4), which has no MuJoCo
+       model: l = 1 m, theta = 0 upright, a hinge about y so positive theta leans to +x. -->
+  <visual><headlight ambient=".4 .4 .4" diffuse=".8 .8 .8" specular=".1 .1 .1"/></visual>
+  <asset>
+    <material name="self" rgba=".7 .5 .3 1"/>
+    <material name="decoration" rgba=".3 .5 .7 1"/>
+  </asset>
+  <worldbody>
+    <geom name="floor" type="plane" size="2 2 .1" rgba=".2 .3 .4 1"/>
+    <geom name="stand" type="cylinder" fromto="0 .06 0 0 .06 1.25" size=".025"
+          material="decoration"/>
+    <body name="pole" pos="0 0 1.25">
+      <joint name="theta" type="hinge" axis="0 1 0"/>
+      <geom name="rod" type="capsule" fromto="0 0 0 0 0 1" size=".025" material="self"/>
+      <geom name="bob" type="sphere" pos="0 0 1" size=".07" material="self"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+DRAWINGS: dict[str, str] = {"pendulum": PENDULUM_DRAWING}
+"""MJCF drawings for tasks that have no MuJoCo model, by task name; their ``qpos`` must
+match the drawing's joints."""
+
+_QPOS_WIDTH = {
+    int(mujoco.mjtJoint.mjJNT_FREE): 7,
+    int(mujoco.mjtJoint.mjJNT_BALL): 4,
+    int(mujoco.mjtJoint.mjJNT_SLIDE): 1,
+    int(mujoco.mjtJoint.mjJNT_HINGE): 1,
+}
+
+
+def display_xml(rollout: Rollout) -> str | None:
+    """The MJCF a rollout replays on: its own stage's model, or its task's drawing."""
+    return rollout.model_xml or DRAWINGS.get(rollout.task)
+
+
+def remove_mujoco_scene(server: viser.ViserServer) -> None:
+    for root in _MJVISER_ROOTS:
+        server.scene.remove_by_name(root)
+
+
+@dataclass
+class Copy:
+    """One replayed rollout inside the displayed model."""
+
+    label: str
+    rollout: Rollout
+    qpos_index: np.ndarray  # (nq of its own model,) addresses into the displayed qpos
+    body_ids: np.ndarray  # its moving bodies in the displayed model
+    offset: np.ndarray  # (3,) where its model's origin sits in the scene
+    lo: np.ndarray  # (3,) footprint over the whole rollout, scene coordinates
+    hi: np.ndarray  # (3,)
+
+    @property
+    def frames(self) -> int:
+        return len(self.rollout.qpos)
+
+
+class ReplayScene:
+    """Rollouts replayed side by side in one mjviser scene (rows along +y)."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        rollouts: Sequence[Rollout],
+        labels: Sequence[str],
+    ) -> None:
+        if not rollouts:
+            raise ValueError("nothing to replay")
+        xmls = [display_xml(r) for r in rollouts]
+        missing = sorted({r.task for r, x in zip(rollouts, xmls, strict=True) if x is None})
+        if missing:
+            raise ValueError(f"no 3D model or drawing for task(s) {', '.join(missing)}")
+        self.server = server
+        own_models = [_compile(x) for x in xmls]
+        for r, m in zip(rollouts, own_models, strict=True):
+            if r.qpos.shape[1] != m.nq:
+                raise ValueError(
+                    f"{r.task}: rollout qpos has {r.qpos.shape[1]} entries, its model {m.nq}"
+                )
+        footprints = [_footprint(m, r.qpos) for m, r in zip(own_models, rollouts, strict=True)]
+        lo_all = np.min([lo for lo, _ in footprints], axis=0)
+        hi_all = np.max([hi for _, hi in footprints], axis=0)
+        extent = hi_all - lo_all
+        # a surface beside each copy, about half the model's size (fonts are screen-sized)
+        self.surface_size = float(np.clip(0.55 * max(extent[0], extent[2]), 0.25, 3.0))
+        # rows along +y, the first in front, each as deep as a copy or a surface
+        depth = max(float(extent[1]), self.surface_size) * 1.7
+        offsets = [np.array([0.0, k * depth, 0.0]) for k in range(len(rollouts))]
+        if len(rollouts) == 1:
+            self.model = own_models[0]  # exactly the recorded model
+            index_maps = [np.arange(self.model.nq)]
+        else:
+            self.model = _attach(xmls, offsets)
+            index_maps = [
+                _qpos_index(own, self.model, f"c{k}/") for k, own in enumerate(own_models)
+            ]
+        self.data = mujoco.MjData(self.model)
+        self.copies = []
+        for k, (r, label) in enumerate(zip(rollouts, labels, strict=True)):
+            prefix = f"c{k}/" if len(rollouts) > 1 else ""
+            bodies = [
+                b
+                for b in range(self.model.nbody)
+                if get_body_name(self.model, b).startswith(prefix)
+                and not is_fixed_body(self.model, b)
+            ]
+            lo, hi = footprints[k]
+            self.copies.append(
+                Copy(
+                    label=label,
+                    rollout=r,
+                    qpos_index=index_maps[k],
+                    body_ids=np.array(bodies, int),
+                    offset=offsets[k],
+                    lo=lo + offsets[k],
+                    hi=hi + offsets[k],
+                )
+            )
+        remove_mujoco_scene(server)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self.scene = ViserMujocoScene(server, self.model, num_envs=1)
+        self.scene.camera_tracking_enabled = False  # replay in world coordinates
+        self.labels = [
+            server.scene.add_label(
+                f"/replay_labels/{k}",
+                c.label,
+                position=((c.lo[0] + c.hi[0]) / 2, (c.lo[1] + c.hi[1]) / 2, c.hi[2] + 0.05),
+                anchor="bottom-center",
+                font_screen_scale=1.1,
+            )
+            for k, c in enumerate(self.copies)
+        ]
+        self.ghost_handles: dict[int, viser.BatchedMeshHandle] = {}
+        self.ghost_every = GHOST_EVERY
+        self.frame = -1
+
+    @property
+    def frames(self) -> int:
+        return max(c.frames for c in self.copies)
+
+    def surface_origin(self, k: int) -> np.ndarray:
+        """Corner of copy k's surface box: on the ground, right of the copy, centred on
+        its row."""
+        c, size = self.copies[k], self.surface_size
+        return np.array([c.hi[0] + 0.2 * size, (c.lo[1] + c.hi[1] - size) / 2, 0.0])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return (
+            np.min([c.lo for c in self.copies], axis=0),
+            np.max([c.hi for c in self.copies], axis=0),
+        )
+
+    def pose(self, t: int) -> None:
+        """Every copy at its frame ``t`` (the last one once its rollout has ended)."""
+        for c in self.copies:
+            self.data.qpos[c.qpos_index] = c.rollout.qpos[min(t, c.frames - 1)]
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_frame(self, t: int) -> int:
+        t = int(np.clip(t, 0, self.frames - 1))
+        self.pose(t)
+        self.scene.update_from_mjdata(self.data)
+        self.frame = t
+        return t
+
+    # -- ghosts ---------------------------------------------------------------------------
+    def show_ghosts(self, visible: bool, every: int = GHOST_EVERY) -> None:
+        every = max(1, int(every))
+        if visible and (not self.ghost_handles or every != self.ghost_every):
+            self._build_ghosts(every)
+        for h in self.ghost_handles.values():
+            h.visible = visible
+
+    def ghost_frames(self, every: int) -> np.ndarray:
+        frames = np.arange(0, self.frames, every)
+        if len(frames) > _MAX_GHOSTS:
+            frames = frames[np.linspace(0, len(frames) - 1, _MAX_GHOSTS).round().astype(int)]
+        return frames
+
+    def _build_ghosts(self, every: int) -> None:
+        self._remove_ghosts()
+        self.ghost_every = every
+        frames = self.ghost_frames(every)
+        xpos = np.empty((len(frames), self.model.nbody, 3))
+        xquat = np.empty((len(frames), self.model.nbody, 4))
+        data = mujoco.MjData(self.model)
+        for i, t in enumerate(frames):
+            for c in self.copies:
+                data.qpos[c.qpos_index] = c.rollout.qpos[min(t, c.frames - 1)]
+            mujoco.mj_kinematics(self.model, data)
+            xpos[i], xquat[i] = data.xpos, data.xquat
+        w = np.linspace(0.0, 1.0, len(frames))[:, None]
+        colors = ((1 - w) * _GHOST_EARLY + w * _GHOST_LATE).astype(np.uint8)  # (K, 3)
+        m = self.model
+        by_body: dict[int, list[int]] = {}
+        for g in range(m.ngeom):
+            b = int(m.geom_bodyid[g])
+            if is_fixed_body(m, b) or m.geom_rgba[g, 3] == 0 or m.geom_group[g] > 2:
+                continue
+            by_body.setdefault(b, []).append(g)
+        with self.server.atomic():
+            for b, geoms in by_body.items():
+                mesh = merge_geoms(m, geoms)
+                self.ghost_handles[b] = self.server.scene.add_batched_meshes_simple(
+                    f"/ghosts/{get_body_name(m, b)}",
+                    mesh.vertices,
+                    mesh.faces,
+                    batched_wxyzs=xquat[:, b].astype(np.float32),
+                    batched_positions=xpos[:, b].astype(np.float32),
+                    batched_colors=colors,
+                    opacity=GHOST_OPACITY,
+                    cast_shadow=False,
+                    receive_shadow=False,
+                    lod="off",
+                )
+
+    def _remove_ghosts(self) -> None:
+        for h in self.ghost_handles.values():
+            h.remove()
+        self.ghost_handles = {}
+
+    def remove(self) -> None:
+        self._remove_ghosts()
+        for label in self.labels:
+            label.remove()
+        remove_mujoco_scene(self.server)
+
+
+def _compile(xml: str) -> mujoco.MjModel:
+    return mujoco.MjModel.from_xml_string(xml)
+
+
+def _attach(xmls: Sequence[str], offsets: Sequence[np.ndarray]) -> mujoco.MjModel:
+    """One model holding every copy, copy k's names prefixed ``c{k}/``, at its offset."""
+    parent = mujoco.MjSpec()
+    for k, (xml, offset) in enumerate(zip(xmls, offsets, strict=True)):
+        child = mujoco.MjSpec.from_string(xml)
+        if k == 0:  # take the first copy's options: no attach conflicts to warn about
+            parent.option.timestep = child.option.timestep
+            parent.option.integrator = child.option.integrator
+        else:  # one floor is enough: later copies' planes would draw a second grid
+            for geom in list(child.geoms):
+                if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
+                    child.delete(geom)
+        frame = parent.worldbody.add_frame(pos=list(map(float, offset)))
+        parent.attach(child, prefix=f"c{k}/", frame=frame)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # same-task copies agree; the display does no physics
+        return parent.compile()
+
+
+def _qpos_index(own: mujoco.MjModel, combined: mujoco.MjModel, prefix: str) -> np.ndarray:
+    """For each qpos entry of ``own``, its address in ``combined`` (joints by name)."""
+    index = np.empty(own.nq, dtype=int)
+    for j in range(own.njnt):
+        width = _QPOS_WIDTH[int(own.jnt_type[j])]
+        src = int(own.jnt_qposadr[j])
+        dst = int(combined.joint(prefix + own.joint(j).name).qposadr[0])
+        index[src : src + width] = np.arange(dst, dst + width)
+    return index
+
+
+def _footprint(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Box around every visible non-plane geom over the rollout (at most 100 frames)."""
+    data = mujoco.MjData(model)
+    geoms = [
+        g
+        for g in range(model.ngeom)
+        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE and model.geom_rgba[g, 3] > 0
+    ]
+    if not geoms:
+        return np.full(3, -0.5), np.full(3, 0.5)
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T  # (8, 3)
+    aabb = model.geom_aabb[geoms]  # (G, 6): centre and half sizes in the geom frame
+    corners = aabb[:, None, :3] + signs[None] * aabb[:, None, 3:]  # (G, 8, 3)
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for t in np.unique(np.linspace(0, len(qpos) - 1, min(len(qpos), 100)).round().astype(int)):
+        data.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(model, data)
+        rot = data.geom_xmat[geoms].reshape(-1, 3, 3)
+        world = data.geom_xpos[geoms][:, None] + np.einsum("gij,gkj->gki", rot, corners)
+        lo = np.minimum(lo, world.reshape(-1, 3).min(axis=0))
+        hi = np.maximum(hi, world.reshape(-1, 3).max(axis=0))
+    return lo, hi
+
+
+# -- surfaces -----------------------------------------------------------------------------
+# matplotlib's viridis at 0, 1/4, 1/2, 3/4, 1: dark = low, yellow = high
+_VIRIDIS = np.array(
+    [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], float
+)
+_INK = (40, 40, 40)
+
+
+def colormap(u: np.ndarray) -> np.ndarray:
+    """Values in [0, 1] -> (…, 3) uint8 viridis colours."""
+    u = np.clip(np.nan_to_num(u, nan=0.0), 0.0, 1.0) * (len(_VIRIDIS) - 1)
+    i = np.minimum(u.astype(int), len(_VIRIDIS) - 2)
+    f = (u - i)[..., None]
+    return ((1 - f) * _VIRIDIS[i] + f * _VIRIDIS[i + 1]).round().astype(np.uint8)
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.3g}"
+
+
+class SurfacePlot:
+    """A surface drawn as a coloured height field in a ``size`` x ``size`` x ``size/2``
+    box whose corner sits at ``origin``; axes labelled with the entry names and ticked at
+    both ends, z in the box's height (``z_range``, or the data's own range)."""
+
+    def __init__(self, server: viser.ViserServer, name: str, origin: np.ndarray, size: float):
+        self.server, self.name, self.size = server, name, float(size)
+        self.height = self.size / 2
+        self.surface: Surface | None = None
+        self.z_range: tuple[float, float] = (0.0, 1.0)
+        W, H = self.size, self.height
+        self.frame = server.scene.add_frame(name, position=tuple(origin), show_axes=False)
+        self.mesh: viser.GlbHandle | None = None
+        self.grid_lines: viser.LineSegmentsHandle | None = None
+        box = np.array(
+            [
+                [[0, 0, 0], [W, 0, 0]],
+                [[0, 0, 0], [0, W, 0]],
+                [[0, 0, 0], [0, 0, H]],
+                [[W, 0, 0], [W, W, 0]],
+                [[0, W, 0], [W, W, 0]],
+                [[W, 0, 0], [W, 0, H]],
+                [[0, W, 0], [0, W, H]],
+            ],
+            dtype=np.float32,
+        )
+        self.axes = server.scene.add_line_segments(
+            f"{name}/axes", box, _INK, thickness=2.0, thickness_units="screen"
+        )
+        # (position, anchor, font scale): axis names, ticks at both ends, a title above
+        spots = {
+            "x": ((W / 2, -0.06 * W, 0), "top-center", 0.9),
+            "y": ((1.04 * W, W / 2, 0), "center-left", 0.9),
+            "z": ((0, W, 1.08 * H), "bottom-center", 0.9),
+            "title": ((W / 2, -0.2 * W, 0), "top-center", 1.0),  # in front, under x
+            "x0": ((0, -0.02 * W, 0), "top-center", 0.8),
+            "x1": ((W, -0.02 * W, 0), "top-center", 0.8),
+            "y0": ((1.02 * W, 0, 0), "center-left", 0.8),
+            "y1": ((1.02 * W, W, 0), "center-left", 0.8),
+            "z0": ((-0.02 * W, W, 0), "center-right", 0.8),
+            "z1": ((-0.02 * W, W, H), "center-right", 0.8),
+        }
+        self.labels = {
+            key: server.scene.add_label(
+                f"{name}/{key}", "", position=pos, anchor=anchor, font_screen_scale=scale
+            )
+            for key, (pos, anchor, scale) in spots.items()
+        }
+        self.marker = server.scene.add_icosphere(
+            f"{name}/marker", radius=0.025 * W, color=(230, 60, 50), visible=False
+        )
+
+    def vertices(self, surface: Surface, z_range: tuple[float, float]) -> np.ndarray:
+        """(ny, nx, 3) positions in the plot's frame."""
+        xs, ys = surface.x_values, surface.y_values
+        u = (xs - xs[0]) / (xs[-1] - xs[0])
+        v = (ys - ys[0]) / (ys[-1] - ys[0])
+        zlo, zhi = z_range
+        w = (np.clip(surface.z, zlo, zhi) - zlo) / (zhi - zlo)
+        U, V = np.meshgrid(u, v)
+        return np.stack([U * self.size, V * self.size, w * self.height], axis=-1)
+
+    def draw(
+        self, surface: Surface, z_range: tuple[float, float] | None = None, title: str = ""
+    ) -> None:
+        if z_range is None:
+            lo, hi = float(np.nanmin(surface.z)), float(np.nanmax(surface.z))
+            if not hi - lo > 1e-9 * max(1.0, abs(hi)):  # flat: centre it
+                lo, hi = lo - 0.5, hi + 0.5
+            z_range = (lo, hi)
+        self.surface, self.z_range = surface, z_range
+        verts = self.vertices(surface, z_range)  # (ny, nx, 3)
+        ny, nx = verts.shape[:2]
+        colors = colormap((verts[..., 2] / self.height).ravel())
+        glb = _height_field_glb(verts.reshape(-1, 3), ny, nx, colors)
+        lines = _grid_lines(verts, lift=0.002 * self.size)
+        with self.server.atomic():
+            if self.grid_lines is not None and self.grid_lines.points.shape != lines.shape:
+                self.grid_lines.remove()  # another grid size: new segments, new colours
+                self.grid_lines = None
+            if self.mesh is None:
+                self.mesh = self.server.scene.add_glb(f"{self.name}/mesh", glb)
+            else:
+                self.mesh.glb_data = glb
+            if self.grid_lines is None:
+                self.grid_lines = self.server.scene.add_line_segments(
+                    f"{self.name}/grid",
+                    lines,
+                    (30, 30, 30),
+                    thickness=1.0,
+                    thickness_units="screen",
+                )
+            else:
+                self.grid_lines.points = lines
+            xs, ys = surface.x_values, surface.y_values
+            texts = {
+                "x": surface.x_name,
+                "y": surface.y_name,
+                "z": surface.z_name,
+                "title": title,
+                "x0": _fmt(xs[0]),
+                "x1": _fmt(xs[-1]),
+                "y0": _fmt(ys[0]),
+                "y1": _fmt(ys[-1]),
+                "z0": _fmt(z_range[0]),
+                "z1": _fmt(z_range[1]),
+            }
+            for key, text in texts.items():
+                self.labels[key].text = text
+
+    def mark(self, x: float | None, y: float | None) -> None:
+        """Put the marker on the surface at state (x, y), e.g. the replay frame's; hide it
+        when there is none or it lies outside the grid."""
+        s = self.surface
+        if s is None or x is None or y is None:
+            self.marker.visible = False
+            return
+        xs, ys = s.x_values, s.y_values
+        if not (xs[0] <= x <= xs[-1] and ys[0] <= y <= ys[-1]):
+            self.marker.visible = False
+            return
+        z = _bilinear(s, x, y)
+        zlo, zhi = self.z_range
+        u, v = (x - xs[0]) / (xs[-1] - xs[0]), (y - ys[0]) / (ys[-1] - ys[0])
+        w = (np.clip(z, zlo, zhi) - zlo) / (zhi - zlo)
+        self.marker.position = (u * self.size, v * self.size, w * self.height)
+        self.marker.visible = True
+
+    def remove(self) -> None:
+        self.frame.remove()  # and every child
+
+
+def _height_field_glb(vertices: np.ndarray, ny: int, nx: int, colors: np.ndarray) -> bytes:
+    """A two-sided triangulated grid with per-vertex colours, as GLB bytes."""
+    idx = np.arange(ny * nx).reshape(ny, nx)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    n = len(vertices)
+    # the back side on its own vertices, so that each side gets its own normals
+    both = np.concatenate([vertices, vertices])
+    faces = np.concatenate([faces, faces[:, ::-1] + n])
+    rgba = np.concatenate([colors, np.full((len(colors), 1), 255, np.uint8)], axis=1)
+    mesh = trimesh.Trimesh(both, faces, vertex_colors=np.concatenate([rgba, rgba]), process=False)
+    with io.BytesIO() as buffer:
+        mesh.export(buffer, file_type="glb")
+        return buffer.getvalue()
+
+
+def _grid_lines(verts: np.ndarray, lift: float, lines: int = 8) -> np.ndarray:
+    """(N, 2, 3) polylines along every few grid rows and columns, just above the surface."""
+    ny, nx = verts.shape[:2]
+    rows = np.unique(np.linspace(0, ny - 1, lines + 1).round().astype(int))
+    cols = np.unique(np.linspace(0, nx - 1, lines + 1).round().astype(int))
+    lifted = verts + np.array([0.0, 0.0, lift])
+    segs = [np.stack([lifted[j, :-1], lifted[j, 1:]], axis=1) for j in rows]
+    segs += [np.stack([lifted[:-1, i], lifted[1:, i]], axis=1) for i in cols]
+    return np.concatenate(segs).astype(np.float32)
+
+
+def _bilinear(s: Surface, x: float, y: float) -> float:
+    xs, ys = s.x_values, s.y_values
+    i = int(np.clip(np.searchsorted(xs, x) - 1, 0, len(xs) - 2))
+    j = int(np.clip(np.searchsorted(ys, y) - 1, 0, len(ys) - 2))
+    fx = (x - xs[i]) / (xs[i + 1] - xs[i])
+    fy = (y - ys[j]) / (ys[j + 1] - ys[j])
+    z = s.z
+    return float(
+        (1 - fy) * ((1 - fx) * z[j, i] + fx * z[j, i + 1])
+        + fy * ((1 - fx) * z[j + 1, i] + fx * z[j + 1, i + 1])
+    )
+
+
+def camera_for(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(position, look_at) that frame the box lo..hi from the front (−y), right and above."""
+    center = (lo + hi) / 2
+    diag = float(np.linalg.norm(hi - lo))
+    direction = np.array([0.3, -1.0, 0.9])
+    direction /= np.linalg.norm(direction)
+    return center + direction * max(diag, 0.5) * 0.75, center
+
+
+__all__ = [
+    "DRAWINGS",
+    "GHOST_EVERY",
+    "PENDULUM_DRAWING",
+    "Copy",
+    "ReplayScene",
+    "SurfacePlot",
+    "camera_for",
+    "colormap",
+    "display_xml",
+    "remove_mujoco_scene",
+]

@@ -1,0 +1,403 @@
+"""Actor and critic surfaces over a grid of two state entries (thesis §9-1, Figs. 5-1, 5-4).
+
+The thesis verified its agents by plotting "the actions ... against two input states, the
+other input states held constant and controlled with sliders", and the critic "in a similar
+manner" (§9-1); Figs. 5-1 and 5-4 are such plots for TwoCartpoles, with the remaining
+inputs at zero, once more with cart 1's x moved to -1 — the way to see whether cart 2's
+policy depends on cart 1's states. This module computes those surfaces; the 3D viewer
+(``app/viewer.py``) and the HTTP API draw them. Pure: numpy and the agent, no web imports.
+
+Entries are named as the task names them (``cart1/x``, ``cart2/force``). A surface is one
+experiment's function over an ``nx x ny`` grid, evaluated in one batched call with the grid
+as the batch axis N. ``Agent.act`` evaluates all E experiments, so a surface of one
+experiment at E = 15 would do 15 times the work; :func:`experiment_view` gives the agent of
+that one experiment (same weights, same stage) and is what the surfaces evaluate.
+"""
+
+from __future__ import annotations
+
+import threading
+import weakref
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal, NamedTuple
+
+import numpy as np
+import torch
+
+from flexrl_core.agents.agent import Agent
+from flexrl_core.evaluation import Rollout, record_rollout
+from flexrl_core.tasks import make_task
+from flexrl_core.tasks.base import TaskSpec
+
+SurfaceKind = Literal["actor", "critic"]
+
+DEFAULT_SPAN = 2.0
+"""Half-width of the default range of an unbounded entry (cart positions, velocities):
+±2 spans the cartpole's rails (±1.8 m); a rollout's own span widens it."""
+MAX_GRID = 401
+"""Largest grid side; 401 x 401 is 160 801 evaluations, still one batched call."""
+POLICY = "π(s)"
+
+
+class Surface(NamedTuple):
+    """One experiment's actor output or critic value over a grid of two entries."""
+
+    x_name: str
+    y_name: str
+    x_values: np.ndarray  # (nx,)
+    y_values: np.ndarray  # (ny,)
+    z: np.ndarray  # (ny, nx): z[j, i] is the value at (x_values[i], y_values[j])
+    z_name: str  # the action's name, or "Q(s, π(s))" / "Q(s, a)"
+    experiment: int
+    kind: SurfaceKind
+    stage: int  # the agent's stage: its masks decide what the networks see
+    fixed: dict[str, float]  # every other state entry (and held action) and its value
+    unobserved: tuple[str, ...]  # axis entries masked out in this stage: z is flat along them
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "x_name": self.x_name,
+            "y_name": self.y_name,
+            "x_values": self.x_values.tolist(),
+            "y_values": self.y_values.tolist(),
+            "z": self.z.tolist(),
+            "z_name": self.z_name,
+            "experiment": self.experiment,
+            "kind": self.kind,
+            "stage": self.stage,
+            "fixed": dict(self.fixed),
+            "unobserved": list(self.unobserved),
+        }
+
+
+# -- ranges -------------------------------------------------------------------------------
+def entry_range(spec: TaskSpec, name: str, states: np.ndarray | None = None) -> tuple[float, float]:
+    """The default axis/slider range of an entry.
+
+    Actions: the task's bounds. States with finite bounds (cosines, the reacher's angles):
+    those bounds. Unbounded states: ±:data:`DEFAULT_SPAN`, widened to the span of
+    ``states`` (T, S) — a rollout's observations — padded by 10 %.
+    """
+    if name in spec.action_names:
+        i = spec.action_names.index(name)
+        return float(spec.action_low[i]), float(spec.action_high[i])
+    i = _index(spec.observation_names, name, "state entry", spec)
+    lo = spec.observation_low[i] if spec.observation_low is not None else -np.inf
+    hi = spec.observation_high[i] if spec.observation_high is not None else np.inf
+    if np.isfinite(lo) and np.isfinite(hi):
+        return float(lo), float(hi)
+    lo_d, hi_d = -DEFAULT_SPAN, DEFAULT_SPAN
+    if states is not None and len(states):
+        column = np.asarray(states, dtype=np.float64)[:, i]
+        column = column[np.isfinite(column)]
+        if column.size:
+            pad = 0.1 * float(column.max() - column.min())
+            lo_d = min(lo_d, float(column.min()) - pad)
+            hi_d = max(hi_d, float(column.max()) + pad)
+    lo = float(lo) if np.isfinite(lo) else lo_d
+    hi = float(hi) if np.isfinite(hi) else hi_d
+    return lo, hi
+
+
+# -- one experiment's agent ---------------------------------------------------------------
+_VIEWS: weakref.WeakKeyDictionary[Agent, dict[int, Agent]] = weakref.WeakKeyDictionary()
+_VIEWS_LOCK = threading.Lock()
+
+
+def experiment_view(agent: Agent, experiment: int) -> Agent:
+    """An agent with one experiment: ``agent``'s learners of ``experiment``, at its stage.
+
+    Experiment e of a run is learners e*G .. e*G+G-1 (``Agent``), built from seed
+    ``seed + e``; a one-experiment agent of seed ``seed + e`` has exactly those learners'
+    shapes, so their actor and critic weights are copied across. The copy is made on every
+    call (it is small next to a surface evaluation), so a view never goes stale while the
+    agent trains. Views are cached per agent and die with it. (A natural method of
+    ``Agent``; it lives here so that the engine stays as it is.)
+    """
+    _check_experiment(agent, experiment)
+    if agent.E == 1:
+        return agent
+    with _VIEWS_LOCK:
+        views = _VIEWS.setdefault(agent, {})
+        view = views.get(experiment)
+        if view is None:
+            seed = agent.config.seed + experiment
+            config = agent.config.with_overrides(experiments=1, seed=seed)
+            view = views[experiment] = Agent(config, device=agent.device)
+    G = agent.G
+    rows = slice(experiment * G, (experiment + 1) * G)
+    with torch.no_grad():
+        for src_module, dst_module in (
+            (agent.learners.actor, view.learners.actor),
+            (agent.learners.critic, view.learners.critic),
+        ):
+            dst = dst_module.state_dict(keep_vars=True)
+            for key, src in src_module.state_dict(keep_vars=True).items():
+                target = dst[key]
+                if src.shape == target.shape:  # shared by all learners (column masks)
+                    target.copy_(src)
+                elif src.shape[0] == agent.P and src.shape[1:] == target.shape[1:]:
+                    target.copy_(src[rows])  # per learner: (P, ...) -> (G, ...)
+                else:  # pragma: no cover - a network layout this code does not know
+                    raise RuntimeError(f"cannot take experiment {experiment}'s {key!r}")
+    if view.stage != agent.stage:
+        view.set_stage(agent.stage)
+    return view
+
+
+# -- surfaces -----------------------------------------------------------------------------
+def actor_surface(
+    agent: Agent,
+    experiment: int,
+    x: str,
+    y: str,
+    action: str,
+    fixed: Mapping[str, float] | None = None,
+    grid: int | tuple[int, int] = 41,
+    x_range: tuple[float, float] | None = None,
+    y_range: tuple[float, float] | None = None,
+) -> Surface:
+    """The deterministic policy's ``action`` (task units) over state entries ``x`` and
+    ``y``; every other state entry at ``fixed[name]`` (default 0). A value in ``fixed`` for
+    ``x`` or ``y`` is ignored: the grid sets those."""
+    spec = agent.spec
+    _check_experiment(agent, experiment)
+    xi = _index(spec.observation_names, x, "x entry", spec)
+    yi = _index(spec.observation_names, y, "y entry", spec)
+    ai = _index(spec.action_names, action, "action", spec)
+    if xi == yi:
+        raise ValueError(f"x and y are both {x!r}; choose two different state entries")
+    base = _fixed_vector(spec.observation_names, fixed, "fixed")
+    xs, ys = _axes(spec, x, y, grid, x_range, y_range)
+    states = _grid(base, xi, yi, xs, ys)  # (N, S)
+    view = experiment_view(agent, experiment)
+    z = view.act(states[None])[0, :, ai]  # (N,)
+    return Surface(
+        x_name=x,
+        y_name=y,
+        x_values=xs,
+        y_values=ys,
+        z=z.reshape(len(ys), len(xs)).astype(np.float64),
+        z_name=action,
+        experiment=experiment,
+        kind="actor",
+        stage=agent.stage,
+        fixed=_others(spec.observation_names, base, {xi, yi}),
+        unobserved=_unobserved(agent, [x, y]),
+    )
+
+
+def critic_surface(
+    agent: Agent,
+    experiment: int,
+    x: str,
+    y: str,
+    action: str | Sequence[str] | None = None,
+    fixed_states: Mapping[str, float] | None = None,
+    fixed_actions: Mapping[str, float] | None = None,
+    grid: int | tuple[int, int] = 41,
+    x_range: tuple[float, float] | None = None,
+    y_range: tuple[float, float] | None = None,
+) -> Surface:
+    """The critic's value over entries ``x`` and ``y``.
+
+    ``action=None``: Q(s, π(s)), the value of the policy's own action at every grid point.
+    ``action`` a name (or a list of names): Q(s, a) with those actions held at
+    ``fixed_actions[name]`` (default 0) and any others taken from π(s); name every action
+    for a fully chosen a. ``x`` and ``y`` may be state entries or action entries (an action
+    on an axis is held at the grid's value). Other state entries are at
+    ``fixed_states[name]`` (default 0).
+    """
+    spec = agent.spec
+    _check_experiment(agent, experiment)
+    S = spec.n_observations
+    names = spec.observation_names + spec.action_names  # states then actions, as the critic
+    xi = _index(names, x, "x entry", spec)
+    yi = _index(names, y, "y entry", spec)
+    if xi == yi:
+        raise ValueError(f"x and y are both {x!r}; choose two different entries")
+    if action is None:
+        held_names: list[str] = []
+    elif isinstance(action, str):
+        held_names = [action]
+    else:
+        held_names = list(action)
+    held = {_index(spec.action_names, n, "action", spec) for n in held_names}
+    held |= {i - S for i in (xi, yi) if i >= S}  # actions on an axis are held at the grid
+    base_s = _fixed_vector(spec.observation_names, fixed_states, "fixed_states")
+    base_a = _fixed_vector(spec.action_names, fixed_actions, "fixed_actions")
+    stray = [
+        n for n in (fixed_actions or {}) if spec.action_names.index(n) not in held
+    ]  # names already checked by _fixed_vector
+    if stray:
+        raise ValueError(
+            f"fixed_actions gives {', '.join(stray)}, which follow the policy; name them in "
+            "`action` to hold them at that value"
+        )
+    xs, ys = _axes(spec, x, y, grid, x_range, y_range)
+    inputs = _grid(np.concatenate([base_s, base_a]), xi, yi, xs, ys)  # (N, S + A)
+    states, chosen = inputs[:, :S], inputs[:, S:]
+    view = experiment_view(agent, experiment)
+    if len(held) < spec.n_actions:  # some actions follow the policy: one batched act
+        actions = view.act(states[None])[0]  # (N, A)
+        cols = sorted(held)
+        actions[:, cols] = chosen[:, cols]
+    else:
+        actions = chosen
+    z = view.q_value(states[None], actions[None])[0]  # (N,)
+    if not held:
+        z_name = f"Q(s, {POLICY})"
+    elif len(held) == spec.n_actions:
+        z_name = "Q(s, a)"
+    else:
+        free = [spec.action_names[i] for i in range(spec.n_actions) if i not in held]
+        z_name = f"Q(s, a), {', '.join(free)} = {POLICY}"
+    fixed = _others(spec.observation_names, base_s, {xi, yi})
+    fixed.update(
+        {spec.action_names[i]: float(base_a[i]) for i in sorted(held) if i + S not in (xi, yi)}
+    )
+    return Surface(
+        x_name=x,
+        y_name=y,
+        x_values=xs,
+        y_values=ys,
+        z=z.reshape(len(ys), len(xs)).astype(np.float64),
+        z_name=z_name,
+        experiment=experiment,
+        kind="critic",
+        stage=agent.stage,
+        fixed=fixed,
+        unobserved=_unobserved(agent, [x, y]),
+    )
+
+
+def q_bounds(agent: Agent) -> tuple[float, float]:
+    """The range a stable critic stays in: the per-step reward range summed over an
+    infinite discounted horizon, r / (1 − γ) (thesis §9-1: "within the range of the
+    theoretical maximum action-value"). Infinite for γ = 1."""
+    lo, hi = agent.spec.reward_range
+    gamma = agent.config.gamma
+    if gamma >= 1.0:
+        return (-np.inf if lo < 0 else 0.0), (np.inf if hi > 0 else 0.0)
+    return lo / (1.0 - gamma), hi / (1.0 - gamma)
+
+
+# -- rollouts -----------------------------------------------------------------------------
+def rollout_for(agent: Agent, experiment: int, seed: int, steps: int | None = None) -> Rollout:
+    """A recorded deterministic episode of ``experiment`` at the agent's stage, on a fresh
+    one-instance task set to that stage (the Reacher rebuilds itself with the stage's
+    links), from the start drawn with ``seed``."""
+    _check_experiment(agent, experiment)
+    task = make_task(agent.config.task, 1)
+    state_mask, action_mask = agent.experiment_masks(agent.stage)
+    task.set_stage(agent.stage, state_mask, action_mask)
+    return record_rollout(agent, task, experiment, seed, steps or agent.config.episode_length())
+
+
+# -- helpers ------------------------------------------------------------------------------
+def _check_experiment(agent: Agent, experiment: int) -> None:
+    if isinstance(experiment, bool) or not isinstance(experiment, (int, np.integer)):
+        raise ValueError(f"experiment must be an integer, got {experiment!r}")
+    if not 0 <= experiment < agent.E:
+        raise ValueError(f"experiment must be in [0, {agent.E}), got {experiment}")
+
+
+def _index(names: Sequence[str], name: str, what: str, spec: TaskSpec) -> int:
+    try:
+        return list(names).index(name)
+    except ValueError:
+        raise ValueError(
+            f"{what} {name!r} is not an entry of task {spec.name!r}; choose one of: "
+            f"{', '.join(names)}"
+        ) from None
+
+
+def _fixed_vector(
+    names: Sequence[str], values: Mapping[str, float] | None, what: str
+) -> np.ndarray:
+    out = np.zeros(len(names))
+    for name, value in (values or {}).items():
+        if name not in names:
+            raise ValueError(f"{what}: {name!r} is not one of {', '.join(names)}")
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what}: {name!r} must be a number, got {value!r}") from None
+        if not np.isfinite(v):
+            raise ValueError(f"{what}: {name!r} must be finite, got {value!r}")
+        out[list(names).index(name)] = v
+    return out
+
+
+def _grid_shape(grid: int | tuple[int, int]) -> tuple[int, int]:
+    sides = [grid, grid] if isinstance(grid, (int, np.integer)) else list(np.atleast_1d(grid))
+    ok = len(sides) == 2 and all(
+        isinstance(n, (int, np.integer)) and not isinstance(n, bool) and 2 <= n <= MAX_GRID
+        for n in sides
+    )
+    if not ok:
+        raise ValueError(
+            f"grid must be an integer or (nx, ny), each in [2, {MAX_GRID}]; got {grid!r}"
+        )
+    return int(sides[0]), int(sides[1])
+
+
+def _axis(
+    spec: TaskSpec, name: str, n: int, given: tuple[float, float] | None, what: str
+) -> np.ndarray:
+    lo, hi = entry_range(spec, name) if given is None else (float(given[0]), float(given[1]))
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise ValueError(f"{what} must be two finite numbers, low < high; got {given!r}")
+    return np.linspace(lo, hi, n)
+
+
+def _axes(
+    spec: TaskSpec,
+    x: str,
+    y: str,
+    grid: int | tuple[int, int],
+    x_range: tuple[float, float] | None,
+    y_range: tuple[float, float] | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    nx, ny = _grid_shape(grid)
+    return _axis(spec, x, nx, x_range, "x_range"), _axis(spec, y, ny, y_range, "y_range")
+
+
+def _grid(base: np.ndarray, xi: int, yi: int, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """(ny * nx, D) copies of ``base`` with entries xi, yi over the grid, x fastest."""
+    out = np.repeat(base[None].astype(np.float32), len(xs) * len(ys), axis=0)
+    out[:, xi] = np.tile(xs, len(ys))
+    out[:, yi] = np.repeat(ys, len(xs))
+    return out
+
+
+def _others(names: Sequence[str], base: np.ndarray, skip: set[int]) -> dict[str, float]:
+    return {n: float(base[i]) for i, n in enumerate(names) if i not in skip}
+
+
+def _unobserved(agent: Agent, entries: list[str]) -> tuple[str, ...]:
+    spec = agent.spec
+    s_mask, a_mask = agent.experiment_masks(agent.stage)
+    out = []
+    for name in entries:
+        if name in spec.observation_names:
+            open_ = s_mask[spec.observation_names.index(name)]
+        else:
+            open_ = a_mask[spec.action_names.index(name)]
+        if not open_:
+            out.append(name)
+    return tuple(out)
+
+
+__all__ = [
+    "DEFAULT_SPAN",
+    "MAX_GRID",
+    "Surface",
+    "SurfaceKind",
+    "actor_surface",
+    "critic_surface",
+    "entry_range",
+    "experiment_view",
+    "q_bounds",
+    "rollout_for",
+]
