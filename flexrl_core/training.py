@@ -246,7 +246,7 @@ class Trainer:
                 stage = self.curriculum.stage(ep)
                 if fresh_stage or self.curriculum.is_switch(ep):
                     self.enter_stage(stage)
-                    if ep > 0 or stage > 0:
+                    if self.curriculum.is_switch(ep):  # not on a resume mid-stage
                         emit(StageSwitch(episode=ep, stage=stage))
                     for _ in range(cfg.warmup_episodes):  # thesis Alg. 3: warm-up
                         self.run_episode(learn=False)
