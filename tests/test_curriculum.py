@@ -4,31 +4,10 @@ import numpy as np
 import pytest
 
 from flexrl_core.curriculum import Curriculum
-from flexrl_core.tasks.base import TaskSpec
+from flexrl_core.tasks import task_spec
 
-# TwoCartpoles' entries in Table 2's column order (the task itself lives in tasks/).
-TWO_CARTPOLES = TaskSpec(
-    name="two_cartpoles_names",
-    description="names only",
-    observation_names=(
-        "cart1/x",
-        "cart1/pole_cos",
-        "cart1/pole_sin",
-        "cart2/x",
-        "cart2/pole_cos",
-        "cart2/pole_sin",
-        "cart1/x_vel",
-        "cart1/pole_ang_vel",
-        "cart2/x_vel",
-        "cart2/pole_ang_vel",
-    ),
-    action_names=("cart1/force", "cart2/force"),
-    action_low=(-1.0, -1.0),
-    action_high=(1.0, 1.0),
-    reward_components=("cart1", "cart2"),
-    episode_steps=1000,
-    control_timestep=0.01,
-)
+# the real task's entries are in Table 2's column order (tests/test_tasks.py checks them)
+TWO_CARTPOLES = task_spec("two_cartpoles")
 
 TABLE_2 = [
     {"start_episode": 0, "states": [1, 1, 1, 0, 0, 0, 1, 1, 0, 0], "actions": [1, 0]},
@@ -76,7 +55,7 @@ def test_normal_ddpg_is_the_full_one_stage_curriculum():
 @pytest.mark.parametrize(
     ("stages", "message"),
     [
-        ([{"states": ["cart3/*"]}], "'cart3/\\*' matches nothing"),
+        ([{"states": ["cart3/*"]}], "'cart3/\\*' matches nothing in task 'two_cartpoles'"),
         ([{"states": [1, 1, 1]}], "states vector has 3 entries"),
         ([{"actions": [1, 0, 1]}], "actions vector has 3 entries"),
         ([{"states": [1, 2, 0, 0, 0, 0, 0, 0, 0, 0]}], "only 0 and 1"),

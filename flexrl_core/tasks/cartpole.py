@@ -32,8 +32,8 @@ import numpy as np
 from dm_control.utils import rewards
 from lxml import etree
 
-from flexrl_core.tasks.base import StepResult, Task, TaskSpec, register
-from flexrl_core.tasks.mujoco import MujocoBatch, flatten_mjcf
+from flexrl_core.tasks.base import StepResult, TaskSpec, register
+from flexrl_core.tasks.mujoco import MujocoBatch, MujocoTask, flatten_mjcf
 
 
 def _dm_control_cartpole() -> tuple[bytes, dict[str, bytes]]:
@@ -147,7 +147,7 @@ _TWO_CARTPOLES_SPARSE_SPEC = _cartpoles_spec(
 @register("cartpole", _CARTPOLE_SPEC, num_carts=1, sparse=False)
 @register("two_cartpoles", _TWO_CARTPOLES_SPEC, num_carts=2, sparse=False)
 @register("two_cartpoles_sparse", _TWO_CARTPOLES_SPARSE_SPEC, num_carts=2, sparse=True)
-class Cartpoles(Task):
+class Cartpoles(MujocoTask):
     """``num_carts`` independent dm_control cartpole swing-ups, each weighted 1/num_carts."""
 
     spec = _CARTPOLE_SPEC
@@ -244,13 +244,3 @@ class Cartpoles(Task):
         self._physics.step(self._ctrl)
         per_cart = self.cart_rewards() / self.num_carts  # (N, K) thesis: 0.5·r1, 0.5·r2
         return StepResult(self.observation(), per_cart.sum(axis=1), per_cart)
-
-    def qpos(self) -> np.ndarray:
-        return self._physics.qpos.copy()
-
-    def model_xml(self) -> str:
-        return self._physics.xml
-
-    def body_positions(self) -> np.ndarray:
-        """World positions of every body, (N, nbody, 3): what a replay must reproduce."""
-        return self._physics.body_positions()

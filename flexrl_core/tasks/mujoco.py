@@ -14,6 +14,8 @@ from functools import lru_cache
 import mujoco
 import numpy as np
 
+from flexrl_core.tasks.base import Task
+
 
 class MujocoBatch:
     """``num_instances`` copies of one MuJoCo model: one shared ``MjModel``, one ``MjData`` each.
@@ -75,3 +77,20 @@ def flatten_mjcf(xml: bytes | str, assets: dict[str, bytes]) -> str:
     """Resolve ``<include>``s so the MJCF loads with ``MjModel.from_xml_string`` alone."""
     text = xml.decode() if isinstance(xml, bytes) else xml
     return mujoco.MjSpec.from_string(text, include=assets).to_xml()
+
+
+class MujocoTask(Task):
+    """A task whose instances live in ``self._physics``, a :class:`MujocoBatch`: replay data
+    (qpos, the model's MJCF, body positions) comes from there."""
+
+    _physics: MujocoBatch
+
+    def qpos(self) -> np.ndarray:
+        return self._physics.qpos.copy()
+
+    def model_xml(self) -> str:
+        return self._physics.xml
+
+    def body_positions(self) -> np.ndarray:
+        """World positions of every body, (N, nbody, 3): what a replay must reproduce."""
+        return self._physics.body_positions()

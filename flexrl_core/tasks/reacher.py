@@ -41,8 +41,8 @@ from functools import cache
 
 import numpy as np
 
-from flexrl_core.tasks.base import StepResult, Task, TaskSpec, register
-from flexrl_core.tasks.mujoco import MujocoBatch, flatten_mjcf
+from flexrl_core.tasks.base import StepResult, TaskSpec, register
+from flexrl_core.tasks.mujoco import MujocoBatch, MujocoTask, flatten_mjcf
 
 _SPEC = TaskSpec(
     name="reacher",
@@ -120,7 +120,7 @@ _MJCF_OUTER_MOTOR = """
 
 
 @register("reacher", _SPEC)
-class Reacher(Task):
+class Reacher(MujocoTask):
     """The flexible Reacher: one link until ``outer/torque`` is controlled, then two."""
 
     spec = _SPEC
@@ -265,16 +265,6 @@ class Reacher(Task):
         self._physics.step(ctrl)
         reward = self.reward()
         return StepResult(self.observation(), reward, reward[:, None].copy())
-
-    def qpos(self) -> np.ndarray:
-        return self._physics.qpos.copy()
-
-    def model_xml(self) -> str:
-        return self._physics.xml
-
-    def body_positions(self) -> np.ndarray:
-        """World positions of every body, (N, nbody, 3): what a replay must reproduce."""
-        return self._physics.body_positions()
 
 
 def _flatten_with_dm_control_assets(xml: str) -> str:
