@@ -25,7 +25,7 @@ chromium:
 	fi
 
 run: install
-	$(VENV)/bin/flexrl train --preset pendulum-quick --data $(FLEXRL_DATA)
+	$(VENV)/bin/flexrl serve --data $(FLEXRL_DATA)
 
 test: install chromium
 	$(PY) -m pytest

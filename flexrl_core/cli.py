@@ -644,6 +644,14 @@ def _add_export(sub: Any) -> None:
     p.set_defaults(func=cmd_export)
 
 
+def _add_serve(sub: Any) -> None:
+    """`flexrl serve`: the web dashboard. ``app.serve`` imports nothing heavy at module
+    level, and flexrl_core stays free of web imports until the command runs."""
+    from app.serve import add_serve_parser
+
+    add_serve_parser(sub)
+
+
 COMMANDS: list[Callable[[Any], None]] = [
     _add_presets,
     _add_train,
@@ -651,7 +659,7 @@ COMMANDS: list[Callable[[Any], None]] = [
     _add_show,
     _add_resume,
     _add_export,
-    # `flexrl serve` (the web dashboard) registers here: an _add_serve(sub) from app/.
+    _add_serve,
 ]
 
 

@@ -1,0 +1,227 @@
+"""Dependencies of the routes, in one place (STYLE 8): the app's shared objects, the token
+check, validated path parameters, and how errors become HTTP answers.
+
+Shared objects live on ``app.state`` (set up by the lifespan in ``app/main.py``); routes
+get them through the ``*Dep`` annotations, never through module globals.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import secrets
+import threading
+from collections import OrderedDict
+from typing import Annotated, Any
+
+from fastapi import Depends, HTTPException, Path, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+
+from app.jobs import JobConflictError, JobManager
+from app.settings import Settings
+from flexrl_core.agents.agent import Agent
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.store import (
+    CheckpointError,
+    CheckpointRecord,
+    RunRecord,
+    RunStore,
+    UnknownRunError,
+    load_agent,
+)
+
+
+# -- shared objects -----------------------------------------------------------------------
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_jobs(request: Request) -> JobManager:
+    return request.app.state.jobs
+
+
+def get_store(request: Request) -> RunStore:
+    return request.app.state.jobs.store
+
+
+def get_viewer(request: Request) -> Any:
+    """The running ``app.viewer.FlexViewer``, or None when disabled or failed to start."""
+    return request.app.state.viewer
+
+
+def get_agents(request: Request) -> AgentCache:
+    return request.app.state.agents
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+JobsDep = Annotated[JobManager, Depends(get_jobs)]
+StoreDep = Annotated[RunStore, Depends(get_store)]
+ViewerDep = Annotated[Any, Depends(get_viewer)]
+
+
+# -- the token ----------------------------------------------------------------------------
+def require_token(request: Request) -> None:
+    """On a non-loopback bind every API call carries the token: ``Authorization: Bearer
+    <token>``, or ``?token=`` where a browser cannot set headers (EventSource)."""
+    expected = request.app.state.settings.token
+    if expected is None:
+        return
+    given = request.query_params.get("token") or ""
+    auth = request.headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        given = auth[7:].strip()
+    if not secrets.compare_digest(given.encode(), expected.encode()):
+        raise HTTPException(
+            status_code=401,
+            detail="this server needs its access token (printed when it started)",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+
+
+# -- path parameters ----------------------------------------------------------------------
+RUN_ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+TAG_PATTERN = r"^[A-Za-z0-9_.-]{1,64}$"
+RunId = Annotated[
+    str, Path(pattern=RUN_ID_PATTERN, description="run id, or a unique prefix of one")
+]
+Tag = Annotated[
+    str,
+    Path(
+        pattern=TAG_PATTERN,
+        description="checkpoint tag (latest, stage-0-end, eval-49) or an episode number",
+    ),
+]
+
+
+def find_run(run_id: RunId, store: StoreDep) -> RunRecord:
+    try:
+        return store.get_run(run_id)
+    except UnknownRunError as exc:
+        raise HTTPException(status_code=404, detail=str(exc)) from None
+
+
+RunDep = Annotated[RunRecord, Depends(find_run)]
+
+
+def conflict(exc: JobConflictError) -> HTTPException:
+    return HTTPException(status_code=409, detail=str(exc))
+
+
+# -- errors -------------------------------------------------------------------------------
+def field_error(loc: list[str | int], msg: str, kind: str = "value_error") -> HTTPException:
+    """A 422 shaped like FastAPI's own validation errors, so the page reads one format."""
+    return HTTPException(status_code=422, detail=[{"loc": loc, "msg": msg, "type": kind}])
+
+
+_FIELDS = set(ExperimentConfig.model_fields)
+_STAGE = re.compile(r"^curriculum stage (\d+)")
+
+
+def _refine(loc: tuple[Any, ...], msg: str) -> tuple[list[Any], str]:
+    """Name the field of a config-level error: the config's own checks (unknown task, a
+    stage starting after the last episode, ...) raise with an empty location but start
+    their message with what they are about."""
+    msg = msg.removeprefix("Value error, ")
+    loc_list = list(loc)
+    at_config = not loc_list or loc_list[-1] in ("body", "config", "overrides")
+    if at_config:
+        if m := _STAGE.match(msg):
+            loc_list += ["curriculum", int(m.group(1))]
+        elif msg.startswith("unknown task"):
+            loc_list.append("task")
+        else:
+            word = re.split(r"[\s:\[.']", msg, maxsplit=1)[0]
+            if word in _FIELDS:
+                loc_list.append(word)
+            elif msg.startswith("algorithm "):
+                loc_list.append("algorithm")
+    return loc_list, msg
+
+
+def describe_errors(
+    exc: ValidationError | RequestValidationError, prefix: tuple[Any, ...] = ()
+) -> list[dict[str, Any]]:
+    """Validation errors as JSON-safe ``{loc, msg, type}`` with the field named."""
+    out = []
+    for err in exc.errors():
+        loc, msg = _refine(prefix + tuple(err.get("loc", ())), str(err.get("msg", "")))
+        out.append({"loc": loc, "msg": msg, "type": str(err.get("type", "value_error"))})
+    return out
+
+
+def invalid(exc: ValidationError, prefix: tuple[Any, ...] = ()) -> HTTPException:
+    """A 422 for a config that failed validation, each field named under ``prefix``."""
+    return HTTPException(status_code=422, detail=describe_errors(exc, prefix))
+
+
+async def validation_error_handler(request: Request, exc: RequestValidationError) -> JSONResponse:
+    return JSONResponse(status_code=422, content={"detail": describe_errors(exc)})
+
+
+# -- agents for inspection ----------------------------------------------------------------
+class AgentCache:
+    """Agents loaded from checkpoints, the newest few kept: a slider drag asks for many
+    surfaces of the same checkpoint. Keyed by the file's SHA-256, so a rolling ``latest``
+    that moved on is loaded afresh. Each agent comes with a lock: one evaluation at a time
+    per agent (its one-experiment views are shared state)."""
+
+    def __init__(self, store: RunStore, size: int = 4) -> None:
+        self.store, self.size = store, size
+        self._agents: OrderedDict[tuple[str, str], tuple[Agent, threading.Lock]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def record(self, run: RunRecord, tag: str) -> CheckpointRecord:
+        try:
+            return self.store.checkpoint(run.id, tag)
+        except CheckpointError as exc:
+            raise HTTPException(status_code=404, detail=str(exc)) from None
+
+    def get(self, run: RunRecord, tag: str) -> tuple[CheckpointRecord, Agent, threading.Lock]:
+        for attempt in range(2):  # a rolling checkpoint may be replaced while we load it
+            record = self.record(run, tag)
+            key = (run.id, record.sha256)
+            with self._lock:
+                hit = self._agents.get(key)
+                if hit is not None:
+                    self._agents.move_to_end(key)
+                    return record, *hit
+            try:
+                # CPU: surfaces are small, and a GPU may be busy training
+                agent = load_agent(self.store.data_dir, run.id, record.tag, device="cpu")
+            except CheckpointError as exc:
+                if attempt == 0:
+                    continue
+                raise HTTPException(status_code=404, detail=str(exc)) from None
+            with self._lock:
+                entry = self._agents.setdefault(key, (agent, threading.Lock()))
+                while len(self._agents) > self.size:
+                    self._agents.popitem(last=False)
+            return record, *entry
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def forget(self, run_id: str) -> None:
+        with self._lock:
+            for key in [k for k in self._agents if k[0] == run_id]:
+                del self._agents[key]
+
+
+AgentsDep = Annotated[AgentCache, Depends(get_agents)]
+
+
+# -- the viewer ---------------------------------------------------------------------------
+def open_viewer(settings: Settings) -> Any:
+    """Start the viser 3D viewer over the data folder, or None when disabled. A viewer
+    that fails to start (e.g. no free port) leaves the dashboard running without it."""
+    if settings.viewer_port is None:
+        return None
+    try:
+        from app.viewer import FlexViewer  # viser is heavy: only when a viewer is wanted
+
+        return FlexViewer.from_store(
+            settings.data_dir, host=settings.viewer_host, port=settings.viewer_port
+        )
+    except Exception:
+        logging.getLogger("flexrl.serve").exception("the 3D viewer did not start")
+        return None

@@ -1,0 +1,56 @@
+"""The dashboard's FastAPI app: routers, settings and the lifespan that starts and stops
+the job manager and the 3D viewer. Nothing else lives here (STYLE 8)."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import torch
+from anyio import to_thread
+from fastapi import Depends, FastAPI
+from fastapi.exceptions import RequestValidationError
+from fastapi.staticfiles import StaticFiles
+from starlette.middleware.trustedhost import TrustedHostMiddleware
+
+from app.deps import AgentCache, open_viewer, require_token, validation_error_handler
+from app.jobs import JobManager
+from app.routes import checkpoints, config, health, metrics, pages, presets, runs, tasks, viewer
+from app.settings import Settings
+
+API_ROUTERS = (health, tasks, presets, config, runs, metrics, checkpoints, viewer)
+
+
+def create_app(settings: Settings) -> FastAPI:
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # One process-wide cap for the API, the viewer and every job (DESIGN pitfalls:
+        # CPU-heavy training threads starve the web server of the GIL and the cores).
+        torch.set_num_threads(settings.torch_threads)
+        app.state.closing = threading.Event()
+        app.state.jobs = JobManager(settings.data_dir, settings.max_jobs, settings.torch_threads)
+        app.state.agents = AgentCache(app.state.jobs.store)
+        app.state.viewer = await to_thread.run_sync(open_viewer, settings)
+        try:
+            yield
+        finally:
+            app.state.closing.set()
+            if app.state.viewer is not None:
+                await to_thread.run_sync(app.state.viewer.close)
+            await to_thread.run_sync(app.state.jobs.shutdown, settings.shutdown_timeout_s)
+
+    app = FastAPI(
+        title="flexrl dashboard",
+        description="Flexible DDPG (Dorscheidt 2018): launch, watch, compare and inspect runs.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    if settings.trusted_hosts is not None:
+        app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.trusted_hosts))
+    app.add_exception_handler(RequestValidationError, validation_error_handler)
+    for module in API_ROUTERS:
+        app.include_router(module.router, dependencies=[Depends(require_token)])
+    app.include_router(pages.router)
+    app.mount("/static", StaticFiles(directory=settings.static_dir), name="static")
+    return app

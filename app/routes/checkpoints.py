@@ -1,0 +1,172 @@
+"""``/api/runs/{id}/checkpoints``: a run's checkpoints, and what a checkpoint's policy
+does: a rollout (thesis Figs. 4-1 to 4-8) and actor / critic surfaces over two chosen
+entries (thesis §9-1, Figs. 5-1, 5-4), computed by ``flexrl_core.inspection``.
+
+These are plain ``def`` routes: FastAPI runs them in its thread pool, so a surface being
+computed never blocks the event loop (and the live streams with it).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated
+
+import numpy as np
+from fastapi import APIRouter, Query
+
+from app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error
+from app.schemas import CheckpointOut, RolloutOut, SurfaceOut, SurfaceRequest
+from app.viewer import checkpoint_label
+from flexrl_core.inspection import actor_surface, critic_surface, q_bounds, rollout_for
+from flexrl_core.store import CheckpointRecord, RunRecord
+
+router = APIRouter(prefix="/api/runs", tags=["checkpoints"])
+
+MAX_ROLLOUT_STEPS = 10_000
+NOT_FOUND = {404: {"description": "no such run or checkpoint"}}
+
+
+def checkpoint_out(c: CheckpointRecord) -> CheckpointOut:
+    return CheckpointOut(
+        tag=c.tag,
+        episode=c.episode,
+        stage=c.stage,
+        size=c.size,
+        sha256=c.sha256,
+        created_at=c.created_at,
+        label=checkpoint_label(c.tag, c.stage, c.episode),
+    )
+
+
+@router.get("/{run_id}/checkpoints", response_model=list[CheckpointOut], responses=NOT_FOUND)
+def list_checkpoints(run: RunDep, store: StoreDep) -> list[CheckpointOut]:
+    """Oldest first: ``stage-<k>-end`` (all kept), ``eval-<episode>`` (the newest few),
+    ``latest`` (rolling)."""
+    return [checkpoint_out(c) for c in store.checkpoints(run.id)]
+
+
+def _check_experiment(run: RunRecord, experiment: int, loc: list[str | int]) -> None:
+    if experiment >= run.experiments:
+        raise field_error(
+            loc,
+            f"the run has {run.experiments} experiments (0 to "
+            f"{run.experiments - 1}); got {experiment}",
+        )
+
+
+@router.get("/{run_id}/checkpoints/{tag}/rollout", response_model=RolloutOut, responses=NOT_FOUND)
+def rollout(
+    run: RunDep,
+    tag: Tag,
+    agents: AgentsDep,
+    experiment: Annotated[int, Query(ge=0, description="which experiment's policy")] = 0,
+    seed: Annotated[int, Query(ge=0, le=2**63 - 1, description="draws the start state")] = 0,
+    steps: Annotated[
+        int | None, Query(ge=1, le=MAX_ROLLOUT_STEPS, description="default: the run's")
+    ] = None,
+) -> RolloutOut:
+    """One deterministic episode of one experiment from the start drawn with ``seed``, at
+    the checkpoint's stage (its masks; the Reacher with the stage's links)."""
+    _check_experiment(run, experiment, ["query", "experiment"])
+    record, agent, lock = agents.get(run, tag)
+    with lock:
+        r = rollout_for(agent, experiment, seed, steps)
+    T = len(r.rewards)
+    return RolloutOut(
+        run_id=run.id,
+        checkpoint=record.tag,
+        episode=record.episode,
+        stage=r.stage,
+        experiment=experiment,
+        seed=seed,
+        task=r.task,
+        observation_names=r.observation_names,
+        action_names=r.action_names,
+        reward_components=r.reward_components,
+        control_timestep=r.control_timestep,
+        time=(np.arange(T + 1) * r.control_timestep).tolist(),
+        states=r.states.tolist(),
+        actions=r.actions.tolist(),
+        rewards=r.rewards.tolist(),
+        components=r.components.reshape(T, -1).tolist(),
+        total_return=float(r.rewards.sum()),
+        component_returns=r.components.reshape(T, -1).sum(axis=0).tolist(),
+    )
+
+
+def _check_names(body: SurfaceRequest, states: tuple[str, ...], actions: tuple[str, ...]) -> None:
+    """Every entry the body names must be the task's: a 422 at that field otherwise."""
+    axis_ok = states + actions if body.kind == "critic" else states
+    for field in ("x", "y"):
+        name = getattr(body, field)
+        if name not in axis_ok:
+            what = "state or action entry" if body.kind == "critic" else "state entry"
+            raise field_error(
+                ["body", field], f"{name!r} is not a {what} of this task: {', '.join(axis_ok)}"
+            )
+    if body.x == body.y:
+        raise field_error(["body", "y"], "x and y must be two different entries")
+    if body.action is not None and body.action not in actions:
+        raise field_error(["body", "action"], f"{body.action!r} is not one of {', '.join(actions)}")
+    for name in body.held_actions or []:
+        if name not in actions:
+            raise field_error(
+                ["body", "held_actions"], f"{name!r} is not one of {', '.join(actions)}"
+            )
+    for field, names in (("fixed", states), ("fixed_actions", actions)):
+        for name in getattr(body, field):
+            if name not in names:
+                raise field_error(["body", field, name], f"not one of {', '.join(names)}")
+    for field in ("x_range", "y_range"):
+        r = getattr(body, field)
+        if r is not None and not r[0] < r[1]:
+            raise field_error(["body", field], "must be [low, high] with low < high")
+
+
+@router.post("/{run_id}/checkpoints/{tag}/surface", response_model=SurfaceOut, responses=NOT_FOUND)
+def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> SurfaceOut:
+    """The actor's action, or the critic's value, over a grid of two entries with every
+    other entry at ``fixed`` (default 0) — the verification plots of thesis §9-1."""
+    _check_experiment(run, body.experiment, ["body", "experiment"])
+    record, agent, lock = agents.get(run, tag)
+    spec = agent.spec
+    _check_names(body, spec.observation_names, spec.action_names)
+    t0 = time.perf_counter()
+    try:
+        with lock:
+            if body.kind == "actor":
+                action = body.action or spec.action_names[0]
+                s = actor_surface(
+                    agent, body.experiment, body.x, body.y, action, body.fixed, body.grid,
+                    body.x_range, body.y_range,
+                )  # fmt: skip
+                i = spec.action_names.index(action)
+                bounds = (spec.action_low[i], spec.action_high[i])
+            else:
+                held = [n for n in body.held_actions or [] if n not in (body.x, body.y)]
+                fixed_actions = {k: v for k, v in body.fixed_actions.items() if k in held}
+                s = critic_surface(
+                    agent, body.experiment, body.x, body.y, held or None, body.fixed,
+                    fixed_actions, body.grid, body.x_range, body.y_range,
+                )  # fmt: skip
+                lo, hi = q_bounds(agent)
+                bounds = (lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None)
+    except ValueError as exc:  # anything the checks above did not foresee, named
+        raise field_error(["body"], str(exc)) from None
+    return SurfaceOut(
+        run_id=run.id,
+        checkpoint=record.tag,
+        kind=s.kind,
+        experiment=s.experiment,
+        stage=s.stage,
+        x_name=s.x_name,
+        y_name=s.y_name,
+        z_name=s.z_name,
+        x_values=s.x_values.tolist(),
+        y_values=s.y_values.tolist(),
+        z=[[float(v) if np.isfinite(v) else None for v in row] for row in s.z],
+        fixed=s.fixed,
+        unobserved=list(s.unobserved),
+        z_bounds=bounds,
+        ms=(time.perf_counter() - t0) * 1e3,
+    )

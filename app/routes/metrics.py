@@ -1,0 +1,169 @@
+"""``/api/runs/{id}/metrics`` and ``/api/runs/{id}/stream``: a run's learning curve, and
+the live Server-Sent-Event stream of what it records next.
+
+Aggregation across experiments happens here, once, for both: every curve point carries
+mean, std, min and max over the experiments, for the return and for every reward
+component (thesis Fig. 7 shows the mean; Figs. 5-3 and 7-1 the per-cartpole returns).
+
+The stream polls the store (``events_after``) instead of listening to the training
+thread: an asyncio queue fed from another thread does not wake its reader (DESIGN
+pitfalls), and polling serves runs trained by the CLI just the same. Each SSE ``id`` is
+the store's event sequence number, so a client that reconnects with ``Last-Event-ID``
+gets exactly what it missed. The stream ends (with an ``end`` event) once the run is
+neither queued nor running.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterable, Sequence
+from typing import Annotated, Literal
+
+import numpy as np
+from anyio import to_thread
+from fastapi import APIRouter, Header, Query, Request
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+
+from app.deps import JobsDep, RunDep, SettingsDep, StoreDep
+from app.schemas import CurvePoint, MetricsOut, Stats, StreamMessage
+from flexrl_core.store import EventRecord, MetricRow, StoreError
+
+router = APIRouter(prefix="/api/runs", tags=["metrics"])
+
+_BATCH = 500  # events per store read while catching up
+
+
+def stats(values: np.ndarray) -> Stats:
+    """Across experiments (axis 0) of finite values; population std."""
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return Stats(mean=None, std=None, min=None, max=None)
+    return Stats(mean=float(v.mean()), std=float(v.std()), min=float(v.min()), max=float(v.max()))
+
+
+def curve_point(
+    episode: int,
+    stage: int,
+    values: Sequence[float | None],
+    components: Sequence[Sequence[float | None]],
+    critic_loss: Sequence[float | None] | None = None,
+) -> CurvePoint:
+    """One curve point from per-experiment returns (E,) and component returns (E, C)."""
+
+    def arr(xs: Sequence) -> np.ndarray:
+        return np.array([np.nan if x is None else x for x in xs], dtype=np.float64)
+
+    v = arr(values)  # (E,)
+    comps = np.array([arr(c) for c in components]).reshape(len(values), -1)  # (E, C)
+    losses = arr(critic_loss) if critic_loss else None
+    return CurvePoint(
+        episode=episode,
+        stage=stage,
+        n=int(np.isfinite(v).sum()),
+        value=stats(v),
+        components=[stats(comps[:, c]) for c in range(comps.shape[1])],
+        per_experiment=[float(x) if np.isfinite(x) else None for x in v],
+        critic_loss=stats(losses) if losses is not None and losses.size else None,
+    )
+
+
+def points_from_rows(rows: list[MetricRow]) -> list[CurvePoint]:
+    by_episode: dict[int, list[MetricRow]] = {}
+    for r in rows:
+        by_episode.setdefault(r.episode, []).append(r)
+    out = []
+    for episode, group in sorted(by_episode.items()):
+        group.sort(key=lambda r: r.experiment)
+        losses = [r.critic_loss for r in group] if group[0].kind == "train" else None
+        out.append(
+            curve_point(
+                episode,
+                group[0].stage,
+                [r.value for r in group],
+                [r.components for r in group],
+                losses,
+            )
+        )
+    return out
+
+
+def message(ev: EventRecord) -> StreamMessage:
+    d = ev.data
+    point = None
+    if ev.kind in ("episode", "evaluation"):
+        point = curve_point(
+            d["episode"], d["stage"], d["returns"], d["components"], d.get("critic_loss")
+        )
+    status = d.get("status") if ev.kind in ("status", "ended") else None
+    if ev.kind == "evaluation":
+        d = {k: v for k, v in d.items() if k not in ("returns", "components", "returns_std")}
+    elif ev.kind == "episode":
+        d = {"episode": d["episode"], "stage": d["stage"]}  # the rest is in `point`
+    return StreamMessage(
+        seq=ev.seq, kind=ev.kind, created_at=ev.created_at, data=d, point=point, status=status
+    )
+
+
+@router.get("/{run_id}/metrics", response_model=MetricsOut, responses={404: {}})
+def get_metrics(
+    run: RunDep,
+    store: StoreDep,
+    jobs: JobsDep,
+    kind: Annotated[
+        Literal["eval", "train"],
+        Query(description="eval: the thesis's evaluations; train: every training episode"),
+    ] = "eval",
+) -> MetricsOut:
+    """A run's learning curve, aggregated across experiments at every point."""
+    last_seq = jobs.progress.last_seq(run.id)  # before the metrics: a stream from here
+    config = run.experiment_config()  # repeats at most what these already hold
+    return MetricsOut(
+        run_id=run.id,
+        kind=kind,
+        reward_components=list(config.task_spec().reward_components),
+        experiments=run.experiments,
+        stage_starts=[s.start_episode for s in config.build_curriculum().stages],
+        last_seq=last_seq,
+        points=points_from_rows(store.metrics(run.id, kind)),
+    )
+
+
+@router.get(
+    "/{run_id}/stream",
+    response_class=EventSourceResponse,
+    responses={
+        200: {"description": "text/event-stream of StreamMessage, then an `end` event"},
+        404: {},
+    },
+)
+async def stream(
+    request: Request,
+    run: RunDep,
+    store: StoreDep,
+    settings: SettingsDep,
+    last_event_id: Annotated[int | None, Header(ge=0, description="resume after this seq")] = None,
+    after: Annotated[int | None, Query(ge=0, description="as Last-Event-ID")] = None,
+) -> AsyncIterable[ServerSentEvent]:
+    """New events of the run (``episode``, ``evaluation``, ``stage``, ``checkpoint``,
+    ``status``, ``started``, ``ended``, ...), each with its store sequence number as id;
+    ends with ``end`` when the run is neither queued nor running."""
+    seq = last_event_id if last_event_id is not None else (after or 0)
+    while True:
+        try:
+            # status first, events second: whatever led to a final status is already in
+            # the log when we read it, so ending after this batch loses nothing
+            status = (await to_thread.run_sync(store.get_run, run.id)).status
+            events = await to_thread.run_sync(store.events_after, run.id, seq, _BATCH)
+        except StoreError:  # deleted while we streamed
+            yield ServerSentEvent(event="end", data={"status": None})
+            return
+        for ev in events:
+            seq = ev.seq
+            yield ServerSentEvent(data=message(ev), event=ev.kind, id=str(ev.seq))
+        if len(events) == _BATCH:
+            continue  # catching up: read on without waiting
+        if status not in ("queued", "running") or request.app.state.closing.is_set():
+            # (closing: the server stops; an open stream would hold its shutdown up)
+            yield ServerSentEvent(event="end", data={"status": status})
+            return
+        await asyncio.sleep(settings.stream_poll_s)

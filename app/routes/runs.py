@@ -1,0 +1,190 @@
+"""``/api/runs``: create (from a preset or a full config), list, show, cancel, resume and
+delete runs. Creating or resuming queues a job in this server's job manager; runs trained
+by the CLI in the same data folder are listed alike (but only their own process stops
+them)."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated
+
+from fastapi import APIRouter, HTTPException, Query, Response
+from pydantic import ValidationError
+
+from app.deps import (
+    AgentsDep,
+    JobsDep,
+    RunDep,
+    StoreDep,
+    conflict,
+    field_error,
+    invalid,
+)
+from app.jobs import JobConflictError, JobManager
+from app.routes.presets import stage_rows
+from app.schemas import EvaluationOut, JobAction, Progress, RunCreate, RunOut
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.presets import preset
+from flexrl_core.store import STARTABLE, RunRecord, RunStatus, RunStore, StoreError
+
+router = APIRouter(prefix="/api/runs", tags=["runs"])
+
+NOT_FOUND = {404: {"description": "no such run"}}
+CONFLICT = {409: {"description": "the run's state does not allow it"}}
+
+
+def run_out(run: RunRecord, store: RunStore, jobs: JobManager) -> RunOut:
+    config = run.experiment_config()
+    curriculum = config.build_curriculum()
+    starts = [s.start_episode for s in curriculum.stages]
+    upcoming = min(run.episodes_done, run.episodes - 1)  # the episode trained next
+    summary = store.latest_evaluation(run.id)
+    job = jobs.state(run.id)
+    return RunOut(
+        id=run.id,
+        name=run.name,
+        task=run.task,
+        status=run.status,  # type: ignore[arg-type]
+        experiments=run.experiments,
+        episodes=run.episodes,
+        episodes_done=run.episodes_done,
+        created_at=run.created_at,
+        started_at=run.started_at,
+        updated_at=run.updated_at,
+        ended_at=run.ended_at,
+        error=run.error,
+        pid=run.pid,
+        host=run.host,
+        config=config,
+        stages=stage_rows(config),
+        progress=Progress(
+            episodes_done=run.episodes_done,
+            episodes=run.episodes,
+            fraction=run.episodes_done / run.episodes,
+            stage=curriculum.stage(upcoming),
+            stages=curriculum.num_stages,
+            stage_starts=starts,
+            eta_s=jobs.progress.eta_s(run),
+        ),
+        job=job,
+        resumable=job is None and run.status in STARTABLE,
+        latest_evaluation=(
+            EvaluationOut(
+                episode=summary.episode,
+                stage=summary.stage,
+                mean=_finite(summary.mean),
+                std=_finite(summary.std),
+                returns=[_finite(r) for r in summary.returns],
+            )
+            if summary is not None
+            else None
+        ),
+    )
+
+
+def _finite(x: float | None) -> float | None:
+    return x if x is not None and math.isfinite(x) else None
+
+
+def _check_device(config: ExperimentConfig, loc: list[str | int]) -> None:
+    if config.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise field_error(
+                [*loc, "device"], "'cuda' was asked for but torch sees no CUDA device here"
+            )
+
+
+@router.post("", status_code=201, response_model=RunOut)
+def create_run(body: RunCreate, response: Response, store: StoreDep, jobs: JobsDep) -> RunOut:
+    """Create a run and queue it; it trains when a job slot is free."""
+    if body.preset is not None:
+        try:
+            config = preset(body.preset)
+        except ValueError as exc:
+            raise field_error(["body", "preset"], str(exc)) from None
+        if body.overrides:
+            try:
+                config = config.with_overrides(**body.overrides)
+            except ValidationError as exc:
+                raise invalid(exc, ("body", "overrides")) from None
+        loc: list[str | int] = ["body", "overrides"]
+    else:
+        assert body.config is not None  # RunCreate checks that one of them is given
+        config, loc = body.config, ["body", "config"]
+    _check_device(config, loc)
+    run = store.create_run(config, name=body.name or config.name or body.preset)
+    try:
+        jobs.submit(run.id)
+    except JobConflictError as exc:  # shutting down: the run stays queued, resumable later
+        raise conflict(exc) from None
+    response.headers["Location"] = f"/api/runs/{run.id}"
+    return run_out(store.get_run(run.id), store, jobs)
+
+
+@router.get("", response_model=list[RunOut])
+def list_runs(
+    store: StoreDep,
+    jobs: JobsDep,
+    status: Annotated[RunStatus | None, Query(description="only runs with this status")] = None,
+) -> list[RunOut]:
+    """Every run in the data folder, newest first (CLI runs included)."""
+    return [run_out(r, store, jobs) for r in store.list_runs(status)]
+
+
+@router.get("/{run_id}", response_model=RunOut, responses=NOT_FOUND)
+def get_run(run: RunDep, store: StoreDep, jobs: JobsDep) -> RunOut:
+    return run_out(run, store, jobs)
+
+
+@router.post(
+    "/{run_id}/cancel",
+    status_code=202,
+    response_model=JobAction,
+    responses={**NOT_FOUND, **CONFLICT},
+)
+def cancel_run(run: RunDep, store: StoreDep, jobs: JobsDep) -> JobAction:
+    """Stop a running job at its next episode boundary (it keeps what it recorded, and
+    can be resumed), or drop a queued one."""
+    try:
+        action = jobs.cancel(run)
+    except JobConflictError as exc:
+        raise conflict(exc) from None
+    return JobAction(action=action, run=run_out(store.get_run(run.id), store, jobs))  # type: ignore[arg-type]
+
+
+@router.post(
+    "/{run_id}/resume",
+    status_code=202,
+    response_model=JobAction,
+    responses={**NOT_FOUND, **CONFLICT},
+)
+def resume_run(run: RunDep, store: StoreDep, jobs: JobsDep) -> JobAction:
+    """Queue an interrupted or cancelled run to continue from its newest good checkpoint.
+    The replay memory is not checkpointed: the run re-enters its stage with an empty
+    memory and warm-up episodes, as at a stage switch (thesis §4-2)."""
+    try:
+        jobs.resume(run)
+    except JobConflictError as exc:
+        raise conflict(exc) from None
+    return JobAction(action="queued", run=run_out(store.get_run(run.id), store, jobs))
+
+
+@router.delete(
+    "/{run_id}", status_code=204, response_class=Response, responses={**NOT_FOUND, **CONFLICT}
+)
+def delete_run(run: RunDep, store: StoreDep, jobs: JobsDep, agents: AgentsDep) -> Response:
+    """Remove a run that is not training, with its metrics, events and checkpoint files."""
+    state = jobs.state(run.id)
+    if state == "queued":
+        jobs.cancel(run)
+    elif state == "running" or run.status == "running":
+        raise HTTPException(409, f"run {run.id} is training; cancel it before deleting it")
+    try:
+        store.delete_run(run.id)
+    except StoreError as exc:
+        raise HTTPException(409, str(exc)) from None
+    jobs.progress.forget(run.id)
+    agents.forget(run.id)
+    return Response(status_code=204)

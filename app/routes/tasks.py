@@ -1,0 +1,71 @@
+"""``/api/tasks``: every registered task with its named entries, reward components and
+the default ranges of its entries (for curriculum tables, plots and sliders)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, HTTPException, Path
+
+from app.schemas import StageMask, TaskOut
+from flexrl_core.inspection import entry_range
+from flexrl_core.tasks import task_names, task_spec
+from flexrl_core.tasks.base import TaskSpec
+
+router = APIRouter(prefix="/api/tasks", tags=["tasks"])
+
+# Units by the last part of an entry name (the tasks name entries `<body>/<quantity>`).
+# TaskSpec does not carry units; this table is the dashboard's only copy of them.
+_UNITS = {
+    "x": "m",
+    "x_vel": "m/s",
+    "tip_dx": "m",
+    "tip_dy": "m",
+    "angle": "rad",
+    "ang_vel": "rad/s",
+    "pole_ang_vel": "rad/s",
+    "cos": "",
+    "sin": "",
+    "pole_cos": "",
+    "pole_sin": "",
+    "torque": "N·m",
+    "force": "N",
+}
+
+
+def _unit(spec: TaskSpec, name: str) -> str:
+    quantity = name.rsplit("/", 1)[-1]
+    if name in spec.action_names:
+        i = spec.action_names.index(name)
+        if (spec.action_low[i], spec.action_high[i]) == (-1.0, 1.0):
+            return "normalised"  # a motor's control signal, scaled by its gear
+    return _UNITS.get(quantity, "")
+
+
+def _mask(spec: TaskSpec, patterns: tuple[str, ...]) -> StageMask:
+    """The entries a sub-task's patterns name, as 0/1 rows (the library's own matching)."""
+    hits = {n for p in patterns for n in spec.match(p)}
+    return StageMask(
+        states=[int(n in hits) for n in spec.observation_names],
+        actions=[int(n in hits) for n in spec.action_names],
+    )
+
+
+def task_out(spec: TaskSpec) -> TaskOut:
+    names = spec.observation_names + spec.action_names
+    return TaskOut(
+        spec=spec,
+        entry_ranges={n: entry_range(spec, n) for n in names},
+        units={n: _unit(spec, n) for n in names},
+        subtask_masks={k: _mask(spec, v) for k, v in spec.subtasks.items()},
+    )
+
+
+@router.get("", response_model=list[TaskOut])
+def list_tasks() -> list[TaskOut]:
+    return [task_out(task_spec(n)) for n in task_names()]
+
+
+@router.get("/{name}", response_model=TaskOut, responses={404: {"description": "unknown task"}})
+def get_task(name: str = Path(max_length=100)) -> TaskOut:
+    if name not in task_names():
+        raise HTTPException(404, f"unknown task {name!r}; known tasks: {', '.join(task_names())}")
+    return task_out(task_spec(name))

@@ -1,0 +1,268 @@
+"""The HTTP API's records: request bodies and responses, each defined once (STYLE 7).
+
+Configs are :class:`ExperimentConfig` itself and task descriptions are the library's
+:class:`TaskSpec`, never re-declared; the page reads field names, defaults and
+descriptions from these (and from ``/api/config/schema``), not from its own copies.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.store import RunStatus
+from flexrl_core.tasks.base import TaskSpec
+
+JobState = Literal["queued", "running"]
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+    version: str
+    running: int = Field(description="jobs training in this server now")
+    queued: int = Field(description="jobs waiting for a free slot")
+    max_jobs: int
+    viewer: bool = Field(description="whether the 3D viewer runs")
+    auth_required: bool
+    data_dir: str
+
+
+# -- tasks, presets, configs --------------------------------------------------------------
+class StageMask(BaseModel):
+    states: list[int]
+    actions: list[int]
+
+
+class TaskOut(BaseModel):
+    spec: TaskSpec
+    entry_ranges: dict[str, tuple[float, float]] = Field(
+        description="default axis/slider range of every state and action entry"
+    )
+    units: dict[str, str] = Field(description="unit of every entry ('' for dimensionless)")
+    subtask_masks: dict[str, StageMask] = Field(
+        description="per sub-task (reward component), the 0/1 entries that belong to it"
+    )
+
+
+class StageRow(BaseModel):
+    """One row of the thesis's curriculum tables (Tables 2, 3, 6-1): 0/1 per named state
+    and action, in the task's order, and the episode the stage starts."""
+
+    start_episode: int
+    states: list[int]
+    actions: list[int]
+
+
+class PresetOut(BaseModel):
+    name: str
+    description: str
+    config: ExperimentConfig
+    stages: list[StageRow]
+
+
+class RunCreate(BaseModel):
+    """A new run: a preset (with optional field overrides) or a full config."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    preset: str | None = Field(None, max_length=100, description="a name from /api/presets")
+    config: ExperimentConfig | None = None
+    overrides: dict[str, Any] = Field(
+        default_factory=dict, description="ExperimentConfig fields replacing the preset's"
+    )
+    name: str | None = Field(None, max_length=200, description="label shown in listings")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> RunCreate:
+        if (self.preset is None) == (self.config is None):
+            raise ValueError("give exactly one of `preset` and `config`")
+        if self.config is not None and self.overrides:
+            raise ValueError("`overrides` go with `preset`; put the fields into `config`")
+        return self
+
+
+# -- runs ---------------------------------------------------------------------------------
+class Progress(BaseModel):
+    episodes_done: int
+    episodes: int
+    fraction: float
+    stage: int = Field(description="curriculum stage of the next episode (0-based)")
+    stages: int
+    stage_starts: list[int]
+    eta_s: float | None = Field(description="seconds left at the current pace (running runs)")
+
+
+class EvaluationOut(BaseModel):
+    """The newest evaluation (store's summary): mean over experiments, std pooled over
+    every experiment and start."""
+
+    episode: int
+    stage: int
+    mean: float | None = Field(description="null when an experiment diverged (NaN)")
+    std: float | None
+    returns: list[float | None]
+
+
+class RunOut(BaseModel):
+    id: str
+    name: str
+    task: str
+    status: RunStatus
+    experiments: int
+    episodes: int
+    episodes_done: int
+    created_at: float = Field(description="unix seconds")
+    started_at: float | None
+    updated_at: float
+    ended_at: float | None
+    error: str
+    pid: int | None
+    host: str | None
+    config: ExperimentConfig
+    stages: list[StageRow]
+    progress: Progress
+    job: JobState | None = Field(description="queued or running in this server's job manager")
+    resumable: bool
+    latest_evaluation: EvaluationOut | None
+
+
+class JobAction(BaseModel):
+    run: RunOut
+    action: Literal["queued", "stopping", "dequeued"]
+
+
+# -- metrics ------------------------------------------------------------------------------
+class Stats(BaseModel):
+    """Across experiments at one point (population std); None where no value is finite."""
+
+    mean: float | None
+    std: float | None
+    min: float | None
+    max: float | None
+
+
+class CurvePoint(BaseModel):
+    """One point of a learning curve: an evaluation (thesis Fig. 7/8: mean over
+    ``eval_starts`` deterministic starts per experiment) or one training episode."""
+
+    episode: int
+    stage: int
+    n: int = Field(description="experiments with a finite value")
+    value: Stats = Field(description="return, across experiments")
+    components: list[Stats] = Field(description="per reward component, in the task's order")
+    per_experiment: list[float | None]
+    critic_loss: Stats | None = None
+
+
+class MetricsOut(BaseModel):
+    run_id: str
+    kind: Literal["eval", "train"]
+    reward_components: list[str]
+    experiments: int
+    stage_starts: list[int]
+    last_seq: int = Field(description="stream from here (Last-Event-ID) for what follows")
+    points: list[CurvePoint]
+
+
+class StreamMessage(BaseModel):
+    """The data of one Server-Sent Event; its SSE ``id`` is ``seq``."""
+
+    seq: int
+    kind: str = Field(description="started, episode, evaluation, stage, checkpoint, ended, …")
+    created_at: float
+    data: dict[str, Any]
+    point: CurvePoint | None = Field(None, description="episode/evaluation events, aggregated")
+    status: RunStatus | None = None
+
+
+# -- checkpoints and inspection -----------------------------------------------------------
+class CheckpointOut(BaseModel):
+    tag: str
+    episode: int = Field(description="last trained episode (0-based)")
+    stage: int
+    size: int
+    sha256: str
+    created_at: float
+    label: str
+
+
+class RolloutOut(BaseModel):
+    """One deterministic evaluation episode of one experiment (thesis Figs. 4-1 to 4-8)."""
+
+    run_id: str
+    checkpoint: str
+    episode: int
+    stage: int
+    experiment: int
+    seed: int
+    task: str
+    observation_names: list[str]
+    action_names: list[str]
+    reward_components: list[str]
+    control_timestep: float
+    time: list[float] = Field(description="seconds at every state, (T + 1,)")
+    states: list[list[float]] = Field(description="(T + 1, S) unmasked observations")
+    actions: list[list[float]] = Field(description="(T, A) in task units")
+    rewards: list[float]
+    components: list[list[float]] = Field(description="(T, C)")
+    total_return: float
+    component_returns: list[float]
+
+
+class SurfaceRequest(BaseModel):
+    """Actor or critic over two entries, every other entry at a fixed value (thesis §9-1,
+    Figs. 5-1, 5-4)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    kind: Literal["actor", "critic"] = "actor"
+    experiment: int = Field(0, ge=0)
+    x: str = Field(max_length=100, description="state entry (critic: or action) on the x axis")
+    y: str = Field(max_length=100)
+    action: str | None = Field(
+        None, max_length=100, description="actor: the action shown (default: the first)"
+    )
+    held_actions: list[str] | None = Field(
+        None,
+        max_length=64,
+        description="critic: actions held at fixed_actions; null is Q(s, π(s))",
+    )
+    fixed: dict[str, float] = Field(
+        default_factory=dict, description="every other state entry (default 0)"
+    )
+    fixed_actions: dict[str, float] = Field(default_factory=dict)
+    grid: int = Field(41, ge=2, le=101)
+    x_range: tuple[float, float] | None = None
+    y_range: tuple[float, float] | None = None
+
+
+class SurfaceOut(BaseModel):
+    run_id: str
+    checkpoint: str
+    kind: Literal["actor", "critic"]
+    experiment: int
+    stage: int
+    x_name: str
+    y_name: str
+    z_name: str
+    x_values: list[float]
+    y_values: list[float]
+    z: list[list[float | None]] = Field(
+        description="(ny, nx): z[j][i] at (x_values[i], y_values[j]); null where not finite"
+    )
+    fixed: dict[str, float]
+    unobserved: list[str] = Field(description="axis entries masked in this stage (z is flat)")
+    z_bounds: tuple[float | None, float | None] = Field(
+        description="actor: the action's bounds; critic: r/(1-γ) bounds (thesis §9-1)"
+    )
+    ms: float = Field(description="server time to compute, milliseconds")
+
+
+class ViewerOut(BaseModel):
+    url: str | None = Field(description="the running 3D viewer, or null when disabled")
+
+
+class ErrorOut(BaseModel):
+    detail: str | list[dict[str, Any]]

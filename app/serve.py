@@ -1,0 +1,169 @@
+"""``flexrl serve``: the web dashboard (FastAPI under uvicorn) with its job manager and
+the 3D viewer. ``flexrl_core/cli.py`` registers :func:`add_serve_parser`; this module
+imports nothing heavy at import time, so the CLI stays fast and ``flexrl_core`` never
+pulls in the web side. ``python -m app.serve`` runs the same command alone."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+EPILOG = (
+    "Bound to a loopback address (the default) the API is open to this machine only. "
+    "Bound to any other address every API call needs a token: $FLEXRL_TOKEN, or a fresh "
+    "one printed at start (open the printed URL). The 3D viewer has no login of its own "
+    "and stays on 127.0.0.1 unless --viewer-host says otherwise."
+)
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _port(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port in 0..65535, got {value}")
+    return value
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from app.settings import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_VIEWER_PORT  # stdlib only
+
+    p.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST})")
+    p.add_argument("--port", type=_port, default=DEFAULT_PORT, help="dashboard port (default 8000)")
+    p.add_argument(
+        "--viewer-port",
+        type=_port,
+        default=DEFAULT_VIEWER_PORT,
+        help=f"3D viewer port (default {DEFAULT_VIEWER_PORT}; the next free one if busy)",
+    )
+    p.add_argument("--viewer-host", default=DEFAULT_HOST, help="3D viewer address")
+    p.add_argument("--no-viewer", action="store_true", help="run without the 3D viewer")
+    p.add_argument(
+        "--max-jobs",
+        type=_positive,
+        default=None,
+        help="training jobs at once, the rest queued (default 1 on CPU, 2 with CUDA)",
+    )
+    p.add_argument("--torch-threads", type=_positive, default=1, help="torch threads (default 1)")
+    p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
+    p.add_argument(
+        "--data",
+        metavar="DIR",
+        default=argparse.SUPPRESS,
+        help="data folder (default: $FLEXRL_DATA, else ./flexrl-data)",
+    )
+
+
+def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``serve`` on the ``flexrl`` command's subparsers."""
+    p = subparsers.add_parser(
+        "serve",
+        help="the web dashboard: launch, watch, compare and inspect runs",
+        description="Serve the dashboard and train the runs it launches in background "
+        "threads, into the same data folder as `flexrl train`.",
+        epilog=EPILOG,
+    )
+    add_arguments(p)
+    p.set_defaults(func=run_serve)
+    return p
+
+
+def _data_dir(args: argparse.Namespace) -> Path:
+    if getattr(args, "data_dir", None):  # set by flexrl_core.cli.main
+        return Path(args.data_dir)
+    if getattr(args, "data", None):
+        return Path(args.data)
+    from flexrl_core.store import default_data_dir
+
+    return default_data_dir()
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    """Serve until Ctrl-C; jobs then stop at an episode boundary, marked interrupted."""
+    import uvicorn
+
+    from app.main import create_app
+    from app.settings import make_settings
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        settings = make_settings(
+            _data_dir(args),
+            host=args.host,
+            port=args.port,
+            viewer_port=None if args.no_viewer else args.viewer_port,
+            viewer_host=args.viewer_host,
+            max_jobs=args.max_jobs,
+            torch_threads=args.torch_threads,
+        )
+    except ValueError as exc:
+        print(f"flexrl serve: error: {exc}", file=sys.stderr)
+        return 2
+    app = create_app(settings)
+
+    class Server(uvicorn.Server):
+        async def startup(self, sockets: Any = None) -> None:
+            await super().startup(sockets)
+            if self.started:
+                port = self.servers[0].sockets[0].getsockname()[1] if self.servers else None
+                _announce(settings, app, port)
+
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            # End live streams now: uvicorn waits for open connections before it runs
+            # the lifespan's shutdown, and a stream of a training run would never end.
+            closing = getattr(app.state, "closing", None)
+            if closing is not None:
+                closing.set()
+            super().handle_exit(sig, frame)
+
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=args.log_level,
+        timeout_graceful_shutdown=5,
+    )
+    # uvicorn re-raises the Ctrl-C it handled once it has shut down (jobs stopped and
+    # marked, viewer closed): a normal stop, not an error
+    with contextlib.suppress(KeyboardInterrupt):
+        Server(config).run()
+    return 0
+
+
+def _announce(settings: Any, app: Any, port: int | None) -> None:
+    from dataclasses import replace
+
+    url = replace(settings, port=port or settings.port).dashboard_url()
+    print(f"flexrl dashboard at {url}", flush=True)
+    viewer = getattr(app.state, "viewer", None)
+    if viewer is not None:
+        print(f"3D viewer at {viewer.url}", flush=True)
+    if settings.token:
+        print(
+            "the API needs this access token (the URL above carries it): " + settings.token,
+            flush=True,
+        )
+    print(
+        f"data folder {settings.data_dir.resolve()}; Ctrl-C stops (jobs stay resumable)", flush=True
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="flexrl serve", epilog=EPILOG)
+    add_arguments(parser)
+    parser.set_defaults(func=run_serve)
+    args = parser.parse_args(argv)
+    return run_serve(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
