@@ -678,7 +678,7 @@ def test_concurrent_clients_do_not_disturb_a_job(client):
 
 
 def test_flexrl_cli_runs_serve_with_its_data_folder(tmp_path, monkeypatch):
-    """What `flexrl serve` does once flexrl_core/cli.py registers add_serve_parser."""
+    """`flexrl serve`, registered in flexrl_core/cli.py, hands its parsed data folder on."""
     import app.serve
     from flexrl_core import cli
 
@@ -689,7 +689,6 @@ def test_flexrl_cli_runs_serve_with_its_data_folder(tmp_path, monkeypatch):
         return 0
 
     monkeypatch.setattr(app.serve, "run_serve", fake_run_serve)
-    monkeypatch.setattr(cli, "COMMANDS", [*cli.COMMANDS, app.serve.add_serve_parser])
     assert cli.main(["--data", str(tmp_path), "serve", "--port", "9001"]) == 0
     assert seen == {"data": tmp_path, "port": 9001}
     assert cli.main(["serve", "--data", str(tmp_path / "b")]) == 0
