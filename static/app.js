@@ -528,7 +528,7 @@ function renderRuns() {
     const p = run.progress;
     parts.fill.style.width = `${Math.round(100 * p.fraction)}%`;
     let line = `episode ${p.episodes_done} / ${p.episodes}`;
-    if (p.stages > 1) line += ` · stage ${p.stage} of 0–${p.stages - 1}`;
+    if (p.stages > 1) line += ` · stage ${p.stage} (stages 0–${p.stages - 1})`;
     if (p.eta_s !== null && run.status === "running") line += ` · ETA ${fmtDuration(p.eta_s)}`;
     const ev = run.latest_evaluation;
     if (ev) line += ` · last eval ${fmt(ev.mean)} (ep ${ev.episode + 1})`;
