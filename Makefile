@@ -41,9 +41,12 @@ format: install
 	$(VENV)/bin/ruff check --fix .
 	$(VENV)/bin/ruff format .
 
+# Speed measurements (not tests); installs the `bench` extra (Stable-Baselines3, the peer).
 bench: install
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,bench]'
 	$(PY) benchmarks/tasks_stepping.py
-	$(PY) benchmarks/throughput.py  # vs Stable-Baselines3 when the `bench` extra is installed
+	$(PY) benchmarks/throughput.py
+	$(PY) benchmarks/surface_redraw.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info
