@@ -20,7 +20,7 @@ from flexrl_core.tasks.base import TaskSpec
 class StageConfig(BaseModel):
     """One curriculum stage (thesis Tables 2, 3, 6-1 are lists of these)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True)
 
     start_episode: int = Field(0, ge=0)
     """First training episode of the stage; the first stage starts at 0."""
@@ -34,7 +34,11 @@ class StageConfig(BaseModel):
 class ExperimentConfig(BaseModel):
     """Everything that defines a training run."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    # The docstring under each field becomes its description in the JSON schema, which the
+    # dashboard's form shows: one definition of every field, its default and its source.
+    model_config = ConfigDict(
+        frozen=True, extra="forbid", allow_inf_nan=False, use_attribute_docstrings=True
+    )
 
     name: str = ""
     """Free label shown in listings."""
