@@ -9,12 +9,18 @@ in the hot loop), state gathered into numpy arrays for vectorised observations a
 from __future__ import annotations
 
 import copy
+import os
 from functools import lru_cache
 
 import mujoco
 import numpy as np
 
 from flexrl_core.tasks.base import Task
+
+if "DISPLAY" not in os.environ:
+    # Headless: dm_control (imported lazily by the task domains for its models) would try
+    # GLFW first and warn that X11 is missing; EGL renders offscreen where rendering is used.
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 class MujocoBatch:
