@@ -525,24 +525,8 @@ class RunStore:
 
     @staticmethod
     def _run_record(row: tuple) -> RunRecord:
-        r = dict(zip(_RUN_COLUMNS, row, strict=True))
-        return RunRecord(
-            id=r["id"],
-            name=r["name"],
-            config=json.loads(r["config"]),
-            task=r["task"],
-            experiments=r["experiments"],
-            episodes=r["episodes"],
-            status=r["status"],
-            episodes_done=r["episodes_done"],
-            created_at=r["created_at"],
-            started_at=r["started_at"],
-            updated_at=r["updated_at"],
-            ended_at=r["ended_at"],
-            error=r["error"],
-            pid=r["pid"],
-            host=r["host"],
-        )
+        r = dict(zip(_RUN_COLUMNS, row, strict=True))  # columns are RunRecord's fields
+        return RunRecord(**{**r, "config": json.loads(r["config"])})
 
     def start_run(self, run_id: str, resume_after: int | None = None) -> RunRecord:
         """Claim a run for this process (status ``running``, with its pid) before training.

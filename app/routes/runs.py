@@ -5,6 +5,7 @@ them)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Annotated
 
@@ -40,21 +41,9 @@ def run_out(run: RunRecord, store: RunStore, jobs: JobManager) -> RunOut:
     upcoming = min(run.episodes_done, run.episodes - 1)  # the episode trained next
     summary = store.latest_evaluation(run.id)
     job = jobs.state(run.id)
+    stored = {k: v for k, v in dataclasses.asdict(run).items() if k != "config"}
     return RunOut(
-        id=run.id,
-        name=run.name,
-        task=run.task,
-        status=run.status,  # type: ignore[arg-type]
-        experiments=run.experiments,
-        episodes=run.episodes,
-        episodes_done=run.episodes_done,
-        created_at=run.created_at,
-        started_at=run.started_at,
-        updated_at=run.updated_at,
-        ended_at=run.ended_at,
-        error=run.error,
-        pid=run.pid,
-        host=run.host,
+        **stored,
         config=config,
         stages=stage_rows(config),
         progress=Progress(
