@@ -78,6 +78,7 @@ class Agent:
         sm = np.tile(self._sub_s * s_mask, (self.E, 1))  # (P, S)
         am = np.tile(self._sub_a * a_mask, (self.E, 1))  # (P, A)
         self.learners.set_masks(sm, am)
+        self._action_mask = torch.as_tensor(a_mask, device=self.device)  # (A,), for act()
         self.stage = stage
 
     # -- experiments <-> learners -----------------------------------------------------
@@ -111,7 +112,7 @@ class Agent:
         every task here."""
         x = self._as_tensor(states, self.spec.n_observations, "states")
         a = self.to_experiments(self.learners.act(self.to_learners(x)))
-        return (self.scale(a) * self._experiment_action_mask()).cpu().numpy()
+        return (self.scale(a) * self._action_mask).cpu().numpy()
 
     def q_value(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Q(s, a) under the current stage's masks: (E, N, S), (E, N, A) -> (E, N).
@@ -123,9 +124,6 @@ class Agent:
             raise ValueError(f"states {tuple(x.shape)} and actions {tuple(a.shape)} disagree")
         q = self.learners.q_value(self.to_learners(x), self.to_learners(self.unscale(a)))
         return q.view(self.E, self.G, -1).sum(dim=1).cpu().numpy()
-
-    def _experiment_action_mask(self) -> Tensor:
-        return torch.as_tensor(self.experiment_masks(self.stage)[1], device=self.device)
 
     def _as_tensor(self, x: np.ndarray, dim: int, what: str) -> Tensor:
         arr = np.asarray(x, dtype=np.float32)
