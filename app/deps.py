@@ -8,7 +8,6 @@ get them through the ``*Dep`` annotations, never through module globals.
 from __future__ import annotations
 
 import logging
-import re
 import secrets
 import threading
 from collections import OrderedDict
@@ -22,14 +21,14 @@ from pydantic import ValidationError
 from app.jobs import JobConflictError, JobManager
 from app.settings import Settings
 from flexrl_core.agents.agent import Agent
-from flexrl_core.config import ExperimentConfig
+from flexrl_core.config import validation_problems
+from flexrl_core.runs import load_agent
 from flexrl_core.store import (
     CheckpointError,
     CheckpointRecord,
     RunRecord,
     RunStore,
     UnknownRunError,
-    load_agent,
 )
 
 
@@ -115,40 +114,13 @@ def field_error(loc: list[str | int], msg: str, kind: str = "value_error") -> HT
     return HTTPException(status_code=422, detail=[{"loc": loc, "msg": msg, "type": kind}])
 
 
-_FIELDS = set(ExperimentConfig.model_fields)
-_STAGE = re.compile(r"^curriculum stage (\d+)")
-
-
-def _refine(loc: tuple[Any, ...], msg: str) -> tuple[list[Any], str]:
-    """Name the field of a config-level error: the config's own checks (unknown task, a
-    stage starting after the last episode, ...) raise with an empty location but start
-    their message with what they are about."""
-    msg = msg.removeprefix("Value error, ")
-    loc_list = list(loc)
-    at_config = not loc_list or loc_list[-1] in ("body", "config", "overrides")
-    if at_config:
-        if m := _STAGE.match(msg):
-            loc_list += ["curriculum", int(m.group(1))]
-        elif msg.startswith("unknown task"):
-            loc_list.append("task")
-        else:
-            word = re.split(r"[\s:\[.']", msg, maxsplit=1)[0]
-            if word in _FIELDS:
-                loc_list.append(word)
-            elif msg.startswith("algorithm "):
-                loc_list.append("algorithm")
-    return loc_list, msg
-
-
 def describe_errors(
     exc: ValidationError | RequestValidationError, prefix: tuple[Any, ...] = ()
 ) -> list[dict[str, Any]]:
     """Validation errors as JSON-safe ``{loc, msg, type}`` with the field named."""
-    out = []
-    for err in exc.errors():
-        loc, msg = _refine(prefix + tuple(err.get("loc", ())), str(err.get("msg", "")))
-        out.append({"loc": loc, "msg": msg, "type": str(err.get("type", "value_error"))})
-    return out
+    return [
+        {"loc": list(p.loc), "msg": p.msg, "type": p.type} for p in validation_problems(exc, prefix)
+    ]
 
 
 def invalid(exc: ValidationError, prefix: tuple[Any, ...] = ()) -> HTTPException:

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.schemas import JobState
+from flexrl_core.runs import train
 from flexrl_core.store import STARTABLE, RunRecord, RunStore, StoreError, UnknownRunError
-from flexrl_core.training import train
 
 log = logging.getLogger("flexrl.jobs")
 

@@ -78,7 +78,7 @@ def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _data_dir(args: argparse.Namespace) -> Path:
-    if getattr(args, "data_dir", None):  # set by flexrl_core.cli.main
+    if getattr(args, "data_dir", None):  # the CLI resolves it (flexrl_core.cli.COMMAND_GROUP)
         return Path(args.data_dir)
     if getattr(args, "data", None):
         return Path(args.data)

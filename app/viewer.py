@@ -229,7 +229,8 @@ class FlexViewer:
 
         For ``flexrl serve``: start it on the dashboard's host and ``--viewer-port``, and
         report :attr:`url` (the port viser actually bound) for the page to embed."""
-        from flexrl_core.store import RunStore, load_agent
+        from flexrl_core.runs import load_agent
+        from flexrl_core.store import RunStore
 
         store = RunStore(data_dir)
 

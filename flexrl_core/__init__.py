@@ -12,9 +12,10 @@ The public API; everything else is importable from its module but may change::
 from flexrl_core.config import ExperimentConfig, load_config, parse_config
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.presets import Preset, preset, presets
-from flexrl_core.store import RunStore, load_agent
+from flexrl_core.runs import load_agent, train
+from flexrl_core.store import RunStore
 from flexrl_core.tasks import make_task
-from flexrl_core.training import TrainResult, train
+from flexrl_core.training import TrainResult
 
 __all__ = [
     "Curriculum",

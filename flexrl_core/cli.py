@@ -9,8 +9,9 @@ command could not be done (unknown run id, damaged store), 2 an invalid config o
 command line (the message names the field), 130 stopped by Ctrl-C (resumable).
 
 This module only parses, formats and wires: training is ``flexrl_core.train``, storage is
-``flexrl_core.store``. A new command (``flexrl serve``, by the web dashboard in ``app/``)
-is one ``_add_<name>`` function registered in :data:`COMMANDS`.
+``flexrl_core.store``, terminal progress ``flexrl_core.progress``. A new command is one
+``_add_<name>`` function in :data:`COMMANDS`; a command from outside the library (``flexrl
+serve``, by the web dashboard) registers in the :data:`COMMAND_GROUP` entry-point group.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import argparse
 import csv
 import difflib
 import json
-import math
 import signal
 import sys
 import threading
@@ -32,9 +32,10 @@ from typing import Any, TextIO
 
 from pydantic import ValidationError
 
-from flexrl_core.config import ExperimentConfig, parse_config
-from flexrl_core.events import EpisodeEnd, Evaluation, Event, RunEnded, RunStarted, StageSwitch
+from flexrl_core.agents.agent import resolve_device
+from flexrl_core.config import ExperimentConfig, config_to_toml, parse_config, validation_problems
 from flexrl_core.presets import preset, presets
+from flexrl_core.progress import ProgressView
 from flexrl_core.store import RunRecord, RunStore, StoreError, default_data_dir
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -84,13 +85,13 @@ def parse_assignments(items: list[str]) -> dict[str, Any]:
 def describe_validation(exc: ValidationError, source: str) -> str:
     """One line per problem, naming the field, its allowed values and what was given."""
     lines = []
-    for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"])
-        msg = err["msg"].removeprefix("Value error, ")
-        if err["type"] == "extra_forbidden":
+    for problem in validation_problems(exc):
+        loc = ".".join(str(p) for p in problem.loc)
+        msg = problem.msg
+        if problem.type == "extra_forbidden":
             msg = f"unknown field; fields are: {', '.join(ExperimentConfig.model_fields)}"
-        elif loc and err["type"] != "missing":
-            msg += f" (got {err['input']!r})"
+        elif loc and problem.type != "missing":
+            msg += f" (got {problem.input!r})"
         lines.append(f"{source}: {loc + ': ' if loc else ''}{msg}")
     return "\n".join(lines)
 
@@ -122,171 +123,16 @@ def build_config(args: argparse.Namespace) -> ExperimentConfig:
     overrides = {k: v for k, v in flags.items() if v is not None}
     overrides.update(parse_assignments(args.set or []))
     if overrides.get("device") == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise UsageError(
-                "device: 'cuda' was asked for but torch sees no CUDA device "
-                "(allowed: auto, cpu, cuda)"
-            )
+        try:
+            resolve_device("cuda")
+        except ValueError as exc:
+            raise UsageError(f"device: {exc} (allowed: auto, cpu, cuda)") from None
     if overrides:
         source += " with " + ", ".join(f"{k}={v!r}" for k, v in overrides.items())
     try:
         return parse_config({**base, **overrides})
     except ValidationError as exc:
         raise UsageError(describe_validation(exc, source)) from None
-
-
-def config_to_toml(config: ExperimentConfig) -> str:
-    """The config as a TOML file ``flexrl train --config`` reads back (fields left at
-    ``None`` are omitted: TOML has no null, and ``None`` is their default)."""
-
-    def literal(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, list):
-            return "[" + ", ".join(literal(x) for x in v) + "]"
-        raise TypeError(f"cannot write {v!r} as TOML")
-
-    data = config.model_dump()
-    stages = data.pop("curriculum")
-    lines = [f"{k} = {literal(v)}" for k, v in data.items() if v is not None]
-    for stage in stages or []:
-        lines += ["", "[[curriculum]]"] + [f"{k} = {literal(v)}" for k, v in stage.items()]
-    return "\n".join(lines) + "\n"
-
-
-# -- progress on stderr -------------------------------------------------------------------
-def _fmt_duration(seconds: float | None) -> str:
-    if seconds is None or not math.isfinite(seconds):
-        return "-:--:--"
-    s = int(seconds)
-    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
-
-
-class ProgressView:
-    """Episode, stage, latest evaluation mean ± std and ETA: a rich progress bar on a
-    terminal, one line per evaluation otherwise (logs, CI)."""
-
-    def __init__(self, run_id: str, stream: TextIO = sys.stderr) -> None:
-        from rich.console import Console
-
-        self.run_id = run_id
-        self.console = Console(file=stream, highlight=False, soft_wrap=True)
-        self.live = self.console.is_terminal
-        self.progress: Any = None
-        self.task: Any = None
-        self.total = 0
-        self.started_at = time.monotonic()
-        self.first_episode = 0
-        self.done = 0
-        self.stage = 0
-        self.eval_text = "eval —"
-
-    def on_event(self, event: Event) -> None:
-        if isinstance(event, RunStarted):
-            self._start(event)
-        elif isinstance(event, StageSwitch):
-            self.stage = event.stage
-            self.say(
-                f"stage {event.stage} from episode {event.episode}: replay memory cleared, "
-                "warm-up episodes first (thesis §4-2)"
-            )
-        elif isinstance(event, EpisodeEnd):
-            self.done = event.episode + 1
-            self.stage = event.stage
-            self._update()
-        elif isinstance(event, Evaluation):
-            mean, std = _pooled(event.returns, event.returns_std)
-            self.eval_text = f"eval {mean:.1f} ± {std:.1f}"
-            if not self.live:
-                self.say(
-                    f"{event.episode + 1}/{self.total} episodes, stage {event.stage}, "
-                    f"{self.eval_text} (episode {event.episode}), elapsed "
-                    f"{_fmt_duration(self._elapsed())}, eta {_fmt_duration(self._eta())}"
-                )
-            self._update()
-        elif isinstance(event, RunEnded):
-            self.close()
-
-    def _start(self, event: RunStarted) -> None:
-        self.total, self.first_episode, self.done = (
-            event.episodes,
-            event.start_episode,
-            event.start_episode,
-        )
-        self.started_at = time.monotonic()
-        where = f" from episode {event.start_episode}" if event.start_episode else ""
-        self.say(
-            f"run {self.run_id}: {event.experiments} experiment(s), {event.episodes} "
-            f"episodes{where}; Ctrl-C stops after the current episode (resumable)"
-        )
-        if self.live:
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self.progress = Progress(
-                TextColumn("episode"),
-                MofNCompleteColumn(),
-                BarColumn(),
-                TextColumn("stage {task.fields[stage]}"),
-                TextColumn("{task.fields[eval]}"),
-                TimeElapsedColumn(),
-                TextColumn("eta"),
-                TimeRemainingColumn(),
-                console=self.console,
-            )
-            self.progress.start()
-            self.task = self.progress.add_task(
-                "train",
-                total=event.episodes,
-                completed=event.start_episode,
-                stage=0,
-                eval=self.eval_text,
-            )
-
-    def _update(self) -> None:
-        if self.progress is not None:
-            self.progress.update(
-                self.task, completed=self.done, stage=self.stage, eval=self.eval_text
-            )
-
-    def _elapsed(self) -> float:
-        return time.monotonic() - self.started_at
-
-    def _eta(self) -> float | None:
-        trained = self.done - self.first_episode
-        if trained <= 0:
-            return None
-        return self._elapsed() / trained * (self.total - self.done)
-
-    def say(self, text: str) -> None:
-        if self.progress is not None:
-            self.progress.console.print(text)
-        else:
-            self.console.print(text)
-
-    def close(self) -> None:
-        if self.progress is not None:
-            self.progress.stop()
-            self.progress = None
-
-
-def _pooled(means: list[float], stds: list[float]) -> tuple[float, float]:
-    """Mean over experiments, and std over every experiment and start."""
-    m = sum(means) / len(means)
-    var = sum(s * s + (x - m) ** 2 for x, s in zip(means, stds, strict=True)) / len(means)
-    return m, math.sqrt(var)
 
 
 @contextmanager
@@ -319,7 +165,7 @@ def _open_store(args: argparse.Namespace) -> RunStore:
 
 def _run_training(args: argparse.Namespace, run: RunRecord, config: ExperimentConfig | None) -> int:
     """Train ``run`` (new or resumed) with progress and Ctrl-C handling; the exit code."""
-    from flexrl_core.training import train
+    from flexrl_core.runs import train
 
     view = ProgressView(run.id)
     stop = threading.Event()
@@ -644,14 +490,6 @@ def _add_export(sub: Any) -> None:
     p.set_defaults(func=cmd_export)
 
 
-def _add_serve(sub: Any) -> None:
-    """`flexrl serve`: the web dashboard. ``app.serve`` imports nothing heavy at module
-    level, and flexrl_core stays free of web imports until the command runs."""
-    from app.serve import add_serve_parser
-
-    add_serve_parser(sub)
-
-
 COMMANDS: list[Callable[[Any], None]] = [
     _add_presets,
     _add_train,
@@ -659,8 +497,27 @@ COMMANDS: list[Callable[[Any], None]] = [
     _add_show,
     _add_resume,
     _add_export,
-    _add_serve,
 ]
+"""The library's own commands: each adds its subparser, whose ``func(args)`` returns the
+exit code."""
+
+COMMAND_GROUP = "flexrl.commands"
+"""Entry-point group of commands registered from outside the library: the web dashboard
+registers ``serve`` there (``pyproject.toml``), so ``flexrl_core`` never imports ``app``.
+An entry point names an ``add(subparsers)`` function like those in :data:`COMMANDS`; its
+command's ``func(args)`` gets ``args.data_dir``, the resolved data folder."""
+
+
+def _registered_commands() -> list[Callable[[Any], None]]:
+    from importlib.metadata import entry_points
+
+    adds = []
+    for ep in entry_points(group=COMMAND_GROUP):
+        try:
+            adds.append(ep.load())
+        except ImportError as exc:  # e.g. the web extra's packages are missing
+            print(f"flexrl: command {ep.name!r} unavailable: {exc}", file=sys.stderr)
+    return adds
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -675,7 +532,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--data", metavar="DIR", help="data folder (default: $FLEXRL_DATA, else ./flexrl-data)"
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in COMMANDS:
+    for add in [*COMMANDS, *_registered_commands()]:
         add(sub)
     return parser
 

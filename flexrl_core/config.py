@@ -6,11 +6,14 @@ frozen: derive a changed copy with :meth:`ExperimentConfig.with_overrides`, neve
 
 from __future__ import annotations
 
+import json
+import re
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.tasks import task_names, task_spec
@@ -181,6 +184,29 @@ class ExperimentConfig(BaseModel):
         return ExperimentConfig.model_validate({**self.model_dump(), **updates})
 
 
+def config_to_toml(config: ExperimentConfig) -> str:
+    """The config as a TOML file ``flexrl train --config`` reads back (fields left at
+    ``None`` are omitted: TOML has no null, and ``None`` is their default)."""
+
+    def literal(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(literal(x) for x in v) + "]"
+        raise TypeError(f"cannot write {v!r} as TOML")
+
+    data = config.model_dump()
+    stages = data.pop("curriculum")
+    lines = [f"{k} = {literal(v)}" for k, v in data.items() if v is not None]
+    for stage in stages or []:
+        lines += ["", "[[curriculum]]"] + [f"{k} = {literal(v)}" for k, v in stage.items()]
+    return "\n".join(lines) + "\n"
+
+
 def parse_config(data: dict[str, Any]) -> ExperimentConfig:
     """Validate a plain mapping (TOML table, JSON body) into an :class:`ExperimentConfig`."""
     return ExperimentConfig.model_validate(data)
@@ -196,10 +222,50 @@ def load_config(path: str | Path) -> ExperimentConfig:
     return parse_config(data)
 
 
-def describe_error(exc: ValidationError) -> str:
-    """One readable line per problem, naming the field."""
-    lines = []
+class Problem(NamedTuple):
+    """One validation problem, located at the field it is about."""
+
+    loc: tuple[str | int, ...]  # e.g. ("curriculum", 1, "states"); () for the whole config
+    msg: str
+    type: str
+    input: Any = None
+
+
+_FIELDS = frozenset(ExperimentConfig.model_fields)
+_STAGE = re.compile(r"^curriculum stage (\d+)")
+
+
+class _HasErrors(Protocol):
+    def errors(self) -> Sequence[Any]: ...
+
+
+def validation_problems(exc: _HasErrors, prefix: tuple[str | int, ...] = ()) -> list[Problem]:
+    """The problems of a failed validation (pydantic's ``ValidationError``, or FastAPI's
+    ``RequestValidationError`` of a body holding a config), each at its field (under
+    ``prefix``).
+
+    The config's own checks (unknown task, a stage starting after the last episode, ...)
+    raise with an empty location but begin their message with what they are about; their
+    location is derived from that, so every problem names a field. The CLI prints these,
+    the API returns them as FastAPI-style ``{loc, msg, type}``."""
+    out = []
     for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "config"
-        lines.append(f"{loc}: {err['msg']}")
-    return "; ".join(lines)
+        loc = (*prefix, *err.get("loc", ()))
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        if not loc or loc[-1] in ("body", "config", "overrides"):
+            loc = (*loc, *_located(msg))
+        out.append(Problem(loc, msg, str(err.get("type", "value_error")), err.get("input")))
+    return out
+
+
+def _located(msg: str) -> tuple[str | int, ...]:
+    if m := _STAGE.match(msg):
+        return ("curriculum", int(m.group(1)))
+    if msg.startswith("unknown task"):
+        return ("task",)
+    word = re.split(r"[\s:\[.']", msg, maxsplit=1)[0]
+    if word in _FIELDS:
+        return (word,)
+    if msg.startswith("algorithm "):
+        return ("algorithm",)
+    return ()

@@ -7,6 +7,8 @@ experiment, per-component values by ``TaskSpec.reward_components``.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar, Literal
 
@@ -59,6 +61,18 @@ class Evaluation(Event):
     returns: list[float]  # (E,) mean over starts
     returns_std: list[float]  # (E,) std over starts
     components: list[list[float]]  # (E, C) mean over starts
+
+    def pooled(self) -> tuple[float, float]:
+        """(mean over experiments, std over every experiment and start)."""
+        return pooled_mean_std(self.returns, self.returns_std)
+
+
+def pooled_mean_std(means: Sequence[float], stds: Sequence[float]) -> tuple[float, float]:
+    """Mean and std of the union of equal-sized groups given each group's mean and std:
+    the std pools within- and between-group spread, ``E[std_e² + (mean_e − mean)²]``."""
+    mean = sum(means) / len(means)
+    var = sum(s * s + (m - mean) ** 2 for m, s in zip(means, stds, strict=True)) / len(means)
+    return mean, math.sqrt(var)
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,7 @@ class TwinPendulums(Task):
         super().__init__(num_instances, spec)
         self.poles = [Pendulum(num_instances), Pendulum(num_instances)]
         self.sent_actions: list[np.ndarray] = []  # every action the task received
+        self.given_components: list[np.ndarray] = []  # every (N, 2) reward split it returned
 
     def _obs(self, o1: np.ndarray, o2: np.ndarray) -> np.ndarray:
         return np.concatenate([o1[:, :2], o2[:, :2], o1[:, 2:], o2[:, 2:]], axis=1)
@@ -58,6 +59,7 @@ class TwinPendulums(Task):
         r1 = self.poles[0].step(actions[:, :1])
         r2 = self.poles[1].step(actions[:, 1:])
         comps = np.stack([0.5 * r1.reward, 0.5 * r2.reward], axis=1)
+        self.given_components.append(comps)
         return StepResult(self._obs(r1.observation, r2.observation), comps.sum(1), comps)
 
     def qpos(self) -> np.ndarray:

@@ -23,7 +23,8 @@ from app.settings import LOOPBACK_NAMES, Settings, is_loopback, make_settings
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import actor_surface, critic_surface
 from flexrl_core.presets import presets
-from flexrl_core.store import RunStore, load_agent
+from flexrl_core.runs import load_agent
+from flexrl_core.store import RunStore
 from flexrl_core.tasks import task_names
 
 TINY = dict(

@@ -8,7 +8,8 @@ import torch
 
 from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.training import Trainer, train
+from flexrl_core.runs import train
+from flexrl_core.training import Trainer
 
 # small networks keep these tests fast; the invariants do not depend on sizes
 SMALL = dict(

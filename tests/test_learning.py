@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.training import train
+from flexrl_core.runs import train
 
 BALANCED = 140.0
 

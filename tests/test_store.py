@@ -309,3 +309,60 @@ def test_cancelled_run_resumes_from_its_checkpoint(tmp_path):
         train(None, data_dir=tmp_path, run_id=first.run_id)
     with pytest.raises(ValueError, match="another config"):
         train(tiny_config(episodes=7), data_dir=tmp_path, run_id=first.run_id)
+
+
+def test_runs_table_columns_are_the_run_record_fields(tmp_path):
+    """RunRecord is the one declaration of a run: the table holds each of its fields."""
+    from dataclasses import fields
+
+    from flexrl_core.store import RunRecord
+
+    with RunStore(tmp_path) as store:
+        conn = sqlite3.connect(store.db_path)
+        columns = {row[1] for row in conn.execute("PRAGMA table_info(runs)")}
+        conn.close()
+    assert {f.name for f in fields(RunRecord)} <= columns
+
+
+def test_a_version_1_database_is_migrated_and_keeps_its_runs(tmp_path):
+    """A data folder written before studies existed (schema v1) opens, gains the study
+    column, and its runs and metrics are all still there."""
+    from flexrl_core.store.schema import MIGRATIONS
+
+    conn = sqlite3.connect(tmp_path / DB_NAME)
+    for statement in MIGRATIONS[0].split(";"):
+        if statement.strip():
+            conn.execute(statement)
+    conn.execute(
+        "INSERT INTO runs (id, name, config, task, experiments, episodes, status,"
+        " created_at, updated_at) VALUES ('abcd0001', 'old', ?, 'pendulum', 2, 4,"
+        " 'finished', 1.0, 2.0)",
+        (tiny_config().model_dump_json(),),
+    )
+    conn.execute(
+        "INSERT INTO metrics VALUES ('abcd0001', 'eval', 1, 0, 0, 7.0, 1.0, '[7.0]', NULL)"
+    )
+    conn.execute("PRAGMA user_version = 1")
+    conn.commit()
+    conn.close()
+
+    with RunStore(tmp_path) as store:
+        assert store.schema_version() == SCHEMA_VERSION > 1
+        run = store.get_run("abcd0001")
+        assert (run.name, run.status, run.study) == ("old", "finished", None)
+        assert store.evaluations(run.id)[0].returns == (7.0,)
+        # the migrated table takes study runs like a new one
+        tagged = store.create_run(tiny_config(), name="new", study="fig7-x")
+        assert [r.id for r in store.list_runs(study="fig7-x")] == [tagged.id]
+
+
+def test_study_runs_are_tagged_and_listed_by_study(tmp_path):
+    a = train(tiny_config(episodes=1), data_dir=tmp_path, study="s1", name="a")
+    b = train(tiny_config(episodes=1), data_dir=tmp_path, name="b")
+    with RunStore(tmp_path) as store:
+        assert store.get_run(a.run_id).study == "s1"
+        assert store.get_run(b.run_id).study is None
+        assert [r.id for r in store.list_runs(study="s1")] == [a.run_id]
+        assert {r.id for r in store.list_runs(status="finished")} == {a.run_id, b.run_id}
+        assert store.list_runs(status="finished", study="s2") == []
+        assert store.get_run(a.run_id).to_dict()["study"] == "s1"

@@ -30,7 +30,7 @@ from app.viewer_scene import GHOST_EVERY, PENDULUM_DRAWING
 from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import rollout_for
-from flexrl_core.training import train
+from flexrl_core.runs import train
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 SMALL = dict(
