@@ -36,6 +36,7 @@ from flexrl_core.agents.agent import resolve_device
 from flexrl_core.config import ExperimentConfig, config_to_toml, parse_config, validation_problems
 from flexrl_core.presets import preset, presets
 from flexrl_core.progress import ProgressView
+from flexrl_core.resources import TooLargeError, check_fits
 from flexrl_core.store import RunRecord, RunStore, StoreError, default_data_dir
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -238,6 +239,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.dry_run:
         print(config_to_toml(config), end="")
         return EXIT_OK
+    try:
+        check_fits(config)  # refused before the run exists (exit 2)
+    except TooLargeError as exc:
+        raise UsageError(str(exc)) from None
     with _open_store(args) as store:
         run = store.create_run(config, name=args.name or config.name or args.preset)
     return _run_training(args, run, config)

@@ -39,6 +39,8 @@ class ExperimentConfig(BaseModel):
 
     # The docstring under each field becomes its description in the JSON schema, which the
     # dashboard's form shows: one definition of every field, its default and its source.
+    # Upper bounds only keep a number sane (no 10^12-step episodes); whether a run fits the
+    # machine is flexrl_core.resources' estimate, checked before a run starts.
     model_config = ConfigDict(
         frozen=True, extra="forbid", allow_inf_nan=False, use_attribute_docstrings=True
     )
@@ -60,17 +62,17 @@ class ExperimentConfig(BaseModel):
 
     experiments: int = Field(1, ge=1, le=256)
     """E experiments (seeds) trained together as one batched network (thesis ch. 8)."""
-    episodes: int = Field(100, ge=1)
+    episodes: int = Field(100, ge=1, le=1_000_000)
     """Training episodes (warm-up episodes come on top)."""
-    episode_steps: int | None = Field(None, ge=1)
+    episode_steps: int | None = Field(None, ge=1, le=1_000_000)
     """Control steps per episode; ``None`` is the task's own time limit."""
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, le=2**32 - 1)
     """Experiment e uses seed ``seed + e``, so a run with E experiments matches E one-
     experiment runs with seeds seed, seed+1, ..."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """``auto`` takes CUDA when present."""
 
-    batch_size: int = Field(64, ge=1)
+    batch_size: int = Field(64, ge=1, le=65_536)
     """Table 4."""
     actor_lr: float = Field(1e-4, gt=0)
     """Adam learning rate of the actor, Table 4."""
@@ -80,7 +82,7 @@ class ExperimentConfig(BaseModel):
     """Discount. Not in Table 4; 0.99 as in the DDPG paper (Lillicrap et al. 2016)."""
     tau: float = Field(0.01, gt=0, le=1)
     """Soft target update rate ("target network tracking rate", Table 4)."""
-    buffer_size: int = Field(100_000, ge=1)
+    buffer_size: int = Field(100_000, ge=1, le=100_000_000)
     """Replay memory capacity per experiment, Table 4."""
     ou_mu: float = 0.0
     """Ornstein–Uhlenbeck mean, Table 4."""
@@ -88,32 +90,32 @@ class ExperimentConfig(BaseModel):
     """Ornstein–Uhlenbeck σ, Table 4 (in normalised action units)."""
     ou_theta: float = Field(0.15, ge=0)
     """Ornstein–Uhlenbeck θ, Table 4."""
-    warmup_episodes: int = Field(1, ge=0)
+    warmup_episodes: int = Field(1, ge=0, le=10_000)
     """Episodes at the start of every stage that act (policy + noise) and fill the replay
     memory without training (thesis Alg. 3). The thesis does not give the count; one
     episode (1000 transitions on the MuJoCo tasks) is ours."""
-    updates_per_step: int = Field(1, ge=0)
+    updates_per_step: int = Field(1, ge=0, le=1_000)
     """Gradient updates per environment step (thesis Alg. 2/3: one)."""
 
-    actor_hidden: int = Field(100, ge=1)
+    actor_hidden: int = Field(100, ge=1, le=16_384)
     """Units per hidden layer of each actor column, Table 4."""
-    actor_layers: int = Field(3, ge=1)
+    actor_layers: int = Field(3, ge=1, le=64)
     """Hidden layers, Table 4."""
-    critic_hidden: int = Field(200, ge=1)
+    critic_hidden: int = Field(200, ge=1, le=16_384)
     """Units per hidden layer of the single-column critic, Table 4."""
-    critic_column_hidden: int = Field(100, ge=1)
+    critic_column_hidden: int = Field(100, ge=1, le=16_384)
     """Units per layer per column of the multi-column / progressive critic (thesis §5-1),
     and of each decentralized critic (Table 4)."""
-    critic_layers: int = Field(3, ge=1)
+    critic_layers: int = Field(3, ge=1, le=64)
     """Hidden layers, Table 4."""
     leaky_slope: float = Field(0.01, ge=0, lt=1)
     """Negative slope of the leaky ReLU; 0.01 is Lasagne's default, the thesis's library."""
 
-    eval_interval: int = Field(10, ge=1)
+    eval_interval: int = Field(10, ge=1, le=1_000_000)
     """Evaluate every this many episodes (thesis Fig. 7 and 8 captions)."""
-    eval_starts: int = Field(10, ge=1)
+    eval_starts: int = Field(10, ge=1, le=100_000)
     """Randomised start states per evaluation (thesis Fig. 7 and 8 captions)."""
-    torch_threads: int | None = Field(None, ge=1)
+    torch_threads: int | None = Field(None, ge=1, le=1_024)
     """Cap on torch's intra-op threads while training; ``None`` leaves torch's default."""
 
     @model_validator(mode="after")

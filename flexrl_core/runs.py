@@ -17,6 +17,7 @@ import torch
 from flexrl_core.agents.agent import Agent, resolve_device
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.events import CheckpointSaved, Evaluation, Event, RunEnded, RunStarted
+from flexrl_core.resources import check_fits
 from flexrl_core.store import CheckpointError, CheckpointRecord, RunRecord, RunStore
 from flexrl_core.training import StopSignal, Trainer, TrainResult
 
@@ -31,6 +32,7 @@ def train(
     name: str | None = None,
     study: str | None = None,
     checkpoint_every: int = 1,
+    memory_budget: int | None = None,
 ) -> TrainResult:
     """Train ``config`` to the end (or until ``stop`` is set) and return the result.
 
@@ -45,7 +47,13 @@ def train(
     of every stage and every ``checkpoint_every`` episodes (``latest``; 0: only those).
     The replay memory is not checkpointed: a resumed run re-enters its stage with an empty
     memory and warm-up episodes, as at a stage switch (thesis §4-2). The result carries
-    ``run_id``. ``study`` tags a new run as part of a study (:mod:`flexrl_core.studies`)."""
+    ``run_id``. ``study`` tags a new run as part of a study (:mod:`flexrl_core.studies`).
+
+    A run whose estimated memory exceeds ``memory_budget`` bytes (default: half the memory
+    available) is refused with :class:`~flexrl_core.resources.TooLargeError` before
+    anything is allocated or stored."""
+    if config is not None:
+        check_fits(config, memory_budget)
     if data_dir is None:
         if run_id is not None:
             raise TypeError("train(): run_id= needs data_dir=")
@@ -55,6 +63,7 @@ def train(
 
     with RunStore(data_dir) as store:
         run, config = open_run(store, config, run_id=run_id, name=name, study=study)
+        check_fits(config, memory_budget)
         trainer = Trainer(config)
         found = store.latest_good_checkpoint(run.id, map_location=trainer.agent.device)
         store.start_run(run.id, resume_after=found[0].episode if found else None)

@@ -1,0 +1,145 @@
+"""Will a run fit? Its memory, estimated from the config alone, before anything is built.
+
+A valid config can still ask for far more than a machine has (``experiments`` × a large
+``eval_starts`` is E × eval_starts MuJoCo instances; ``buffer_size`` and the hidden sizes
+scale the replay and the networks). :func:`check_fits` refuses such a run with an error that
+names the fields making it large and gives the estimate against the budget; the CLI, the
+API and :func:`flexrl_core.train` call it before they start a run.
+
+The estimate is an upper bound of the big allocations, not of every byte: the replay
+memory, the networks with their gradients, Adam moments and targets, the activations of
+one update, the task instances for training and evaluation, and the noise of one episode.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from typing import NamedTuple
+
+from flexrl_core.config import ExperimentConfig
+
+FLOAT = 4  # bytes: networks and replay are float32
+# Measured: one MuJoCo instance (MjModel copy + MjData with its default arena) of the
+# cartpole, two-cartpole and reacher tasks costs 452–458 KiB of RSS; round up.
+MUJOCO_INSTANCE_BYTES = 512 * 1024
+PLAIN_INSTANCE_BYTES = 1024  # the numpy pendulum: a few floats per instance
+BASE_BYTES = 64 * 1024 * 1024  # per run: one-off tensors, the task model, Python objects
+DEFAULT_BUDGET_FRACTION = 0.5
+"""Default budget: this fraction of the memory available when the check runs."""
+
+
+class MemoryEstimate(NamedTuple):
+    total: int  # bytes
+    parts: dict[str, int]  # bytes per part, e.g. {"replay": ..., "eval_tasks": ...}
+    fields: dict[str, tuple[str, ...]]  # the config fields each part grows with
+
+    def largest(self) -> list[tuple[str, int]]:
+        return sorted(self.parts.items(), key=lambda kv: -kv[1])
+
+
+class TooLargeError(ValueError):
+    """A run's estimated memory exceeds the budget; the message names the fields."""
+
+    def __init__(self, estimate: MemoryEstimate, budget: int) -> None:
+        self.estimate, self.budget = estimate, budget
+        big = [(k, v) for k, v in estimate.largest() if v > 0.1 * estimate.total][:3]
+        named = sorted({f for k, _ in big for f in estimate.fields[k]})
+        parts = ", ".join(f"{k} {_fmt(v)}" for k, v in big)
+        super().__init__(
+            f"the run needs about {_fmt(estimate.total)} of memory, over the budget of "
+            f"{_fmt(budget)} ({parts}); reduce {', '.join(named)}"
+        )
+        self.fields = named
+
+
+def _mlp_params(n_in: int, hidden: int, layers: int, n_out: int) -> int:
+    sizes = [n_in] + [hidden] * layers + [n_out]
+    return sum(a * b + b for a, b in itertools.pairwise(sizes))
+
+
+def estimate_memory(config: ExperimentConfig) -> MemoryEstimate:
+    """Bytes the run will allocate at most, by part (see the module docstring)."""
+    spec = config.task_spec()
+    S, A = spec.n_observations, spec.n_actions
+    G = len(spec.subtasks) if config.algorithm == "decentralized" else 1
+    P = config.experiments * G  # learners
+    steps = config.episode_length()
+
+    actor_cols = len(config.build_action_columns())
+    actor = actor_cols * _mlp_params(S, config.actor_hidden, config.actor_layers, A)
+    if config.critic == "single" and config.algorithm != "decentralized":
+        critic_cols, critic_h = 1, config.critic_hidden
+    else:
+        critic_cols = config.build_curriculum().num_stages if config.critic != "single" else 1
+        critic_h = config.critic_column_hidden
+    critic = critic_cols * _mlp_params(S + A, critic_h, config.critic_layers, 1)
+    if config.critic == "progressive":
+        critic += config.critic_layers * (critic_cols * critic_h) ** 2
+    # weights, gradients, two Adam moments, targets: five copies
+    networks = P * (actor + critic) * 5 * FLOAT
+    # one update: the critic twice (TD and actor loss) and the actor twice (target and
+    # policy), each keeping its layers' activations for backward, about 3 tensors a layer
+    width = actor_cols * config.actor_hidden * config.actor_layers
+    width += critic_cols * critic_h * config.critic_layers
+    activations = P * config.batch_size * width * 2 * 3 * FLOAT
+
+    replay = P * config.buffer_size * (2 * S + A + 2) * FLOAT
+    instance = MUJOCO_INSTANCE_BYTES if spec.uses_mujoco else PLAIN_INSTANCE_BYTES
+    tasks = config.experiments * instance
+    eval_tasks = config.experiments * config.eval_starts * instance
+    noise = P * steps * A * 8 * 2  # one episode of float64 draws, and a copy
+
+    parts = {
+        "replay": replay,
+        "networks": networks,
+        "activations": activations,
+        "tasks": tasks,
+        "eval_tasks": eval_tasks,
+        "noise": noise,
+        "base": BASE_BYTES,
+    }
+    fields = {
+        "replay": ("experiments", "buffer_size"),
+        "networks": ("experiments", "actor_hidden", "critic_hidden", "critic_column_hidden"),
+        "activations": ("experiments", "batch_size", "actor_hidden", "critic_hidden"),
+        "tasks": ("experiments",),
+        "eval_tasks": ("experiments", "eval_starts"),
+        "noise": ("experiments", "episode_steps"),
+        "base": (),
+    }
+    return MemoryEstimate(sum(parts.values()), parts, fields)
+
+
+def available_memory() -> int:
+    """Bytes the kernel says can be allocated without swapping (``MemAvailable``); where
+    /proc is missing, the physical memory."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def default_budget() -> int:
+    return int(DEFAULT_BUDGET_FRACTION * available_memory())
+
+
+def check_fits(config: ExperimentConfig, budget: int | None = None) -> MemoryEstimate:
+    """The run's estimate; :class:`TooLargeError` if it exceeds ``budget`` bytes (default:
+    half the memory available now)."""
+    estimate = estimate_memory(config)
+    budget = default_budget() if budget is None else budget
+    if estimate.total > budget:
+        raise TooLargeError(estimate, budget)
+    return estimate
+
+
+def _fmt(n: int) -> str:
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20)):
+        if n >= size:
+            return f"{n / size:.1f} {unit}"
+    return f"{n / 1024:.0f} KiB"
