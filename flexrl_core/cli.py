@@ -25,7 +25,7 @@ import sys
 import threading
 import time
 import tomllib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
@@ -295,7 +295,7 @@ def cmd_runs(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _print_table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> None:
+def _print_table(header: tuple[str, ...], rows: Sequence[tuple[str, ...]]) -> None:
     widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)] if rows else []
     for line in (header, *rows):
         print("  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)).rstrip())
@@ -391,7 +391,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def _write_export(
-    out: TextIO, fmt: str, run: RunRecord, components: list[str], records: list[dict]
+    out: TextIO, fmt: str, run: RunRecord, components: list[str], records: list[dict[str, Any]]
 ) -> None:
     if fmt == "json":
         json.dump({"run": run.to_dict(), "reward_components": components, "metrics": records}, out)
@@ -548,7 +548,8 @@ def main(argv: list[str] | None = None) -> int:
     args.data_dir = Path(args.data) if args.data else default_data_dir()
     args.data = args.data_dir
     try:
-        return args.func(args)
+        code: int = args.func(args)
+        return code
     except UsageError as exc:
         print(f"flexrl {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -26,6 +26,14 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def learner_seed(experiment_seed: int, learner: int) -> int:
+    """The seed of learner ``learner`` of the experiment seeded ``experiment_seed``: one
+    62-bit draw of numpy's SeedSequence of the pair, so that ``2 * seed + 1`` (actor and
+    critic generators, ``agents/ddpg.py``) still fits torch's 64-bit seeds."""
+    state = np.random.SeedSequence([experiment_seed, learner]).generate_state(1, np.uint64)
+    return int(state[0] >> np.uint64(2))
+
+
 class Agent:
     """The policy and critic of E experiments; arrays are shaped (E, N, dim)."""
 
@@ -45,7 +53,9 @@ class Agent:
                 owned = {n for p in spec.subtasks[name] for n in spec.match(p)}
                 sub_s[g] = [n in owned for n in spec.observation_names]
                 sub_a[g] = [n in owned for n in spec.action_names]
-            self.reward_index = np.array([spec.reward_components.index(n) for n in self.subtasks])
+            self.reward_index: np.ndarray | None = np.array(
+                [spec.reward_components.index(n) for n in self.subtasks]
+            )
             critic_hidden = config.critic_column_hidden  # Table 4: 100 in decentralized DDPG
         else:
             self.subtasks = []
@@ -55,8 +65,9 @@ class Agent:
         self.G = sub_s.shape[0]  # learners per experiment
         self._sub_s, self._sub_a = sub_s, sub_a
         P = self.E * self.G
-        # Learner (e, g) is index e * G + g; its seed depends only on (seed + e, g).
-        seeds = [(config.seed + e) * 16 + g for e in range(self.E) for g in range(self.G)]
+        # Learner (e, g) is index e * G + g; its seed depends only on (seed + e, g), and
+        # distinct pairs never share a seed, however many sub-tasks there are.
+        seeds = [learner_seed(config.seed + e, g) for e in range(self.E) for g in range(self.G)]
         s_groups = np.where(np.tile(sub_s, (self.E, 1)) > 0, self.curriculum.state_groups(), -1)
         a_groups = np.where(np.tile(sub_a, (self.E, 1)) > 0, self.curriculum.action_groups(), -1)
         layout = LearnerLayout(s_groups, a_groups, config.build_action_columns())

@@ -26,7 +26,10 @@ def encode_state(state: dict[str, Any]) -> bytes:
 
 def decode_state(data: bytes, map_location: Any = "cpu") -> dict[str, Any]:
     """The state in ``data``; tensors only (``weights_only``), no pickled code runs."""
-    return torch.load(io.BytesIO(data), map_location=map_location, weights_only=True)
+    state: dict[str, Any] = torch.load(
+        io.BytesIO(data), map_location=map_location, weights_only=True
+    )
+    return state
 
 
 def sha256(data: bytes) -> str:

@@ -260,7 +260,7 @@ class RunStore:
         return [self._run_record(r) for r in rows]
 
     @staticmethod
-    def _run_record(row: tuple) -> RunRecord:
+    def _run_record(row: tuple[Any, ...]) -> RunRecord:
         r = dict(zip(RUN_COLUMNS, row, strict=True))  # columns are RunRecord's fields
         return RunRecord(**{**r, "config": json.loads(r["config"])})
 
@@ -363,7 +363,9 @@ class RunStore:
 
     # -- events and metrics -----------------------------------------------------------
     @staticmethod
-    def _insert_event(conn: sqlite3.Connection, run_id: str, kind: str, data: dict) -> int:
+    def _insert_event(
+        conn: sqlite3.Connection, run_id: str, kind: str, data: dict[str, Any]
+    ) -> int:
         (seq,) = conn.execute(
             "SELECT COALESCE(MAX(seq), 0) + 1 FROM events WHERE run_id = ?", (run_id,)
         ).fetchone()
@@ -379,7 +381,7 @@ class RunStore:
         now = time.time()
         with self._write() as conn:
             if isinstance(event, EpisodeEnd):
-                loss = event.critic_loss or [None] * len(event.returns)
+                loss: list[float | None] = [*event.critic_loss] or [None] * len(event.returns)
                 conn.executemany(
                     "INSERT OR REPLACE INTO metrics VALUES (?, 'train', ?, ?, ?, ?, NULL, ?, ?)",
                     [
@@ -446,7 +448,7 @@ class RunStore:
     def metrics(self, run_id: str, kind: Literal["train", "eval"] | None = None) -> list[MetricRow]:
         """Metric rows ordered by kind (eval, train), episode and experiment."""
         sql = "SELECT * FROM metrics WHERE run_id = ?"
-        args: tuple = (run_id,)
+        args: tuple[str, ...] = (run_id,)
         if kind is not None:
             sql += " AND kind = ?"
             args = (run_id, kind)
