@@ -203,9 +203,14 @@ def test_decentralized_agents_see_only_their_subtask():
         assert torch.count_nonzero(w_actor[learner2][:, p1_entries]) == 0
         assert torch.count_nonzero(w_critic[learner1][:, [*p2_entries, 7]]) == 0
         assert torch.count_nonzero(w_critic[learner2][:, [*p1_entries, 6]]) == 0
-    # each learner is trained on its own component: rewards in the replay equal them
-    comps_stored = trainer.replay.rewards[:, : len(trainer.replay)]
-    assert torch.all(comps_stored <= 0.5 + 1e-6)  # components are 0.5 * r, not the total
+    # each learner is trained on its own component: learner (e, g)'s stored rewards are,
+    # step by step, component g of experiment e as the task returned it (not the total)
+    n = len(trainer.replay)
+    stored = trainer.replay.rewards[:, :n].cpu().numpy()  # (P, n)
+    given = np.stack(trainer.task.given_components)[-n:]  # (n, E, 2), the same steps
+    expected = given.transpose(1, 2, 0).reshape(4, n)  # learner e * 2 + g
+    np.testing.assert_allclose(stored, expected, rtol=1e-6, atol=1e-7)
+    assert not np.allclose(stored[0], given[:, 0].sum(axis=1))  # not the total reward
     # both torques reach the task
     sent = np.concatenate(trainer.task.sent_actions)
     assert np.any(sent[:, 0] != 0) and np.any(sent[:, 1] != 0)
@@ -293,3 +298,15 @@ def test_agent_rejects_bad_arrays(twin_curriculum):
     bad[0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         agent.act(bad)
+
+
+def test_learner_seeds_are_distinct_for_many_subtasks_and_stable_in_experiments():
+    """(seed + e, g) -> seed is injective in practice, also with ≥ 16 sub-tasks (a stride
+    of 16 made learners (e, 16) and (e + 1, 0) share their weights), and a learner's seed
+    does not depend on how many experiments or sub-tasks there are."""
+    from flexrl_core.agents.agent import learner_seed
+
+    seeds = {learner_seed(s, g) for s in range(40) for g in range(40)}
+    assert len(seeds) == 1600
+    assert all(0 <= s < 2**62 for s in seeds)
+    assert learner_seed(3, 1) == learner_seed(3, 1) != learner_seed(4, 1)
