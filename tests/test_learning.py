@@ -3,7 +3,9 @@
 A real training run, not a timed test. Threshold: from the pendulum's random starts a
 swing-up-and-balance policy scores 175-190 per 200-step episode (1 per step once at rest
 upright); a passive, constant-torque or spinning policy scores 20-60. We ask that at least
-two of three seeds reach 140 and that they improved on their first evaluation.
+three of five seeds reach 140 after 40 episodes and that they improved on their first
+evaluation. (Measured with seeds 1-6: 3 of 6 seeds are there at 30 episodes, 5 of 6 at
+40; two of three at 30 was a coin toss that any change of initial weights could flip.)
 
 Settings are thesis-like (Table 4 networks, batch, τ, γ, OU noise) except the learning
 rates, 1e-3 instead of 1e-4, so that it fits a CI budget: at 1e-4 it takes well over 60
@@ -23,9 +25,9 @@ BALANCED = 140.0
 def test_ddpg_learns_pendulum_swing_up():
     config = ExperimentConfig(
         task="pendulum",
-        experiments=3,
+        experiments=5,
         seed=1,
-        episodes=30,
+        episodes=40,
         actor_lr=1e-3,
         critic_lr=1e-3,
         eval_interval=5,
@@ -36,5 +38,5 @@ def test_ddpg_learns_pendulum_swing_up():
     first = np.array(result.evaluations[0].returns)
     final = np.array(result.final_evaluation().returns)
     learned = final >= BALANCED
-    assert learned.sum() >= 2, f"final evaluation returns {final.round(1)}"
+    assert learned.sum() >= 3, f"final evaluation returns {final.round(1)}"
     assert np.all(final[learned] > first[learned] + 50)
