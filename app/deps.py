@@ -19,8 +19,8 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
-from app.jobs import JobConflictError, JobManager
-from app.settings import Settings
+from flexrl_app.jobs import JobConflictError, JobManager
+from flexrl_app.settings import Settings
 from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.store import (
@@ -47,7 +47,7 @@ def get_store(request: Request) -> RunStore:
 
 
 def get_viewer(request: Request) -> Any:
-    """The running ``app.viewer.FlexViewer``, or None when disabled or failed to start."""
+    """The running ``flexrl_app.viewer.FlexViewer``, or None when disabled or failed to start."""
     return request.app.state.viewer
 
 
@@ -217,7 +217,7 @@ def open_viewer(settings: Settings) -> Any:
     if settings.viewer_port is None:
         return None
     try:
-        from app.viewer import FlexViewer  # viser is heavy: only when a viewer is wanted
+        from flexrl_app.viewer import FlexViewer  # viser is heavy: only when a viewer is wanted
 
         return FlexViewer.from_store(
             settings.data_dir, host=settings.viewer_host, port=settings.viewer_port

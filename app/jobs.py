@@ -24,7 +24,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from app.schemas import JobState
+from flexrl_app.schemas import JobState
 from flexrl_core.store import STARTABLE, RunRecord, RunStore, StoreError, UnknownRunError
 from flexrl_core.training import train
 

@@ -1,7 +1,7 @@
 """``flexrl serve``: the web dashboard (FastAPI under uvicorn) with its job manager and
 the 3D viewer. ``flexrl_core/cli.py`` registers :func:`add_serve_parser`; this module
 imports nothing heavy at import time, so the CLI stays fast and ``flexrl_core`` never
-pulls in the web side. ``python -m app.serve`` runs the same command alone."""
+pulls in the web side. ``python -m flexrl_app.serve`` runs the same command alone."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def _port(text: str) -> int:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from app.settings import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_VIEWER_PORT  # stdlib only
+    from flexrl_app.settings import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_VIEWER_PORT  # stdlib only
 
     p.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST})")
     p.add_argument("--port", type=_port, default=DEFAULT_PORT, help="dashboard port (default 8000)")
@@ -91,8 +91,8 @@ def run_serve(args: argparse.Namespace) -> int:
     """Serve until Ctrl-C; jobs then stop at an episode boundary, marked interrupted."""
     import uvicorn
 
-    from app.main import create_app
-    from app.settings import make_settings
+    from flexrl_app.main import create_app
+    from flexrl_app.settings import make_settings
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:

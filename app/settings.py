@@ -17,7 +17,9 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
 DEFAULT_VIEWER_PORT = 8080
 TOKEN_ENV = "FLEXRL_TOKEN"
-STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+_HERE = Path(__file__).resolve().parent
+STATIC_DIR = _HERE / "static" if (_HERE / "static").is_dir() else _HERE.parent / "static"
+"""The page: ``flexrl_app/static`` installed from a wheel, ``static/`` in a checkout."""
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1", "[::1]")
 """Host headers a loopback-bound server accepts: a page on another site that resolves its
 own name to 127.0.0.1 (DNS rebinding) is refused, so it cannot start or delete runs."""

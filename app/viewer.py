@@ -44,7 +44,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import viser
 
-from app.viewer_scene import GHOST_EVERY, ReplayScene, SurfacePlot, camera_for, display_xml
+from flexrl_app.viewer_scene import GHOST_EVERY, ReplayScene, SurfacePlot, camera_for, display_xml
 from flexrl_core.agents.agent import Agent
 from flexrl_core.evaluation import Rollout
 from flexrl_core.inspection import (
@@ -985,7 +985,7 @@ class FlexViewer:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m app.viewer --data DIR``: the viewer alone, for a quick look."""
+    """``python -m flexrl_app.viewer --data DIR``: the viewer alone, for a quick look."""
     import argparse
 
     parser = argparse.ArgumentParser(description=main.__doc__)

@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from app.viewer import CheckpointChoice, FlexViewer, RunChoice
-from app.viewer_scene import SurfacePlot
+from flexrl_app.viewer import CheckpointChoice, FlexViewer, RunChoice
+from flexrl_app.viewer_scene import SurfacePlot
 from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import actor_surface, critic_surface, rollout_for

@@ -645,9 +645,9 @@ def _add_export(sub: Any) -> None:
 
 
 def _add_serve(sub: Any) -> None:
-    """`flexrl serve`: the web dashboard. ``app.serve`` imports nothing heavy at module
+    """`flexrl serve`: the web dashboard. ``flexrl_app.serve`` imports nothing heavy at module
     level, and flexrl_core stays free of web imports until the command runs."""
-    from app.serve import add_serve_parser
+    from flexrl_app.serve import add_serve_parser
 
     add_serve_parser(sub)
 

@@ -18,8 +18,8 @@ import pytest
 from conftest import TWIN_CURRICULUM  # tests/ is on sys.path (rootdir conftest)
 from fastapi.testclient import TestClient
 
-from app.main import create_app
-from app.settings import LOOPBACK_NAMES, Settings, is_loopback, make_settings
+from flexrl_app.main import create_app
+from flexrl_app.settings import LOOPBACK_NAMES, Settings, is_loopback, make_settings
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import actor_surface, critic_surface
 from flexrl_core.presets import presets
@@ -611,7 +611,7 @@ def test_settings_apply_the_token_rule(tmp_path, monkeypatch):
 def test_serve_parser_and_light_import():
     import argparse
 
-    from app.serve import add_serve_parser, run_serve
+    from flexrl_app.serve import add_serve_parser, run_serve
 
     parser = argparse.ArgumentParser(prog="flexrl")
     sub = parser.add_subparsers(dest="command")
@@ -621,9 +621,9 @@ def test_serve_parser_and_light_import():
     assert args.no_viewer and args.func is run_serve
     with pytest.raises(SystemExit):
         parser.parse_args(["serve", "--max-jobs", "0"])
-    # flexrl_core.cli may import app.serve to register the command: it must stay light
+    # flexrl_core.cli may import flexrl_app.serve to register the command: it must stay light
     heavy = ("torch", "fastapi", "uvicorn", "viser")
-    code = f"import sys, app.serve; print(sorted(m for m in {heavy} if m in sys.modules))"
+    code = f"import sys, flexrl_app.serve; print(sorted(m for m in {heavy} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
 
@@ -679,7 +679,7 @@ def test_concurrent_clients_do_not_disturb_a_job(client):
 
 def test_flexrl_cli_runs_serve_with_its_data_folder(tmp_path, monkeypatch):
     """`flexrl serve`, registered in flexrl_core/cli.py, hands its parsed data folder on."""
-    import app.serve
+    import flexrl_app.serve
     from flexrl_core import cli
 
     seen = {}
@@ -688,7 +688,7 @@ def test_flexrl_cli_runs_serve_with_its_data_folder(tmp_path, monkeypatch):
         seen["data"], seen["port"] = _data_dir_of(args), args.port
         return 0
 
-    monkeypatch.setattr(app.serve, "run_serve", fake_run_serve)
+    monkeypatch.setattr(flexrl_app.serve, "run_serve", fake_run_serve)
     assert cli.main(["--data", str(tmp_path), "serve", "--port", "9001"]) == 0
     assert seen == {"data": tmp_path, "port": 9001}
     assert cli.main(["serve", "--data", str(tmp_path / "b")]) == 0
@@ -696,7 +696,7 @@ def test_flexrl_cli_runs_serve_with_its_data_folder(tmp_path, monkeypatch):
 
 
 def _data_dir_of(args) -> Path:
-    from app.serve import _data_dir
+    from flexrl_app.serve import _data_dir
 
     return _data_dir(args)
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from app.jobs import JobConflictError, JobManager
+from flexrl_app.jobs import JobConflictError, JobManager
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.store import RunStore
 from flexrl_core.tasks.base import StepResult

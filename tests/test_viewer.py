@@ -18,7 +18,7 @@ import pytest
 import torch
 import trimesh
 
-from app.viewer import (
+from flexrl_app.viewer import (
     CRITIC_CHOSEN,
     CheckpointChoice,
     FlexViewer,
@@ -26,7 +26,7 @@ from app.viewer import (
     _LatestWins,
     checkpoint_label,
 )
-from app.viewer_scene import GHOST_EVERY, PENDULUM_DRAWING
+from flexrl_app.viewer_scene import GHOST_EVERY, PENDULUM_DRAWING
 from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import rollout_for

@@ -14,9 +14,9 @@ from typing import Annotated
 import numpy as np
 from fastapi import APIRouter, Query
 
-from app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error
-from app.schemas import CheckpointOut, RolloutOut, SurfaceOut, SurfaceRequest
-from app.viewer import checkpoint_label
+from flexrl_app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error
+from flexrl_app.schemas import CheckpointOut, RolloutOut, SurfaceOut, SurfaceRequest
+from flexrl_app.viewer import checkpoint_label
 from flexrl_core.inspection import actor_surface, critic_surface, q_bounds, rollout_for
 from flexrl_core.store import CheckpointRecord, RunRecord
 

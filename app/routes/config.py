@@ -10,7 +10,7 @@ from typing import Any
 from fastapi import APIRouter
 from pydantic import ValidationError
 
-from app.deps import invalid
+from flexrl_app.deps import invalid
 from flexrl_core.config import ExperimentConfig, parse_config
 
 router = APIRouter(prefix="/api/config", tags=["config"])

@@ -6,8 +6,8 @@ from importlib.metadata import PackageNotFoundError, version
 
 from fastapi import APIRouter
 
-from app.deps import JobsDep, SettingsDep, ViewerDep
-from app.schemas import Health
+from flexrl_app.deps import JobsDep, SettingsDep, ViewerDep
+from flexrl_app.schemas import Health
 
 router = APIRouter(prefix="/api/health", tags=["health"])
 

@@ -24,8 +24,8 @@ from anyio import to_thread
 from fastapi import APIRouter, Header, Query, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
-from app.deps import JobsDep, RunDep, SettingsDep, StoreDep
-from app.schemas import CurvePoint, MetricsOut, Stats, StreamMessage
+from flexrl_app.deps import JobsDep, RunDep, SettingsDep, StoreDep
+from flexrl_app.schemas import CurvePoint, MetricsOut, Stats, StreamMessage
 from flexrl_core.store import EventRecord, MetricRow, StoreError
 
 router = APIRouter(prefix="/api/runs", tags=["metrics"])

@@ -10,7 +10,7 @@ from pathlib import Path
 from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse
 
-from app.deps import SettingsDep
+from flexrl_app.deps import SettingsDep
 
 router = APIRouter(tags=["page"], include_in_schema=False)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Path
 
-from app.schemas import PresetOut, StageRow
+from flexrl_app.schemas import PresetOut, StageRow
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.presets import Preset, presets
 

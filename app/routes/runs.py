@@ -12,7 +12,7 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Query, Response
 from pydantic import ValidationError
 
-from app.deps import (
+from flexrl_app.deps import (
     AgentsDep,
     JobsDep,
     RunDep,
@@ -21,9 +21,9 @@ from app.deps import (
     field_error,
     invalid,
 )
-from app.jobs import JobConflictError, JobManager
-from app.routes.presets import stage_rows
-from app.schemas import EvaluationOut, JobAction, Progress, RunCreate, RunOut
+from flexrl_app.jobs import JobConflictError, JobManager
+from flexrl_app.routes.presets import stage_rows
+from flexrl_app.schemas import EvaluationOut, JobAction, Progress, RunCreate, RunOut
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.presets import preset
 from flexrl_core.store import STARTABLE, RunRecord, RunStatus, RunStore, StoreError

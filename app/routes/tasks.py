@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Path
 
-from app.schemas import StageMask, TaskOut
+from flexrl_app.schemas import StageMask, TaskOut
 from flexrl_core.inspection import entry_range
 from flexrl_core.tasks import task_names, task_spec
 from flexrl_core.tasks.base import TaskSpec

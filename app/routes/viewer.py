@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.deps import ViewerDep
-from app.schemas import ViewerOut
+from flexrl_app.deps import ViewerDep
+from flexrl_app.schemas import ViewerOut
 
 router = APIRouter(prefix="/api/viewer", tags=["viewer"])
 
