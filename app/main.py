@@ -16,7 +16,17 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from flexrl_app.deps import AgentCache, open_viewer, require_token, validation_error_handler
 from flexrl_app.jobs import JobManager
-from flexrl_app.routes import checkpoints, config, health, metrics, pages, presets, runs, tasks, viewer
+from flexrl_app.routes import (
+    checkpoints,
+    config,
+    health,
+    metrics,
+    pages,
+    presets,
+    runs,
+    tasks,
+    viewer,
+)
 from flexrl_app.settings import Settings
 
 API_ROUTERS = (health, tasks, presets, config, runs, metrics, checkpoints, viewer)

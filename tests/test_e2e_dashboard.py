@@ -66,7 +66,15 @@ class Server:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.viewer_port = free_port() if viewer else None
-        cmd = [sys.executable, "-m", "flexrl_app.serve", "--port", str(self.port), "--data", str(data)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "flexrl_app.serve",
+            "--port",
+            str(self.port),
+            "--data",
+            str(data),
+        ]
         cmd += ["--viewer-port", str(self.viewer_port)] if viewer else ["--no-viewer"]
         self.log = open(data / f"server-{self.port}.log", "w")  # noqa: SIM115 (closed in stop)
         env = {**os.environ, "OMP_NUM_THREADS": "1"}
