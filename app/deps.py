@@ -10,8 +10,6 @@ from __future__ import annotations
 import logging
 import re
 import secrets
-import threading
-from collections import OrderedDict
 from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Path, Request
@@ -19,18 +17,11 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
+from flexrl_app.agents import AgentCache, LoadedAgent
 from flexrl_app.jobs import JobConflictError, JobManager
 from flexrl_app.settings import Settings
-from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.store import (
-    CheckpointError,
-    CheckpointRecord,
-    RunRecord,
-    RunStore,
-    UnknownRunError,
-    load_agent,
-)
+from flexrl_core.store import CheckpointError, RunRecord, RunStore, UnknownRunError
 
 
 # -- shared objects -----------------------------------------------------------------------
@@ -161,66 +152,29 @@ async def validation_error_handler(request: Request, exc: RequestValidationError
 
 
 # -- agents for inspection ----------------------------------------------------------------
-class AgentCache:
-    """Agents loaded from checkpoints, the newest few kept: a slider drag asks for many
-    surfaces of the same checkpoint. Keyed by the file's SHA-256, so a rolling ``latest``
-    that moved on is loaded afresh. Each agent comes with a lock: one evaluation at a time
-    per agent (its one-experiment views are shared state)."""
-
-    def __init__(self, store: RunStore, size: int = 4) -> None:
-        self.store, self.size = store, size
-        self._agents: OrderedDict[tuple[str, str], tuple[Agent, threading.Lock]] = OrderedDict()
-        self._lock = threading.Lock()
-
-    def record(self, run: RunRecord, tag: str) -> CheckpointRecord:
-        try:
-            return self.store.checkpoint(run.id, tag)
-        except CheckpointError as exc:
-            raise HTTPException(status_code=404, detail=str(exc)) from None
-
-    def get(self, run: RunRecord, tag: str) -> tuple[CheckpointRecord, Agent, threading.Lock]:
-        for attempt in range(2):  # a rolling checkpoint may be replaced while we load it
-            record = self.record(run, tag)
-            key = (run.id, record.sha256)
-            with self._lock:
-                hit = self._agents.get(key)
-                if hit is not None:
-                    self._agents.move_to_end(key)
-                    return record, *hit
-            try:
-                # CPU: surfaces are small, and a GPU may be busy training
-                agent = load_agent(self.store.data_dir, run.id, record.tag, device="cpu")
-            except CheckpointError as exc:
-                if attempt == 0:
-                    continue
-                raise HTTPException(status_code=404, detail=str(exc)) from None
-            with self._lock:
-                entry = self._agents.setdefault(key, (agent, threading.Lock()))
-                while len(self._agents) > self.size:
-                    self._agents.popitem(last=False)
-            return record, *entry
-        raise AssertionError("unreachable")  # pragma: no cover
-
-    def forget(self, run_id: str) -> None:
-        with self._lock:
-            for key in [k for k in self._agents if k[0] == run_id]:
-                del self._agents[key]
+def loaded_agent(agents: AgentCache, run: RunRecord, tag: str) -> LoadedAgent:
+    """The cached agent of a run's checkpoint, or a 404 naming what is missing."""
+    try:
+        return agents.get(run.id, tag)
+    except CheckpointError as exc:
+        raise HTTPException(status_code=404, detail=str(exc)) from None
 
 
 AgentsDep = Annotated[AgentCache, Depends(get_agents)]
 
 
 # -- the viewer ---------------------------------------------------------------------------
-def open_viewer(settings: Settings) -> Any:
+def open_viewer(settings: Settings, agents: AgentCache) -> Any:
     """Start the viser 3D viewer over the data folder, or None when disabled. A viewer
-    that fails to start (e.g. no free port) leaves the dashboard running without it."""
+    that fails to start (e.g. no free port) leaves the dashboard running without it. It
+    shares the API's agent cache: one agent per checkpoint in memory, whoever asked."""
     if settings.viewer_port is None:
         return None
     try:
         from flexrl_app.viewer import FlexViewer  # viser is heavy: only when a viewer is wanted
 
         return FlexViewer.from_store(
-            settings.data_dir, host=settings.viewer_host, port=settings.viewer_port
+            settings.data_dir, host=settings.viewer_host, port=settings.viewer_port, agents=agents
         )
     except Exception:
         logging.getLogger("flexrl.serve").exception("the 3D viewer did not start")

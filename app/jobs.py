@@ -8,6 +8,12 @@ boundary; the run keeps every episode and checkpoint it recorded (status ``cance
 Shutdown stops every job the same way and marks the runs ``interrupted`` (resumable);
 runs left ``running`` by a crashed server are marked ``interrupted`` when the store opens.
 
+Restart (issue 12.5): a run the store still has as ``queued`` when a server starts was left
+so by a server that crashed (a clean shutdown marks its queued runs ``interrupted``), or is
+waiting in the queue of another live server on the same folder. :meth:`JobManager.adopt_queued`
+queues every such run here, oldest first: it trains as if never stopped. Should two servers
+adopt one run, the store's claim (``RunStore.start_run``) lets exactly one of them train it.
+
 Nothing here feeds the web side directly: training writes the store, the API and the
 live streams read it (DESIGN: "have the stream poll the store").
 
@@ -25,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from flexrl_app.schemas import JobState
+from flexrl_core.events import EpisodeEnd, RunStarted
 from flexrl_core.store import STARTABLE, RunRecord, RunStore, StoreError, UnknownRunError
 from flexrl_core.training import train
 
@@ -89,6 +96,20 @@ class JobManager:
             self._jobs[run_id] = Job(run_id)
             self._queue.append(run_id)
             self._dispatch()
+
+    def adopt_queued(self) -> list[str]:
+        """Queue every run the store has as ``queued`` that is not ours yet, oldest first
+        (at server start: runs stranded by a crash); their ids."""
+        adopted = []
+        for run in reversed(self.store.list_runs("queued")):  # list_runs: newest first
+            try:
+                self.submit(run.id)
+            except JobConflictError:  # ours already, or shutting down
+                continue
+            adopted.append(run.id)
+        if adopted:
+            log.info("picked up %d queued run(s) left by an earlier server", len(adopted))
+        return adopted
 
     def resume(self, run: RunRecord) -> None:
         """Queue an interrupted or cancelled run (or a stranded queued one) to continue from
@@ -249,11 +270,11 @@ class ProgressTracker:
             seen = self._seen.setdefault(run_id, _Seen())
             for ev in self.store.events_after(run_id, seen.seq):
                 seen.seq = ev.seq
-                if ev.kind == "started":
+                if ev.kind == RunStarted.kind:
                     seen.started_at = ev.created_at
                     seen.start_episode = int(ev.data.get("start_episode", 0))
                     seen.last_episode_at, seen.last_episode = None, -1
-                elif ev.kind == "episode":
+                elif ev.kind == EpisodeEnd.kind:
                     seen.last_episode_at = ev.created_at
                     seen.last_episode = int(ev.data.get("episode", -1))
             return _Seen(**vars(seen))

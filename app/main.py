@@ -14,7 +14,8 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.staticfiles import StaticFiles
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
-from flexrl_app.deps import AgentCache, open_viewer, require_token, validation_error_handler
+from flexrl_app.agents import AgentCache
+from flexrl_app.deps import open_viewer, require_token, validation_error_handler
 from flexrl_app.jobs import JobManager
 from flexrl_app.routes import (
     checkpoints,
@@ -40,8 +41,9 @@ def create_app(settings: Settings) -> FastAPI:
         torch.set_num_threads(settings.torch_threads)
         app.state.closing = threading.Event()
         app.state.jobs = JobManager(settings.data_dir, settings.max_jobs, settings.torch_threads)
+        app.state.jobs.adopt_queued()  # runs a crashed server left queued (issue 12.5)
         app.state.agents = AgentCache(app.state.jobs.store)
-        app.state.viewer = await to_thread.run_sync(open_viewer, settings)
+        app.state.viewer = await to_thread.run_sync(open_viewer, settings, app.state.agents)
         try:
             yield
         finally:
@@ -54,6 +56,8 @@ def create_app(settings: Settings) -> FastAPI:
         title="flexrl dashboard",
         description="Flexible DDPG (Dorscheidt 2018): launch, watch, compare and inspect runs.",
         lifespan=lifespan,
+        docs_url=None,  # served offline by routes/pages.py
+        redoc_url=None,
     )
     app.state.settings = settings
     if settings.trusted_hosts is not None:
@@ -61,6 +65,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.add_exception_handler(RequestValidationError, validation_error_handler)
     for module in API_ROUTERS:
         app.include_router(module.router, dependencies=[Depends(require_token)])
+    app.include_router(metrics.kinds_router, dependencies=[Depends(require_token)])
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=settings.static_dir), name="static")
     return app

@@ -7,15 +7,39 @@ descriptions from these (and from ``/api/config/schema``), not from its own copi
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from collections.abc import Mapping
+from typing import Annotated, Any, Literal, get_type_hints
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.store import RunStatus
+from flexrl_core.events import event_kinds
+from flexrl_core.inspection import Surface
+from flexrl_core.store import CheckpointRecord, RunStatus
 from flexrl_core.tasks.base import TaskSpec
 
 JobState = Literal["queued", "running"]
+
+
+def model_from(
+    record: type,
+    name: str,
+    *,
+    exclude: tuple[str, ...] = (),
+    override: Mapping[str, Any] | None = None,
+    **extra: Any,
+) -> type[BaseModel]:
+    """A response model with the fields of a library record (a NamedTuple), derived, not
+    copied: a field added to the record appears in the API. ``override`` replaces a
+    field's annotation (arrays become lists); ``extra`` adds fields, as ``create_model``."""
+    hints = get_type_hints(record)
+    fields: dict[str, Any] = {
+        n: ((override or {}).get(n, hints[n]), ...) for n in record._fields if n not in exclude
+    }
+    unknown = set(override or {}) - set(fields)
+    if unknown:
+        raise TypeError(f"{name}: {record.__name__} has no field(s) {sorted(unknown)}")
+    return create_model(name, **fields, **extra)
 
 
 class Health(BaseModel):
@@ -170,22 +194,29 @@ class StreamMessage(BaseModel):
     """The data of one Server-Sent Event; its SSE ``id`` is ``seq``."""
 
     seq: int
-    kind: str = Field(description="started, episode, evaluation, stage, checkpoint, ended, …")
+    kind: str = Field(description="one of: " + ", ".join(event_kinds().values()))
     created_at: float
     data: dict[str, Any]
     point: CurvePoint | None = Field(None, description="episode/evaluation events, aggregated")
     status: RunStatus | None = None
 
 
+class EventKindsOut(BaseModel):
+    kinds: dict[str, str] = Field(
+        description="event class of flexrl_core.events -> its kind (the SSE event name)"
+    )
+    end: str = Field(description="the stream's closing event")
+
+
 # -- checkpoints and inspection -----------------------------------------------------------
-class CheckpointOut(BaseModel):
-    tag: str
-    episode: int = Field(description="last trained episode (0-based)")
-    stage: int
-    size: int
-    sha256: str
-    created_at: float
-    label: str
+CheckpointOut = model_from(
+    CheckpointRecord,
+    "CheckpointOut",
+    exclude=("run_id", "path"),  # in the URL already; a server-side path
+    override={"episode": Annotated[int, Field(description="last trained episode (0-based)")]},
+    label=(str, Field(description="how the viewer and the page name it")),
+)
+"""A stored checkpoint: :class:`flexrl_core.store.CheckpointRecord`'s fields, and a label."""
 
 
 class RolloutOut(BaseModel):
@@ -238,26 +269,32 @@ class SurfaceRequest(BaseModel):
     y_range: tuple[float, float] | None = None
 
 
-class SurfaceOut(BaseModel):
-    run_id: str
-    checkpoint: str
-    kind: Literal["actor", "critic"]
-    experiment: int
-    stage: int
-    x_name: str
-    y_name: str
-    z_name: str
-    x_values: list[float]
-    y_values: list[float]
-    z: list[list[float | None]] = Field(
-        description="(ny, nx): z[j][i] at (x_values[i], y_values[j]); null where not finite"
-    )
-    fixed: dict[str, float]
-    unobserved: list[str] = Field(description="axis entries masked in this stage (z is flat)")
-    z_bounds: tuple[float | None, float | None] = Field(
-        description="actor: the action's bounds; critic: r/(1-γ) bounds (thesis §9-1)"
-    )
-    ms: float = Field(description="server time to compute, milliseconds")
+SurfaceOut = model_from(
+    Surface,
+    "SurfaceOut",
+    override={
+        "x_values": list[float],
+        "y_values": list[float],
+        "z": Annotated[
+            list[list[float | None]],
+            Field(
+                description="(ny, nx): z[j][i] at (x_values[i], y_values[j]); null where not finite"
+            ),
+        ],
+        "unobserved": Annotated[
+            list[str], Field(description="axis entries masked in this stage (z is flat)")
+        ],
+    },
+    run_id=(str, ...),
+    checkpoint=(str, ...),
+    z_bounds=(
+        tuple[float | None, float | None],
+        Field(description="actor: the action's bounds; critic: r/(1-γ) bounds (thesis §9-1)"),
+    ),
+    ms=(float, Field(description="server time to compute, milliseconds")),
+)
+"""A surface: :class:`flexrl_core.inspection.Surface`'s fields (arrays as nested lists),
+with the run and checkpoint it was computed from."""
 
 
 class ViewerOut(BaseModel):

@@ -44,6 +44,10 @@ from typing import Any, NamedTuple
 import numpy as np
 import viser
 
+from flexrl_app.agents import AgentCache, LoadedAgent
+from flexrl_app.labels import checkpoint_label, short_label
+from flexrl_app.settings import DEFAULT_HOST
+from flexrl_app.settings import DEFAULT_VIEWER_PORT as DEFAULT_PORT
 from flexrl_app.viewer_scene import GHOST_EVERY, ReplayScene, SurfacePlot, camera_for, display_xml
 from flexrl_core.agents.agent import Agent
 from flexrl_core.evaluation import Rollout
@@ -58,13 +62,13 @@ from flexrl_core.inspection import (
 )
 from flexrl_core.tasks.base import TaskSpec
 
-DEFAULT_HOST = "127.0.0.1"  # viser's own default is 0.0.0.0: always pass a host
-DEFAULT_PORT = 8081
+# viser's own default host is 0.0.0.0: always pass one. The port is the dashboard's
+# --viewer-port default, declared once in settings.
 SPEEDS = {"0.25×": 0.25, "0.5×": 0.5, "1×": 1.0, "2×": 2.0, "4×": 4.0}
 FPS = 30  # playback redraw rate; frames in between are skipped, so speed stays real time
 CRITIC_POLICY = f"Q(s, {POLICY})"
 CRITIC_CHOSEN = "Q(s, a), a from sliders"
-_CACHE = 6  # agents and rollouts kept (a compare view needs two of each)
+_CACHE = 6  # rollouts kept (a compare view needs two); agents: the injected AgentCache
 _NONE = "(none)"
 
 
@@ -89,30 +93,18 @@ class Replay(NamedTuple):
     checkpoint: CheckpointChoice
     experiment: int
     seed: int
-    agent: Agent
+    loaded: LoadedAgent  # the agent, its lock and its one-experiment views
     rollout: Rollout
+
+    @property
+    def agent(self) -> Agent:
+        return self.loaded.agent
 
 
 ListRuns = Callable[[], Sequence[RunChoice]]
 ListCheckpoints = Callable[[str], Sequence[CheckpointChoice]]
-LoadAgent = Callable[[str, str], Agent]
+LoadAgent = Callable[[str, str], LoadedAgent]
 RolloutFn = Callable[[Agent, int, int], Rollout]
-
-
-def checkpoint_label(tag: str, stage: int, episode: int) -> str:
-    """How a checkpoint tag reads in the viewer."""
-    if tag.startswith("stage-") and tag.endswith("-end"):
-        return f"end of stage {tag[6:-4]} (episode {episode})"
-    if tag.startswith("eval-"):
-        return f"evaluation at episode {tag[5:]} (stage {stage})"
-    if tag == "latest":
-        return f"latest (episode {episode}, stage {stage})"
-    return f"{tag} (episode {episode})"
-
-
-def _short(label: str) -> str:
-    """'end of stage 0 (episode 49)' -> 'end of stage 0'."""
-    return label.split(" (")[0]
 
 
 # -- latest value wins --------------------------------------------------------------------
@@ -191,7 +183,6 @@ class FlexViewer:
         self.server = viser.ViserServer(host=host, port=port, label=label, verbose=verbose)
         self.host = host
         self.port = self.server.get_port()  # viser takes the next free port if it is busy
-        self._agents: OrderedDict[tuple, Agent] = OrderedDict()
         self._rollouts: OrderedDict[tuple, Rollout] = OrderedDict()
         self._runs: dict[str, RunChoice] = {}
         self._checkpoints: dict[str, CheckpointChoice] = {}  # label -> choice of the run
@@ -223,15 +214,18 @@ class FlexViewer:
         data_dir: str | Path | None,
         host: str = DEFAULT_HOST,
         port: int = DEFAULT_PORT,
+        agents: AgentCache | None = None,
         **kwargs: Any,
     ) -> FlexViewer:
-        """A viewer over the run store in ``data_dir`` (``flexrl_core.store``).
+        """A viewer over the run store in ``data_dir`` (``flexrl_core.store``), its agents
+        from ``agents`` (the dashboard's cache, shared with the API) or a cache of its own.
 
         For ``flexrl serve``: start it on the dashboard's host and ``--viewer-port``, and
         report :attr:`url` (the port viser actually bound) for the page to embed."""
-        from flexrl_core.store import RunStore, load_agent
+        from flexrl_core.store import RunStore
 
         store = RunStore(data_dir)
+        cache = agents if agents is not None else AgentCache(store)
 
         def list_runs() -> list[RunChoice]:
             return [
@@ -250,14 +244,10 @@ class FlexViewer:
                 for c in records
             ]
 
-        def agent(run_id: str, tag: str) -> Agent:
-            # CPU: a 41 x 41 surface is small, and a GPU may be busy training
-            return load_agent(store.data_dir, run_id, tag, device="cpu")
-
         return cls(
             list_runs,
             list_checkpoints,
-            agent,
+            cache.get,
             host=host,
             port=port,
             on_close=store.close,
@@ -469,15 +459,6 @@ class FlexViewer:
         self.gui.play.icon = viser.Icon.PLAYER_PAUSE if playing else viser.Icon.PLAYER_PLAY
 
     # -- loading --------------------------------------------------------------------------
-    def _agent(self, run_id: str, ck: CheckpointChoice) -> Agent:
-        key = (run_id, ck.tag, ck.episode)
-        if key not in self._agents:
-            self._agents[key] = self._load_agent(run_id, ck.tag)
-            while len(self._agents) > _CACHE:
-                self._agents.popitem(last=False)
-        self._agents.move_to_end(key)
-        return self._agents[key]
-
     def _recorded(
         self, run_id: str, ck: CheckpointChoice, agent: Agent, e: int, seed: int
     ) -> Rollout:
@@ -510,11 +491,13 @@ class FlexViewer:
         shown.sort(key=lambda c: (c.episode, c.tag == "latest"))  # earlier stage in front
         replays = []
         for ck in shown:
-            agent = self._agent(run_id, ck)
+            loaded = self._load_agent(run_id, ck.tag)
+            agent = loaded.agent
             if not 0 <= experiment < agent.E:
                 raise ValueError(f"experiment must be in [0, {agent.E}), got {experiment}")
-            rollout = self._recorded(run_id, ck, agent, experiment, seed)
-            replays.append(Replay(run_id, ck, experiment, seed, agent, rollout))
+            with loaded.lock:
+                rollout = self._recorded(run_id, ck, agent, experiment, seed)
+            replays.append(Replay(run_id, ck, experiment, seed, loaded, rollout))
         self._show(replays, shown.index(primary))
         self._reflect_load(run_id, experiment, primary, seed, compare)
         return replays
@@ -614,7 +597,9 @@ class FlexViewer:
         r0 = self.replays[self.primary].rollout
         dt = r0.control_timestep
         head = f"<b>step {t}</b> / {len(r0.rewards)} &nbsp; ({t * dt:.2f} s)"
-        cols = "".join(f"<th>{html.escape(_short(r.checkpoint.label))}</th>" for r in self.replays)
+        cols = "".join(
+            f"<th>{html.escape(short_label(r.checkpoint.label))}</th>" for r in self.replays
+        )
         rows: list[tuple[str, list[str]]] = [("reward", []), ("return so far", [])]
         rows += [(f"· {c}", []) for c in r0.reward_components]
         rows += [(a, []) for a in r0.action_names]
@@ -746,17 +731,18 @@ class FlexViewer:
         grid = int(g.grid.value)
         surfaces = []
         for r in self.replays:
-            common = dict(grid=grid, x_range=ranges[x], y_range=ranges[y])
-            if g.kind.value == "actor":
-                s = actor_surface(r.agent, r.experiment, x, y, g.output.value, states, **common)
-            else:
-                held = None
-                if g.output.value == CRITIC_CHOSEN:
-                    held = [a for a in spec.action_names if a not in (x, y)]
-                acts = {a: values[a] for a in held or ()}
-                s = critic_surface(
-                    r.agent, r.experiment, x, y, held or None, states, acts or None, **common
-                )
+            common = dict(grid=grid, x_range=ranges[x], y_range=ranges[y], views=r.loaded.views)
+            with r.loaded.lock:  # the API may evaluate the same cached agent meanwhile
+                if g.kind.value == "actor":
+                    s = actor_surface(r.agent, r.experiment, x, y, g.output.value, states, **common)
+                else:
+                    held = None
+                    if g.output.value == CRITIC_CHOSEN:
+                        held = [a for a in spec.action_names if a not in (x, y)]
+                    acts = {a: values[a] for a in held or ()}
+                    s = critic_surface(
+                        r.agent, r.experiment, x, y, held or None, states, acts or None, **common
+                    )
             surfaces.append(s)
         if g.kind.value == "actor":
             z_range = ranges[g.output.value]  # the action's bounds: checkpoints compare
@@ -765,7 +751,7 @@ class FlexViewer:
             hi = max(float(s.z.max()) for s in surfaces)
             z_range = (lo, hi) if hi - lo > 1e-9 else (lo - 0.5, hi + 0.5)
         for plot, s, r in zip(self.plots, surfaces, self.replays, strict=True):
-            title = f"{_short(r.checkpoint.label)} · {s.kind} · experiment {s.experiment}"
+            title = f"{short_label(r.checkpoint.label)} · {s.kind} · experiment {s.experiment}"
             plot.draw(s, z_range, title)
             plot.frame.visible = True
         self.surfaces = surfaces
@@ -792,7 +778,7 @@ class FlexViewer:
         for s, r in zip(surfaces, self.replays, strict=True):
             if s.unobserved:
                 lines.append(
-                    f"{_short(r.checkpoint.label)}: {', '.join(s.unobserved)} not "
+                    f"{short_label(r.checkpoint.label)}: {', '.join(s.unobserved)} not "
                     f"observed in stage {s.stage} (flat)"
                 )
         lines.append(f"redrawn in {self.surface_ms:.0f} ms")

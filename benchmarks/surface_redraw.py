@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from flexrl_app.agents import LoadedAgent
 from flexrl_app.viewer import CheckpointChoice, FlexViewer, RunChoice
 from flexrl_app.viewer_scene import SurfacePlot
 from flexrl_core.agents.agent import Agent
@@ -92,10 +93,11 @@ def main() -> None:
         CheckpointChoice("stage-0-end", "end of stage 0", 0, 49),
         CheckpointChoice("latest", "latest", 1, 99),
     ]
+    loaded = {tag: LoadedAgent(a) for tag, a in agents.items()}
     viewer = FlexViewer(
         lambda: [RunChoice("bench", "bench", E)],
         lambda run: choices,
-        lambda run, tag: agents[tag],
+        lambda run, tag: loaded[tag],
         lambda agent, e, seed: rollout_for(agent, e, seed, steps=200),
         port=0,
     )
@@ -110,7 +112,7 @@ def main() -> None:
         )
 
     try:
-        agent = agents["latest"]
+        agent, views = agents["latest"], loaded["latest"].views  # views kept, as the cache does
         plot = SurfacePlot(viewer.server, "/bench_plot", np.array([0.0, -5.0, 0.0]), 2.0)
         surface = actor_surface(agent, 3, X, Y, "cart2/force", grid=GRID)
         every_experiment = np.zeros((E, GRID * GRID, agent.spec.n_observations), np.float32)
@@ -119,9 +121,13 @@ def main() -> None:
             record(
                 "compute actor",
                 threads,
-                lambda: actor_surface(agent, 3, X, Y, "cart2/force", grid=GRID),
+                lambda: actor_surface(agent, 3, X, Y, "cart2/force", grid=GRID, views=views),
             )
-            record("compute critic", threads, lambda: critic_surface(agent, 3, X, Y, grid=GRID))
+            record(
+                "compute critic",
+                threads,
+                lambda: critic_surface(agent, 3, X, Y, grid=GRID, views=views),
+            )
             record("act, all E (no view)", threads, lambda: agent.act(every_experiment))
             record("draw", threads, lambda: plot.draw(surface, (-1.0, 1.0), "bench"))
             for compare in (None, "stage-0-end"):

@@ -77,3 +77,41 @@ class RunEnded(Event):
     episodes: int  # training episodes completed
     error: str = ""
     experiment: int | None = None  # for "diverged": the first experiment that did
+
+
+# -- what the run store adds to a run's event log -----------------------------------------
+@dataclass(frozen=True)
+class StatusChanged(Event):
+    """The store changed a run's status (created, queued, claimed, stopped, reaped)."""
+
+    kind: ClassVar[str] = "status"
+    status: str
+    error: str = ""
+
+
+@dataclass(frozen=True)
+class RunResumed(Event):
+    """The store re-opened a run from a checkpoint; metrics after it were dropped."""
+
+    kind: ClassVar[str] = "resumed"
+    from_episode: int
+    previous_status: str
+
+
+EVENT_TYPES: tuple[type[Event], ...] = (
+    RunStarted,
+    StageSwitch,
+    EpisodeEnd,
+    Evaluation,
+    CheckpointSaved,
+    RunEnded,
+    StatusChanged,
+    RunResumed,
+)
+"""Every kind of event a run's log holds; the ``kind`` strings are declared only on these
+classes (the API serves them to the page at ``/api/events/kinds``)."""
+
+
+def event_kinds() -> dict[str, str]:
+    """Class name -> kind string, for every event type."""
+    return {cls.__name__: cls.kind for cls in EVENT_TYPES}

@@ -16,10 +16,8 @@ that one experiment (same weights, same stage) and is what the surfaces evaluate
 
 from __future__ import annotations
 
-import threading
-import weakref
-from collections.abc import Mapping, Sequence
-from typing import Any, Literal, NamedTuple
+from collections.abc import Mapping, MutableMapping, Sequence
+from typing import Literal, NamedTuple
 
 import numpy as np
 import torch
@@ -54,21 +52,6 @@ class Surface(NamedTuple):
     fixed: dict[str, float]  # every other state entry (and held action) and its value
     unobserved: tuple[str, ...]  # axis entries masked out in this stage: z is flat along them
 
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "x_name": self.x_name,
-            "y_name": self.y_name,
-            "x_values": self.x_values.tolist(),
-            "y_values": self.y_values.tolist(),
-            "z": self.z.tolist(),
-            "z_name": self.z_name,
-            "experiment": self.experiment,
-            "kind": self.kind,
-            "stage": self.stage,
-            "fixed": dict(self.fixed),
-            "unobserved": list(self.unobserved),
-        }
-
 
 # -- ranges -------------------------------------------------------------------------------
 def entry_range(spec: TaskSpec, name: str, states: np.ndarray | None = None) -> tuple[float, float]:
@@ -100,30 +83,33 @@ def entry_range(spec: TaskSpec, name: str, states: np.ndarray | None = None) -> 
 
 
 # -- one experiment's agent ---------------------------------------------------------------
-_VIEWS: weakref.WeakKeyDictionary[Agent, dict[int, Agent]] = weakref.WeakKeyDictionary()
-_VIEWS_LOCK = threading.Lock()
+Views = MutableMapping[int, Agent]
+"""Where a caller keeps one agent's one-experiment views between calls (experiment ->
+view), e.g. next to the agent in the dashboard's agent cache. Owned by the caller, never
+module state: a view lives exactly as long as the holder of the agent keeps it."""
 
 
-def experiment_view(agent: Agent, experiment: int) -> Agent:
+def experiment_view(agent: Agent, experiment: int, views: Views | None = None) -> Agent:
     """An agent with one experiment: ``agent``'s learners of ``experiment``, at its stage.
 
     Experiment e of a run is learners e*G .. e*G+G-1 (``Agent``), built from seed
     ``seed + e``; a one-experiment agent of seed ``seed + e`` has exactly those learners'
     shapes, so their actor and critic weights are copied across. The copy is made on every
     call (it is small next to a surface evaluation), so a view never goes stale while the
-    agent trains. Views are cached per agent and die with it. (A natural method of
-    ``Agent``; it lives here so that the engine stays as it is.)
+    agent trains. With ``views`` the view is built once and reused (building one costs more
+    than a surface); without, a fresh one is built. (A natural method of ``Agent``; it
+    lives here so that the engine stays as it is.)
     """
     _check_experiment(agent, experiment)
     if agent.E == 1:
         return agent
-    with _VIEWS_LOCK:
-        views = _VIEWS.setdefault(agent, {})
-        view = views.get(experiment)
-        if view is None:
-            seed = agent.config.seed + experiment
-            config = agent.config.with_overrides(experiments=1, seed=seed)
-            view = views[experiment] = Agent(config, device=agent.device)
+    view = views.get(experiment) if views is not None else None
+    if view is None:
+        seed = agent.config.seed + experiment
+        config = agent.config.with_overrides(experiments=1, seed=seed)
+        view = Agent(config, device=agent.device)
+        if views is not None:
+            views[experiment] = view
     G = agent.G
     rows = slice(experiment * G, (experiment + 1) * G)
     with torch.no_grad():
@@ -156,10 +142,11 @@ def actor_surface(
     grid: int | tuple[int, int] = 41,
     x_range: tuple[float, float] | None = None,
     y_range: tuple[float, float] | None = None,
+    views: Views | None = None,
 ) -> Surface:
     """The deterministic policy's ``action`` (task units) over state entries ``x`` and
     ``y``; every other state entry at ``fixed[name]`` (default 0). A value in ``fixed`` for
-    ``x`` or ``y`` is ignored: the grid sets those."""
+    ``x`` or ``y`` is ignored: the grid sets those. ``views``: see :func:`experiment_view`."""
     spec = agent.spec
     _check_experiment(agent, experiment)
     xi = _index(spec.observation_names, x, "x entry", spec)
@@ -170,7 +157,7 @@ def actor_surface(
     base = _fixed_vector(spec.observation_names, fixed, "fixed")
     xs, ys = _axes(spec, x, y, grid, x_range, y_range)
     states = _grid(base, xi, yi, xs, ys)  # (N, S)
-    view = experiment_view(agent, experiment)
+    view = experiment_view(agent, experiment, views)
     z = view.act(states[None])[0, :, ai]  # (N,)
     return Surface(
         x_name=x,
@@ -198,6 +185,7 @@ def critic_surface(
     grid: int | tuple[int, int] = 41,
     x_range: tuple[float, float] | None = None,
     y_range: tuple[float, float] | None = None,
+    views: Views | None = None,
 ) -> Surface:
     """The critic's value over entries ``x`` and ``y``.
 
@@ -206,7 +194,7 @@ def critic_surface(
     ``fixed_actions[name]`` (default 0) and any others taken from π(s); name every action
     for a fully chosen a. ``x`` and ``y`` may be state entries or action entries (an action
     on an axis is held at the grid's value). Other state entries are at
-    ``fixed_states[name]`` (default 0).
+    ``fixed_states[name]`` (default 0). ``views``: see :func:`experiment_view`.
     """
     spec = agent.spec
     _check_experiment(agent, experiment)
@@ -237,7 +225,7 @@ def critic_surface(
     xs, ys = _axes(spec, x, y, grid, x_range, y_range)
     inputs = _grid(np.concatenate([base_s, base_a]), xi, yi, xs, ys)  # (N, S + A)
     states, chosen = inputs[:, :S], inputs[:, S:]
-    view = experiment_view(agent, experiment)
+    view = experiment_view(agent, experiment, views)
     if len(held) < spec.n_actions:  # some actions follow the policy: one batched act
         actions = view.act(states[None])[0]  # (N, A)
         cols = sorted(held)
@@ -394,6 +382,7 @@ __all__ = [
     "MAX_GRID",
     "Surface",
     "SurfaceKind",
+    "Views",
     "actor_surface",
     "critic_surface",
     "entry_range",

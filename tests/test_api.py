@@ -21,9 +21,8 @@ from fastapi.testclient import TestClient
 from flexrl_app.main import create_app
 from flexrl_app.settings import LOOPBACK_NAMES, Settings, is_loopback, make_settings
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.inspection import actor_surface, critic_surface
 from flexrl_core.presets import presets
-from flexrl_core.store import RunStore, load_agent
+from flexrl_core.store import RunStore
 from flexrl_core.tasks import task_names
 
 TINY = dict(
@@ -436,7 +435,29 @@ def test_rollout_is_named_and_shaped(trained):
     assert client.get(f"/api/runs/{run['id']}/checkpoints/a%20b/rollout").status_code == 422
 
 
-def test_surfaces_equal_the_agents_own_outputs(trained):
+def _mlp(x: np.ndarray, weights: list[np.ndarray], biases: list[np.ndarray], slope: float):
+    """A column of the thesis's networks by hand: leaky-ReLU hidden layers, linear out."""
+    h = x
+    for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        h = h @ w + b.reshape(-1)
+        if i < len(weights) - 1:
+            h = np.where(h > 0, h, slope * h)
+    return h
+
+
+def _column(sd: dict, net: str, learner: int, column: int) -> tuple[list, list]:
+    """One column's layers from a checkpoint's ``learners`` state: (P, C, in, out) each."""
+    n = sum(1 for k in sd[net] if k.startswith("net.weights."))
+    assert n == 4  # TINY: three hidden layers and the output
+    weights = [sd[net][f"net.weights.{i}"][learner, column].numpy() for i in range(n)]
+    biases = [sd[net][f"net.biases.{i}"][learner, column].numpy() for i in range(n)]
+    return weights, biases
+
+
+def test_surfaces_equal_a_hand_computed_network_from_the_checkpoint(trained):
+    """The oracle is independent of the code under test: the checkpoint's weights read from
+    the file, and the actor (tanh of each column, scaled to ±5 N·m) and the single critic
+    (states and normalised actions at the input) evaluated with numpy."""
     client, run, data = trained
     url = f"/api/runs/{run['id']}/checkpoints/stage-1-end/surface"
     body = {"kind": "actor", "experiment": 1, "x": "p1/cos", "y": "p1/ang_vel",
@@ -444,17 +465,36 @@ def test_surfaces_equal_the_agents_own_outputs(trained):
     r = client.post(url, json=body)
     assert r.status_code == 200, r.text
     s = r.json()
-    agent = load_agent(data, run["id"], "stage-1-end", device="cpu")
-    want = actor_surface(agent, 1, "p1/cos", "p1/ang_vel", "p2/torque", {"p2/cos": -1.0}, 7)
-    assert np.allclose(s["z"], want.z) and s["x_values"] == want.x_values.tolist()
+    with RunStore(data) as store:
+        sd = store.load_checkpoint(store.checkpoint(run["id"], "stage-1-end"))["learners"]
+    config = ExperimentConfig(**TWIN)
+    names = list(config.task_spec().observation_names)
+    X, Y = np.meshgrid(s["x_values"], s["y_values"])
+    states = np.zeros((X.size, 6))
+    states[:, names.index("p1/cos")] = X.ravel()
+    states[:, names.index("p1/ang_vel")] = Y.ravel()
+    states[:, names.index("p2/cos")] = -1.0
+    # stage 1 opens everything; experiment 1 is learner 1, p2/torque is column 1's output
+    w, b = _column(sd, "actor", 1, 1)
+    want = 5.0 * np.tanh(_mlp(states, w, b, config.leaky_slope))[:, 0]
+    np.testing.assert_allclose(np.asarray(s["z"]).ravel(), want, rtol=1e-4, atol=1e-5)
+    assert np.ptp(want) > 1e-4  # pole 2's column learned in stage 1: not a flat zero
+    assert len(s["x_values"]) == 7 and len(s["y_values"]) == 7
     assert s["z_bounds"] == [-5.0, 5.0] and s["stage"] == 1 and s["fixed"]["p2/cos"] == -1.0
 
     critic = {"kind": "critic", "x": "p1/cos", "y": "p2/torque", "grid": 5,
               "held_actions": ["p1/torque"], "fixed_actions": {"p1/torque": 1.5}}  # fmt: skip
     s = client.post(url, json=critic).json()
-    want = critic_surface(agent, 0, "p1/cos", "p2/torque", ["p1/torque"], None,
-                          {"p1/torque": 1.5}, 5)  # fmt: skip
-    assert np.allclose(s["z"], want.z) and s["z_name"] == "Q(s, a)"
+    X, Y = np.meshgrid(s["x_values"], s["y_values"])
+    inputs = np.zeros((X.size, 8))  # states, then the actions normalised to [-1, 1]
+    inputs[:, names.index("p1/cos")] = X.ravel()
+    inputs[:, 6] = 1.5 / 5.0
+    inputs[:, 7] = Y.ravel() / 5.0
+    w, b = _column(sd, "critic", 0, 0)
+    want = _mlp(inputs, w, b, config.leaky_slope)[:, 0]
+    np.testing.assert_allclose(np.asarray(s["z"]).ravel(), want, rtol=1e-4, atol=1e-5)
+    assert s["z_name"] == "Q(s, a)" and s["y_values"] == pytest.approx(np.linspace(-5, 5, 5))
+    assert np.ptp(want) > 1e-4  # a trained critic: the check is not against a constant
     assert s["z_bounds"][0] == 0.0 and s["z_bounds"][1] == pytest.approx(100.0)
 
     # stage 0 does not observe pole 2: its surface is flat along p2/cos, and says so
@@ -500,6 +540,15 @@ def test_non_finite_numbers_are_refused(trained):
         headers={"content-type": "application/json"},
     )
     assert r.status_code == 422
+
+
+def test_a_server_start_picks_up_runs_a_crash_left_queued(tmp_path):
+    with RunStore(tmp_path) as store:  # as a crashed server left it: queued, no job
+        stranded = store.create_run(ExperimentConfig(**TINY), name="stranded")
+    with TestClient(create_app(settings_for(tmp_path))) as c:
+        assert c.get(f"/api/runs/{stranded.id}").json()["job"] in ("queued", "running")
+        run = wait_status(c, stranded.id, ("finished",))
+        assert run["episodes_done"] == TINY["episodes"]
 
 
 # -- viewer, page, docs ------------------------------------------------------------------------
@@ -565,6 +614,24 @@ def test_openapi_documents_every_route(client):
     assert client.get("/docs").status_code == 200
 
 
+def test_api_docs_are_served_offline(client):
+    """/docs and /redoc load their scripts from this server, not from a CDN (issue 12.4);
+    the browser test checks that /docs renders with no request leaving 127.0.0.1."""
+    for page, assets in (
+        ("/docs", ("/assets/docs/swagger-ui-bundle.js", "/assets/docs/swagger-ui.css")),
+        ("/redoc", ("/assets/docs/redoc.standalone.js",)),
+    ):
+        html = client.get(page).text
+        assert "/openapi.json" in html
+        assert "http://" not in html and "https://" not in html, page
+        for asset in (*assets, "/assets/docs/favicon.png"):
+            assert asset in html
+            r = client.get(asset)
+            assert r.status_code == 200 and len(r.content) > 1000, asset
+    assert "SwaggerUIBundle" in client.get("/assets/docs/swagger-ui-bundle.js").text
+    assert client.get("/assets/docs/nope.js").status_code == 404
+
+
 # -- security --------------------------------------------------------------------------------------
 def test_a_token_guards_every_api_call(tmp_path):
     with TestClient(create_app(settings_for(tmp_path, token="s3cret"))) as c:
@@ -626,6 +693,38 @@ def test_serve_parser_and_light_import():
     code = f"import sys, flexrl_app.serve; print(sorted(m for m in {heavy} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_the_api_app_does_not_import_viser():
+    """The routes never pull in the 3D viewer (viser is heavy): it is imported only when
+    the lifespan starts one (flexrl_app.deps.open_viewer)."""
+    code = (
+        "import sys, flexrl_app.main, flexrl_app.routes.checkpoints; "
+        "print('viser' in sys.modules, 'flexrl_app.viewer' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False False", out.stdout + out.stderr
+
+
+def test_event_kinds_come_from_the_library(client):
+    from flexrl_core import events
+
+    got = client.get("/api/events/kinds").json()
+    assert got["kinds"]["EpisodeEnd"] == events.EpisodeEnd.kind == "episode"
+    assert got["kinds"] == {cls.__name__: cls.kind for cls in events.EVENT_TYPES}
+    assert got["end"] == "end" and "end" not in got["kinds"].values()
+    assert len(set(got["kinds"].values())) == len(got["kinds"])  # no two classes share one
+
+
+def test_response_records_are_derived_from_the_library_records():
+    from flexrl_app.schemas import CheckpointOut, SurfaceOut
+    from flexrl_core.inspection import Surface
+    from flexrl_core.store import CheckpointRecord
+
+    assert set(Surface._fields) <= set(SurfaceOut.model_fields)
+    assert set(CheckpointOut.model_fields) == (
+        set(CheckpointRecord._fields) - {"run_id", "path"} | {"label"}
+    )
 
 
 # -- responsiveness --------------------------------------------------------------------------------

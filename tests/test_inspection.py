@@ -1,7 +1,6 @@
 """Actor and critic surfaces (thesis §9-1, Figs. 5-1, 5-4): reference checks against the
 agent's own ``act`` / ``q_value`` on the same grid, invariants, and the errors a user sees."""
 
-import json
 import re
 
 import mujoco
@@ -11,7 +10,6 @@ import torch
 
 from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.evaluation import record_rollout
 from flexrl_core.inspection import (
     DEFAULT_SPAN,
     actor_surface,
@@ -21,7 +19,7 @@ from flexrl_core.inspection import (
     q_bounds,
     rollout_for,
 )
-from flexrl_core.tasks import make_task, task_spec
+from flexrl_core.tasks import task_spec
 
 SMALL = dict(actor_hidden=16, critic_hidden=24, critic_column_hidden=12, batch_size=16)
 
@@ -186,16 +184,23 @@ def test_experiment_view_follows_the_agent(twin_curriculum):
     s = np.random.default_rng(0).normal(size=(1, 20, 6)).astype(np.float32)
     full = np.zeros((3, 20, 6), np.float32)
     full[1] = s[0]
-    view = experiment_view(agent, 1)
+    views: dict = {}  # the caller keeps the views (no module-level cache)
+    view = experiment_view(agent, 1, views)
     np.testing.assert_allclose(view.act(s)[0], agent.act(full)[1], atol=1e-6)
-    assert experiment_view(agent, 1) is view  # cached
+    assert experiment_view(agent, 1, views) is view and set(views) == {1}  # kept, reused
+    fresh = experiment_view(agent, 1)  # without a holder: built afresh, the same function
+    assert fresh is not view
+    np.testing.assert_allclose(fresh.act(s)[0], agent.act(full)[1], atol=1e-6)
     with torch.no_grad():  # weights move (training goes on): the view moves with them
         for p in agent.learners.actor.parameters():
             p.mul_(1.5)
-    np.testing.assert_allclose(experiment_view(agent, 1).act(s)[0], agent.act(full)[1], atol=1e-6)
+    view = experiment_view(agent, 1, views)
+    np.testing.assert_allclose(view.act(s)[0], agent.act(full)[1], atol=1e-6)
     agent.set_stage(0)
-    assert experiment_view(agent, 1).stage == 0
-    np.testing.assert_allclose(experiment_view(agent, 1).act(s)[0], agent.act(full)[1], atol=1e-6)
+    assert experiment_view(agent, 1, views).stage == 0
+    np.testing.assert_allclose(
+        experiment_view(agent, 1, views).act(s)[0], agent.act(full)[1], atol=1e-6
+    )
 
 
 def test_default_ranges():
@@ -252,14 +257,6 @@ def test_critic_surface_errors_name_the_problem(twin_curriculum):
         critic_surface(agent, 0, "p1/cos", "p1/sin", fixed_states={"p1/torque": 1})
 
 
-def test_surface_to_dict_is_json(twin_curriculum):
-    agent = twin_agent(twin_curriculum)
-    s = critic_surface(agent, 0, "p1/cos", "p1/sin", grid=3)
-    d = json.loads(json.dumps(s.to_dict()))
-    assert d["z_name"] == "Q(s, π(s))" and np.array(d["z"]).shape == (3, 3)
-    assert set(d) == set(s._fields)
-
-
 def test_q_bounds_are_the_discounted_reward_range(twin_curriculum):
     agent = twin_agent(twin_curriculum, gamma=0.9)
     assert q_bounds(agent) == pytest.approx((0.0, 10.0))
@@ -286,9 +283,21 @@ def test_rollout_for_uses_the_stage_model():
     agent.set_stage(1)
     r1 = rollout_for(agent, 1, seed=5)
     assert mujoco.MjModel.from_xml_string(r1.model_xml).nq == 4  # + wrist
-    # the same as recording by hand on a task set to the stage
-    task = make_task("reacher", 1)
-    task.set_stage(1, *agent.experiment_masks(1))
-    np.testing.assert_array_equal(record_rollout(agent, task, 1, 5, 15).qpos, r1.qpos)
+    # an independent oracle: MuJoCo stepped directly on the recorded model from the
+    # recorded start (the reacher starts at rest), under the recorded actions, which are
+    # the policy's own on the recorded states
+    model = mujoco.MjModel.from_xml_string(r1.model_xml)
+    data = mujoco.MjData(model)
+    data.qpos[:] = r1.qpos[0]
+    substeps = round(r1.control_timestep / model.opt.timestep)
+    for t in range(len(r1.actions)):
+        batch = np.zeros((2, 1, 8), np.float32)
+        batch[1, 0] = r1.states[t]
+        np.testing.assert_allclose(r1.actions[t], agent.act(batch)[1, 0], atol=1e-6)
+        data.ctrl[:] = np.clip(r1.actions[t], -1.0, 1.0)
+        for _ in range(substeps):
+            mujoco.mj_step(model, data)
+        np.testing.assert_allclose(r1.qpos[t + 1], data.qpos, atol=1e-9)
+    assert np.ptp(r1.qpos[:, 0]) > 0  # the arm moved: the check is not of a still scene
     with pytest.raises(ValueError, match="experiment"):
         rollout_for(agent, 2, seed=0)

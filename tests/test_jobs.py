@@ -200,3 +200,27 @@ def test_progress_tracker_gives_an_eta_while_running(manager):
     assert manager.progress.eta_s(manager.store.get_run(run.id)) is None
     seq = manager.progress.last_seq(run.id)
     assert seq == manager.store.events_after(run.id)[-1].seq
+
+
+def test_a_run_left_queued_by_a_crash_is_picked_up_at_the_next_start(tmp_path):
+    """Issue 12.5: a crashed server leaves its queued runs `queued` in the store (no
+    shutdown marked them); the next server's job manager trains them, oldest first."""
+    with RunStore(tmp_path) as store:
+        first = store.create_run(ExperimentConfig(**{**TINY, "episodes": 2}), name="first")
+        time.sleep(0.01)
+        second = store.create_run(ExperimentConfig(**{**TINY, "episodes": 2}), name="second")
+        done = store.create_run(ExperimentConfig(**TINY), name="finished before")
+        store.set_status(done.id, "finished")
+        assert store.get_run(first.id).status == "queued"
+    jobs = JobManager(tmp_path, max_jobs=1)
+    try:
+        assert jobs.state(first.id) is None  # nothing happens before it is asked
+        assert jobs.adopt_queued() == [first.id, second.id]
+        assert jobs.adopt_queued() == []  # ours now: not queued twice
+        assert jobs.wait_idle(timeout=120)
+        for run_id in (first.id, second.id):
+            run = jobs.store.get_run(run_id)
+            assert run.status == "finished" and run.episodes_done == 2, run
+        assert jobs.store.get_run(done.id).episodes_done == 0  # only queued runs
+    finally:
+        jobs.shutdown(timeout=30)

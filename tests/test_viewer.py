@@ -18,6 +18,7 @@ import pytest
 import torch
 import trimesh
 
+from flexrl_app.agents import LoadedAgent
 from flexrl_app.viewer import (
     CRITIC_CHOSEN,
     CheckpointChoice,
@@ -439,7 +440,7 @@ def test_injected_callables_without_a_store():
     v = FlexViewer(
         lambda: [RunChoice("r1", "r1 · twins", 1)],
         lambda run: choices,
-        lambda run, tag: agents[tag],
+        lambda run, tag: LoadedAgent(agents[tag]),
         rollout,
         port=0,
     )

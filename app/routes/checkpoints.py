@@ -14,9 +14,9 @@ from typing import Annotated
 import numpy as np
 from fastapi import APIRouter, Query
 
-from flexrl_app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error
+from flexrl_app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error, loaded_agent
+from flexrl_app.labels import checkpoint_label
 from flexrl_app.schemas import CheckpointOut, RolloutOut, SurfaceOut, SurfaceRequest
-from flexrl_app.viewer import checkpoint_label
 from flexrl_core.inspection import actor_surface, critic_surface, q_bounds, rollout_for
 from flexrl_core.store import CheckpointRecord, RunRecord
 
@@ -27,15 +27,8 @@ NOT_FOUND = {404: {"description": "no such run or checkpoint"}}
 
 
 def checkpoint_out(c: CheckpointRecord) -> CheckpointOut:
-    return CheckpointOut(
-        tag=c.tag,
-        episode=c.episode,
-        stage=c.stage,
-        size=c.size,
-        sha256=c.sha256,
-        created_at=c.created_at,
-        label=checkpoint_label(c.tag, c.stage, c.episode),
-    )
+    stored = {k: v for k, v in c._asdict().items() if k in CheckpointOut.model_fields}
+    return CheckpointOut(**stored, label=checkpoint_label(c.tag, c.stage, c.episode))
 
 
 @router.get("/{run_id}/checkpoints", response_model=list[CheckpointOut], responses=NOT_FOUND)
@@ -68,9 +61,10 @@ def rollout(
     """One deterministic episode of one experiment from the start drawn with ``seed``, at
     the checkpoint's stage (its masks; the Reacher with the stage's links)."""
     _check_experiment(run, experiment, ["query", "experiment"])
-    record, agent, lock = agents.get(run, tag)
-    with lock:
-        r = rollout_for(agent, experiment, seed, steps)
+    loaded = loaded_agent(agents, run, tag)
+    record = loaded.checkpoint
+    with loaded.lock:
+        r = rollout_for(loaded.agent, experiment, seed, steps)
     T = len(r.rewards)
     return RolloutOut(
         run_id=run.id,
@@ -128,17 +122,18 @@ def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> S
     """The actor's action, or the critic's value, over a grid of two entries with every
     other entry at ``fixed`` (default 0) — the verification plots of thesis §9-1."""
     _check_experiment(run, body.experiment, ["body", "experiment"])
-    record, agent, lock = agents.get(run, tag)
+    loaded = loaded_agent(agents, run, tag)
+    record, agent = loaded.checkpoint, loaded.agent
     spec = agent.spec
     _check_names(body, spec.observation_names, spec.action_names)
     t0 = time.perf_counter()
     try:
-        with lock:
+        with loaded.lock:
             if body.kind == "actor":
                 action = body.action or spec.action_names[0]
                 s = actor_surface(
                     agent, body.experiment, body.x, body.y, action, body.fixed, body.grid,
-                    body.x_range, body.y_range,
+                    body.x_range, body.y_range, loaded.views,
                 )  # fmt: skip
                 i = spec.action_names.index(action)
                 bounds = (spec.action_low[i], spec.action_high[i])
@@ -147,26 +142,22 @@ def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> S
                 fixed_actions = {k: v for k, v in body.fixed_actions.items() if k in held}
                 s = critic_surface(
                     agent, body.experiment, body.x, body.y, held or None, body.fixed,
-                    fixed_actions, body.grid, body.x_range, body.y_range,
+                    fixed_actions, body.grid, body.x_range, body.y_range, loaded.views,
                 )  # fmt: skip
                 lo, hi = q_bounds(agent)
                 bounds = (lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None)
     except ValueError as exc:  # anything the checks above did not foresee, named
         raise field_error(["body"], str(exc)) from None
     return SurfaceOut(
+        **{
+            **s._asdict(),
+            "x_values": s.x_values.tolist(),
+            "y_values": s.y_values.tolist(),
+            "z": [[float(v) if np.isfinite(v) else None for v in row] for row in s.z],
+            "unobserved": list(s.unobserved),
+        },
         run_id=run.id,
         checkpoint=record.tag,
-        kind=s.kind,
-        experiment=s.experiment,
-        stage=s.stage,
-        x_name=s.x_name,
-        y_name=s.y_name,
-        z_name=s.z_name,
-        x_values=s.x_values.tolist(),
-        y_values=s.y_values.tolist(),
-        z=[[float(v) if np.isfinite(v) else None for v in row] for row in s.z],
-        fixed=s.fixed,
-        unobserved=list(s.unobserved),
         z_bounds=bounds,
         ms=(time.perf_counter() - t0) * 1e3,
     )

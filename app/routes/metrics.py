@@ -25,10 +25,21 @@ from fastapi import APIRouter, Header, Query, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from flexrl_app.deps import JobsDep, RunDep, SettingsDep, StoreDep
-from flexrl_app.schemas import CurvePoint, MetricsOut, Stats, StreamMessage
+from flexrl_app.schemas import CurvePoint, EventKindsOut, MetricsOut, Stats, StreamMessage
+from flexrl_core.events import (
+    EpisodeEnd,
+    Evaluation,
+    RunEnded,
+    StatusChanged,
+    event_kinds,
+)
 from flexrl_core.store import EventRecord, MetricRow, StoreError
 
 router = APIRouter(prefix="/api/runs", tags=["metrics"])
+kinds_router = APIRouter(prefix="/api/events", tags=["metrics"])
+
+STREAM_END = "end"
+"""The stream's own last event (not in the run's log): the run is neither queued nor running."""
 
 _BATCH = 500  # events per store read while catching up
 
@@ -90,18 +101,25 @@ def points_from_rows(rows: list[MetricRow]) -> list[CurvePoint]:
 def message(ev: EventRecord) -> StreamMessage:
     d = ev.data
     point = None
-    if ev.kind in ("episode", "evaluation"):
+    if ev.kind in (EpisodeEnd.kind, Evaluation.kind):
         point = curve_point(
             d["episode"], d["stage"], d["returns"], d["components"], d.get("critic_loss")
         )
-    status = d.get("status") if ev.kind in ("status", "ended") else None
-    if ev.kind == "evaluation":
+    status = d.get("status") if ev.kind in (StatusChanged.kind, RunEnded.kind) else None
+    if ev.kind == Evaluation.kind:
         d = {k: v for k, v in d.items() if k not in ("returns", "components", "returns_std")}
-    elif ev.kind == "episode":
+    elif ev.kind == EpisodeEnd.kind:
         d = {"episode": d["episode"], "stage": d["stage"]}  # the rest is in `point`
     return StreamMessage(
         seq=ev.seq, kind=ev.kind, created_at=ev.created_at, data=d, point=point, status=status
     )
+
+
+@kinds_router.get("/kinds", response_model=EventKindsOut)
+def get_event_kinds() -> EventKindsOut:
+    """The SSE event names of a run's stream, by the library's event class
+    (``flexrl_core.events``): the page listens by these, never by its own copies."""
+    return EventKindsOut(kinds=event_kinds(), end=STREAM_END)
 
 
 @router.get("/{run_id}/metrics", response_model=MetricsOut, responses={404: {}})
@@ -144,9 +162,8 @@ async def stream(
     last_event_id: Annotated[int | None, Header(ge=0, description="resume after this seq")] = None,
     after: Annotated[int | None, Query(ge=0, description="as Last-Event-ID")] = None,
 ) -> AsyncIterable[ServerSentEvent]:
-    """New events of the run (``episode``, ``evaluation``, ``stage``, ``checkpoint``,
-    ``status``, ``started``, ``ended``, ...), each with its store sequence number as id;
-    ends with ``end`` when the run is neither queued nor running."""
+    """New events of the run (the kinds of ``/api/events/kinds``), each with its store
+    sequence number as id; ends with ``end`` when the run is neither queued nor running."""
     seq = last_event_id if last_event_id is not None else (after or 0)
     while True:
         try:
@@ -155,7 +172,7 @@ async def stream(
             status = (await to_thread.run_sync(store.get_run, run.id)).status
             events = await to_thread.run_sync(store.events_after, run.id, seq, _BATCH)
         except StoreError:  # deleted while we streamed
-            yield ServerSentEvent(event="end", data={"status": None})
+            yield ServerSentEvent(event=STREAM_END, data={"status": None})
             return
         for ev in events:
             seq = ev.seq
@@ -164,6 +181,6 @@ async def stream(
             continue  # catching up: read on without waiting
         if status not in ("queued", "running") or request.app.state.closing.is_set():
             # (closing: the server stops; an open stream would hold its shutdown up)
-            yield ServerSentEvent(event="end", data={"status": status})
+            yield ServerSentEvent(event=STREAM_END, data={"status": status})
             return
         await asyncio.sleep(settings.stream_poll_s)

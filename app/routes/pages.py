@@ -1,14 +1,17 @@
 """The dashboard page and its offline assets: ``/`` is ``static/index.html``, ``/static``
 the page's own files, ``/assets/plotly.min.js`` the plotly.js bundled in the installed
-plotly package (no CDN anywhere: the page works without a network)."""
+plotly package, and the API docs ``/docs`` (Swagger UI) and ``/redoc`` (ReDoc) from the
+assets the ``fastapi-offline`` package ships (swagger-ui-dist and redoc, with their
+licences in that package). No CDN anywhere: the page and the docs work without a network."""
 
 from __future__ import annotations
 
 from importlib.resources import files
 from pathlib import Path
 
-from fastapi import APIRouter, HTTPException
-from fastapi.responses import FileResponse
+from fastapi import APIRouter, HTTPException, Request
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse
 
 from flexrl_app.deps import SettingsDep
 
@@ -31,3 +34,48 @@ def plotly() -> FileResponse:
     if not path.is_file():
         raise HTTPException(404, "plotly.min.js is not in the installed plotly package")
     return FileResponse(path, media_type="text/javascript")
+
+
+# -- the API docs, offline ------------------------------------------------------------------
+DOCS_ASSETS = {  # name -> media type, as fastapi-offline ships them
+    "swagger-ui-bundle.js": "text/javascript",
+    "swagger-ui.css": "text/css",
+    "redoc.standalone.js": "text/javascript",
+    "favicon.png": "image/png",
+}
+
+
+def docs_asset(name: str) -> Path:
+    return Path(str(files("fastapi_offline") / "static" / name))
+
+
+@router.get("/assets/docs/{name}")
+def docs_file(name: str) -> FileResponse:
+    if name not in DOCS_ASSETS:
+        raise HTTPException(404, f"no docs asset {name!r}")
+    path = docs_asset(name)
+    if not path.is_file():
+        raise HTTPException(404, f"{name} is not in the installed fastapi-offline package")
+    return FileResponse(path, media_type=DOCS_ASSETS[name])
+
+
+@router.get("/docs")
+def swagger_ui(request: Request) -> HTMLResponse:
+    return get_swagger_ui_html(
+        openapi_url=request.app.openapi_url,
+        title=f"{request.app.title} · API docs",
+        swagger_js_url="/assets/docs/swagger-ui-bundle.js",
+        swagger_css_url="/assets/docs/swagger-ui.css",
+        swagger_favicon_url="/assets/docs/favicon.png",
+    )
+
+
+@router.get("/redoc")
+def redoc(request: Request) -> HTMLResponse:
+    return get_redoc_html(
+        openapi_url=request.app.openapi_url,
+        title=f"{request.app.title} · API reference",
+        redoc_js_url="/assets/docs/redoc.standalone.js",
+        redoc_favicon_url="/assets/docs/favicon.png",
+        with_google_fonts=False,
+    )
