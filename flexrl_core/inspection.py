@@ -5,7 +5,7 @@ other input states held constant and controlled with sliders", and the critic "i
 manner" (§9-1); Figs. 5-1 and 5-4 are such plots for TwoCartpoles, with the remaining
 inputs at zero, once more with cart 1's x moved to -1 — the way to see whether cart 2's
 policy depends on cart 1's states. This module computes those surfaces; the 3D viewer
-(``app/viewer.py``) and the HTTP API draw them. Pure: numpy and the agent, no web imports.
+(``flexrl_app.viewer``) and the HTTP API draw them. Pure: numpy and the agent, no web imports.
 
 Entries are named as the task names them (``cart1/x``, ``cart2/force``). A surface is one
 experiment's function over an ``nx x ny`` grid, evaluated in one batched call with the grid

@@ -24,10 +24,10 @@ from flexrl_app.viewer import (
     CheckpointChoice,
     FlexViewer,
     RunChoice,
-    _LatestWins,
     checkpoint_label,
 )
-from flexrl_app.viewer_scene import GHOST_EVERY, PENDULUM_DRAWING
+from flexrl_app.viewer.mailbox import LatestWins
+from flexrl_app.viewer.scene import GHOST_EVERY, PENDULUM_DRAWING
 from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import rollout_for
@@ -375,7 +375,7 @@ def test_use_current_frame_state(viewer, runs):
 
 
 def test_latest_value_wins():
-    mail = _LatestWins()
+    mail = LatestWins()
     first = mail.post("surface", lambda: "old")
     second = mail.post("surface", lambda: "new")
     frame = mail.post("frame", lambda: 3)

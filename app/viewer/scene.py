@@ -1,7 +1,7 @@
 """What the 3D viewer draws: replayed rollouts (with ghosts) and surfaces, on a viser server.
 
-Nothing here knows about runs, checkpoints or GUI controls; ``app/viewer.py`` decides what
-to show and calls these from its one worker thread.
+Nothing here knows about runs, checkpoints or GUI controls; ``FlexViewer`` (``core``)
+decides what to show and calls these from its one worker thread.
 
 - :class:`ReplayScene` replays one or more recorded rollouts side by side in one MuJoCo
   scene drawn by mjviser's ``ViserMujocoScene``. One rollout is replayed on its own stage's

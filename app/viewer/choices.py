@@ -1,0 +1,70 @@
+"""What the viewer is handed (STYLE 9, like mjviser's ``Viewer(step_fn=, render_fn=)``):
+functions that list runs and checkpoints, load an agent and record a rollout, and the
+records they return. :func:`store_sources` makes the listing functions from a run store.
+No viser here."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+from flexrl_app.agents import LoadedAgent
+from flexrl_app.labels import checkpoint_label
+from flexrl_core.agents.agent import Agent
+from flexrl_core.evaluation import Rollout
+from flexrl_core.store import RunStore
+
+
+class RunChoice(NamedTuple):
+    id: str
+    label: str
+    experiments: int
+
+
+class CheckpointChoice(NamedTuple):
+    tag: str  # "stage-0-end", "latest", "eval-49", ...
+    label: str  # "end of stage 0 (episode 49)"
+    stage: int
+    episode: int
+
+
+class Replay(NamedTuple):
+    """One loaded checkpoint's rollout, as shown."""
+
+    run_id: str
+    checkpoint: CheckpointChoice
+    experiment: int
+    seed: int
+    loaded: LoadedAgent  # the agent, its lock and its one-experiment views
+    rollout: Rollout
+
+    @property
+    def agent(self) -> Agent:
+        return self.loaded.agent
+
+
+ListRuns = Callable[[], Sequence[RunChoice]]
+ListCheckpoints = Callable[[str], Sequence[CheckpointChoice]]
+LoadAgent = Callable[[str, str], LoadedAgent]
+RolloutFn = Callable[[Agent, int, int], Rollout]
+
+
+def store_sources(store: RunStore) -> tuple[ListRuns, ListCheckpoints]:
+    """The run and checkpoint lists of a run store, as the viewer shows them."""
+
+    def list_runs() -> list[RunChoice]:
+        return [
+            RunChoice(r.id, f"{r.id} · {r.name} ({r.task}, {r.status})", r.experiments)
+            for r in store.list_runs()
+        ]
+
+    def list_checkpoints(run_id: str) -> list[CheckpointChoice]:
+        records = sorted(
+            store.checkpoints(run_id), key=lambda c: (c.episode, c.tag == "latest", c.tag)
+        )
+        return [
+            CheckpointChoice(c.tag, checkpoint_label(c.tag, c.stage, c.episode), c.stage, c.episode)
+            for c in records
+        ]
+
+    return list_runs, list_checkpoints

@@ -1,0 +1,191 @@
+"""The Surface panel (thesis §9-1, Figs. 5-1, 5-4): an actor output or the critic's value
+over two chosen entries, every other entry on a slider (0 by default, or the replay
+frame's state), drawn as a height field next to each replayed copy and redrawn as the
+sliders move. Runs on the viewer's worker thread only; the numbers come from
+``flexrl_core.inspection``, evaluated on the shared agent cache's agents under their lock."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+import viser
+
+from flexrl_app.labels import short_label
+from flexrl_app.viewer.choices import Replay
+from flexrl_app.viewer.gui import Gui
+from flexrl_app.viewer.readout import surface_info_markdown
+from flexrl_app.viewer.scene import SurfacePlot
+from flexrl_core.inspection import (
+    POLICY,
+    Surface,
+    actor_surface,
+    critic_surface,
+    entry_range,
+    q_bounds,
+)
+from flexrl_core.tasks.base import TaskSpec
+
+CRITIC_POLICY = f"Q(s, {POLICY})"
+CRITIC_CHOSEN = "Q(s, a), a from sliders"
+SLIDER_STEPS = 200
+
+
+class SurfacePanel:
+    """Surfaces of the shown replays, one plot beside each copy."""
+
+    def __init__(
+        self, server: viser.ViserServer, gui: Gui, on_slider: Callable[[viser.GuiEvent], None]
+    ) -> None:
+        self.server, self.gui, self._on_slider = server, gui, on_slider
+        self.plots: list[SurfacePlot] = []
+        self.surfaces: list[Surface] = []
+        self.ms: float | None = None
+
+    # -- plots ----------------------------------------------------------------------------
+    def place(self, origins: Sequence[np.ndarray], size: float) -> None:
+        """New plots at ``origins`` (one per replay), the old ones removed."""
+        self.remove()
+        self.plots = [
+            SurfacePlot(self.server, f"/surfaces/{k}", o, size) for k, o in enumerate(origins)
+        ]
+        for plot in self.plots:
+            plot.frame.visible = self.gui.show_surface.value
+
+    def remove(self) -> None:
+        for plot in self.plots:
+            plot.remove()
+        self.plots, self.surfaces = [], []
+
+    def mark(self, values: Mapping[str, float]) -> None:
+        """Mark the replayed frame's (x, y) on every plot."""
+        for plot in self.plots:
+            s = plot.surface
+            if s is not None:
+                plot.mark(values.get(s.x_name), values.get(s.y_name))
+
+    # -- controls -------------------------------------------------------------------------
+    @staticmethod
+    def ranges(spec: TaskSpec, replays: Sequence[Replay]) -> dict[str, tuple[float, float]]:
+        states = np.concatenate([r.rollout.states for r in replays])
+        return {n: entry_range(spec, n, states) for n in spec.entry_names()}
+
+    def sync_options(self, spec: TaskSpec) -> None:
+        """Axis and output choices for the chosen kind and task."""
+        g = self.gui
+        critic = g.kind.value == "critic"
+        axes = list(spec.observation_names) + (list(spec.action_names) if critic else [])
+        x, y = g.x_entry.value, g.y_entry.value
+        g.x_entry.options = axes
+        g.y_entry.options = axes
+        g.x_entry.value = x if x in axes else axes[0]
+        if y not in axes or y == g.x_entry.value:
+            g.y_entry.value = next(n for n in axes if n != g.x_entry.value)
+        outputs = [CRITIC_POLICY, CRITIC_CHOSEN] if critic else list(spec.action_names)
+        out = g.output.value
+        g.output.options = outputs
+        g.output.value = out if out in outputs else outputs[0]
+
+    def sync_sliders(self, spec: TaskSpec, replays: Sequence[Replay] | None = None) -> None:
+        """One slider per entry; with ``replays`` the sliders are rebuilt for a new task
+        or re-ranged to the shown rollouts. The axis entries and unused actions are off."""
+        g = self.gui
+        if replays is not None:
+            ranges = self.ranges(spec, replays)
+            if g.entries_spec != spec.name:
+                self._rebuild_sliders(spec, ranges)
+            else:
+                for name, slider in g.entry_sliders.items():
+                    lo, hi = ranges[name]
+                    slider.min, slider.max, slider.step = lo, hi, (hi - lo) / SLIDER_STEPS
+                    slider.value = float(np.clip(slider.value, lo, hi))
+            self.sync_options(spec)
+        axes = {g.x_entry.value, g.y_entry.value}
+        chosen = g.kind.value == "critic" and g.output.value == CRITIC_CHOSEN
+        for name, slider in g.entry_sliders.items():
+            is_action = name in spec.action_names
+            slider.disabled = name in axes or (is_action and not chosen)
+
+    def _rebuild_sliders(self, spec: TaskSpec, ranges: dict[str, tuple[float, float]]) -> None:
+        g = self.gui
+        if g.entries_folder is not None:
+            g.entries_folder.remove()
+        g.entry_sliders = {}
+        with g.surface_folder:
+            g.entries_folder = self.server.gui.add_folder("Other entries", order=g.entries_order)
+            with g.entries_folder:
+                for name in spec.entry_names():
+                    lo, hi = ranges[name]
+                    slider = self.server.gui.add_slider(
+                        name,
+                        min=lo,
+                        max=hi,
+                        step=(hi - lo) / SLIDER_STEPS,
+                        initial_value=float(np.clip(0.0, lo, hi)),
+                    )
+                    slider.on_update(self._on_slider)
+                    g.entry_sliders[name] = slider
+        g.entries_spec = spec.name
+
+    def set_sliders(self, values: Mapping[str, float]) -> None:
+        """Sliders to ``values`` (by entry name), clipped to their ranges."""
+        for name, value in values.items():
+            slider = self.gui.entry_sliders.get(name)
+            if slider is not None:
+                slider.value = float(np.clip(value, slider.min, slider.max))
+
+    def zero(self) -> None:
+        self.set_sliders(dict.fromkeys(self.gui.entry_sliders, 0.0))
+
+    # -- surfaces -------------------------------------------------------------------------
+    def draw(self, replays: Sequence[Replay], frame_values: Mapping[str, float]) -> list[Surface]:
+        """Compute the GUI's surface for every shown checkpoint and draw it."""
+        g = self.gui
+        if not replays or not self.plots:
+            raise RuntimeError("load a run first")
+        if not g.show_surface.value:
+            for plot in self.plots:
+                plot.frame.visible = False
+            return []
+        spec = replays[0].agent.spec
+        start = time.perf_counter()
+        ranges = self.ranges(spec, replays)
+        surfaces = [self._compute(r, spec, ranges) for r in replays]
+        if g.kind.value == "actor":
+            z_range = ranges[g.output.value]  # the action's bounds: checkpoints compare
+        else:  # one scale for every shown checkpoint
+            lo = min(float(s.z.min()) for s in surfaces)
+            hi = max(float(s.z.max()) for s in surfaces)
+            z_range = (lo, hi) if hi - lo > 1e-9 else (lo - 0.5, hi + 0.5)
+        for plot, s, r in zip(self.plots, surfaces, replays, strict=True):
+            title = f"{short_label(r.checkpoint.label)} · {s.kind} · experiment {s.experiment}"
+            plot.draw(s, z_range, title)
+            plot.frame.visible = True
+        self.surfaces = surfaces
+        self.mark(frame_values)
+        self.ms = (time.perf_counter() - start) * 1e3
+        bounds = q_bounds(replays[0].agent) if surfaces[0].kind == "critic" else None
+        g.surface_info.content = surface_info_markdown(surfaces, replays, z_range, bounds, self.ms)
+        return surfaces
+
+    def _compute(
+        self, r: Replay, spec: TaskSpec, ranges: dict[str, tuple[float, float]]
+    ) -> Surface:
+        g = self.gui
+        x, y = g.x_entry.value, g.y_entry.value
+        values = {n: float(s.value) for n, s in g.entry_sliders.items()}
+        states = {n: values[n] for n in spec.observation_names}
+        common = dict(
+            grid=int(g.grid.value), x_range=ranges[x], y_range=ranges[y], views=r.loaded.views
+        )
+        with r.loaded.lock:  # the API may evaluate the same cached agent meanwhile
+            if g.kind.value == "actor":
+                return actor_surface(r.agent, r.experiment, x, y, g.output.value, states, **common)
+            held = None
+            if g.output.value == CRITIC_CHOSEN:
+                held = [a for a in spec.action_names if a not in (x, y)]
+            acts = {a: values[a] for a in held or ()}
+            return critic_surface(
+                r.agent, r.experiment, x, y, held or None, states, acts or None, **common
+            )
