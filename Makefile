@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 CHROMIUM ?= /usr/bin/chromium
 FLEXRL_DATA ?= ./flexrl-data
 
-.PHONY: install run test test-fast lint format chromium bench clean
+.PHONY: install run test test-fast lint format chromium bench wheel-check clean
 
 # The venv is rebuilt when pyproject.toml or the tested pins change.
 $(STAMP): pyproject.toml constraints.txt
@@ -40,6 +40,11 @@ lint: install
 format: install
 	$(VENV)/bin/ruff check --fix .
 	$(VENV)/bin/ruff format .
+
+# The wheel, installed non-editable into a fresh venv, serves the page and the docs
+# (issue 12.3); ~1-2 min with pip's cache.
+wheel-check: install
+	PYTHON=$(PY) bash .ci/wheel-check
 
 # Speed measurements (not tests); installs the `bench` extra (Stable-Baselines3, the peer).
 bench: install

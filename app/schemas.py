@@ -64,7 +64,9 @@ class TaskOut(BaseModel):
     entry_ranges: dict[str, tuple[float, float]] = Field(
         description="default axis/slider range of every state and action entry"
     )
-    units: dict[str, str] = Field(description="unit of every entry ('' for dimensionless)")
+    units: dict[str, str] = Field(
+        description="unit of every entry ('' for dimensionless), from the task's spec"
+    )
     subtask_masks: dict[str, StageMask] = Field(
         description="per sub-task (reward component), the 0/1 entries that belong to it"
     )

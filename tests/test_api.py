@@ -6,6 +6,7 @@ while a job trains."""
 from __future__ import annotations
 
 import json
+import re
 import socket
 import subprocess
 import sys
@@ -585,15 +586,28 @@ def test_viewer_url_is_the_real_one_even_when_its_port_was_busy(tmp_path):
 def test_page_and_offline_assets(client):
     page = client.get("/")
     assert page.status_code == 200 and "text/html" in page.headers["content-type"]
-    assert "/static/app.js" in page.text and "/assets/plotly.min.js" in page.text
+    assert '<script type="module" src="/static/js/main.js">' in page.text
+    assert "/assets/plotly.min.js" in page.text
     js = client.get("/assets/plotly.min.js")
     assert js.status_code == 200 and js.content.startswith(b"/**\n* plotly.js")
-    for name in ("app.js", "style.css"):
-        assert client.get(f"/static/{name}").status_code == 200
+    assert client.get("/static/style.css").status_code == 200
     static = Path(__file__).resolve().parent.parent / "static"
-    for f in static.iterdir():
-        text = f.read_text()
-        assert "http://" not in text and "https://" not in text and "cdn" not in text.lower(), f
+    todo, served = ["main.js"], set()
+    while todo:  # the ES modules the page imports, followed from main.js: each is served
+        name = todo.pop()
+        if name in served:
+            continue
+        r = client.get(f"/static/js/{name}")
+        assert r.status_code == 200 and "javascript" in r.headers["content-type"], name
+        served.add(name)
+        todo += re.findall(r'from "\./([\w-]+\.js)"', r.text)
+    on_disk = {f.name for f in (static / "js").glob("*.js")}
+    assert served == on_disk, on_disk ^ served  # no module left out, none unused
+    for f in static.rglob("*"):
+        if f.is_file():
+            text = f.read_text()
+            assert "http://" not in text and "https://" not in text, f
+            assert "cdn" not in text.lower(), f
 
 
 def test_openapi_documents_every_route(client):
@@ -629,6 +643,7 @@ def test_api_docs_are_served_offline(client):
             r = client.get(asset)
             assert r.status_code == 200 and len(r.content) > 1000, asset
     assert "SwaggerUIBundle" in client.get("/assets/docs/swagger-ui-bundle.js").text
+    assert "cdn.redoc.ly" not in client.get("/assets/docs/redoc.standalone.js").text
     assert client.get("/assets/docs/nope.js").status_code == 404
 
 

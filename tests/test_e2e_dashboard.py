@@ -150,6 +150,8 @@ def test_dashboard_launch_watch_cancel_and_inspect(server):
                     problems.append(f"console: {message.text}")
 
             page.on("console", on_console)
+            requests: list[str] = []  # everything the page asks for: offline means loopback
+            page.on("request", lambda r: requests.append(r.url))
             page.goto(server.url)
 
             # launch form, built from the API's schema and presets
@@ -217,6 +219,24 @@ def test_dashboard_launch_watch_cancel_and_inspect(server):
             assert viewer_url == f"http://127.0.0.1:{server.viewer_port}"
             page.click("[data-tab='viewer']")
             expect(page.locator("#viewer-frame")).to_have_attribute("src", viewer_url)
+
+            # the API docs render from this server's own assets (issue 12.4)
+            docs = browser.new_page()
+            docs.on("pageerror", lambda e: problems.append(f"docs page error: {e}"))
+            docs.on("request", lambda r: requests.append(r.url))
+            docs.goto(f"{server.url}/docs")
+            docs.wait_for_selector(".swagger-ui .opblock", timeout=30_000)
+            expect(docs.locator(".swagger-ui .title").first).to_contain_text("flexrl dashboard")
+            expect(docs.locator(".opblock-summary-path").first).to_be_visible()
+            docs.screenshot(path=str(ARTIFACTS / "docs.png"))
+            docs.goto(f"{server.url}/redoc")
+            docs.wait_for_selector("h1", timeout=30_000)
+            expect(docs.locator("h1").first).to_contain_text("flexrl dashboard")
+            docs.close()
+            local = (server.url, viewer_url, "data:", "blob:")
+            remote = sorted({u for u in requests if not u.startswith(local)})
+            assert not remote, f"requests left 127.0.0.1: {remote}"
+            assert any("/assets/docs/swagger-ui-bundle.js" in u for u in requests)
             assert not problems, problems
         finally:
             browser.close()

@@ -18,6 +18,7 @@ from flexrl_core.tasks import make_task, task_names, task_spec
 from flexrl_core.tasks.base import Task
 
 ALL_TASKS = task_names()
+BUILT_IN = [n for n in ALL_TASKS if n != "twin_pendulums"]  # not the tests' own task
 CARTPOLE_TASKS = ["cartpole", "two_cartpoles", "two_cartpoles_sparse"]
 STEPS = 60
 
@@ -161,6 +162,28 @@ def test_full_masks_stage_hook_keeps_the_task_working(name: str) -> None:
     task.set_stage(0, np.ones(spec.n_observations), np.ones(spec.n_actions))
     after = rollout(name, [1, 2], steps=5, task=task)
     np.testing.assert_array_equal(before.obs, after.obs)
+
+
+@pytest.mark.parametrize("name", BUILT_IN)
+def test_every_entry_declares_its_unit(name: str) -> None:
+    """The units live in the task's spec (the dashboard has no table of its own)."""
+    spec = task_spec(name)
+    assert set(spec.units) == set(spec.entry_names()), set(spec.units) ^ set(spec.entry_names())
+    for a, lo, hi in zip(spec.action_names, spec.action_low, spec.action_high, strict=True):
+        if (lo, hi) == (-1.0, 1.0):
+            assert spec.units[a] == "normalised", a  # a motor signal, scaled by its gear
+
+
+@pytest.mark.parametrize("name", BUILT_IN)
+def test_a_task_without_mujoco_declares_a_drawing_of_its_qpos(name: str) -> None:
+    spec = task_spec(name)
+    if spec.uses_mujoco:
+        assert spec.drawing_xml is None  # it replays its own model
+        return
+    model = mujoco.MjModel.from_xml_string(spec.drawing_xml)
+    task = make_task(name, 2)
+    task.reset([np.random.default_rng(s) for s in range(2)])
+    assert task.qpos().shape == (2, model.nq)
 
 
 @pytest.mark.parametrize("name", [n for n in ALL_TASKS if task_spec(n).uses_mujoco])

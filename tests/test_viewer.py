@@ -27,10 +27,11 @@ from flexrl_app.viewer import (
     checkpoint_label,
 )
 from flexrl_app.viewer.mailbox import LatestWins
-from flexrl_app.viewer.scene import GHOST_EVERY, PENDULUM_DRAWING
+from flexrl_app.viewer.scene import GHOST_EVERY
 from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import rollout_for
+from flexrl_core.tasks import task_spec
 from flexrl_core.training import train
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
@@ -241,7 +242,7 @@ def test_pendulum_gets_a_drawing(viewer, runs):
     (replay,) = viewer.load(ids["pendulum"], checkpoint="latest", seed=0)
     assert replay.rollout.model_xml is None  # no MuJoCo model: the viewer draws one
     scene = viewer.replay_scene
-    assert scene.model.nq == 1 and "pendulum" in PENDULUM_DRAWING
+    assert scene.model.nq == 1 and "pendulum" in task_spec("pendulum").drawing_xml
     for t in (0, 13):
         viewer.set_frame(t)
         theta = replay.rollout.qpos[t, 0]

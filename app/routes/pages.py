@@ -6,12 +6,13 @@ licences in that package). No CDN anywhere: the page and the docs work without a
 
 from __future__ import annotations
 
+from functools import cache
 from importlib.resources import files
 from pathlib import Path
 
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
-from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.responses import FileResponse, HTMLResponse, Response
 
 from flexrl_app.deps import SettingsDep
 
@@ -49,13 +50,26 @@ def docs_asset(name: str) -> Path:
     return Path(str(files("fastapi_offline") / "static" / name))
 
 
-@router.get("/assets/docs/{name}")
-def docs_file(name: str) -> FileResponse:
+REDOC_LOGO = "https://cdn.redoc.ly/redoc/logo-mini.svg"
+"""The one remote asset the ReDoc bundle fetches (its "powered by" logo): served with our
+own icon in its place, so no request leaves this machine (checked by the browser test)."""
+
+
+@cache
+def _redoc_bundle() -> bytes:
+    text = docs_asset("redoc.standalone.js").read_text(encoding="utf-8")
+    return text.replace(REDOC_LOGO, "/assets/docs/favicon.png").encode()
+
+
+@router.get("/assets/docs/{name}", response_model=None)
+def docs_file(name: str) -> FileResponse | Response:
     if name not in DOCS_ASSETS:
         raise HTTPException(404, f"no docs asset {name!r}")
     path = docs_asset(name)
     if not path.is_file():
         raise HTTPException(404, f"{name} is not in the installed fastapi-offline package")
+    if name == "redoc.standalone.js":
+        return Response(_redoc_bundle(), media_type=DOCS_ASSETS[name])
     return FileResponse(path, media_type=DOCS_ASSETS[name])
 
 

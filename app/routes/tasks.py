@@ -12,33 +12,6 @@ from flexrl_core.tasks.base import TaskSpec
 
 router = APIRouter(prefix="/api/tasks", tags=["tasks"])
 
-# Units by the last part of an entry name (the tasks name entries `<body>/<quantity>`).
-# TaskSpec does not carry units; this table is the dashboard's only copy of them.
-_UNITS = {
-    "x": "m",
-    "x_vel": "m/s",
-    "tip_dx": "m",
-    "tip_dy": "m",
-    "angle": "rad",
-    "ang_vel": "rad/s",
-    "pole_ang_vel": "rad/s",
-    "cos": "",
-    "sin": "",
-    "pole_cos": "",
-    "pole_sin": "",
-    "torque": "N·m",
-    "force": "N",
-}
-
-
-def _unit(spec: TaskSpec, name: str) -> str:
-    quantity = name.rsplit("/", 1)[-1]
-    if name in spec.action_names:
-        i = spec.action_names.index(name)
-        if (spec.action_low[i], spec.action_high[i]) == (-1.0, 1.0):
-            return "normalised"  # a motor's control signal, scaled by its gear
-    return _UNITS.get(quantity, "")
-
 
 def _mask(spec: TaskSpec, patterns: tuple[str, ...]) -> StageMask:
     """The entries a sub-task's patterns name, as 0/1 rows (the library's own matching)."""
@@ -54,7 +27,7 @@ def task_out(spec: TaskSpec) -> TaskOut:
     return TaskOut(
         spec=spec,
         entry_ranges={n: entry_range(spec, n) for n in names},
-        units={n: _unit(spec, n) for n in names},
+        units={n: spec.units.get(n, "") for n in names},
         subtask_masks={k: _mask(spec, v) for k, v in spec.subtasks.items()},
     )
 

@@ -32,6 +32,7 @@ from mjviser.conversions import get_body_name, is_fixed_body, merge_geoms
 
 from flexrl_core.evaluation import Rollout
 from flexrl_core.inspection import Surface
+from flexrl_core.tasks import task_spec
 
 GHOST_EVERY = 10  # thesis Figs. 9-17: "snapshots taken every 10 timesteps"
 GHOST_OPACITY = 0.3
@@ -43,31 +44,6 @@ _MAX_GHOSTS = 400  # instances per body; beyond it snapshots are thinned evenly
 # these roots removes a scene. Checked by tests/test_viewer.py.
 _MJVISER_ROOTS = ("/bodies", "/fixed_bodies", "/hull", "/decor")
 
-PENDULUM_DRAWING = """
-<mujoco model="pendulum (drawing)">
-  <!-- A drawing of the thesis's hand-made pendulum (Example 2.4), which has no MuJoCo
-       model: l = 1 m, theta = 0 upright, a hinge about y so positive theta leans to +x. -->
-  <visual><headlight ambient=".4 .4 .4" diffuse=".8 .8 .8" specular=".1 .1 .1"/></visual>
-  <asset>
-    <material name="self" rgba=".7 .5 .3 1"/>
-    <material name="decoration" rgba=".3 .5 .7 1"/>
-  </asset>
-  <worldbody>
-    <geom name="floor" type="plane" size="2 2 .1" rgba=".2 .3 .4 1"/>
-    <geom name="stand" type="cylinder" fromto="0 .06 0 0 .06 1.25" size=".025"
-          material="decoration"/>
-    <body name="pole" pos="0 0 1.25">
-      <joint name="theta" type="hinge" axis="0 1 0"/>
-      <geom name="rod" type="capsule" fromto="0 0 0 0 0 1" size=".025" material="self"/>
-      <geom name="bob" type="sphere" pos="0 0 1" size=".07" material="self"/>
-    </body>
-  </worldbody>
-</mujoco>
-"""
-DRAWINGS: dict[str, str] = {"pendulum": PENDULUM_DRAWING}
-"""MJCF drawings for tasks that have no MuJoCo model, by task name; their ``qpos`` must
-match the drawing's joints."""
-
 _QPOS_WIDTH = {
     int(mujoco.mjtJoint.mjJNT_FREE): 7,
     int(mujoco.mjtJoint.mjJNT_BALL): 4,
@@ -77,8 +53,14 @@ _QPOS_WIDTH = {
 
 
 def display_xml(rollout: Rollout) -> str | None:
-    """The MJCF a rollout replays on: its own stage's model, or its task's drawing."""
-    return rollout.model_xml or DRAWINGS.get(rollout.task)
+    """The MJCF a rollout replays on: its own stage's model, or the drawing its task's
+    spec declares (``TaskSpec.drawing_xml``, e.g. the pendulum's)."""
+    if rollout.model_xml:
+        return rollout.model_xml
+    try:
+        return task_spec(rollout.task).drawing_xml
+    except ValueError:  # a task this process does not know: nothing to draw
+        return None
 
 
 def remove_mujoco_scene(server: viser.ViserServer) -> None:
@@ -536,9 +518,7 @@ def camera_for(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 __all__ = [
-    "DRAWINGS",
     "GHOST_EVERY",
-    "PENDULUM_DRAWING",
     "Copy",
     "ReplayScene",
     "SurfacePlot",

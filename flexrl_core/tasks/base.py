@@ -46,6 +46,13 @@ class TaskSpec:
     reward_range: tuple[float, float] = (0.0, 1.0)
     """Bounds of the per-step reward."""
     uses_mujoco: bool = True
+    units: Mapping[str, str] = field(default_factory=dict)
+    """Unit of every entry (observations and actions) by name; '' is dimensionless.
+    Actions in [-1, 1] that a motor scales by its gear are 'normalised'."""
+    drawing_xml: str | None = field(default=None, repr=False)
+    """For a task without a MuJoCo model: an MJCF drawing whose joints take the task's
+    ``qpos``, so the 3D viewer can replay it. ``None`` for MuJoCo tasks (they replay their
+    own stage's model, ``Task.model_xml``)."""
 
     @property
     def n_observations(self) -> int:

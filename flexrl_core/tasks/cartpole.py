@@ -108,6 +108,7 @@ def _cartpoles_spec(name: str, description: str, carts: Sequence[str]) -> TaskSp
     # dm_control's layout: bounded positions of every cart, then every velocity (Table 2)
     positions = [f"{c}/{e}" for c in carts for e in ("x", "pole_cos", "pole_sin")]
     velocities = [f"{c}/{e}" for c in carts for e in ("x_vel", "pole_ang_vel")]
+    actions = [f"{c}/force" for c in carts]
     # x is held by the slider's ±1.8 m range, but that limit is soft: leave it unbounded
     bounds = [(-np.inf, np.inf), (-1.0, 1.0), (-1.0, 1.0)] * len(carts)
     bounds += [(-np.inf, np.inf)] * len(velocities)
@@ -115,7 +116,7 @@ def _cartpoles_spec(name: str, description: str, carts: Sequence[str]) -> TaskSp
         name=name,
         description=description,
         observation_names=tuple(positions + velocities),
-        action_names=tuple(f"{c}/force" for c in carts),
+        action_names=tuple(actions),
         action_low=(-1.0,) * len(carts),
         action_high=(1.0,) * len(carts),
         reward_components=tuple(carts),
@@ -124,7 +125,18 @@ def _cartpoles_spec(name: str, description: str, carts: Sequence[str]) -> TaskSp
         observation_low=tuple(lo for lo, _ in bounds),
         observation_high=tuple(hi for _, hi in bounds),
         subtasks={c: (f"{c}/*",) for c in carts} if len(carts) > 1 else {},
+        units={n: _UNITS[n.rsplit("/", 1)[1]] for n in [*positions, *velocities, *actions]},
     )
+
+
+_UNITS = {  # by quantity; the force is dm_control's motor signal, scaled by its gear
+    "x": "m",
+    "pole_cos": "",
+    "pole_sin": "",
+    "x_vel": "m/s",
+    "pole_ang_vel": "rad/s",
+    "force": "normalised",
+}
 
 
 _CARTPOLE_SPEC = _cartpoles_spec(

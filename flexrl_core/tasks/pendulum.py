@@ -30,6 +30,28 @@ import numpy as np
 
 from flexrl_core.tasks.base import StepResult, Task, TaskSpec, register
 
+_DRAWING = """
+<mujoco model="pendulum (drawing)">
+  <!-- A drawing of the thesis's hand-made pendulum (Example 2.4), which has no MuJoCo
+       model: l = 1 m, theta = 0 upright, a hinge about y so positive theta leans to +x. -->
+  <visual><headlight ambient=".4 .4 .4" diffuse=".8 .8 .8" specular=".1 .1 .1"/></visual>
+  <asset>
+    <material name="self" rgba=".7 .5 .3 1"/>
+    <material name="decoration" rgba=".3 .5 .7 1"/>
+  </asset>
+  <worldbody>
+    <geom name="floor" type="plane" size="2 2 .1" rgba=".2 .3 .4 1"/>
+    <geom name="stand" type="cylinder" fromto="0 .06 0 0 .06 1.25" size=".025"
+          material="decoration"/>
+    <body name="pole" pos="0 0 1.25">
+      <joint name="theta" type="hinge" axis="0 1 0"/>
+      <geom name="rod" type="capsule" fromto="0 0 0 0 0 1" size=".025" material="self"/>
+      <geom name="bob" type="sphere" pos="0 0 1" size=".07" material="self"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
 _SPEC = TaskSpec(
     name="pendulum",
     description="Hand-made inverted pendulum swing-up (thesis Example 2.4/2.6), no MuJoCo",
@@ -43,6 +65,8 @@ _SPEC = TaskSpec(
     observation_low=(-1.0, -1.0, -np.inf),
     observation_high=(1.0, 1.0, np.inf),
     uses_mujoco=False,
+    units={"pole/cos": "", "pole/sin": "", "pole/ang_vel": "rad/s", "pole/torque": "N·m"},
+    drawing_xml=_DRAWING,  # qpos = (θ,), the drawing's one hinge
 )
 
 

@@ -66,6 +66,12 @@ _SPEC = TaskSpec(
     # |target − tip| ≤ 0.24 + 0.24; angles wrapped (shoulder) or limited to ±160° (wrist)
     observation_low=(-np.pi, -0.48, -0.48, -np.inf, -np.pi, -0.48, -0.48, -np.inf),
     observation_high=(np.pi, 0.48, 0.48, np.inf, np.pi, 0.48, 0.48, np.inf),
+    units={
+        **{f"{link}/angle": "rad" for link in ("inner", "outer")},
+        **{f"{link}/tip_{d}": "m" for link in ("inner", "outer") for d in ("dx", "dy")},
+        **{f"{link}/ang_vel": "rad/s" for link in ("inner", "outer")},
+        **{f"{link}/torque": "normalised" for link in ("inner", "outer")},  # × the gear
+    },
 )
 
 _MJCF = """

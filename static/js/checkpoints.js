@@ -1,0 +1,40 @@
+// The current run's checkpoints, shared by the rollout and surface views.
+
+import { api } from "./api.js";
+import { $, el } from "./dom.js";
+import { runById } from "./format.js";
+import { dash } from "./state.js";
+import { setupSurfaceControls, surface } from "./surfaces.js";
+
+// list: CheckpointOut[] of the current run; stale: a `checkpoint` event arrived since.
+export const checkpoints = { list: [], stale: false };
+
+export async function refreshCheckpoints() {
+  const run = runById(dash.current);
+  const selects = [$("#ro-checkpoint"), $("#sf-checkpoint")];
+  if (!run) {
+    for (const s of selects) s.replaceChildren(el("option", { value: "", text: "click a run first" }));
+    return;
+  }
+  let list;
+  try { list = await api(`/api/runs/${run.id}/checkpoints`); } catch (err) { $("#ro-status").textContent = err.message; return; }
+  checkpoints.list = list;
+  checkpoints.stale = false;
+  for (const s of selects) {
+    const keep = s.value;
+    s.replaceChildren();
+    if (!list.length) s.append(el("option", { value: "", text: "no checkpoint yet" }));
+    for (const c of list) s.append(el("option", { value: c.tag, text: c.label }));
+    const fallback = list.find((c) => c.tag === "latest") || list[list.length - 1];
+    s.value = list.some((c) => c.tag === keep) ? keep : fallback ? fallback.tag : "";
+  }
+  $("#ro-experiment").max = run.experiments - 1;
+  $("#sf-experiment").max = run.experiments - 1;
+  // new checkpoints arrive while a run trains: rebuild the controls only for another run,
+  // never under a slider being dragged
+  if (surface.run !== run.id) setupSurfaceControls();
+}
+
+export function checkpointOf(tag) {
+  return checkpoints.list.find((c) => c.tag === tag);
+}

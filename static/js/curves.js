@@ -1,0 +1,213 @@
+// Learning curves, live over Server-Sent Events: points per run and kind, the streams
+// that extend them, and the plots (thesis Figs. 7, 5-3).
+
+import { api, withToken } from "./api.js";
+import { checkpoints } from "./checkpoints.js";
+import { $ } from "./dom.js";
+import { colorOf, COMPONENT_DASH, PLOT_CONFIG, rgba, runById, runLabel } from "./format.js";
+import { pollRuns, renderRuns } from "./runs.js";
+import { catalog, dash } from "./state.js";
+
+const curveStore = {}; // run id -> {eval: Curve, train: Curve}
+const streams = {}; // run id -> EventSource (or "opening")
+const lastSeq = {}; // run id -> last stream seq seen
+
+function curveOf(id, kind) {
+  curveStore[id] = curveStore[id] || {};
+  if (!curveStore[id][kind]) curveStore[id][kind] = { points: new Map(), loaded: false, loading: null, stage_starts: [], components: [] };
+  return curveStore[id][kind];
+}
+
+async function loadCurve(id, kind) {
+  const curve = curveOf(id, kind);
+  if (curve.loading) return curve.loading;
+  curve.loading = (async () => {
+    try {
+      const m = await api(`/api/runs/${id}/metrics?kind=${kind}`);
+      curve.points = new Map(m.points.map((p) => [p.episode, p]));
+      curve.stage_starts = m.stage_starts;
+      curve.components = m.reward_components;
+      curve.loaded = true;
+      lastSeq[id] = Math.max(lastSeq[id] || 0, m.last_seq);
+    } finally {
+      curve.loading = null;
+    }
+    scheduleDraw();
+  })();
+  return curve.loading;
+}
+
+export function closeStream(id) {
+  const source = streams[id];
+  if (source && typeof source === "object") source.close();
+  delete streams[id];
+}
+
+async function openStream(id) {
+  streams[id] = "opening"; // placeholder against a second open while loading
+  await Promise.all([loadCurve(id, "eval"), loadCurve(id, "train")]).catch(() => {});
+  if (streams[id] !== "opening") return; // closed meanwhile
+  const source = new EventSource(withToken(`/api/runs/${id}/stream?after=${lastSeq[id] || 0}`));
+  streams[id] = source;
+  source.onerror = () => {
+    // a refused stream (run deleted, token wrong) is not retried by the browser: forget
+    // it, so the next poll may open it again; otherwise the browser reconnects itself
+    // with Last-Event-ID and gets exactly what it missed
+    if (source.readyState === EventSource.CLOSED && streams[id] === source) delete streams[id];
+  };
+  const remember = (ev) => {
+    if (ev.lastEventId) lastSeq[id] = Math.max(lastSeq[id] || 0, Number(ev.lastEventId));
+  };
+  const addPoint = (kind) => (ev) => {
+    remember(ev);
+    const msg = JSON.parse(ev.data);
+    curveOf(id, kind).points.set(msg.point.episode, msg.point);
+    // keep the run's card as current as its curve (the list itself is polled)
+    const run = runById(id);
+    if (run && kind === "train" && msg.point.episode + 1 > run.episodes_done) {
+      run.episodes_done = run.progress.episodes_done = msg.point.episode + 1;
+      run.progress.fraction = run.episodes_done / run.episodes;
+    }
+    if (run && kind === "eval") run.latest_evaluation = { episode: msg.point.episode, mean: msg.point.value.mean };
+    scheduleDraw();
+  };
+  const kinds = catalog.kinds; // the library's event classes name the SSE events
+  source.addEventListener(kinds.Evaluation, addPoint("eval"));
+  source.addEventListener(kinds.EpisodeEnd, addPoint("train"));
+  source.addEventListener(kinds.RunStarted, (ev) => {
+    remember(ev);
+    // a resumed run trains its later episodes again: drop what the store dropped
+    if (JSON.parse(ev.data).data.start_episode > 0) { loadCurve(id, "eval"); loadCurve(id, "train"); }
+  });
+  for (const kind of [kinds.StatusChanged, kinds.StageSwitch, kinds.CheckpointSaved, kinds.RunEnded, kinds.RunResumed]) {
+    source.addEventListener(kind, (ev) => {
+      remember(ev);
+      if (kind === kinds.CheckpointSaved && id === dash.current) checkpoints.stale = true;
+      if (kind === kinds.StatusChanged || kind === kinds.RunEnded) pollRuns();
+    });
+  }
+  source.addEventListener(catalog.streamEnd, () => {
+    closeStream(id);
+    loadCurve(id, "eval");
+    loadCurve(id, "train");
+    pollRuns();
+  });
+}
+
+export function syncStreams() {
+  for (const id of dash.plotted) {
+    const run = runById(id);
+    if (!run) continue;
+    const active = run.status === "queued" || run.status === "running";
+    if (active && !streams[id]) openStream(id);
+    else if (!active && !streams[id]) {
+      for (const kind of ["eval", "train"]) if (!curveOf(id, kind).loaded) loadCurve(id, kind);
+    }
+  }
+  for (const id of Object.keys(streams)) if (!dash.plotted.has(id)) closeStream(id);
+}
+
+function smooth(values, w) {
+  if (w <= 1) return values;
+  const out = [];
+  for (let i = 0; i < values.length; i++) {
+    let sum = 0, n = 0;
+    for (let j = Math.max(0, i - w + 1); j <= i; j++) {
+      if (values[j] !== null && values[j] !== undefined) { sum += values[j]; n++; }
+    }
+    out.push(n ? sum / n : null);
+  }
+  return out;
+}
+
+let drawPending = false;
+function scheduleDraw() {
+  if (drawPending) return;
+  drawPending = true;
+  requestAnimationFrame(() => { drawPending = false; drawCurves(); renderRuns(); });
+}
+
+function bandOf(stats, band) {
+  if (band === "std") return stats.map((s) => (s.mean === null ? [null, null] : [s.mean - s.std, s.mean + s.std]));
+  return stats.map((s) => [s.min, s.max]);
+}
+
+function curveTraces(x, stats, { name, color, band, w, dash = "solid", group, hover }) {
+  const traces = [];
+  if (band !== "none") {
+    const b = bandOf(stats, band);
+    traces.push({ x, y: smooth(b.map((v) => v[0]), w), mode: "lines", line: { width: 0, color }, hoverinfo: "skip", showlegend: false, legendgroup: group });
+    traces.push({ x, y: smooth(b.map((v) => v[1]), w), mode: "lines", line: { width: 0, color }, fill: "tonexty", fillcolor: rgba(color, 0.15), hoverinfo: "skip", showlegend: false, legendgroup: group });
+  }
+  traces.push({
+    x, y: smooth(stats.map((s) => s.mean), w), name, legendgroup: group,
+    mode: x.length < 40 ? "lines+markers" : "lines", marker: { size: 5 },
+    line: { color, width: 2, dash },
+    hovertemplate: `episode %{x}<br>${hover} %{y:.2f}<extra>${name}</extra>`,
+  });
+  return traces;
+}
+
+export function drawCurves() {
+  if (!window.Plotly || dash.tab !== "curves") return;
+  const kind = $("#curve-kind").value;
+  const band = $("#curve-band").value;
+  const w = Number($("#curve-smooth").value);
+  $("#curve-smooth-out").textContent = w <= 1 ? "off" : `${w} points`;
+  const traces = [], compTraces = [], shapes = [], annotations = [];
+  let total = 0, multiComponent = false;
+  const ids = dash.runs.map((r) => r.id).filter((id) => dash.plotted.has(id)).reverse(); // oldest first
+  for (const id of ids) {
+    const run = runById(id);
+    const curve = curveOf(id, kind);
+    if (!curve.loaded && !curve.loading) loadCurve(id, kind);
+    const pts = [...curve.points.values()].sort((a, b) => a.episode - b.episode);
+    total += pts.length;
+    const color = colorOf(id);
+    const x = pts.map((p) => p.episode + 1); // episodes trained when the point was taken
+    traces.push(...curveTraces(x, pts.map((p) => p.value), { name: runLabel(run), color, band, w, group: id, hover: "return" }));
+    const comps = curve.components || [];
+    if (comps.length > 1) {
+      multiComponent = true;
+      comps.forEach((c, k) => {
+        compTraces.push(...curveTraces(x, pts.map((p) => p.components[k]), {
+          name: `${runLabel(run)} · ${c}`, color, band, w, dash: COMPONENT_DASH[k % COMPONENT_DASH.length], group: `${id}/${c}`, hover: `${c} return`,
+        }));
+      });
+    }
+    (curve.stage_starts || []).slice(1).forEach((s, k) => {
+      shapes.push({ type: "line", x0: s, x1: s, yref: "paper", y0: 0, y1: 1, line: { color, dash: "dash", width: 1.5 } });
+      annotations.push({ x: s, y: 1, yref: "paper", yanchor: "bottom", text: `stage ${k + 1}`, showarrow: false, font: { size: 11, color } });
+    });
+  }
+  $("#curve-empty").hidden = ids.length > 0;
+  const node = $("#curve");
+  node.dataset.points = String(total);
+  const what = kind === "eval" ? "evaluation return" : "training return";
+  const bandText = band === "std" ? ", band ± std" : band === "minmax" ? ", band min–max" : "";
+  const layout = (title, yTitle) => ({
+    title: { text: title, font: { size: 14 } },
+    margin: { l: 70, r: 20, t: 50, b: 50 },
+    xaxis: { title: { text: "training episodes completed" }, rangemode: "tozero", zeroline: false },
+    yaxis: { title: { text: yTitle }, zeroline: false },
+    legend: { orientation: "h", y: -0.2 },
+    shapes, annotations, hovermode: "closest",
+  });
+  const evalNote = kind === "eval" ? " (deterministic policy, mean over randomised starts)" : " (with exploration noise)";
+  Plotly.react(node, traces, layout(`${what}${evalNote}: mean over experiments${bandText}`, `${what} [Σ reward per episode]`), PLOT_CONFIG);
+  const compNode = $("#curve-components-plot");
+  const showComps = $("#curve-components").checked && multiComponent;
+  compNode.hidden = !showComps;
+  if (showComps) {
+    Plotly.react(compNode, compTraces, layout(`${what} per reward component (line style = component)`, `${what} of the component [Σ reward]`), PLOT_CONFIG);
+  }
+}
+
+// A deleted run: forget its points.
+export function forgetCurves(id) {
+  delete curveStore[id];
+}
+
+export function wireCurves() {
+  for (const id of ["#curve-kind", "#curve-band", "#curve-smooth", "#curve-components"]) $(id).addEventListener("input", drawCurves);
+}

@@ -1,0 +1,62 @@
+// How numbers, durations, entries, fields and runs read on the page.
+
+import { catalog, dash } from "./state.js";
+
+export const PALETTE = ["#2563eb", "#dc2626", "#16a34a", "#9333ea", "#ea580c", "#0891b2", "#be185d", "#4d7c0f", "#7c3aed", "#b45309"];
+export const COMPONENT_DASH = ["solid", "dot", "dash", "longdash", "dashdot"];
+export const PLOT_CONFIG = { responsive: true, displaylogo: false };
+
+export function fmt(v, digits = 3) {
+  if (v === null || v === undefined || Number.isNaN(v)) return "–";
+  if (Math.abs(v) >= 1000 || (Math.abs(v) < 1e-3 && v !== 0)) return v.toExponential(2);
+  if (Math.abs(v) >= 100) return v.toFixed(1);
+  return Number(v.toPrecision(digits)).toString();
+}
+
+export function fmtDuration(s) {
+  if (s === null || s === undefined) return "";
+  s = Math.round(s);
+  const h = Math.floor(s / 3600), m = Math.floor((s % 3600) / 60), sec = s % 60;
+  const mm = String(m).padStart(h ? 2 : 1, "0"), ss = String(sec).padStart(2, "0");
+  return h ? `${h}:${mm}:${ss}` : `${mm}:${ss}`;
+}
+
+function unitOf(task, name) {
+  const t = catalog.tasks[task];
+  return t ? t.units[name] || "" : "";
+}
+
+export function entryLabel(task, name) {
+  const unit = unitOf(task, name);
+  return unit ? `${name} [${unit}]` : name;
+}
+
+function fieldTitle(name) {
+  const prop = catalog.schema && catalog.schema.properties[name];
+  return prop ? prop.title : name;
+}
+
+export function locLabel(loc) {
+  const parts = (loc || []).filter((p) => !["body", "config", "overrides", "query"].includes(p));
+  if (!parts.length) return "config";
+  if (parts[0] === "curriculum" && parts.length > 1) return `Curriculum stage ${parts[1]}`;
+  return [fieldTitle(parts[0]), ...parts.slice(1)].join(" › ");
+}
+
+export function colorOf(id) {
+  if (!(id in dash.colors)) dash.colors[id] = PALETTE[Object.keys(dash.colors).length % PALETTE.length];
+  return dash.colors[id];
+}
+
+export function rgba(hex, alpha) {
+  const n = parseInt(hex.slice(1), 16);
+  return `rgba(${(n >> 16) & 255}, ${(n >> 8) & 255}, ${n & 255}, ${alpha})`;
+}
+
+export function runById(id) {
+  return dash.runs.find((r) => r.id === id);
+}
+
+export function runLabel(run) {
+  return `${run.name} (${run.id})`;
+}

@@ -1,0 +1,320 @@
+// The launch form: fields from the config schema, the curriculum editor as the thesis's
+// tables, validation at the field, launching.
+
+import { api } from "./api.js";
+import { $, debounce, el } from "./dom.js";
+import { entryLabel, locLabel } from "./format.js";
+import { pollRuns } from "./runs.js";
+import { catalog, dash } from "./state.js";
+import { showTab } from "./tabs.js";
+
+// Layout of the launch form. Which group a field goes in is presentation; the fields,
+// types, bounds, defaults and descriptions come from the schema. A field not named here
+// still appears, under "Other settings".
+const MAIN_FIELDS = ["experiments", "episodes", "episode_steps", "seed", "device", "algorithm", "critic"];
+const HYPER_FIELDS = [
+  "batch_size", "actor_lr", "critic_lr", "gamma", "tau", "buffer_size", "ou_mu", "ou_sigma",
+  "ou_theta", "warmup_episodes", "updates_per_step", "actor_hidden", "actor_layers",
+  "critic_hidden", "critic_column_hidden", "critic_layers", "leaky_slope", "eval_interval",
+  "eval_starts",
+];
+// Edited elsewhere on the form, or decided by the server (it caps torch threads itself).
+const SPECIAL_FIELDS = ["name", "task", "curriculum", "action_columns", "torch_threads"];
+
+// The form's working state: the curriculum rows being edited and preset fields the
+// form does not show.
+const form = {
+  stages: [], // {start_episode, states: [0/1], actions: [0/1]}
+  extraConfig: {}, // e.g. action_columns
+};
+
+function propKind(prop) {
+  const variants = prop.anyOf || [prop];
+  const nullable = variants.some((v) => v.type === "null");
+  const main = variants.find((v) => v.type !== "null") || {};
+  if (main.enum || prop.enum) return { type: "enum", options: main.enum || prop.enum, nullable };
+  return { type: main.type || "string", nullable, min: main.minimum ?? main.exclusiveMinimum, max: main.maximum ?? main.exclusiveMaximum };
+}
+
+function buildField(name, prop) {
+  const kind = propKind(prop);
+  let input;
+  if (kind.type === "enum") {
+    input = el("select", { "data-field": name });
+    for (const o of kind.options) input.append(el("option", { value: o, text: o }));
+  } else if (kind.type === "boolean") {
+    input = el("input", { type: "checkbox", "data-field": name });
+  } else if (kind.type === "integer" || kind.type === "number") {
+    input = el("input", {
+      type: "number", "data-field": name, step: kind.type === "integer" ? "1" : "any",
+      min: kind.min, max: kind.max,
+    });
+  } else {
+    input = el("input", { type: "text", "data-field": name });
+  }
+  input.dataset.kind = kind.type;
+  if (kind.nullable) input.dataset.nullable = "1";
+  const def = prop.default === null ? "none" : JSON.stringify(prop.default);
+  const help = (prop.description || "").replace(/``/g, ""); // the docstrings' rst literals
+  return el(
+    "label", { class: "field", title: help },
+    // the field's own name: what TOML files, `flexrl train --set` and the API use
+    el("span", { class: "label" }, name, " ", el("span", { class: "default", text: `default ${def}` })),
+    input,
+    el("span", { class: "help", text: help }),
+    el("span", { class: "error", "data-error-for": name }),
+  );
+}
+
+export function buildForm() {
+  const props = catalog.schema.properties;
+  const groups = { main: $("#fields-main"), hyper: $("#fields-hyper"), other: $("#fields-other") };
+  for (const [name, prop] of Object.entries(props)) {
+    if (SPECIAL_FIELDS.includes(name)) continue;
+    const group = MAIN_FIELDS.includes(name) ? "main" : HYPER_FIELDS.includes(name) ? "hyper" : "other";
+    groups[group].append(buildField(name, prop));
+  }
+  // keep the main fields in the order above (the schema's order groups them otherwise)
+  for (const name of MAIN_FIELDS) {
+    const field = groups.main.querySelector(`[data-field="${name}"]`);
+    if (field) groups.main.append(field.closest(".field"));
+  }
+  const taskSelect = $("#task");
+  for (const name of Object.keys(catalog.tasks)) taskSelect.append(el("option", { value: name, text: name }));
+  const presetSelect = $("#preset");
+  presetSelect.append(el("option", { value: "", text: "— ExperimentConfig defaults (thesis Table 4) —" }));
+  for (const p of catalog.presets) presetSelect.append(el("option", { value: p.name, text: p.name }));
+
+  presetSelect.addEventListener("change", () => applyPreset(presetSelect.value));
+  $("#reset").addEventListener("click", () => applyPreset(presetSelect.value));
+  taskSelect.addEventListener("change", () => {
+    form.extraConfig = {}; // e.g. action columns of another task's actions
+    if (presetSelect.value) $("#preset-desc").textContent = `${presetSelect.value}, edited: task ${taskSelect.value}`;
+    if ($("#run-name").value === presetSelect.value) $("#run-name").value = "";
+    form.stages = fullStages(taskSelect.value);
+    renderTaskInfo();
+    renderCurriculum();
+    validateSoon();
+  });
+  $("#use-curriculum").addEventListener("change", () => {
+    if ($("#use-curriculum").checked && form.stages.length < 2) form.stages = twoStages($("#task").value);
+    renderCurriculum();
+    validateSoon();
+  });
+  $("#launch-form").addEventListener("input", (ev) => {
+    if (ev.target.closest("#curriculum")) return; // handled by the table
+    validateSoon();
+  });
+  $("#launch-form").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    launch();
+  });
+  const start = catalog.presets.find((p) => p.name === "pendulum-quick") ? "pendulum-quick" : "";
+  presetSelect.value = start;
+  applyPreset(start);
+}
+
+function schemaDefaults() {
+  const cfg = {};
+  for (const [name, prop] of Object.entries(catalog.schema.properties)) cfg[name] = prop.default;
+  return cfg;
+}
+
+function applyPreset(name) {
+  const preset = catalog.presets.find((p) => p.name === name);
+  const config = preset ? preset.config : schemaDefaults();
+  $("#preset-desc").textContent = preset ? preset.description : "Every field at its default.";
+  $("#task").value = config.task;
+  $("#run-name").value = config.name || "";
+  for (const input of document.querySelectorAll("#launch-form [data-field]")) {
+    const field = input.dataset.field;
+    if (SPECIAL_FIELDS.includes(field)) continue;
+    const v = config[field];
+    if (input.type === "checkbox") input.checked = Boolean(v);
+    else input.value = v === null || v === undefined ? "" : String(v);
+  }
+  form.extraConfig = config.action_columns ? { action_columns: config.action_columns } : {};
+  form.stages = preset && config.curriculum ? preset.stages.map((s) => ({ ...s })) : fullStages(config.task);
+  $("#use-curriculum").checked = Boolean(config.curriculum);
+  renderTaskInfo();
+  renderCurriculum();
+  clearErrors();
+}
+
+function renderTaskInfo() {
+  const task = catalog.tasks[$("#task").value];
+  if (!task) return;
+  const spec = task.spec;
+  $("#task-desc").textContent = `${spec.description} · ${spec.observation_names.length} states, ` +
+    `${spec.action_names.length} actions, reward components: ${spec.reward_components.join(", ")} · ` +
+    `${spec.episode_steps} steps of ${spec.control_timestep} s per episode`;
+  const steps = document.querySelector('[data-field="episode_steps"]');
+  if (steps) steps.placeholder = `task's own (${spec.episode_steps})`;
+}
+
+function fullStages(taskName) {
+  const spec = catalog.tasks[taskName].spec;
+  return [{ start_episode: 0, states: spec.observation_names.map(() => 1), actions: spec.action_names.map(() => 1) }];
+}
+
+function twoStages(taskName) {
+  // a starting point to edit: stage 0 observes and controls the first sub-task's entries
+  // (as thesis Table 2 opens cart 1 first) where the task has sub-tasks, else everything;
+  // stage 1 everything, from half-way
+  const [full] = fullStages(taskName);
+  const episodes = Number(document.querySelector('[data-field="episodes"]').value) || 100;
+  const first = Object.values(catalog.tasks[taskName].subtask_masks)[0];
+  const stage0 = first
+    ? { start_episode: 0, states: [...first.states], actions: [...first.actions] }
+    : { ...full, states: [...full.states], actions: [...full.actions] };
+  return [stage0, { ...full, start_episode: Math.max(1, Math.floor(episodes / 2)) }];
+}
+
+function renderCurriculum() {
+  const box = $("#curriculum");
+  box.replaceChildren();
+  const use = $("#use-curriculum").checked;
+  if (!use) {
+    box.append(el("p", { class: "hint", text: "Normal DDPG: one stage that observes every state and controls every action." }));
+    return;
+  }
+  const taskName = $("#task").value;
+  const spec = catalog.tasks[taskName].spec;
+  const S = spec.observation_names.length, A = spec.action_names.length;
+  const head1 = el("tr", {},
+    el("th", { rowspan: 2, text: "Stage" }),
+    el("th", { rowspan: 2, text: "starts at episode" }),
+    el("th", { colspan: S, class: "group", text: "States observed" }),
+    el("th", { colspan: A, class: "group", text: "Actions controlled" }),
+    el("th", { rowspan: 2 }));
+  const head2 = el("tr", {});
+  for (const n of [...spec.observation_names, ...spec.action_names]) {
+    head2.append(el("th", { class: "entry", title: entryLabel(taskName, n), text: n }));
+  }
+  const body = el("tbody");
+  form.stages.forEach((stage, k) => {
+    const row = el("tr", { "data-stage": k },
+      el("td", { class: "stage", text: `Stage ${k}` }),
+      el("td", {}, el("input", {
+        type: "number", min: 0, step: 1, value: stage.start_episode, disabled: k === 0,
+        "aria-label": `stage ${k} start episode`,
+        oninput: (ev) => { stage.start_episode = parseInt(ev.target.value, 10); validateSoon(); },
+      })));
+    const box01 = (list, i, name) => el("td", {}, el("input", {
+      type: "checkbox", checked: list[i] === 1, title: `stage ${k}: ${name}`,
+      "aria-label": `stage ${k} ${name}`,
+      onchange: (ev) => { list[i] = ev.target.checked ? 1 : 0; validateSoon(); },
+    }));
+    spec.observation_names.forEach((n, i) => row.append(box01(stage.states, i, n)));
+    spec.action_names.forEach((n, i) => row.append(box01(stage.actions, i, n)));
+    row.append(el("td", {}, k === 0 ? null : el("button", {
+      type: "button", class: "small", text: "remove", onclick: () => {
+        form.stages.splice(k, 1); renderCurriculum(); validateSoon();
+      },
+    })));
+    body.append(row);
+    body.append(el("tr", { class: "row-error-row", hidden: true, "data-stage-error": k },
+      el("td", { colspan: S + A + 3, class: "row-error" })));
+  });
+  const add = el("button", {
+    type: "button", class: "small", text: "+ add stage", onclick: () => {
+      const last = form.stages[form.stages.length - 1];
+      form.stages.push({ start_episode: last.start_episode + 10, states: [...last.states], actions: [...last.actions] });
+      renderCurriculum();
+      validateSoon();
+    },
+  });
+  box.append(el("table", {}, el("thead", {}, head1, head2), body), add);
+}
+
+function readForm() {
+  const cfg = { task: $("#task").value, name: $("#run-name").value.trim() };
+  for (const input of document.querySelectorAll("#launch-form .fields [data-field]")) {
+    const name = input.dataset.field;
+    if (input.type === "checkbox") { cfg[name] = input.checked; continue; }
+    const raw = input.value.trim();
+    if (raw === "") {
+      if (input.dataset.nullable) cfg[name] = null; // e.g. episode_steps: the task's own
+      continue; // the server's default
+    }
+    if (input.dataset.kind === "integer" || input.dataset.kind === "number") {
+      const n = Number(raw);
+      cfg[name] = Number.isFinite(n) ? n : raw; // a bad number goes as typed: the server names it
+    } else {
+      cfg[name] = raw;
+    }
+  }
+  cfg.curriculum = $("#use-curriculum").checked ? form.stages.map((s) => ({ ...s })) : null;
+  return { ...cfg, ...form.extraConfig };
+}
+
+function clearErrors() {
+  for (const e of document.querySelectorAll("#launch-form [data-error-for]")) e.textContent = "";
+  for (const e of document.querySelectorAll("#launch-form .invalid")) e.classList.remove("invalid");
+  for (const e of document.querySelectorAll("#curriculum [data-stage-error]")) e.hidden = true;
+  $("#form-errors").hidden = true;
+  $("#form-errors").replaceChildren();
+}
+
+function showErrors(detail) {
+  clearErrors();
+  const loose = [];
+  const list = Array.isArray(detail) ? detail : [{ loc: [], msg: String(detail) }];
+  for (const err of list) {
+    const loc = (err.loc || []).filter((p) => !["body", "config", "overrides"].includes(p));
+    const field = loc[0];
+    if (field === "curriculum" && typeof loc[1] === "number") {
+      const row = document.querySelector(`#curriculum [data-stage-error="${loc[1]}"]`);
+      if (row) {
+        row.hidden = false;
+        row.querySelector("td").textContent = err.msg + (loc.length > 2 ? ` (${loc.slice(2).join(" › ")})` : "");
+        continue;
+      }
+    }
+    const slot = field && document.querySelector(`#launch-form [data-error-for="${field}"]`);
+    if (slot) {
+      slot.textContent = slot.textContent ? `${slot.textContent}; ${err.msg}` : err.msg;
+      const input = document.querySelector(`#launch-form [data-field="${field}"]`);
+      if (input) input.classList.add("invalid");
+      continue;
+    }
+    loose.push(`${locLabel(err.loc)}: ${err.msg}`);
+  }
+  if (loose.length) {
+    const box = $("#form-errors");
+    box.hidden = false;
+    for (const line of loose) box.append(el("div", { text: line }));
+  }
+}
+
+let validateSeq = 0;
+const validateSoon = debounce(async () => {
+  const seq = ++validateSeq;
+  try {
+    await api("/api/config/validate", { method: "POST", body: readForm() });
+    if (seq === validateSeq) clearErrors();
+  } catch (err) {
+    if (seq === validateSeq && err.status === 422) showErrors(err.detail);
+  }
+}, 350);
+
+async function launch() {
+  const status = $("#launch-status");
+  const button = $("#launch");
+  button.disabled = true;
+  status.textContent = "launching…";
+  try {
+    const run = await api("/api/runs", { method: "POST", body: { config: readForm() } });
+    clearErrors();
+    status.textContent = `launched run ${run.id}`;
+    dash.plotted.add(run.id);
+    dash.current = run.id;
+    await pollRuns();
+    showTab("curves");
+  } catch (err) {
+    status.textContent = err.status === 422 ? "fix the marked fields" : `not launched: ${err.message}`;
+    if (err.status === 422) showErrors(err.detail);
+  } finally {
+    button.disabled = false;
+  }
+}

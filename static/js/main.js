@@ -1,0 +1,53 @@
+// flexrl dashboard. Talks only to /api (DESIGN). Config fields, their defaults and
+// descriptions come from /api/config/schema, task entries and units from /api/tasks,
+// curriculum tables from /api/presets and /api/runs, stream event names from
+// /api/events/kinds: nothing here re-declares them. ES modules, no build step.
+
+import { api } from "./api.js";
+import { checkpoints, refreshCheckpoints } from "./checkpoints.js";
+import { wireCurves } from "./curves.js";
+import { $ } from "./dom.js";
+import { buildForm } from "./launch.js";
+import { wireRollout } from "./rollouts.js";
+import { pollRuns } from "./runs.js";
+import { catalog, dash, session } from "./state.js";
+import { wireSurfaces } from "./surfaces.js";
+import { showTab } from "./tabs.js";
+
+async function init() {
+  const params = new URLSearchParams(location.search);
+  if (params.get("token")) {
+    sessionStorage.setItem("flexrl-token", params.get("token"));
+    history.replaceState(null, "", location.pathname); // keep the token out of the address bar
+  }
+  session.token = sessionStorage.getItem("flexrl-token");
+  $("#auth-save").addEventListener("click", () => {
+    session.token = $("#auth-token").value.trim();
+    sessionStorage.setItem("flexrl-token", session.token);
+    location.reload();
+  });
+  for (const b of document.querySelectorAll(".tabs [data-tab]")) b.addEventListener("click", () => showTab(b.dataset.tab));
+  $("#new-run").addEventListener("click", () => showTab("launch"));
+  wireCurves();
+  wireRollout();
+  wireSurfaces();
+  showTab("launch");
+  try {
+    const [schema, tasks, presets, kinds] = await Promise.all([
+      api("/api/config/schema"), api("/api/tasks"), api("/api/presets"), api("/api/events/kinds"),
+    ]);
+    catalog.schema = schema;
+    catalog.kinds = kinds.kinds;
+    catalog.streamEnd = kinds.end;
+    catalog.tasks = Object.fromEntries(tasks.map((t) => [t.spec.name, t]));
+    catalog.presets = presets;
+    buildForm();
+  } catch (err) {
+    $("#launch-status").textContent = `could not load the form: ${err.message}`;
+  }
+  await pollRuns();
+  setInterval(pollRuns, 1500);
+  setInterval(() => { if (checkpoints.stale && (dash.tab === "rollout" || dash.tab === "surfaces")) refreshCheckpoints(); }, 3000);
+}
+
+document.addEventListener("DOMContentLoaded", init);

@@ -1,0 +1,168 @@
+// The runs list: cards updated in place, polling, cancel, resume, delete, selection.
+
+import { api } from "./api.js";
+import { checkpoints, refreshCheckpoints } from "./checkpoints.js";
+import { closeStream, drawCurves, forgetCurves, syncStreams } from "./curves.js";
+import { $, el } from "./dom.js";
+import { colorOf, fmt, fmtDuration, runById, runLabel } from "./format.js";
+import { dash } from "./state.js";
+import { showTab } from "./tabs.js";
+
+const runEls = new Map(); // run id -> elements of its card, updated in place (clicks survive)
+
+function runCard(run) {
+  const parts = {};
+  parts.plot = el("input", { type: "checkbox", title: "overlay this run's curves", "aria-label": `plot ${run.id}` });
+  parts.plot.addEventListener("click", (ev) => ev.stopPropagation());
+  parts.plot.addEventListener("change", () => {
+    if (parts.plot.checked) dash.plotted.add(run.id); else dash.plotted.delete(run.id);
+    syncStreams();
+    drawCurves();
+  });
+  parts.name = el("span", { class: "run-name" });
+  parts.status = el("span", { class: "status" });
+  parts.meta = el("div", { class: "run-meta" });
+  parts.fill = el("div");
+  parts.progress = el("div", { class: "run-meta" });
+  parts.error = el("div", { class: "run-error" });
+  const act = (label, cls, fn) => {
+    const b = el("button", { type: "button", class: `small ${cls}`, text: label });
+    b.addEventListener("click", (ev) => { ev.stopPropagation(); fn(run.id, b); });
+    return b;
+  };
+  parts.cancel = act("Cancel", "", cancelRun);
+  parts.resume = act("Resume", "", resumeRun);
+  parts.del = act("Delete", "danger", deleteRun);
+  const li = el("li", { class: "run", "data-run": run.id },
+    el("div", { class: "run-head" }, parts.plot, parts.name, parts.status),
+    parts.meta,
+    el("div", { class: "bar" }, parts.fill),
+    parts.progress,
+    parts.error,
+    el("div", { class: "run-actions" }, parts.cancel, parts.resume, parts.del));
+  li.addEventListener("click", () => selectRun(run.id));
+  return { li, parts };
+}
+
+export function renderRuns() {
+  const list = $("#runs");
+  const seen = new Set();
+  dash.runs.forEach((run, i) => {
+    seen.add(run.id);
+    let card = runEls.get(run.id);
+    if (!card) {
+      card = runCard(run);
+      runEls.set(run.id, card);
+    }
+    const { li, parts } = card;
+    if (list.children[i] !== li) list.insertBefore(li, list.children[i] || null);
+    li.style.setProperty("--run-color", colorOf(run.id));
+    li.classList.toggle("current", run.id === dash.current);
+    li.dataset.status = run.status;
+    parts.plot.checked = dash.plotted.has(run.id);
+    parts.name.textContent = run.name;
+    parts.name.title = runLabel(run);
+    parts.status.textContent = run.status;
+    parts.status.className = `status ${run.status}`;
+    const cfg = run.config;
+    const algo = cfg.algorithm === "decentralized" ? "decentralized DDPG" : run.stages.length > 1 ? "flexible DDPG" : "DDPG";
+    parts.meta.textContent = `${run.id} · ${run.task} · ${algo}${cfg.critic !== "single" ? ` (${cfg.critic} critic)` : ""} · ${run.experiments} exp.`;
+    const p = run.progress;
+    parts.fill.style.width = `${Math.round(100 * p.fraction)}%`;
+    let line = `episode ${p.episodes_done} / ${p.episodes}`;
+    if (p.stages > 1) line += ` · stage ${p.stage} (stages 0–${p.stages - 1})`;
+    if (p.eta_s !== null && run.status === "running") line += ` · ETA ${fmtDuration(p.eta_s)}`;
+    const ev = run.latest_evaluation;
+    if (ev) line += ` · last eval ${fmt(ev.mean)} (ep ${ev.episode + 1})`;
+    parts.progress.textContent = line;
+    parts.error.textContent = run.error ? run.error.split("\n")[0] : "";
+    parts.error.hidden = !run.error;
+    const active = run.status === "running" || run.status === "queued";
+    const foreign = active && run.job === null && run.status === "running";
+    parts.cancel.hidden = !active;
+    parts.cancel.disabled = foreign;
+    parts.cancel.title = foreign ? `trained by another process (pid ${run.pid}); stop it there` : "stop at the next episode boundary";
+    parts.resume.hidden = !run.resumable;
+    parts.resume.title = "continue from the newest checkpoint (the replay memory starts empty, as at a stage switch)";
+    parts.del.disabled = run.status === "running";
+  });
+  for (const [id, card] of runEls) {
+    if (!seen.has(id)) {
+      card.li.remove();
+      runEls.delete(id);
+    }
+  }
+  $("#runs-empty").hidden = dash.runs.length > 0;
+  renderCurrent();
+}
+
+function renderCurrent() {
+  const run = runById(dash.current);
+  $("#current-run").textContent = run ? `inspecting ${runLabel(run)} · ${run.task}` : "click a run to inspect it";
+}
+
+export async function pollRuns() {
+  try {
+    dash.runs = await api("/api/runs");
+    if (dash.firstPoll && dash.runs.length && !dash.plotted.size) {
+      dash.plotted.add(dash.runs[0].id); // the newest, so the curves tab is not empty
+      if (!dash.current) dash.current = dash.runs[0].id;
+    }
+    if (dash.firstPoll && dash.runs.length && dash.tab === "launch") showTab("curves");
+    dash.firstPoll = false;
+    for (const id of [...dash.plotted]) if (!runById(id)) dash.plotted.delete(id);
+    if (dash.current && !runById(dash.current)) dash.current = null;
+    renderRuns();
+    syncStreams();
+    pollHealth(); // the job counts change with the runs
+  } catch (err) {
+    $("#health").textContent = `server unreachable: ${err.message}`;
+  }
+}
+
+async function pollHealth() {
+  try {
+    const h = await api("/api/health");
+    const health = $("#health");
+    health.textContent = `${h.running} training · ${h.queued} queued · up to ${h.max_jobs} at once · data ${h.data_dir.split("/").pop()}`;
+    health.title = `data folder ${h.data_dir}`;
+  } catch (err) {
+    $("#health").textContent = `server unreachable: ${err.message}`;
+  }
+}
+
+async function cancelRun(id, button) {
+  button.disabled = true;
+  try { await api(`/api/runs/${id}/cancel`, { method: "POST" }); } catch (err) { alert(err.message); }
+  await pollRuns();
+}
+
+async function resumeRun(id, button) {
+  button.disabled = true;
+  try {
+    await api(`/api/runs/${id}/resume`, { method: "POST" });
+    dash.plotted.add(id);
+  } catch (err) { alert(err.message); }
+  await pollRuns();
+}
+
+async function deleteRun(id) {
+  const run = runById(id);
+  if (!confirm(`Delete run ${run ? runLabel(run) : id} with its metrics and checkpoints?`)) return;
+  try { await api(`/api/runs/${id}`, { method: "DELETE" }); } catch (err) { alert(err.message); }
+  dash.plotted.delete(id);
+  closeStream(id);
+  forgetCurves(id);
+  await pollRuns();
+  drawCurves();
+}
+
+function selectRun(id) {
+  dash.current = id;
+  if (!dash.plotted.size) dash.plotted.add(id);
+  renderRuns();
+  syncStreams();
+  drawCurves();
+  checkpoints.list = [];
+  if (dash.tab === "rollout" || dash.tab === "surfaces") refreshCheckpoints();
+}
