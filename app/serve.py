@@ -1,7 +1,7 @@
 """``flexrl serve``: the web dashboard (FastAPI under uvicorn) with its job manager and
 the 3D viewer. ``flexrl_core/cli.py`` registers :func:`add_serve_parser`; this module
 imports nothing heavy at import time, so the CLI stays fast and ``flexrl_core`` never
-pulls in the web side. ``python -m app.serve`` runs the same command alone."""
+pulls in the web side. ``python -m flexrl_app.serve`` runs the same command alone."""
 
 from __future__ import annotations
 
@@ -27,6 +27,13 @@ def _positive(text: str) -> int:
     return value
 
 
+def _gib(text: str) -> int:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0 GiB, got {text}")
+    return int(value * 2**30)
+
+
 def _port(text: str) -> int:
     value = int(text)
     if not 0 <= value <= 65535:
@@ -35,7 +42,7 @@ def _port(text: str) -> int:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from app.settings import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_VIEWER_PORT  # stdlib only
+    from flexrl_app.settings import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_VIEWER_PORT  # stdlib only
 
     p.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST})")
     p.add_argument("--port", type=_port, default=DEFAULT_PORT, help="dashboard port (default 8000)")
@@ -52,6 +59,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=_positive,
         default=None,
         help="training jobs at once, the rest queued (default 1 on CPU, 2 with CUDA)",
+    )
+    p.add_argument(
+        "--memory-budget",
+        type=_gib,
+        default=None,
+        metavar="GIB",
+        help="memory the training jobs may use together, in GiB (default: half of what is "
+        "available at start); larger runs are refused, others wait in the queue",
     )
     p.add_argument("--torch-threads", type=_positive, default=1, help="torch threads (default 1)")
     p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
@@ -91,8 +106,8 @@ def run_serve(args: argparse.Namespace) -> int:
     """Serve until Ctrl-C; jobs then stop at an episode boundary, marked interrupted."""
     import uvicorn
 
-    from app.main import create_app
-    from app.settings import make_settings
+    from flexrl_app.main import create_app
+    from flexrl_app.settings import make_settings
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
@@ -104,6 +119,7 @@ def run_serve(args: argparse.Namespace) -> int:
             viewer_host=args.viewer_host,
             max_jobs=args.max_jobs,
             torch_threads=args.torch_threads,
+            memory_budget=args.memory_budget,
         )
     except ValueError as exc:
         print(f"flexrl serve: error: {exc}", file=sys.stderr)

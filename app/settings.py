@@ -17,7 +17,9 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
 DEFAULT_VIEWER_PORT = 8080
 TOKEN_ENV = "FLEXRL_TOKEN"
-STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+_HERE = Path(__file__).resolve().parent
+STATIC_DIR = _HERE / "static" if (_HERE / "static").is_dir() else _HERE.parent / "static"
+"""The page: ``flexrl_app/static`` installed from a wheel, ``static/`` in a checkout."""
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1", "[::1]")
 """Host headers a loopback-bound server accepts: a page on another site that resolves its
 own name to 127.0.0.1 (DNS rebinding) is refused, so it cannot start or delete runs."""
@@ -46,6 +48,9 @@ class Settings:
     max_jobs: int = 1
     """Training jobs at once; more are queued. One on CPU: two jobs on two cores halve
     each other's speed and starve the API."""
+    memory_budget: int | None = None
+    """Bytes the server's training jobs may use together (``flexrl_core.resources``
+    estimates each run); ``None``: half the memory available at start."""
     torch_threads: int = 1
     """torch intra-op threads of the server process and its jobs (measured here: two
     OpenMP threads per process on two cores made contended training 30x slower)."""
@@ -81,6 +86,7 @@ def make_settings(
     max_jobs: int | None = None,
     torch_threads: int = 1,
     token: str | None = None,
+    memory_budget: int | None = None,
 ) -> Settings:
     """Settings with the security rule applied: a non-loopback bind takes ``token``, else
     ``$FLEXRL_TOKEN``, else a fresh random token (printed at start); a loopback bind needs
@@ -102,6 +108,7 @@ def make_settings(
         viewer_host=viewer_host,
         max_jobs=max_jobs,
         torch_threads=torch_threads,
+        memory_budget=memory_budget,
         token=token or None,
         trusted_hosts=LOOPBACK_NAMES if loopback else None,
     )

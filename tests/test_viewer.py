@@ -18,19 +18,21 @@ import pytest
 import torch
 import trimesh
 
-from app.viewer import (
+from flexrl_app.agents import LoadedAgent
+from flexrl_app.viewer import (
     CRITIC_CHOSEN,
     CheckpointChoice,
     FlexViewer,
     RunChoice,
-    _LatestWins,
     checkpoint_label,
 )
-from app.viewer_scene import GHOST_EVERY, PENDULUM_DRAWING
+from flexrl_app.viewer.mailbox import LatestWins
+from flexrl_app.viewer.scene import GHOST_EVERY
 from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import rollout_for
 from flexrl_core.runs import train
+from flexrl_core.tasks import task_spec
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 SMALL = dict(
@@ -240,7 +242,7 @@ def test_pendulum_gets_a_drawing(viewer, runs):
     (replay,) = viewer.load(ids["pendulum"], checkpoint="latest", seed=0)
     assert replay.rollout.model_xml is None  # no MuJoCo model: the viewer draws one
     scene = viewer.replay_scene
-    assert scene.model.nq == 1 and "pendulum" in PENDULUM_DRAWING
+    assert scene.model.nq == 1 and "pendulum" in task_spec("pendulum").drawing_xml
     for t in (0, 13):
         viewer.set_frame(t)
         theta = replay.rollout.qpos[t, 0]
@@ -374,7 +376,7 @@ def test_use_current_frame_state(viewer, runs):
 
 
 def test_latest_value_wins():
-    mail = _LatestWins()
+    mail = LatestWins()
     first = mail.post("surface", lambda: "old")
     second = mail.post("surface", lambda: "new")
     frame = mail.post("frame", lambda: 3)
@@ -439,7 +441,7 @@ def test_injected_callables_without_a_store():
     v = FlexViewer(
         lambda: [RunChoice("r1", "r1 · twins", 1)],
         lambda run: choices,
-        lambda run, tag: agents[tag],
+        lambda run, tag: LoadedAgent(agents[tag]),
         rollout,
         port=0,
     )

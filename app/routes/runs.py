@@ -12,7 +12,7 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Query, Response
 from pydantic import ValidationError
 
-from app.deps import (
+from flexrl_app.deps import (
     AgentsDep,
     JobsDep,
     RunDep,
@@ -21,11 +21,13 @@ from app.deps import (
     field_error,
     invalid,
 )
-from app.jobs import JobConflictError, JobManager
-from app.routes.presets import stage_rows
-from app.schemas import EvaluationOut, JobAction, Progress, RunCreate, RunOut
+from flexrl_app.jobs import JobConflictError, JobManager
+from flexrl_app.routes.presets import stage_rows
+from flexrl_app.schemas import EvaluationOut, JobAction, Progress, RunCreate, RunOut
+from flexrl_core.agents.agent import resolve_device
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.presets import preset
+from flexrl_core.resources import TooLargeError
 from flexrl_core.store import STARTABLE, RunRecord, RunStatus, RunStore, StoreError
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
@@ -75,14 +77,21 @@ def _finite(x: float | None) -> float | None:
     return x if x is not None and math.isfinite(x) else None
 
 
-def _check_device(config: ExperimentConfig, loc: list[str | int]) -> None:
+def _check_runnable(config: ExperimentConfig, loc: list[str | int], jobs: JobManager) -> None:
+    """422 for a run this server cannot train: CUDA asked for and absent, or more memory
+    than the server's budget (naming the fields that make it large)."""
     if config.device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise field_error(
-                [*loc, "device"], "'cuda' was asked for but torch sees no CUDA device here"
-            )
+        try:
+            resolve_device("cuda")
+        except ValueError as exc:
+            raise field_error([*loc, "device"], str(exc)) from None
+    try:
+        jobs.check_fits(config)
+    except TooLargeError as exc:
+        raise HTTPException(
+            status_code=422,
+            detail=[{"loc": [*loc, f], "msg": str(exc), "type": "too_large"} for f in exc.fields],
+        ) from None
 
 
 @router.post("", status_code=201, response_model=RunOut)
@@ -102,7 +111,7 @@ def create_run(body: RunCreate, response: Response, store: StoreDep, jobs: JobsD
     else:
         assert body.config is not None  # RunCreate checks that one of them is given
         config, loc = body.config, ["body", "config"]
-    _check_device(config, loc)
+    _check_runnable(config, loc, jobs)
     run = store.create_run(config, name=body.name or config.name or body.preset)
     try:
         jobs.submit(run.id)
@@ -157,6 +166,8 @@ def resume_run(run: RunDep, store: StoreDep, jobs: JobsDep) -> JobAction:
         jobs.resume(run)
     except JobConflictError as exc:
         raise conflict(exc) from None
+    except TooLargeError as exc:  # the server's budget is smaller than the one it ran with
+        raise HTTPException(status_code=422, detail=str(exc)) from None
     return JobAction(action="queued", run=run_out(store.get_run(run.id), store, jobs))
 
 
