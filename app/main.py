@@ -14,6 +14,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.staticfiles import StaticFiles
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
+from flexrl_app import openapi
 from flexrl_app.agents import AgentCache
 from flexrl_app.deps import open_viewer, require_token, validation_error_handler
 from flexrl_app.jobs import JobManager
@@ -65,6 +66,7 @@ def create_app(settings: Settings) -> FastAPI:
     if settings.trusted_hosts is not None:
         app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.trusted_hosts))
     app.add_exception_handler(RequestValidationError, validation_error_handler)
+    openapi.document(app, [m.router for m in API_ROUTERS] + [metrics.kinds_router])
     for module in API_ROUTERS:
         app.include_router(module.router, dependencies=[Depends(require_token)])
     app.include_router(metrics.kinds_router, dependencies=[Depends(require_token)])

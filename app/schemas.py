@@ -7,6 +7,8 @@ descriptions from these (and from ``/api/config/schema``), not from its own copi
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Annotated, Any, Literal, get_type_hints
 
@@ -15,7 +17,8 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.events import event_kinds
 from flexrl_core.inspection import Surface
-from flexrl_core.store import CheckpointRecord, RunStatus
+from flexrl_core.presets import presets
+from flexrl_core.store import CheckpointRecord, RunRecord, RunStatus
 from flexrl_core.tasks.base import TaskSpec
 
 JobState = Literal["queued", "running"]
@@ -29,12 +32,18 @@ def model_from(
     override: Mapping[str, Any] | None = None,
     **extra: Any,
 ) -> type[BaseModel]:
-    """A response model with the fields of a library record (a NamedTuple), derived, not
-    copied: a field added to the record appears in the API. ``override`` replaces a
-    field's annotation (arrays become lists); ``extra`` adds fields, as ``create_model``."""
+    """A response model with the fields of a library record (a NamedTuple or a
+    dataclass), derived, not copied: a field added to the record appears in the API.
+    ``override`` replaces a field's annotation (arrays become lists); ``extra`` adds
+    fields, as ``create_model``."""
     hints = get_type_hints(record)
+    names = (
+        [f.name for f in dataclasses.fields(record)]
+        if dataclasses.is_dataclass(record)
+        else list(record._fields)  # type: ignore[attr-defined]
+    )
     fields: dict[str, Any] = {
-        n: ((override or {}).get(n, hints[n]), ...) for n in record._fields if n not in exclude
+        n: ((override or {}).get(n, hints[n]), ...) for n in names if n not in exclude
     }
     unknown = set(override or {}) - set(fields)
     if unknown:
@@ -59,8 +68,33 @@ class StageMask(BaseModel):
     actions: list[int]
 
 
+TaskSpecOut = model_from(
+    TaskSpec,
+    "TaskSpecOut",
+    override={
+        # JSON has no infinity: an unbounded entry's bound is null
+        "observation_low": Annotated[
+            list[float | None] | None, Field(description="null where unbounded")
+        ],
+        "observation_high": Annotated[
+            list[float | None] | None, Field(description="null where unbounded")
+        ],
+    },
+)
+
+
+def task_spec_out(spec: TaskSpec) -> BaseModel:
+    def finite(bounds: tuple[float, ...] | None) -> list[float | None] | None:
+        return None if bounds is None else [b if math.isfinite(b) else None for b in bounds]
+
+    data = {f.name: getattr(spec, f.name) for f in dataclasses.fields(spec)}
+    data["observation_low"] = finite(spec.observation_low)
+    data["observation_high"] = finite(spec.observation_high)
+    return TaskSpecOut(**data)
+
+
 class TaskOut(BaseModel):
-    spec: TaskSpec
+    spec: TaskSpecOut  # type: ignore[valid-type]
     entry_ranges: dict[str, tuple[float, float]] = Field(
         description="default axis/slider range of every state and action entry"
     )
@@ -91,9 +125,33 @@ class PresetOut(BaseModel):
 class RunCreate(BaseModel):
     """A new run: a preset (with optional field overrides) or a full config."""
 
-    model_config = ConfigDict(extra="forbid")
+    # The rule of _one_source, in the schema too, so that clients (and fuzzers) know it
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "oneOf": [
+                {
+                    "required": ["preset"],
+                    "properties": {"preset": {"type": "string"}, "config": {"type": "null"}},
+                },
+                {
+                    "required": ["config"],
+                    "properties": {
+                        "config": {"type": "object"},
+                        "preset": {"type": "null"},
+                        "overrides": {"type": "object", "maxProperties": 0},
+                    },
+                },
+            ]
+        },
+    )
 
-    preset: str | None = Field(None, max_length=100, description="a name from /api/presets")
+    preset: str | None = Field(
+        None,
+        max_length=100,
+        description="a name from /api/presets",
+        json_schema_extra={"enum": [*presets(), None]},
+    )
     config: ExperimentConfig | None = None
     overrides: dict[str, Any] = Field(
         default_factory=dict, description="ExperimentConfig fields replacing the preset's"
@@ -131,22 +189,13 @@ class EvaluationOut(BaseModel):
     returns: list[float | None]
 
 
-class RunOut(BaseModel):
-    id: str
-    name: str
-    task: str
-    status: RunStatus
-    experiments: int
-    episodes: int
-    episodes_done: int
-    created_at: float = Field(description="unix seconds")
-    started_at: float | None
-    updated_at: float
-    ended_at: float | None
-    error: str
-    pid: int | None
-    host: str | None
-    config: ExperimentConfig
+# The store's record of a run, as it is (times in unix seconds), with its config validated
+RunRecordOut = model_from(
+    RunRecord, "RunRecordOut", override={"status": RunStatus, "config": ExperimentConfig}
+)
+
+
+class RunOut(RunRecordOut):  # type: ignore[valid-type, misc]
     stages: list[StageRow]
     progress: Progress
     job: JobState | None = Field(description="queued or running in this server's job manager")

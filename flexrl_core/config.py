@@ -52,7 +52,7 @@ class ExperimentConfig(BaseModel):
     algorithm: Literal["ddpg", "decentralized"] = "ddpg"
     """``ddpg``: normal DDPG without a curriculum, flexible DDPG with one (thesis Alg. 3).
     ``decentralized``: one independent DDPG per reward component (thesis §3-3, Fig. 7)."""
-    curriculum: list[StageConfig] | None = None
+    curriculum: list[StageConfig] | None = Field(None, min_length=1)
     """Stages; ``None`` is normal DDPG (one stage, everything observed and controlled)."""
     critic: Literal["single", "multi_column", "progressive"] = "single"
     """Critic architecture (thesis §4-2; ch. 5 for multi_column; ch. 5/§9 for progressive)."""

@@ -429,7 +429,8 @@ def test_rollout_is_named_and_shaped(trained):
     assert again["states"] == ro["states"]  # same seed, same episode
     assert len(client.get(url, params={"steps": 5}).json()["rewards"]) == 5
 
-    assert locs(client.get(url, params={"experiment": 3})) == [["query", "experiment"]]
+    missing = client.get(url, params={"experiment": 3})  # the run has 3: a missing part
+    assert missing.status_code == 404 and "no experiment 3" in missing.json()["detail"]
     assert client.get(url, params={"seed": -1}).status_code == 422
     assert client.get(url, params={"steps": 10**6}).status_code == 422
     assert client.get(f"/api/runs/{run['id']}/checkpoints/stage-9-end/rollout").status_code == 404
@@ -516,7 +517,6 @@ def test_surfaces_equal_a_hand_computed_network_from_the_checkpoint(trained):
         ({"x": "p1/cos", "y": "p1/sin", "action": "p9/torque"}, ["body", "action"]),
         ({"x": "p1/cos", "y": "p1/sin", "fixed": {"zz": 1}}, ["body", "fixed", "zz"]),
         ({"x": "p1/cos", "y": "p1/sin", "grid": 1000}, ["body", "grid"]),
-        ({"x": "p1/cos", "y": "p1/sin", "experiment": 3}, ["body", "experiment"]),
         ({"x": "p1/cos", "y": "p1/sin", "x_range": [1, 0]}, ["body", "x_range"]),
         ({"x": "p1/cos", "y": "p1/sin", "kind": "value"}, ["body", "kind"]),
         ({"x": "p1/cos"}, ["body", "y"]),
@@ -531,6 +531,13 @@ def test_bad_surface_requests_are_422_naming_the_field(trained, body, loc):
     r = client.post(f"/api/runs/{run['id']}/checkpoints/latest/surface", json=body)
     assert r.status_code == 422, r.text
     assert loc in locs(r), r.json()
+
+
+def test_a_surface_of_a_missing_experiment_is_404(trained):
+    client, run, _ = trained
+    body = {"x": "p1/cos", "y": "p1/sin", "experiment": 3}
+    r = client.post(f"/api/runs/{run['id']}/checkpoints/latest/surface", json=body)
+    assert r.status_code == 404 and "no experiment 3" in r.json()["detail"], r.text
 
 
 def test_non_finite_numbers_are_refused(trained):

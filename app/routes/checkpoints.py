@@ -12,7 +12,7 @@ import time
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, HTTPException, Query
 
 from flexrl_app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error, loaded_agent
 from flexrl_app.labels import checkpoint_label
@@ -39,11 +39,13 @@ def list_checkpoints(run: RunDep, store: StoreDep) -> list[CheckpointOut]:
 
 
 def _check_experiment(run: RunRecord, experiment: int, loc: list[str | int]) -> None:
+    """404, as for a missing checkpoint: the experiment is a part of the run that is not
+    there (the schema cannot bound it: it depends on the run)."""
     if experiment >= run.experiments:
-        raise field_error(
-            loc,
-            f"the run has {run.experiments} experiments (0 to "
-            f"{run.experiments - 1}); got {experiment}",
+        raise HTTPException(
+            status_code=404,
+            detail=f"run {run.id} has {run.experiments} experiments (0 to "
+            f"{run.experiments - 1}); no experiment {experiment} ({'.'.join(map(str, loc))})",
         )
 
 

@@ -30,7 +30,20 @@ def get_schema() -> dict[str, Any]:
     return config_schema()
 
 
-@router.post("/validate", response_model=ExperimentConfig)
+# The body is read as a plain mapping, so that every problem is reported at its field by
+# one formatter; the schema still documents it as an ExperimentConfig.
+@router.post(
+    "/validate",
+    response_model=ExperimentConfig,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {"schema": {"$ref": "#/components/schemas/ExperimentConfig"}}
+            },
+        }
+    },
+)
 def validate_config(body: dict[str, Any]) -> ExperimentConfig:
     """Validate a config without creating a run; 422 names every offending field."""
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Path
 
-from flexrl_app.schemas import StageMask, TaskOut
+from flexrl_app.schemas import StageMask, TaskOut, task_spec_out
 from flexrl_core.inspection import entry_range
 from flexrl_core.tasks import task_names, task_spec
 from flexrl_core.tasks.base import TaskSpec
@@ -25,7 +25,7 @@ def _mask(spec: TaskSpec, patterns: tuple[str, ...]) -> StageMask:
 def task_out(spec: TaskSpec) -> TaskOut:
     names = spec.observation_names + spec.action_names
     return TaskOut(
-        spec=spec,
+        spec=task_spec_out(spec),
         entry_ranges={n: entry_range(spec, n) for n in names},
         units={n: spec.units.get(n, "") for n in names},
         subtask_masks={k: _mask(spec, v) for k, v in spec.subtasks.items()},
