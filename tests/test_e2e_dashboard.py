@@ -294,7 +294,10 @@ def test_live_stream_resume_shutdown_restart_and_crash(tmp_path):
             lambda: srv.api("GET", f"/api/runs/{run['id']}").json()["episodes_done"] > done + 2,
             what="the resumed run to train on",
         )
-        srv.stop(signal.SIGKILL)  # a crash: nobody marks the run
+        # a second run waits in the queue (one job at a time) when the server crashes
+        waiting = srv.api("POST", "/api/runs", json={"config": {**TINY, "episodes": 3}}).json()
+        assert srv.api("GET", f"/api/runs/{waiting['id']}").json()["job"] == "queued"
+        srv.stop(signal.SIGKILL)  # a crash: nobody marks the runs
     finally:
         srv.stop()
     with RunStore(tmp_path) as store:  # opening the store reaps it
@@ -302,8 +305,15 @@ def test_live_stream_resume_shutdown_restart_and_crash(tmp_path):
         started = [e.data for e in store.events_after(run["id"]) if e.kind == "started"]
         assert started[0]["start_episode"] == 0 and started[1]["start_episode"] == done
 
-    srv = Server(tmp_path)  # and a fresh server lists it as resumable
+    with RunStore(tmp_path) as store:
+        assert store.get_run(waiting["id"]).status == "queued"  # stranded by the crash
+    srv = Server(tmp_path)  # a fresh server lists the first as resumable ...
     try:
         assert srv.api("GET", f"/api/runs/{run['id']}").json()["resumable"] is True
+        # ... and picks the stranded queued run up by itself (issue 12.5)
+        wait_for(
+            lambda: srv.api("GET", f"/api/runs/{waiting['id']}").json()["status"] == "finished",
+            what="the queued run to be picked up and trained",
+        )
     finally:
         assert srv.stop() == 0

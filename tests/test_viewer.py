@@ -26,6 +26,7 @@ from flexrl_app.viewer import (
     RunChoice,
     checkpoint_label,
 )
+from flexrl_app.viewer.clock import PlaybackClock
 from flexrl_app.viewer.mailbox import LatestWins
 from flexrl_app.viewer.scene import GHOST_EVERY
 from flexrl_core.agents.agent import Agent
@@ -373,6 +374,20 @@ def test_use_current_frame_state(viewer, runs):
             )
     marker = viewer.plots[0].marker
     assert marker.visible  # the frame's (x, y) lies on the grid
+
+
+def test_playback_clock_keeps_real_time_at_any_speed():
+    clock = PlaybackClock()
+    clock.set_playing(True, now=100.0)
+    assert clock.advance(0, 50, dt=0.05, now=100.04) is None  # not a whole frame yet
+    assert clock.advance(0, 50, dt=0.05, now=100.12) == 2  # 0.12 s at 1×: two frames
+    clock.set_speed(2.0)  # the 0.02 s left over carries on
+    assert clock.advance(2, 50, dt=0.05, now=100.22) == 6  # + 0.2 s of replay time
+    assert clock.advance(48, 50, dt=0.05, now=100.32) == 2 and clock.playing  # loops
+    clock.loop = False
+    assert clock.advance(48, 50, dt=0.05, now=100.42) == 49 and not clock.playing  # stops
+    with pytest.raises(ValueError, match="speed"):
+        clock.set_speed(0.1)
 
 
 def test_latest_value_wins():

@@ -22,9 +22,10 @@ class PlaybackClock:
             raise ValueError(f"speed must be in [0.25, 4], got {speed}")
         self.speed = float(speed)
 
-    def set_playing(self, playing: bool) -> None:
+    def set_playing(self, playing: bool, now: float | None = None) -> None:
         self.playing = playing
-        self._accum, self._last_tick = 0.0, time.perf_counter()
+        self._accum = 0.0
+        self._last_tick = time.perf_counter() if now is None else now
 
     def interval(self) -> float | None:
         """How long the worker may wait for mail before the next tick."""

@@ -47,6 +47,7 @@ from flexrl_app.viewer.mailbox import Worker
 from flexrl_app.viewer.readout import error_markdown, readout_html, status_markdown
 from flexrl_app.viewer.scene import GHOST_EVERY, ReplayScene, camera_for, display_xml
 from flexrl_app.viewer.surfaces import CRITIC_CHOSEN, CRITIC_POLICY, SurfacePanel
+from flexrl_core.agents.agent import Agent
 from flexrl_core.evaluation import Rollout
 from flexrl_core.inspection import Surface, rollout_for
 from flexrl_core.tasks.base import TaskSpec
@@ -312,11 +313,11 @@ class FlexViewer:
 
     # -- loading --------------------------------------------------------------------------
     def _recorded(
-        self, run_id: str, ck: CheckpointChoice, replay_agent: Any, e: int, seed: int
+        self, run_id: str, ck: CheckpointChoice, agent: Agent, e: int, seed: int
     ) -> Rollout:
         key = (run_id, ck.tag, ck.episode, e, seed)
         if key not in self._rollouts:
-            self._rollouts[key] = self._rollout(replay_agent, e, seed)
+            self._rollouts[key] = self._rollout(agent, e, seed)
             while len(self._rollouts) > ROLLOUTS_KEPT:
                 self._rollouts.popitem(last=False)
         self._rollouts.move_to_end(key)
