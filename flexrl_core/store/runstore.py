@@ -22,7 +22,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.events import EpisodeEnd, Evaluation, Event, RunEnded
+from flexrl_core.events import (
+    EpisodeEnd,
+    Evaluation,
+    Event,
+    RunEnded,
+    RunResumed,
+    StatusChanged,
+)
 from flexrl_core.store import files
 from flexrl_core.store.liveness import current_boot_id, process_alive, process_token
 from flexrl_core.store.records import (
@@ -223,7 +230,7 @@ class RunStore:
                     study,
                 ),
             )
-            self._insert_event(conn, run_id, "status", {"status": status})
+            self._insert_event(conn, run_id, StatusChanged(status))
         return self.get_run(run_id)
 
     def get_run(self, run_id: str) -> RunRecord:
@@ -301,10 +308,8 @@ class RunStore:
                 ),
             )
             if resume_after is not None:  # from a checkpoint (a re-queued run included)
-                self._insert_event(
-                    conn, run.id, "resumed", {"from_episode": first, "previous_status": status}
-                )
-            self._insert_event(conn, run.id, "status", {"status": "running"})
+                self._insert_event(conn, run.id, RunResumed(first, status))
+            self._insert_event(conn, run.id, StatusChanged("running"))
         return self.get_run(run.id)
 
     def set_status(self, run_id: str, status: RunStatus, error: str = "") -> None:
@@ -317,7 +322,7 @@ class RunStore:
                 "UPDATE runs SET status = ?, error = ?, updated_at = ?, ended_at = ? WHERE id = ?",
                 (status, error, now, ended, run_id),
             )
-            self._insert_event(conn, run_id, "status", {"status": status, "error": error})
+            self._insert_event(conn, run_id, StatusChanged(status, error))
 
     def reap_interrupted(self) -> list[str]:
         """Mark ``running`` runs whose process is gone as ``interrupted``; their ids."""
@@ -342,9 +347,7 @@ class RunStore:
                     (msg, time.time(), time.time(), run_id, pid),
                 ).rowcount
                 if changed:
-                    self._insert_event(
-                        conn, run_id, "status", {"status": "interrupted", "error": msg}
-                    )
+                    self._insert_event(conn, run_id, StatusChanged("interrupted", msg))
                     reaped.append(run_id)
         return reaped
 
@@ -363,15 +366,13 @@ class RunStore:
 
     # -- events and metrics -----------------------------------------------------------
     @staticmethod
-    def _insert_event(
-        conn: sqlite3.Connection, run_id: str, kind: str, data: dict[str, Any]
-    ) -> int:
+    def _insert_event(conn: sqlite3.Connection, run_id: str, event: Event) -> int:
         (seq,) = conn.execute(
             "SELECT COALESCE(MAX(seq), 0) + 1 FROM events WHERE run_id = ?", (run_id,)
         ).fetchone()
         conn.execute(
             "INSERT INTO events (run_id, seq, kind, data, created_at) VALUES (?, ?, ?, ?, ?)",
-            (run_id, seq, kind, json.dumps(data), time.time()),
+            (run_id, seq, event.kind, json.dumps(event.to_dict()), time.time()),
         )
         return int(seq)
 
@@ -428,7 +429,7 @@ class RunStore:
                     " WHERE id = ?",
                     (event.status, event.error, now, now, run_id),
                 )
-            return self._insert_event(conn, run_id, event.kind, event.to_dict())
+            return self._insert_event(conn, run_id, event)
 
     def events_after(
         self, run_id: str, seq: int = 0, limit: int | None = None
