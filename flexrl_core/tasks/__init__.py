@@ -2,6 +2,7 @@
 
 from flexrl_core.tasks import (
     cartpole,  # noqa: F401  (registers "cartpole", "two_cartpoles", "two_cartpoles_sparse")
+    dmc_reacher,  # noqa: F401  (registers "dmc_reacher_easy")
     pendulum,  # noqa: F401  (registers "pendulum")
     reacher,  # noqa: F401  (registers "reacher")
 )
