@@ -103,6 +103,10 @@ class ExperimentConfig(BaseModel):
     and of each decentralized critic (Table 4)."""
     critic_layers: int = Field(3, ge=1)
     """Hidden layers, Table 4."""
+    actor_preact_penalty: float = Field(0.01, ge=0)
+    """λ of a penalty λ·mean(z²) on the actor's pre-tanh outputs z, added to the actor's
+    loss (not in the thesis). Without it, Adam drives |z| far past the tanh's range and the
+    policy locks into constant, saturated actions (issue 10)."""
     leaky_slope: float = Field(0.01, ge=0, lt=1)
     """Negative slope of the leaky ReLU; 0.01 is Lasagne's default, the thesis's library."""
 

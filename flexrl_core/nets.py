@@ -175,10 +175,14 @@ class Actor(nn.Module):
 
     def forward(self, states: Tensor) -> Tensor:
         """states (E, B, S), already masked -> actions (E, B, A) in [-1, 1]."""
+        return torch.tanh(self.preactivation(states))
+
+    def preactivation(self, states: Tensor) -> Tensor:
+        """states (E, B, S), already masked -> the actions before the tanh, (E, B, A)."""
         out = self.net(states)  # (E, C, B, G)
         E, C, B, G = out.shape
         out = out.permute(0, 2, 1, 3).reshape(E, B, C * G)
-        return torch.tanh(out.index_select(2, self.flat_index))
+        return out.index_select(2, self.flat_index)
 
 
 class Critic(nn.Module):

@@ -69,6 +69,7 @@ class DDPGLearners:
         P, S, A = len(seeds), spec.n_observations, spec.n_actions
         self.P, self.S, self.A, self.device = P, S, A, device
         self.gamma, self.tau, self.batch_size = config.gamma, config.tau, config.batch_size
+        self.preact_penalty = config.actor_preact_penalty
         cols = layout.action_columns
         column_groups = np.stack(
             [[min(layout.action_groups[p, a] for a in c) for c in cols] for p in range(P)]
@@ -151,11 +152,19 @@ class DDPGLearners:
         critic_loss.sum().backward()
         self.critic_opt.step()
 
-        q = self.critic(s, self.actor(s) * am)  # (P, B)
-        actor_loss = -q.mean(dim=1)
         self.actor_opt.zero_grad(set_to_none=True)
         # Only the actor's gradients are wanted; the critic is not touched here.
-        actor_loss.sum().backward(inputs=self._actor_params)
+        z = self.actor.preactivation(s)  # (P, B, A), before the tanh
+        q = self.critic(s, torch.tanh(z) * am)  # (P, B)
+        actor_loss = -q.mean(dim=1)
+        if self.preact_penalty:
+            # Keeps the actor out of tanh saturation (config.actor_preact_penalty, issue
+            # 10): λ·mean z² over the open actions only, so masked columns get no gradient
+            # and their zero weights stay zero. Reported actor_loss stays −Q.
+            penalty = self.preact_penalty * (z * am).pow(2).sum(dim=2).mean(dim=1)  # (P,)
+            (actor_loss + penalty).sum().backward(inputs=self._actor_params)
+        else:
+            actor_loss.sum().backward(inputs=self._actor_params)
         self.actor_opt.step()
 
         with torch.no_grad():
