@@ -358,6 +358,9 @@ def reacher(stage: tuple[np.ndarray, np.ndarray], n: int = 1):
     return task
 
 
+REWARD_RADIUS = 0.16  # m, eq. 13; the Reacher's tip-to-target offsets are in this unit
+
+
 def eq13(dist: np.ndarray) -> np.ndarray:
     return np.where(dist <= 0.16, 1 - dist / 0.16, 0.0)
 
@@ -395,7 +398,7 @@ def test_reacher_reward_is_eq_13_on_the_outermost_tip(stage) -> None:
     task = reacher(stage, 5)
     r = rollout("reacher", [0, 1, 2, 3, 4], steps=80, task=task)
     outermost = slice(1, 3) if task.n_links == 1 else slice(5, 7)
-    dist = np.linalg.norm(r.obs[1:, :, outermost], axis=2)
+    dist = np.linalg.norm(r.obs[1:, :, outermost], axis=2) * REWARD_RADIUS  # obs in radii
     np.testing.assert_allclose(r.rewards, eq13(dist), rtol=0, atol=1e-12)
     assert r.rewards.max() > 0.3, "no rollout came near the target: the check proved little"
     if task.n_links == 1:
@@ -422,7 +425,8 @@ def test_reacher_reward_at_known_distances(stage, tip: float) -> None:
 
 
 def test_reacher_observation_matches_the_replayed_model() -> None:
-    """tip_dx/tip_dy are target − tip of the MJCF's own sites, angles are the joints."""
+    """tip_dx/tip_dy are target − tip of the MJCF's own sites in units of eq. 13's reward
+    radius, angles are the joints."""
     task = reacher(REACHER_STAGE1, 3)
     r = rollout("reacher", [0, 1, 2], steps=40, task=task)
     model = mujoco.MjModel.from_xml_string(task.model_xml())
@@ -435,7 +439,7 @@ def test_reacher_observation_matches_the_replayed_model() -> None:
             for k, link in enumerate(("inner", "outer")):
                 tip = data.site(f"{link}/tip").xpos[:2]
                 np.testing.assert_allclose(
-                    r.obs[t, i, 4 * k + 1 : 4 * k + 3], target - tip, atol=1e-12
+                    r.obs[t, i, 4 * k + 1 : 4 * k + 3] * REWARD_RADIUS, target - tip, atol=1e-12
                 )
             angle = data.joint("shoulder").qpos[0]
             assert np.cos(r.obs[t, i, 0]) == pytest.approx(np.cos(angle))

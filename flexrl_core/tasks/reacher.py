@@ -63,9 +63,10 @@ _SPEC = TaskSpec(
     reward_components=("tip",),
     episode_steps=1000,  # dm_control reacher: 20 s at a 0.02 s control step
     control_timestep=0.02,
-    # |target − tip| ≤ 0.24 + 0.24; angles wrapped (shoulder) or limited to ±160° (wrist)
-    observation_low=(-np.pi, -0.48, -0.48, -np.inf, -np.pi, -0.48, -0.48, -np.inf),
-    observation_high=(np.pi, 0.48, 0.48, np.inf, np.pi, 0.48, 0.48, np.inf),
+    # |target − tip| ≤ 0.24 + 0.24 m = 3 reward radii (the offsets' unit, see below);
+    # angles wrapped (shoulder) or limited to ±160° (wrist)
+    observation_low=(-np.pi, -3.0, -3.0, -np.inf, -np.pi, -3.0, -3.0, -np.inf),
+    observation_high=(np.pi, 3.0, 3.0, np.inf, np.pi, 3.0, 3.0, np.inf),
 )
 
 _MJCF = """
@@ -139,6 +140,9 @@ class Reacher(MujocoTask):
     _INNER_DAMPING = 0.032  # N·m·s/rad: dm_control's 0.01 × the same ratio
     _OUTER_DAMPING = 0.01  # N·m·s/rad: dm_control's
     _TIMESTEP = 0.02  # s, dm_control's reacher
+    # Observation scaling (open in the thesis; see the module docstring): the tip-to-target
+    # offsets are given in units of eq. 13's reward radius, the velocities in rad/s.
+    _DISTANCE_UNIT = 0.16  # m
     _OUTER_TORQUE = "outer/torque"  # the action whose control adds the outer link (Fig. 6)
 
     def __init__(self, num_instances: int = 1, spec: TaskSpec | None = None) -> None:
@@ -224,7 +228,7 @@ class Reacher(MujocoTask):
         angles = self.joint_angles()
         angles[:, 0] = (angles[:, 0] + np.pi) % (2 * np.pi) - np.pi  # shoulder in [-π, π)
         obs[:, :L, 0] = angles
-        obs[:, :L, 1:3] = self.tip_to_target()
+        obs[:, :L, 1:3] = self.tip_to_target() / self._DISTANCE_UNIT
         obs[:, :L, 3] = self.joint_velocities()
         return obs.reshape(self.num_instances, 8)
 
