@@ -1,0 +1,92 @@
+"""It learns: normal DDPG on the flexible Reacher's two-link arm beats doing nothing (issue 10).
+
+Before issue 10 DDPG ended *below* the zero-action policy on the Reacher: Adam drove the
+actor's pre-tanh outputs to |z| ≈ 20-35 within a few thousand updates (97 % of actions
+saturated at ±1), so the arm spun at full torque. The fix is the actor's pre-tanh penalty
+(``ExperimentConfig.actor_preact_penalty``, default 0.01) plus the Reacher's offsets in
+units of the reward radius (``flexrl_core/tasks/reacher.py``).
+
+The oracle is independent of the agent: the zero-action policy's mean return, measured here
+from 300 random starts of the real task (Table 1's start distribution) with the same
+episode length. A reaching policy scores several times more; we ask that at least two of
+three seeds score at least twice the zero-action return and 25 more than it.
+
+Settings are Table 4's (networks, batch, τ, γ, OU noise) except, to fit a CI budget, the
+learning rates (1e-3 instead of 1e-4, as in the ``-quick`` presets) and the episodes
+(20 of 200 steps, 4 s each, instead of the task's 1000): 4 000 steps per seed.
+"""
+
+import numpy as np
+import pytest
+
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.tasks import make_task
+from flexrl_core.training import Trainer, train
+
+STEPS = 200
+
+
+def zero_action_return(steps: int, starts: int = 300) -> tuple[float, float]:
+    """Mean and std of the all-zero action's return on the two-link Reacher."""
+    task = make_task("reacher", starts)
+    task.reset([np.random.default_rng([2024, i]) for i in range(starts)])
+    total = np.zeros(starts)
+    for _ in range(steps):
+        total += task.step(np.zeros((starts, 2))).reward
+    return float(total.mean()), float(total.std())
+
+
+@pytest.mark.slow
+def test_ddpg_beats_the_zero_action_policy_on_the_reacher():
+    zero, zero_std = zero_action_return(STEPS)
+    assert 5.0 < zero < 60.0, f"zero-action return {zero:.1f} ± {zero_std:.1f} per {STEPS} steps"
+    config = ExperimentConfig(
+        task="reacher",
+        experiments=3,
+        seed=0,
+        episodes=20,
+        episode_steps=STEPS,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        eval_interval=20,
+        eval_starts=10,
+    )
+    result = train(config)
+    assert result.status == "finished"
+    final = np.array(result.final_evaluation().returns)
+    beats = (final >= 2 * zero) & (final >= zero + 25)
+    assert beats.sum() >= 2, f"final returns {final.round(1)} against zero-action {zero:.1f}"
+
+
+def saturated_fraction(trainer: Trainer) -> float:
+    """Fraction of the actor's actions with |tanh z| > 0.99 on the replay's states."""
+    learners = trainer.agent.learners
+    states = trainer.replay.states[:, : len(trainer.replay)] * learners.state_mask
+    z = learners.actor.preactivation(states).detach()
+    return float((z.tanh().abs() > 0.99).float().mean())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("penalty", [0.0, 0.01])
+def test_the_preact_penalty_keeps_the_actor_out_of_saturation(penalty: float):
+    """The cause of issue 10, as a regression: 1 000 Adam updates on the Reacher saturate
+    most actions without the penalty and almost none with it."""
+    config = ExperimentConfig(
+        task="reacher",
+        experiments=2,
+        episodes=5,
+        episode_steps=STEPS,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        actor_preact_penalty=penalty,
+    )
+    trainer = Trainer(config)
+    trainer.enter_stage(0)
+    trainer.run_episode(learn=False)
+    for _ in range(5):
+        trainer.run_episode(learn=True)
+    saturated = saturated_fraction(trainer)
+    if penalty:
+        assert saturated < 0.2, f"{saturated:.0%} of actions saturated with the penalty"
+    else:
+        assert saturated > 0.5, f"only {saturated:.0%} saturated: the regression proves nothing"
