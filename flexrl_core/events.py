@@ -47,6 +47,11 @@ class EpisodeEnd(Event):
     returns: list[float]  # (E,)
     components: list[list[float]]  # (E, C)
     critic_loss: list[float] = field(default_factory=list)  # (E,) mean over the episode
+    # The actor on the episode's states, over its open actions (issue 10: a saturated tanh
+    # locks the policy into constant ±1 actions): mean |z| before the tanh, and the
+    # fraction of actions with |tanh z| > 0.99
+    preact_abs: list[float] = field(default_factory=list)  # (E,)
+    saturated: list[float] = field(default_factory=list)  # (E,)
 
 
 @dataclass(frozen=True)

@@ -183,6 +183,19 @@ class Trainer:
             s_l = s2_l
         return returns, comps, (loss_sum / max(n_updates, 1)).cpu().numpy()
 
+    def saturation(self) -> tuple[np.ndarray, np.ndarray]:
+        """Mean |pre-tanh| and saturated fraction of the actor on the last episode's states
+        (the newest transitions in the replay memory), per experiment (E,) (issue 10)."""
+        replay = self.replay
+        n = min(self.steps, len(replay))
+        idx = (replay._next - 1 - torch.arange(n, device=replay.states.device)) % replay.capacity
+        z_abs, saturated = self.agent.learners.saturation(replay.states[:, idx])  # (P,) each
+        E = self.agent.E
+        return (
+            z_abs.view(E, -1).mean(dim=1).cpu().numpy(),
+            saturated.view(E, -1).mean(dim=1).cpu().numpy(),
+        )
+
     def check_finite(self, episode: int, critic_loss: np.ndarray, returns: np.ndarray) -> None:
         """Raise :class:`DivergedError` naming the first experiment whose learner went NaN/inf."""
         G = self.agent.G
@@ -253,6 +266,7 @@ class Trainer:
                     fresh_stage = False
                 returns, comps, loss = self.run_episode(learn=True)
                 self.check_finite(ep, loss, returns)
+                preact_abs, saturated = self.saturation()
                 emit(
                     EpisodeEnd(
                         episode=ep,
@@ -260,6 +274,8 @@ class Trainer:
                         returns=returns.tolist(),
                         components=comps.tolist(),
                         critic_loss=loss.reshape(self.agent.E, -1).sum(axis=1).tolist(),
+                        preact_abs=preact_abs.tolist(),
+                        saturated=saturated.tolist(),
                     )
                 )
                 result.episode_returns.append(returns.tolist())

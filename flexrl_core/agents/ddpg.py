@@ -136,6 +136,17 @@ class DDPGLearners:
         """Q of normalised actions: (P, N, S), (P, N, A) -> (P, N)."""
         return self.critic(states * self.state_mask, actions * self.action_mask)
 
+    @torch.no_grad()
+    def saturation(self, states: Tensor, threshold: float = 0.99) -> tuple[Tensor, Tensor]:
+        """The actor's pre-tanh outputs z on states (P, N, S), over each learner's open
+        actions: mean |z| (P,) and the fraction with |tanh z| > ``threshold`` (P,)."""
+        z = self.actor.preactivation(states * self.state_mask).abs()  # (P, N, A)
+        am = self.action_mask  # (P, 1, A)
+        count = (am.sum(dim=(1, 2)) * states.shape[1]).clamp(min=1.0)  # (P,)
+        mean_abs = (z * am).sum(dim=(1, 2)) / count
+        saturated = ((z.tanh() > threshold).float() * am).sum(dim=(1, 2)) / count
+        return mean_abs, saturated
+
     def update(self, batch: Batch) -> UpdateMetrics:
         """One DDPG update of every learner on its own minibatch (thesis Alg. 2).
 
