@@ -23,6 +23,7 @@ import argparse
 import json
 import platform
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -85,10 +86,20 @@ def zero_action_baseline(config: ExperimentConfig, starts: int, seed: int) -> di
     return out
 
 
-def train_with_diagnostics(config: ExperimentConfig, label: str) -> dict[str, Any]:
+def train_with_diagnostics(
+    config: ExperimentConfig, label: str, save: Callable[[dict[str, Any]], None]
+) -> dict[str, Any]:
+    """Train ``config``; ``save`` gets the run's record (so far) after every evaluation."""
     trainer = Trainer(config)
     episodes: list[dict[str, Any]] = []
     evaluations: list[dict[str, Any]] = []
+    run: dict[str, Any] = {
+        "label": label,
+        "status": "running",
+        "config": config.model_dump(mode="json"),
+        "episodes": episodes,
+        "evaluations": evaluations,
+    }
 
     def emit(event) -> None:
         kind = event.kind
@@ -114,6 +125,7 @@ def train_with_diagnostics(config: ExperimentConfig, label: str) -> dict[str, An
                 f"|z| {np.mean(episodes[-1].get('z_mean', [0])):.2f}",
                 flush=True,
             )
+            save(run)
         elif kind == "ended" and event.error:
             print(f"{label}: {event.status}: {event.error.splitlines()[0]}", flush=True)
 
@@ -128,15 +140,8 @@ def train_with_diagnostics(config: ExperimentConfig, label: str) -> dict[str, An
 
     t0 = time.perf_counter()
     result = trainer.run(emit_ordered, after_episode=after_episode)
-    wall = time.perf_counter() - t0
-    return {
-        "label": label,
-        "status": result.status,
-        "config": config.model_dump(mode="json"),
-        "wall_s": wall,
-        "episodes": episodes,
-        "evaluations": evaluations,
-    }
+    run["status"], run["wall_s"] = result.status, time.perf_counter() - t0
+    return run
 
 
 def main() -> None:
@@ -177,11 +182,16 @@ def main() -> None:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     for label, cfg in configs:
-        # a flexible run's stage switch must fit the shortened run
-        run = train_with_diagnostics(cfg, label)
-        run["zero_action"] = zero_action_baseline(cfg, args.baseline_starts, seed=12345)
-        report["runs"].append(run)
-        args.out.write_text(json.dumps(report, indent=1))
+        zero = zero_action_baseline(cfg, args.baseline_starts, seed=12345)
+        print(f"{label}: zero-action {zero}", flush=True)
+        done = list(report["runs"])
+
+        def save(run: dict[str, Any], done=done, zero=zero) -> None:
+            report["runs"] = [*done, {**run, "zero_action": zero}]
+            args.out.write_text(json.dumps(report, indent=1))
+
+        save(train_with_diagnostics(cfg, label, save))
+        run = report["runs"][-1]
         print(f"{label}: zero-action {run['zero_action']}, wall {run['wall_s']:.0f} s", flush=True)
 
 

@@ -54,15 +54,18 @@ def test_ddpg_beats_the_zero_action_policy_on_the_reacher():
     result = train(config)
     assert result.status == "finished"
     final = np.array(result.final_evaluation().returns)
+    print(f"zero-action {zero:.1f} ± {zero_std:.1f}, final evaluation {final.round(1)}")
     beats = (final >= 2 * zero) & (final >= zero + 25)
     assert beats.sum() >= 2, f"final returns {final.round(1)} against zero-action {zero:.1f}"
 
 
-def saturated_fraction(trainer: Trainer) -> float:
-    """Fraction of the actor's actions with |tanh z| > 0.99 on the replay's states."""
+def saturated_fraction(trainer: Trainer, steps: int) -> float:
+    """Fraction of the actor's open actions with |tanh z| > 0.99 on the last ``steps``
+    states of the replay, computed here from the actor's pre-tanh outputs."""
     learners = trainer.agent.learners
-    states = trainer.replay.states[:, : len(trainer.replay)] * learners.state_mask
-    z = learners.actor.preactivation(states).detach()
+    end = len(trainer.replay)  # the replay has not wrapped in these short runs
+    states = trainer.replay.states[:, end - steps : end] * learners.state_mask
+    z = learners.actor.preactivation(states).detach()  # (E, T, A), every action open
     return float((z.tanh().abs() > 0.99).float().mean())
 
 
@@ -70,7 +73,8 @@ def saturated_fraction(trainer: Trainer) -> float:
 @pytest.mark.parametrize("penalty", [0.0, 0.01])
 def test_the_preact_penalty_keeps_the_actor_out_of_saturation(penalty: float):
     """The cause of issue 10, as a regression: 1 000 Adam updates on the Reacher saturate
-    most actions without the penalty and almost none with it."""
+    most actions without the penalty and almost none with it; every EpisodeEnd event
+    reports the fraction."""
     config = ExperimentConfig(
         task="reacher",
         experiments=2,
@@ -78,14 +82,19 @@ def test_the_preact_penalty_keeps_the_actor_out_of_saturation(penalty: float):
         episode_steps=STEPS,
         actor_lr=1e-3,
         critic_lr=1e-3,
+        eval_interval=5,
+        eval_starts=1,
         actor_preact_penalty=penalty,
     )
     trainer = Trainer(config)
-    trainer.enter_stage(0)
-    trainer.run_episode(learn=False)
-    for _ in range(5):
-        trainer.run_episode(learn=True)
-    saturated = saturated_fraction(trainer)
+    episodes = []
+    trainer.run(lambda e: episodes.append(e) if e.kind == "episode" else None)
+    assert len(episodes) == 5
+    reported = np.array(episodes[-1].saturated)  # (E,)
+    assert reported.shape == (2,) and np.all((reported >= 0) & (reported <= 1))
+    saturated = saturated_fraction(trainer, STEPS)
+    assert reported.mean() == pytest.approx(saturated, abs=1e-6)
+    assert np.all(np.array(episodes[-1].preact_abs) > 0)
     if penalty:
         assert saturated < 0.2, f"{saturated:.0%} of actions saturated with the penalty"
     else:
