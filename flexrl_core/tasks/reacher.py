@@ -16,7 +16,8 @@ torque is controlled the arm has both links. Normal DDPG (one stage controlling
 everything) therefore runs the two-link arm. Observations always have the 8 entries of
 Table 3: per link its joint angle (the shoulder wrapped to [-π, π), the wrist relative to
 the inner link), the x and y offset from that link's tip to the target (target − tip, as
-dm_control's ``to_target``) and its joint velocity.
+dm_control's ``to_target``) and its joint velocity. The offsets are in units of eq. 13's
+reward radius (0.16 m), see below.
 
 Choices the thesis leaves open:
 
@@ -29,6 +30,19 @@ Choices the thesis leaves open:
   acceleration (~33 rad/s²), top speed (5 rad/s) and velocity time constant (~0.15 s). The
   outer link's inertia about the wrist is close to dm_control's hand's, so the wrist keeps
   dm_control's 0.05 N·m and 0.01. The wrist is limited to ±160° as in dm_control.
+* Observation scaling (issue 10): Table 3 names the entries but not their units. In metres
+  the offsets are small (mean |dx|, |dy| ≈ 0.13 against ≈ 1.5 for the angles and up to
+  5 rad/s for the velocities), so the networks barely see where the target is. They are
+  given in units of eq. 13's reward radius, 0.16 m (mean ≈ 0.8, at most 3): distance 1 is
+  where the reward reaches 0. Measured (normal DDPG, 3 seeds, 25 episodes of 200 steps,
+  lr 1e-3, ``benchmarks/reacher_learning.py``): evaluation return 86 ± 4 (mean ± std over
+  seeds) against 53 ± 8 in metres; the zero-action policy scores 14 ± 32 (50 starts).
+* Why DDPG did not learn before (issue 10) was the agent, not this task: the actor's
+  tanh saturated, here (94-98 % of actions at ±1 within 1 000-5 000 updates, pre-tanh
+  |z| ≈ 15-38) as on dm_control's own reacher-easy (``dmc_reacher.py``: 99-100 %,
+  |z| ≈ 115-210), so the arm spun at full torque; fixed for every task by
+  ``ExperimentConfig.actor_preact_penalty``. Gear, damping, time step and episode length
+  stay as they were.
 * The target is a small body on two slide joints (no forces act on them, so it stays
   put): its position is part of ``qpos``, and a recorded rollout replays with the target
   in place from ``qpos`` alone.
