@@ -13,9 +13,11 @@ learning rates 1e-3 instead of Table 4's 1e-4, switch points scaled down) that r
 2-core CPU within minutes; it is a demonstration, not a reproduction. Measured (2 cores,
 shared): the TwoCartpoles and weakly observable Cartpole quick runs learn visibly (cart 1
 from ~100 to ~250-300 of 500 before the switch; the Cartpole from ~150 to ~320 after its
-velocities open, as in Fig. 6-1). The Reacher and sparse TwoCartpoles quick runs do not
-improve within their episodes (the Reacher stays at the zero-action policy's ~38 per 200
-steps even after 100 short episodes of normal DDPG; the sparse reward needs most of the
+velocities open, as in Fig. 6-1). The Reacher quick runs (30 episodes of 250 steps) learn
+since issue 10's fix: flexible from ~68 to ~110 per episode in stage 0, a drop to ~39 at
+the switch, ~84 after it (Fig. 8's shape); normal DDPG from 26 to 56-88, unsteadily; the
+zero-action policy scores ~18 (two links) and ~30 (one link). The sparse TwoCartpoles
+quick runs do not improve within their episodes (the sparse reward needs most of the
 thesis's 200-episode first stage): they are smoke tests of the protocol, and say so.
 """
 
@@ -74,18 +76,26 @@ def _add(name: str, description: str, **fields: Any) -> None:
 
 
 def _add_pair(
-    name: str, description: str, full: dict[str, Any], quick: dict[str, Any], learns: bool = True
+    name: str,
+    description: str,
+    full: dict[str, Any],
+    quick: dict[str, Any],
+    learns: bool = True,
+    measured: str = "",
 ) -> None:
     """``name`` and ``name-quick``; the quick one's description says what it shrank, and
-    (``learns=False``) that it was measured not to improve within its few episodes."""
+    (``learns=False``) that it was measured not to improve within its few episodes, or
+    (``measured``) what a measured run of it showed."""
     _add(name, description, **full)
     fields = {**full, **_QUICK, **quick}
     cfg = ExperimentConfig(**fields)
     switch = [s.start_episode for s in cfg.build_curriculum().stages[1:]]
     what = f"{cfg.experiments} experiments x {cfg.episodes} episodes"
+    what += f" of {cfg.episode_steps} steps" if cfg.episode_steps else ""
     what += f", switch at {switch[0]}" if switch else ""
     cite = description[description.rfind("(") :] if description.endswith(")") else ""
     what += ", lr 1e-3" if learns else ", lr 1e-3, smoke test only (too short to learn)"
+    what += f"; {measured}" if measured else ""
     _add(f"{name}-quick", f"quick demo of {name}: {what} {cite}".rstrip(), **fields)
 
 
@@ -124,27 +134,30 @@ _add_pair(
 )
 
 _RE = {"task": "reacher", "experiments": 30, "episodes": 300}
-_RE_QUICK = {"episodes": 30}
+# Quick Reacher runs: 5 s episodes (250 steps) instead of the task's 20 s, so 30 episodes
+# fit a few minutes; a reach takes about 1 s, so most of a 20 s episode is holding.
+_RE_QUICK = {"episodes": 30, "episode_steps": 250}
+# What the quick runs showed (benchmarks/reacher_learning.py, 2 experiments, issue 10);
+# the zero-action policy scores ~18 per 250 steps with two links, ~30 with one.
 _add_pair(
     "reacher-ddpg",
     "normal DDPG on the two-link Reacher (thesis Fig. 8, Fig. 17)",
     _RE,
     _RE_QUICK,
-    learns=False,
+    measured="measured: evaluation 26 to 56-88 against the zero-action 18, unsteadily",
 )
 _add_pair(
     "reacher-flexible-50",
     "flexible DDPG on the flexible Reacher, Table 3 curriculum, switch at 50 (Fig. 8, 13-14)",
     {**_RE, "curriculum": _table_3(50)},
     {**_RE_QUICK, "curriculum": _table_3(10)},
-    learns=False,
+    measured="measured: 68 to 110 in stage 0, 39 after the switch, then 84",
 )
 _add_pair(
     "reacher-flexible-80",
     "flexible DDPG on the flexible Reacher, Table 3 curriculum, switch at 80 (Figs. 15-16)",
     {**_RE, "curriculum": _table_3(80)},
     {**_RE_QUICK, "curriculum": _table_3(15)},
-    learns=False,
 )
 
 # -- chapters 6 and 7 ---------------------------------------------------------------------
