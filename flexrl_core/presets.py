@@ -15,8 +15,9 @@ shared): the TwoCartpoles and weakly observable Cartpole quick runs learn visibl
 from ~100 to ~250-300 of 500 before the switch; the Cartpole from ~150 to ~320 after its
 velocities open, as in Fig. 6-1). The Reacher quick runs (30 episodes of 250 steps) learn
 since issue 10's fix: flexible from ~68 to ~110 per episode in stage 0, a drop to ~39 at
-the switch, ~84 after it (Fig. 8's shape); normal DDPG from 26 to 56-88, unsteadily; the
-zero-action policy scores ~18 (two links) and ~30 (one link). The sparse TwoCartpoles
+the switch, ~84 after it (Fig. 8's shape; switch at 15: ~104, ~79, ~101); normal DDPG
+from 26 to 56-88, unsteadily; the zero-action policy scores 28 (two links) and 33 (one
+link) per 250 steps (1000 starts). The sparse TwoCartpoles
 quick runs do not improve within their episodes (the sparse reward needs most of the
 thesis's 200-episode first stage): they are smoke tests of the protocol, and say so.
 """
@@ -138,13 +139,13 @@ _RE = {"task": "reacher", "experiments": 30, "episodes": 300}
 # fit a few minutes; a reach takes about 1 s, so most of a 20 s episode is holding.
 _RE_QUICK = {"episodes": 30, "episode_steps": 250}
 # What the quick runs showed (benchmarks/reacher_learning.py, 2 experiments, issue 10);
-# the zero-action policy scores ~18 per 250 steps with two links, ~30 with one.
+# the zero-action policy scores 28 per 250 steps with two links, 33 with one (1000 starts).
 _add_pair(
     "reacher-ddpg",
     "normal DDPG on the two-link Reacher (thesis Fig. 8, Fig. 17)",
     _RE,
     _RE_QUICK,
-    measured="measured: evaluation 26 to 56-88 against the zero-action 18, unsteadily",
+    measured="measured: evaluation 26 to 56-88 against the zero-action 28, unsteadily",
 )
 _add_pair(
     "reacher-flexible-50",
@@ -158,6 +159,7 @@ _add_pair(
     "flexible DDPG on the flexible Reacher, Table 3 curriculum, switch at 80 (Figs. 15-16)",
     {**_RE, "curriculum": _table_3(80)},
     {**_RE_QUICK, "curriculum": _table_3(15)},
+    measured="measured: 68 to 104 in stage 0, 79 after the switch, then 101",
 )
 
 # -- chapters 6 and 7 ---------------------------------------------------------------------
