@@ -8,6 +8,17 @@ boundary; the run keeps every episode and checkpoint it recorded (status ``cance
 Shutdown stops every job the same way and marks the runs ``interrupted`` (resumable);
 runs left ``running`` by a crashed server are marked ``interrupted`` when the store opens.
 
+Restart (issue 12.5): a run the store still has as ``queued`` when a server starts was left
+so by a server that crashed (a clean shutdown marks its queued runs ``interrupted``), or is
+waiting in the queue of another live server on the same folder. :meth:`JobManager.adopt_queued`
+queues every such run here, oldest first: it trains as if never stopped. Should two servers
+adopt one run, the store's claim (``RunStore.start_run``) lets exactly one of them train it.
+
+Memory (issue 12.1): every job's estimated memory (``flexrl_core.resources``) counts
+against one budget for the whole server. A run larger than the budget alone is refused
+when it is submitted (the API answers 422); a run that fits alone but not beside the jobs
+running now waits in the queue until enough of them end, rather than overcommitting.
+
 Nothing here feeds the web side directly: training writes the store, the API and the
 live streams read it (DESIGN: "have the stream poll the store").
 
@@ -24,9 +35,12 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from app.schemas import JobState
+from flexrl_app.schemas import JobState
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.events import EpisodeEnd, RunStarted
+from flexrl_core.resources import TooLargeError, check_fits, default_budget
+from flexrl_core.runs import train
 from flexrl_core.store import STARTABLE, RunRecord, RunStore, StoreError, UnknownRunError
-from flexrl_core.training import train
 
 log = logging.getLogger("flexrl.jobs")
 
@@ -46,6 +60,7 @@ class Job:
     run_id: str
     stop: threading.Event = field(default_factory=threading.Event)
     state: JobState = "queued"
+    memory: int = 0  # estimated bytes (flexrl_core.resources), counted while it runs
     thread: threading.Thread | None = None
     shutting_down: bool = False  # stopped by shutdown, not by a user: mark it interrupted
 
@@ -53,11 +68,20 @@ class Job:
 class JobManager:
     """Queue and threads for training jobs over one data folder (see the module doc)."""
 
-    def __init__(self, data_dir: str | Path, max_jobs: int = 1, torch_threads: int = 1) -> None:
+    def __init__(
+        self,
+        data_dir: str | Path,
+        max_jobs: int = 1,
+        torch_threads: int = 1,
+        memory_budget: int | None = None,
+    ) -> None:
         if max_jobs < 1:
             raise ValueError(f"max_jobs must be >= 1, got {max_jobs}")
         self.data_dir = Path(data_dir)
         self.max_jobs = max_jobs
+        self.memory_budget = default_budget() if memory_budget is None else memory_budget
+        """Bytes all running jobs together may use (default: half the memory available
+        when the server started)."""
         self.torch_threads = torch_threads
         self.store = RunStore(self.data_dir)  # opening it reaps runs of crashed processes
         self.progress = ProgressTracker(self.store)
@@ -79,16 +103,42 @@ class JobManager:
             running = sum(j.state == "running" for j in self._jobs.values())
             return running, len(self._jobs) - running
 
+    def check_fits(self, config: ExperimentConfig) -> int:
+        """The run's estimated bytes; :class:`TooLargeError` if it exceeds the server's
+        budget even alone."""
+        return check_fits(config, self.memory_budget).total
+
     def submit(self, run_id: str) -> None:
-        """Queue a stored ``queued`` run; it starts when a slot is free."""
+        """Queue a stored ``queued`` run; it starts when a slot and enough of the memory
+        budget are free. :class:`TooLargeError` if it could never fit."""
+        if self._closed:  # before the store is read: shutdown closes it
+            raise JobConflictError("the server is shutting down")
+        memory = self.check_fits(self.store.get_run(run_id).experiment_config())
         with self._lock:
             if self._closed:
                 raise JobConflictError("the server is shutting down")
             if run_id in self._jobs:
                 raise JobConflictError(f"run {run_id} is already {self._jobs[run_id].state} here")
-            self._jobs[run_id] = Job(run_id)
+            self._jobs[run_id] = Job(run_id, memory=memory)
             self._queue.append(run_id)
             self._dispatch()
+
+    def adopt_queued(self) -> list[str]:
+        """Queue every run the store has as ``queued`` that is not ours yet, oldest first
+        (at server start: runs stranded by a crash); their ids."""
+        adopted = []
+        for run in reversed(self.store.list_runs("queued")):  # list_runs: newest first
+            try:
+                self.submit(run.id)
+            except JobConflictError:  # ours already, or shutting down
+                continue
+            except TooLargeError as exc:  # a budget smaller than the one that queued it
+                self._set_status_quietly(run.id, "failed", str(exc))
+                continue
+            adopted.append(run.id)
+        if adopted:
+            log.info("picked up %d queued run(s) left by an earlier server", len(adopted))
+        return adopted
 
     def resume(self, run: RunRecord) -> None:
         """Queue an interrupted or cancelled run (or a stranded queued one) to continue from
@@ -104,6 +154,7 @@ class JobManager:
             raise JobConflictError(
                 f"run {run.id} is {run.status}; only {', '.join(STARTABLE)} runs can be resumed"
             )
+        self.check_fits(run.experiment_config())  # before it is marked queued
         if run.status != "queued":
             self.store.set_status(run.id, "queued")  # the CLI's `flexrl runs` shows it too
         self.submit(run.id)
@@ -166,10 +217,16 @@ class JobManager:
 
     # -- threads --------------------------------------------------------------------------
     def _dispatch(self) -> None:
-        """Start queued jobs while slots are free (caller holds the lock)."""
-        running = sum(j.state == "running" for j in self._jobs.values())
+        """Start queued jobs, first come first served, while slots and memory are free
+        (caller holds the lock). A job always starts when nothing runs: it fits alone."""
+        active = [j for j in self._jobs.values() if j.state == "running"]
+        running, used = len(active), sum(j.memory for j in active)
         while self._queue and running < self.max_jobs and not self._closed:
-            job = self._jobs[self._queue.popleft()]
+            job = self._jobs[self._queue[0]]
+            if running and used + job.memory > self.memory_budget:
+                break  # wait for memory rather than overcommit (or overtake)
+            self._queue.popleft()
+            used += job.memory
             job.state = "running"
             job.thread = threading.Thread(
                 target=self._work, args=(job,), name=f"flexrl-job-{job.run_id}", daemon=True
@@ -249,11 +306,11 @@ class ProgressTracker:
             seen = self._seen.setdefault(run_id, _Seen())
             for ev in self.store.events_after(run_id, seen.seq):
                 seen.seq = ev.seq
-                if ev.kind == "started":
+                if ev.kind == RunStarted.kind:
                     seen.started_at = ev.created_at
                     seen.start_episode = int(ev.data.get("start_episode", 0))
                     seen.last_episode_at, seen.last_episode = None, -1
-                elif ev.kind == "episode":
+                elif ev.kind == EpisodeEnd.kind:
                     seen.last_episode_at = ev.created_at
                     seen.last_episode = int(ev.data.get("episode", -1))
             return _Seen(**vars(seen))

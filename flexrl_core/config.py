@@ -6,11 +6,14 @@ frozen: derive a changed copy with :meth:`ExperimentConfig.with_overrides`, neve
 
 from __future__ import annotations
 
+import json
+import re
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.tasks import task_names, task_spec
@@ -36,6 +39,8 @@ class ExperimentConfig(BaseModel):
 
     # The docstring under each field becomes its description in the JSON schema, which the
     # dashboard's form shows: one definition of every field, its default and its source.
+    # Upper bounds only keep a number sane (no 10^12-step episodes); whether a run fits the
+    # machine is flexrl_core.resources' estimate, checked before a run starts.
     model_config = ConfigDict(
         frozen=True, extra="forbid", allow_inf_nan=False, use_attribute_docstrings=True
     )
@@ -47,7 +52,7 @@ class ExperimentConfig(BaseModel):
     algorithm: Literal["ddpg", "decentralized"] = "ddpg"
     """``ddpg``: normal DDPG without a curriculum, flexible DDPG with one (thesis Alg. 3).
     ``decentralized``: one independent DDPG per reward component (thesis §3-3, Fig. 7)."""
-    curriculum: list[StageConfig] | None = None
+    curriculum: list[StageConfig] | None = Field(None, min_length=1)
     """Stages; ``None`` is normal DDPG (one stage, everything observed and controlled)."""
     critic: Literal["single", "multi_column", "progressive"] = "single"
     """Critic architecture (thesis §4-2; ch. 5 for multi_column; ch. 5/§9 for progressive)."""
@@ -57,17 +62,17 @@ class ExperimentConfig(BaseModel):
 
     experiments: int = Field(1, ge=1, le=256)
     """E experiments (seeds) trained together as one batched network (thesis ch. 8)."""
-    episodes: int = Field(100, ge=1)
+    episodes: int = Field(100, ge=1, le=1_000_000)
     """Training episodes (warm-up episodes come on top)."""
-    episode_steps: int | None = Field(None, ge=1)
+    episode_steps: int | None = Field(None, ge=1, le=1_000_000)
     """Control steps per episode; ``None`` is the task's own time limit."""
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, le=2**32 - 1)
     """Experiment e uses seed ``seed + e``, so a run with E experiments matches E one-
     experiment runs with seeds seed, seed+1, ..."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """``auto`` takes CUDA when present."""
 
-    batch_size: int = Field(64, ge=1)
+    batch_size: int = Field(64, ge=1, le=65_536)
     """Table 4."""
     actor_lr: float = Field(1e-4, gt=0)
     """Adam learning rate of the actor, Table 4."""
@@ -77,7 +82,7 @@ class ExperimentConfig(BaseModel):
     """Discount. Not in Table 4; 0.99 as in the DDPG paper (Lillicrap et al. 2016)."""
     tau: float = Field(0.01, gt=0, le=1)
     """Soft target update rate ("target network tracking rate", Table 4)."""
-    buffer_size: int = Field(100_000, ge=1)
+    buffer_size: int = Field(100_000, ge=1, le=100_000_000)
     """Replay memory capacity per experiment, Table 4."""
     ou_mu: float = 0.0
     """Ornstein–Uhlenbeck mean, Table 4."""
@@ -85,23 +90,23 @@ class ExperimentConfig(BaseModel):
     """Ornstein–Uhlenbeck σ, Table 4 (in normalised action units)."""
     ou_theta: float = Field(0.15, ge=0)
     """Ornstein–Uhlenbeck θ, Table 4."""
-    warmup_episodes: int = Field(1, ge=0)
+    warmup_episodes: int = Field(1, ge=0, le=10_000)
     """Episodes at the start of every stage that act (policy + noise) and fill the replay
     memory without training (thesis Alg. 3). The thesis does not give the count; one
     episode (1000 transitions on the MuJoCo tasks) is ours."""
-    updates_per_step: int = Field(1, ge=0)
+    updates_per_step: int = Field(1, ge=0, le=1_000)
     """Gradient updates per environment step (thesis Alg. 2/3: one)."""
 
-    actor_hidden: int = Field(100, ge=1)
+    actor_hidden: int = Field(100, ge=1, le=16_384)
     """Units per hidden layer of each actor column, Table 4."""
-    actor_layers: int = Field(3, ge=1)
+    actor_layers: int = Field(3, ge=1, le=64)
     """Hidden layers, Table 4."""
-    critic_hidden: int = Field(200, ge=1)
+    critic_hidden: int = Field(200, ge=1, le=16_384)
     """Units per hidden layer of the single-column critic, Table 4."""
-    critic_column_hidden: int = Field(100, ge=1)
+    critic_column_hidden: int = Field(100, ge=1, le=16_384)
     """Units per layer per column of the multi-column / progressive critic (thesis §5-1),
     and of each decentralized critic (Table 4)."""
-    critic_layers: int = Field(3, ge=1)
+    critic_layers: int = Field(3, ge=1, le=64)
     """Hidden layers, Table 4."""
     actor_preact_penalty: float = Field(0.01, ge=0)
     """λ of a penalty λ·mean(z²) on the actor's pre-tanh outputs z, added to the actor's
@@ -110,11 +115,11 @@ class ExperimentConfig(BaseModel):
     leaky_slope: float = Field(0.01, ge=0, lt=1)
     """Negative slope of the leaky ReLU; 0.01 is Lasagne's default, the thesis's library."""
 
-    eval_interval: int = Field(10, ge=1)
+    eval_interval: int = Field(10, ge=1, le=1_000_000)
     """Evaluate every this many episodes (thesis Fig. 7 and 8 captions)."""
-    eval_starts: int = Field(10, ge=1)
+    eval_starts: int = Field(10, ge=1, le=100_000)
     """Randomised start states per evaluation (thesis Fig. 7 and 8 captions)."""
-    torch_threads: int | None = Field(None, ge=1)
+    torch_threads: int | None = Field(None, ge=1, le=1_024)
     """Cap on torch's intra-op threads while training; ``None`` leaves torch's default."""
 
     @model_validator(mode="after")
@@ -185,6 +190,29 @@ class ExperimentConfig(BaseModel):
         return ExperimentConfig.model_validate({**self.model_dump(), **updates})
 
 
+def config_to_toml(config: ExperimentConfig) -> str:
+    """The config as a TOML file ``flexrl train --config`` reads back (fields left at
+    ``None`` are omitted: TOML has no null, and ``None`` is their default)."""
+
+    def literal(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(literal(x) for x in v) + "]"
+        raise TypeError(f"cannot write {v!r} as TOML")
+
+    data = config.model_dump()
+    stages = data.pop("curriculum")
+    lines = [f"{k} = {literal(v)}" for k, v in data.items() if v is not None]
+    for stage in stages or []:
+        lines += ["", "[[curriculum]]"] + [f"{k} = {literal(v)}" for k, v in stage.items()]
+    return "\n".join(lines) + "\n"
+
+
 def parse_config(data: dict[str, Any]) -> ExperimentConfig:
     """Validate a plain mapping (TOML table, JSON body) into an :class:`ExperimentConfig`."""
     return ExperimentConfig.model_validate(data)
@@ -200,10 +228,50 @@ def load_config(path: str | Path) -> ExperimentConfig:
     return parse_config(data)
 
 
-def describe_error(exc: ValidationError) -> str:
-    """One readable line per problem, naming the field."""
-    lines = []
+class Problem(NamedTuple):
+    """One validation problem, located at the field it is about."""
+
+    loc: tuple[str | int, ...]  # e.g. ("curriculum", 1, "states"); () for the whole config
+    msg: str
+    type: str
+    input: Any = None
+
+
+_FIELDS = frozenset(ExperimentConfig.model_fields)
+_STAGE = re.compile(r"^curriculum stage (\d+)")
+
+
+class _HasErrors(Protocol):
+    def errors(self) -> Sequence[Any]: ...
+
+
+def validation_problems(exc: _HasErrors, prefix: tuple[str | int, ...] = ()) -> list[Problem]:
+    """The problems of a failed validation (pydantic's ``ValidationError``, or FastAPI's
+    ``RequestValidationError`` of a body holding a config), each at its field (under
+    ``prefix``).
+
+    The config's own checks (unknown task, a stage starting after the last episode, ...)
+    raise with an empty location but begin their message with what they are about; their
+    location is derived from that, so every problem names a field. The CLI prints these,
+    the API returns them as FastAPI-style ``{loc, msg, type}``."""
+    out = []
     for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "config"
-        lines.append(f"{loc}: {err['msg']}")
-    return "; ".join(lines)
+        loc = (*prefix, *err.get("loc", ()))
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        if not loc or loc[-1] in ("body", "config", "overrides"):
+            loc = (*loc, *_located(msg))
+        out.append(Problem(loc, msg, str(err.get("type", "value_error")), err.get("input")))
+    return out
+
+
+def _located(msg: str) -> tuple[str | int, ...]:
+    if m := _STAGE.match(msg):
+        return ("curriculum", int(m.group(1)))
+    if msg.startswith("unknown task"):
+        return ("task",)
+    word = re.split(r"[\s:\[.']", msg, maxsplit=1)[0]
+    if word in _FIELDS:
+        return (word,)
+    if msg.startswith("algorithm "):
+        return ("algorithm",)
+    return ()

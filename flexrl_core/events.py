@@ -7,6 +7,8 @@ experiment, per-component values by ``TaskSpec.reward_components``.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar, Literal
 
@@ -65,6 +67,18 @@ class Evaluation(Event):
     returns_std: list[float]  # (E,) std over starts
     components: list[list[float]]  # (E, C) mean over starts
 
+    def pooled(self) -> tuple[float, float]:
+        """(mean over experiments, std over every experiment and start)."""
+        return pooled_mean_std(self.returns, self.returns_std)
+
+
+def pooled_mean_std(means: Sequence[float], stds: Sequence[float]) -> tuple[float, float]:
+    """Mean and std of the union of equal-sized groups given each group's mean and std:
+    the std pools within- and between-group spread, ``E[std_e² + (mean_e − mean)²]``."""
+    mean = sum(means) / len(means)
+    var = sum(s * s + (m - mean) ** 2 for m, s in zip(means, stds, strict=True)) / len(means)
+    return mean, math.sqrt(var)
+
 
 @dataclass(frozen=True)
 class CheckpointSaved(Event):
@@ -82,3 +96,41 @@ class RunEnded(Event):
     episodes: int  # training episodes completed
     error: str = ""
     experiment: int | None = None  # for "diverged": the first experiment that did
+
+
+# -- what the run store adds to a run's event log -----------------------------------------
+@dataclass(frozen=True)
+class StatusChanged(Event):
+    """The store changed a run's status (created, queued, claimed, stopped, reaped)."""
+
+    kind: ClassVar[str] = "status"
+    status: str
+    error: str = ""
+
+
+@dataclass(frozen=True)
+class RunResumed(Event):
+    """The store re-opened a run from a checkpoint; metrics after it were dropped."""
+
+    kind: ClassVar[str] = "resumed"
+    from_episode: int
+    previous_status: str
+
+
+EVENT_TYPES: tuple[type[Event], ...] = (
+    RunStarted,
+    StageSwitch,
+    EpisodeEnd,
+    Evaluation,
+    CheckpointSaved,
+    RunEnded,
+    StatusChanged,
+    RunResumed,
+)
+"""Every kind of event a run's log holds; the ``kind`` strings are declared only on these
+classes (the API serves them to the page at ``/api/events/kinds``)."""
+
+
+def event_kinds() -> dict[str, str]:
+    """Class name -> kind string, for every event type."""
+    return {cls.__name__: cls.kind for cls in EVENT_TYPES}

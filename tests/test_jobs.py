@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from app.jobs import JobConflictError, JobManager
+from flexrl_app.jobs import JobConflictError, JobManager
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.store import RunStore
 from flexrl_core.tasks.base import StepResult
@@ -200,3 +200,53 @@ def test_progress_tracker_gives_an_eta_while_running(manager):
     assert manager.progress.eta_s(manager.store.get_run(run.id)) is None
     seq = manager.progress.last_seq(run.id)
     assert seq == manager.store.events_after(run.id)[-1].seq
+
+
+def test_a_run_left_queued_by_a_crash_is_picked_up_at_the_next_start(tmp_path):
+    """Issue 12.5: a crashed server leaves its queued runs `queued` in the store (no
+    shutdown marked them); the next server's job manager trains them, oldest first."""
+    with RunStore(tmp_path) as store:
+        first = store.create_run(ExperimentConfig(**{**TINY, "episodes": 2}), name="first")
+        time.sleep(0.01)
+        second = store.create_run(ExperimentConfig(**{**TINY, "episodes": 2}), name="second")
+        done = store.create_run(ExperimentConfig(**TINY), name="finished before")
+        store.set_status(done.id, "finished")
+        assert store.get_run(first.id).status == "queued"
+    jobs = JobManager(tmp_path, max_jobs=1)
+    try:
+        assert jobs.state(first.id) is None  # nothing happens before it is asked
+        assert jobs.adopt_queued() == [first.id, second.id]
+        assert jobs.adopt_queued() == []  # ours now: not queued twice
+        assert jobs.wait_idle(timeout=120)
+        for run_id in (first.id, second.id):
+            run = jobs.store.get_run(run_id)
+            assert run.status == "finished" and run.episodes_done == 2, run
+        assert jobs.store.get_run(done.id).episodes_done == 0  # only queued runs
+    finally:
+        jobs.shutdown(timeout=30)
+
+
+def test_jobs_share_one_memory_budget_and_queue_rather_than_overcommit(tmp_path):
+    """Two jobs that each fit the budget but not together run one after the other, even
+    with a free slot; a run larger than the budget alone is refused at submit."""
+    from flexrl_core.resources import TooLargeError, estimate_memory
+
+    big = config(episodes=6, buffer_size=400_000)  # ~10 MB of replay each
+    need = estimate_memory(big).total
+    jobs = JobManager(tmp_path, max_jobs=2, torch_threads=1, memory_budget=int(1.5 * need))
+    try:
+        a, b = jobs.store.create_run(big), jobs.store.create_run(big)
+        jobs.submit(a.id)
+        jobs.submit(b.id)
+        assert (jobs.state(a.id), jobs.state(b.id)) == ("running", "queued")
+        wait_for(lambda: jobs.state(b.id) == "running", what="b starts once a has ended")
+        assert jobs.store.get_run(a.id).status == "finished"
+        assert jobs.wait_idle(timeout=120)
+        assert jobs.store.get_run(b.id).status == "finished"
+
+        huge = jobs.store.create_run(config(buffer_size=100_000_000))
+        with pytest.raises(TooLargeError, match="buffer_size"):
+            jobs.submit(huge.id)
+        assert jobs.state(huge.id) is None
+    finally:
+        jobs.shutdown(timeout=30)

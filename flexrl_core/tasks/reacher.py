@@ -81,6 +81,13 @@ _SPEC = TaskSpec(
     # angles wrapped (shoulder) or limited to ±160° (wrist)
     observation_low=(-np.pi, -3.0, -3.0, -np.inf, -np.pi, -3.0, -3.0, -np.inf),
     observation_high=(np.pi, 3.0, 3.0, np.inf, np.pi, 3.0, 3.0, np.inf),
+    units={
+        **{f"{link}/angle": "rad" for link in ("inner", "outer")},
+        # in units of eq. 13's reward radius (issue 10, see the module docstring)
+        **{f"{link}/tip_{d}": "0.16 m" for link in ("inner", "outer") for d in ("dx", "dy")},
+        **{f"{link}/ang_vel": "rad/s" for link in ("inner", "outer")},
+        **{f"{link}/torque": "normalised" for link in ("inner", "outer")},  # × the gear
+    },
 )
 
 _MJCF = """
