@@ -47,6 +47,16 @@ _SPEC = TaskSpec(
     # offset is within ±0.42 m
     observation_low=(-np.inf, -np.inf, -0.42, -0.42, -np.inf, -np.inf),
     observation_high=(np.inf, np.inf, 0.42, 0.42, np.inf, np.inf),
+    units={
+        "shoulder/angle": "rad",
+        "wrist/angle": "rad",
+        "finger/to_target_x": "m",
+        "finger/to_target_y": "m",
+        "shoulder/ang_vel": "rad/s",
+        "wrist/ang_vel": "rad/s",
+        "shoulder/torque": "normalised",  # × dm_control's gear 0.05 N·m
+        "wrist/torque": "normalised",
+    },
 )
 
 
