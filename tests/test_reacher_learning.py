@@ -20,8 +20,9 @@ import numpy as np
 import pytest
 
 from flexrl_core.config import ExperimentConfig
+from flexrl_core.runs import train
 from flexrl_core.tasks import make_task
-from flexrl_core.training import Trainer, train
+from flexrl_core.training import Trainer
 
 STEPS = 200
 
