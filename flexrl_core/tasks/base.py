@@ -147,7 +147,7 @@ _REGISTRY: dict[str, Callable[..., Task]] = {}
 _SPECS: dict[str, TaskSpec] = {}
 
 
-def register(name: str, spec: TaskSpec, **fixed_kwargs: Any):
+def register(name: str, spec: TaskSpec, **fixed_kwargs: Any) -> Callable[[type[Task]], type[Task]]:
     """Class decorator: register a task class (or a variant of it via ``fixed_kwargs``)."""
 
     def decorator(cls: type[Task]) -> type[Task]:

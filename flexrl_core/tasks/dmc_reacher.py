@@ -19,6 +19,7 @@ curriculum changes this MDP (``set_stage`` is the base no-op).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -79,7 +80,7 @@ class DmcReacher(Task):
         self._needs_reset = True
 
     @staticmethod
-    def _observation(timestep) -> np.ndarray:
+    def _observation(timestep: Any) -> np.ndarray:
         o = timestep.observation
         return np.concatenate([o["position"], o["to_target"], o["velocity"]])
 

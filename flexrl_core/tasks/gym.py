@@ -11,7 +11,7 @@ each stage switch.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, SupportsFloat
+from typing import Any, SupportsFloat
 
 import gymnasium
 import numpy as np
@@ -35,7 +35,7 @@ class TaskEnv(gymnasium.Env):
     carries ``reward_components`` (name -> value; they sum to the reward) and ``step``.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"]}  # noqa: RUF012 (gymnasium's)
 
     def __init__(self, name: str, render_mode: str | None = None, **task_kwargs: Any) -> None:
         self.task: Task = make_task(name, 1, **task_kwargs)
@@ -131,8 +131,8 @@ class CurriculumMaskWrapper(gymnasium.Wrapper):
     def __init__(self, env: gymnasium.Env, curriculum: Any) -> None:
         super().__init__(env)
         spec = curriculum.spec
-        n_obs = int(np.prod(env.observation_space.shape))
-        n_act = int(np.prod(env.action_space.shape))
+        n_obs = int(np.prod(env.observation_space.shape or ()))
+        n_act = int(np.prod(env.action_space.shape or ()))
         if (n_obs, n_act) != (spec.n_observations, spec.n_actions):
             raise ValueError(
                 f"curriculum for {spec.name!r} masks {spec.n_observations} observations and "
@@ -165,7 +165,9 @@ class CurriculumMaskWrapper(gymnasium.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options or None)
         return self._mask_obs(obs), self._info(info, curriculum_episode=self.episode)
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict]:
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         masked = np.asarray(action) * self.action_mask.reshape(np.shape(action))
         obs, reward, terminated, truncated, info = self.env.step(masked.astype(np.float32))
         return self._mask_obs(obs), reward, terminated, truncated, self._info(info)
