@@ -70,22 +70,6 @@ class TaskSpec:
         """Entry names (observations and actions) matching a name or glob pattern."""
         return [n for n in self.entry_names() if fnmatch.fnmatchcase(n, pattern)]
 
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "name": self.name,
-            "description": self.description,
-            "observation_names": list(self.observation_names),
-            "action_names": list(self.action_names),
-            "action_low": list(self.action_low),
-            "action_high": list(self.action_high),
-            "reward_components": list(self.reward_components),
-            "episode_steps": self.episode_steps,
-            "control_timestep": self.control_timestep,
-            "subtasks": {k: list(v) for k, v in self.subtasks.items()},
-            "reward_range": list(self.reward_range),
-            "uses_mujoco": self.uses_mujoco,
-        }
-
 
 class StepResult(NamedTuple):
     observation: np.ndarray  # (N, S) float64
