@@ -36,6 +36,7 @@ from flexrl_core.config import ExperimentConfig, parse_config
 from flexrl_core.events import EpisodeEnd, Evaluation, Event, RunEnded, RunStarted, StageSwitch
 from flexrl_core.presets import preset, presets
 from flexrl_core.store import RunRecord, RunStore, StoreError, default_data_dir
+from flexrl_core.studies.commands import add_report, add_studies, add_study
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -660,6 +661,9 @@ COMMANDS: list[Callable[[Any], None]] = [
     _add_resume,
     _add_export,
     _add_serve,
+    add_studies,
+    add_study,
+    add_report,  # flexrl_core/studies/commands.py
 ]
 
 

@@ -1,0 +1,173 @@
+"""A study's numbers: its runs' evaluations from the store, through ``stats.py``, into
+one JSON-ready summary (curves with CIs, the summary table, switch effects, verdicts).
+
+``summarize`` reads the store and nothing else; ``summarize_curves`` is the pure part.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flexrl_core.config import parse_config
+from flexrl_core.store import RunStore, UnknownRunError
+from flexrl_core.studies import stats
+from flexrl_core.studies.verdicts import CurveData, judge, variant_verdict
+
+THRESHOLD = 0.8  # episodes to reach 80% of the best variant's final return (issue 9)
+
+STATS_METHOD = (
+    "95% percentile-bootstrap CIs (scipy.stats.bootstrap, 5000 resamples, seeded) over "
+    "seeds: per evaluation for the curves; for the final return's mean and IQM "
+    "(interquartile mean) a stratified bootstrap as in rliable (Agarwal et al. 2021); "
+    "differences between variants resample each variant's seeds independently. Final "
+    "return: the last evaluation (mean over the evaluation starts) of each seed."
+)
+
+
+def load_curves(store: RunStore, run_id: str) -> CurveData:
+    """A run's evaluations as arrays (seeds, points) and (seeds, points, components)."""
+    run = store.get_run(run_id)
+    config = parse_config(run.config)
+    names = list(config.task_spec().reward_components)
+    rows = store.metrics(run_id, "eval")
+    episodes = sorted({r.episode for r in rows})
+    E = run.experiments
+    index = {ep: k for k, ep in enumerate(episodes)}
+    returns = np.full((E, len(episodes)), np.nan)
+    comps = np.full((E, len(episodes), len(names)), np.nan)
+    for r in rows:
+        returns[r.experiment, index[r.episode]] = r.value
+        comps[r.experiment, index[r.episode]] = r.components
+    complete = ~np.isnan(returns).any(axis=0)  # an evaluation being written: drop it
+    switches = [s.start_episode for s in config.build_curriculum().stages[1:]]
+    return CurveData(
+        np.asarray(episodes)[complete],
+        returns[:, complete],
+        comps[:, complete],
+        names,
+        switches,
+        run.status == "finished",
+    )
+
+
+def _curve(x: np.ndarray) -> dict[str, list[float]]:
+    m, lo, hi = stats.curve_ci(x)
+    return {"mean": m.tolist(), "low": lo.tolist(), "high": hi.tolist()}
+
+
+def summarize_curves(
+    record: dict[str, Any], curves: dict[str, CurveData], runs: dict[str, dict[str, Any]]
+) -> dict[str, Any]:
+    """The summary of a study from its variants' curves (pure: no files)."""
+    definition = record["definition"]
+    labels = {v["name"]: v.get("label") or v["name"] for v in definition["variants"]}
+    for v in record["configs"]:
+        labels.setdefault(v, v)
+    finals = {v: float(c.final.mean()) for v, c in curves.items() if c.returns.size}
+    best = max(finals.values()) if finals else None
+    threshold = THRESHOLD * best if best is not None else None
+    claims = []
+    for claim in definition.get("claims", []):
+        claims.append({**claim, **judge(claim, curves)})
+    variants = []
+    for name in record["configs"]:
+        c = curves.get(name)
+        about = [x for x in claims if name in (x["a"], x.get("b"))]
+        entry: dict[str, Any] = {
+            "name": name,
+            "label": labels.get(name, name),
+            "run_id": record["runs"].get(name),
+            **runs.get(name, {}),
+            "switches": c.switches if c else [],
+            "components": c.component_names if c else [],
+            "verdicts": {x["id"]: x["verdict"] for x in about},
+            "verdict": variant_verdict([x["verdict"] for x in about]),
+        }
+        if c is None or c.returns.size == 0:
+            entry["evaluations"] = 0
+            variants.append(entry)
+            continue
+        S = c.returns.shape[0]
+        a = stats.auc(c.returns, c.episodes)
+        entry.update(
+            evaluations=len(c.episodes),
+            seeds=S,
+            episodes=c.episodes.tolist(),
+            curve=_curve(c.returns),
+            component_curves={
+                n: _curve(c.components[:, :, k]) for k, n in enumerate(c.component_names)
+            },
+            final_episode=int(c.episodes[-1]),
+            final_per_seed=c.final.tolist(),
+            final_mean=stats.interval_estimate(c.final, stats.mean).to_dict(),
+            final_iqm=stats.interval_estimate(c.final, stats.iqm).to_dict(),
+            final_components={
+                n: stats.interval_estimate(c.components[:, -1, k], stats.mean).to_dict()
+                for k, n in enumerate(c.component_names)
+            },
+            auc=stats.interval_estimate(a, stats.mean).to_dict(),
+            episodes_to_80=(
+                stats.episodes_to_threshold(c.returns.mean(axis=0), c.episodes, threshold)
+                if threshold is not None
+                else None
+            ),
+            switch_effects=[
+                {
+                    "switch": e.episode,
+                    "before_episode": e.before_episode,
+                    "after_episode": e.after_episode,
+                    "drop": e.drop.to_dict(),
+                    "recovery_episodes": e.recovery_episodes,
+                }
+                for sw in c.switches
+                if (e := stats.switch_effect(c.returns, c.episodes, sw)) is not None
+            ],
+        )
+        variants.append(entry)
+    return {
+        "study_id": record["study_id"],
+        "name": record["name"],
+        "title": record.get("title", record["name"]),
+        "figure": record.get("figure", ""),
+        "comparison": definition.get("comparison", ""),
+        "scale": record["scale"],
+        "scale_note": record.get("scale_spec", {}).get("note", ""),
+        "status": record.get("status", ""),
+        "wall_s": record.get("wall_s", 0.0),
+        "sessions": record.get("sessions", []),
+        "created_at": record.get("created_at"),
+        "summarized_at": time.time(),
+        "stats_method": STATS_METHOD,
+        "threshold_80": threshold,
+        "variants": variants,
+        "claims": claims,
+        "configs": record["configs"],
+    }
+
+
+def summarize(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
+    """Read the study's runs from the store in ``data_dir`` and summarize them."""
+    from flexrl_core.studies.runner import versions
+
+    curves: dict[str, CurveData] = {}
+    runs: dict[str, dict[str, Any]] = {}
+    with RunStore(data_dir) as store:
+        for variant, run_id in record.get("runs", {}).items():
+            try:
+                run = store.get_run(run_id)
+            except UnknownRunError:
+                runs[variant] = {"run_status": "missing"}
+                continue
+            runs[variant] = {
+                "run_status": run.status,
+                "episodes_done": run.episodes_done,
+                "episodes_total": run.episodes,
+            }
+            curves[variant] = load_curves(store, run_id)
+    summary = summarize_curves(record, curves, runs)
+    summary["versions"] = versions()
+    return summary

@@ -1,0 +1,223 @@
+"""The thesis's figures with learning curves as studies: fig7, fig8, fig5-3, fig6-1, fig7-1.
+
+``medium`` scales are sized for a 2-core CPU from the speed measured on this machine
+(TwoCartpoles, 5 experiments batched, 1000 steps, shared by five processes: 11-29 s per
+training episode, twice that for decentralized DDPG with its two learners per
+experiment). Each says in its ``note`` what was cut; only fig7's was run and timed.
+"""
+
+from __future__ import annotations
+
+import difflib
+
+from flexrl_core.studies.spec import Claim, Scale, Study, StudyError, Sweep, Variant
+
+_RETAINED = (
+    "the stage-0 policy is partly retained after the switch (thesis ch. 5 of Part I, "
+    "Fig. 7 discussion)"
+)
+
+FIG7 = Study(
+    name="fig7",
+    title="TwoCartpoles: normal vs flexible vs decentralized DDPG",
+    figure="Fig. 7",
+    comparison="normal DDPG, flexible DDPG (Table 2 curriculum, switch at episode 50) and "
+    "decentralized DDPG on TwoCartpoles",
+    variants=(
+        Variant("normal", "two-cartpoles-ddpg", label="normal DDPG"),
+        Variant("flexible", "two-cartpoles-flexible", label="flexible DDPG"),
+        Variant("decentralized", "two-cartpoles-decentralized", label="decentralized DDPG"),
+    ),
+    claims=(
+        Claim(
+            "decentralized-beats-normal",
+            "decentralized DDPG ≫ normal DDPG on TwoCartpoles (Fig. 7)",
+            "greater",
+            a="decentralized",
+            b="normal",
+        ),
+        Claim(
+            "decentralized-beats-flexible",
+            "decentralized DDPG ≫ flexible DDPG on TwoCartpoles (Fig. 7)",
+            "greater",
+            a="decentralized",
+            b="flexible",
+        ),
+        Claim(
+            "flexible-similar-normal",
+            "flexible DDPG ≈ normal DDPG on TwoCartpoles (Fig. 7)",
+            "similar",
+            a="flexible",
+            b="normal",
+        ),
+        Claim("flexible-retains-cart1", _RETAINED, "retained", a="flexible", component="cart1"),
+    ),
+    scales={
+        "medium": Scale(
+            seeds=5,
+            episodes=80,
+            episode_steps=500,
+            eval_interval=5,
+            switch_factor=0.8,
+            note="5 seeds (thesis 15) x 80 episodes (thesis 500) of 500 steps (thesis "
+            "1000); switch at episode 40 (thesis 50), so both stages get 40 episodes; "
+            "evaluation every 5 episodes (thesis 10) from 10 starts (thesis). Cut so the "
+            "figure finishes in ~80 min on a 2-core CPU shared by five processes (idle: "
+            "about half that).",
+        )
+    },
+)
+
+FIG8 = Study(
+    name="fig8",
+    title="Reacher: normal vs flexible DDPG switching at 50 and at 80",
+    figure="Fig. 8",
+    comparison="normal DDPG and flexible DDPG (Table 3 curriculum) switching at episode 50 "
+    "and 80 on the two-link Reacher",
+    variants=(
+        Variant("normal", "reacher-ddpg", label="normal DDPG"),
+        Variant("flexible", "reacher-flexible-50", label="flexible DDPG"),
+    ),
+    sweeps=(Sweep("flexible", "switch", (50, 80)),),
+    claims=(
+        Claim(
+            "flexible-50-similar-normal",
+            "Reacher: flexible (switch 50) ≈ or slightly below normal DDPG (Fig. 8)",
+            "similar",
+            a="flexible-switch=50",
+            b="normal",
+        ),
+        Claim(
+            "flexible-50-drop-recover",
+            "Reacher: a drop at the switch and a steep recovery (Fig. 8, switch 50)",
+            "drop_and_recover",
+            a="flexible-switch=50",
+        ),
+        Claim(
+            "flexible-80-drop-recover",
+            "Reacher: a drop at the switch and a steep recovery (Figs. 15-16, switch 80)",
+            "drop_and_recover",
+            a="flexible-switch=80",
+        ),
+    ),
+    scales={
+        "medium": Scale(
+            seeds=5,
+            episodes=120,
+            note="5 seeds (thesis 30) x 120 episodes (thesis 300); switches kept at 50 and "
+            "80. Estimated ~1 h on 2 cores, not measured.",
+        )
+    },
+)
+
+FIG5_3 = Study(
+    name="fig5-3",
+    title="TwoCartpoles: single- vs multi-column critic",
+    figure="Fig. 5-3",
+    comparison="flexible DDPG on TwoCartpoles (switch 50) with the single-column and the "
+    "multi-column critic",
+    variants=(
+        Variant("single-column", "two-cartpoles-flexible", label="single-column critic"),
+        Variant("multi-column", "two-cartpoles-multi-column", label="multi-column critic"),
+    ),
+    claims=(
+        Claim(
+            "multi-column-faster",
+            "the multi-column critic converges quicker than the single-column one (Fig. 5-3)",
+            "faster",
+            a="multi-column",
+            b="single-column",
+        ),
+        Claim(
+            "multi-column-retains-cart1", _RETAINED, "retained", a="multi-column", component="cart1"
+        ),
+    ),
+    scales={
+        "medium": Scale(
+            seeds=5,
+            episodes=100,
+            note="5 seeds (thesis 15) x 100 episodes (thesis 500); switch kept at 50. "
+            "Estimated ~45 min on 2 cores, not measured.",
+        )
+    },
+)
+
+FIG6_1 = Study(
+    name="fig6-1",
+    title="Weakly observable Cartpole: velocities hidden in stage 0",
+    figure="Fig. 6-1",
+    comparison="flexible DDPG on the Cartpole with both velocities hidden until the switch",
+    variants=(Variant("weakly-observable", "cartpole-weakly-observable", label="flexible DDPG"),),
+    claims=(
+        Claim(
+            "no-learning-in-stage-0",
+            "weakly observable Cartpole: no learning in stage 0, learning after the switch "
+            "(Fig. 6-1)",
+            "learns_after_switch",
+            a="weakly-observable",
+        ),
+    ),
+    scales={
+        "medium": Scale(
+            seeds=5,
+            episodes=150,
+            switch_factor=0.5,
+            note="5 seeds (thesis 15) x 150 episodes (thesis 300); switch at 50 (thesis "
+            "100). Estimated ~40 min on 2 cores, not measured.",
+        )
+    },
+)
+
+FIG7_1 = Study(
+    name="fig7-1",
+    title="Sparse TwoCartpoles: single- and multi-column critics",
+    figure="Fig. 7-1",
+    comparison="flexible DDPG on sparse TwoCartpoles (switch 200) with the single-column and "
+    "the multi-column critic",
+    variants=(
+        Variant("single-column", "two-cartpoles-sparse", label="single-column critic"),
+        Variant("multi-column", "two-cartpoles-sparse-multi-column", label="multi-column critic"),
+    ),
+    claims=(
+        Claim(
+            "single-cart2-not-learned",
+            "sparse TwoCartpoles: cart 2 is never learned (Fig. 7-1, single-column)",
+            "component_not_learned",
+            a="single-column",
+            component="cart2",
+        ),
+        Claim(
+            "multi-cart2-not-learned",
+            "sparse TwoCartpoles: cart 2 is never learned (Fig. 7-1, multi-column)",
+            "component_not_learned",
+            a="multi-column",
+            component="cart2",
+        ),
+    ),
+    scales={
+        "medium": Scale(
+            seeds=5,
+            episodes=120,
+            switch_factor=0.4,
+            note="5 seeds (thesis 15) x 120 episodes (thesis 500); switch at 80 (thesis "
+            "200). Estimated ~50 min on 2 cores, not measured.",
+        )
+    },
+)
+
+_BUILTIN: dict[str, Study] = {s.name: s for s in (FIG7, FIG8, FIG5_3, FIG6_1, FIG7_1)}
+
+
+def builtin_studies() -> dict[str, Study]:
+    return dict(_BUILTIN)
+
+
+def builtin_study(name: str) -> Study:
+    try:
+        return _BUILTIN[name]
+    except KeyError:
+        close = difflib.get_close_matches(name, _BUILTIN, n=2)
+        hint = f" Did you mean {', '.join(close)}?" if close else ""
+        raise StudyError(
+            f"unknown study {name!r}.{hint} Studies: {', '.join(_BUILTIN)} (or a TOML file)"
+        ) from None

@@ -1,0 +1,179 @@
+"""``flexrl studies``, ``flexrl study`` and ``flexrl report``: parse, call, print.
+
+Registered in ``flexrl_core/cli.py``'s ``COMMANDS``; the work is in ``runner.py``,
+``analysis.py`` and ``report.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from flexrl_core.studies.builtin import builtin_studies, builtin_study
+from flexrl_core.studies.spec import SCALES, Study, StudyError, expand, load_study
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def _data_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--data",
+        metavar="DIR",
+        default=argparse.SUPPRESS,
+        help="data folder (default: $FLEXRL_DATA, else ./flexrl-data)",
+    )
+
+
+def resolve_study(what: str) -> Study:
+    """A built-in study's name, or a TOML file."""
+    if what.endswith(".toml") or Path(what).is_file():
+        return load_study(what)
+    return builtin_study(what)
+
+
+def _err(command: str, msg: str) -> None:
+    print(f"flexrl {command}: error: {msg}", file=sys.stderr)
+
+
+# -- flexrl studies -----------------------------------------------------------------------
+def cmd_studies(args: argparse.Namespace) -> int:
+    rows = []
+    for s in builtin_studies().values():
+        scales = {}
+        for scale in SCALES:
+            configs = expand(s, scale)
+            first = next(iter(configs.values()))
+            scales[scale] = {
+                "seeds": first.experiments,
+                "episodes": first.episodes,
+                "note": s.scale(scale).note,
+            }
+        rows.append(
+            {
+                "name": s.name,
+                "figure": s.figure,
+                "title": s.title,
+                "variants": [v.name for v in s.all_variants()],
+                "claims": [c.text for c in s.claims],
+                "scales": scales,
+            }
+        )
+    if args.json:
+        print(json.dumps(rows))
+        return EXIT_OK
+    for r in rows:
+        print(f"{r['name']:<8} {r['figure']:<9} {r['title']}")
+        print(f"{'':<18} variants: {', '.join(r['variants'])}")
+        for scale, info in r["scales"].items():
+            print(f"{'':<18} {scale:<7} {info['seeds']} seeds x {info['episodes']} episodes")
+    print("\nRun one: flexrl study NAME|FILE.toml --scale smoke|medium|thesis", file=sys.stderr)
+    return EXIT_OK
+
+
+def add_studies(sub: Any) -> None:
+    p = sub.add_parser("studies", help="list the built-in studies (the thesis's figures)")
+    p.add_argument("--json", action="store_true", help="print JSON to stdout")
+    p.set_defaults(func=cmd_studies)
+
+
+# -- flexrl study -------------------------------------------------------------------------
+def cmd_study(args: argparse.Namespace) -> int:
+    from flexrl_core.studies.runner import run_study
+
+    try:
+        study = resolve_study(args.study)
+        expand(study, args.scale)  # every variant validates before anything runs
+    except StudyError as exc:
+        _err("study", str(exc))
+        return EXIT_USAGE
+
+    def log(msg: str) -> None:
+        if not args.quiet:
+            print(msg, file=sys.stderr, flush=True)
+
+    try:
+        outcome = run_study(
+            study,
+            args.scale,
+            args.data_dir,
+            ray=args.ray,
+            device=args.device,
+            torch_threads=args.torch_threads,
+            log=log,
+        )
+    except StudyError as exc:
+        _err("study", str(exc))
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print("flexrl study: interrupted; run the same command again to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(f"study {outcome.study_id}: {outcome.status}; report {outcome.report}", file=sys.stderr)
+    for v in outcome.summary.get("claims", []):
+        print(f"  {v['verdict']:<15} {v['text']}", file=sys.stderr)
+    if args.json:
+        out = {
+            "study_id": outcome.study_id,
+            "status": outcome.status,
+            "runs": list(outcome.runs.values()),
+            "report": str(outcome.report),
+        }
+        print(json.dumps(out))
+    return EXIT_OK if outcome.status == "finished" else EXIT_FAILED
+
+
+def add_study(sub: Any) -> None:
+    p = sub.add_parser(
+        "study",
+        help="run (or resume) a study: a thesis figure with confidence intervals",
+        description="Run a built-in study (`flexrl studies`) or a TOML study file. Each "
+        "variant is one run in the data folder (its seeds batched as experiments). Running "
+        "the same command again skips finished runs and resumes interrupted ones. Writes "
+        "<data>/studies/<study_id>/{study.json,summary.json,report.html}.",
+    )
+    p.add_argument("study", metavar="NAME|FILE", help="a built-in study or a TOML file")
+    p.add_argument("--scale", choices=SCALES, default="smoke", help="default: smoke")
+    p.add_argument(
+        "--ray",
+        metavar="auto|ADDRESS",
+        help="run each variant as a Ray Tune trial (needs `pip install flexrl[ray]`)",
+    )
+    p.add_argument("--device", help="auto, cpu or cuda (how runs execute; not in the id)")
+    p.add_argument("--torch-threads", type=int, metavar="N", help="torch threads per run")
+    p.add_argument("--json", action="store_true", help="print one final JSON line to stdout")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress lines on stderr")
+    _data_option(p)
+    p.set_defaults(func=cmd_study)
+
+
+# -- flexrl report ------------------------------------------------------------------------
+def cmd_report(args: argparse.Namespace) -> int:
+    from flexrl_core.studies.analysis import summarize
+    from flexrl_core.studies.report import write_report
+    from flexrl_core.studies.runner import read_study_record
+
+    try:
+        record = read_study_record(args.data_dir, args.study_id)
+    except StudyError as exc:
+        _err("report", str(exc))
+        return EXIT_FAILED
+    summary = summarize(args.data_dir, record)
+    out = write_report(summary, Path(args.out))
+    if args.summary:
+        Path(args.summary).write_text(json.dumps(summary, indent=1) + "\n")
+    print(f"report {out}", file=sys.stderr)
+    return EXIT_OK
+
+
+def add_report(sub: Any) -> None:
+    p = sub.add_parser("report", help="write a study's HTML report (self-contained, offline)")
+    p.add_argument("study_id", help="a study id (`<data>/studies/` lists them)")
+    p.add_argument("--out", "-o", metavar="FILE.html", required=True)
+    p.add_argument("--summary", metavar="FILE.json", help="also write the JSON summary here")
+    _data_option(p)
+    p.set_defaults(func=cmd_report)
+
+
+__all__ = ["add_report", "add_studies", "add_study", "cmd_report", "cmd_studies", "cmd_study"]

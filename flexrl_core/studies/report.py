@@ -1,0 +1,328 @@
+"""A study's report: one self-contained HTML file (plotly.js embedded, no network).
+
+It draws what ``analysis.summarize`` computed and computes nothing itself: the figure as
+the thesis draws it (mean return per evaluation with 95% CI bands, one panel per reward
+component, dashed lines at stage switches), the summary table, each claim beside its
+verdict, and the config, scale, versions and wall time.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import plotly.graph_objects as go
+from plotly.offline import get_plotlyjs
+from plotly.subplots import make_subplots
+
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.studies.verdicts import num
+
+COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf"]
+VERDICT_COLORS = {
+    "reproduced": "#1a7f37",
+    "not reproduced": "#cf222e",
+    "inconclusive": "#9a6700",
+    "pending": "#57606a",
+    "no claim": "#57606a",
+}
+
+
+def _rgba(hex_color: str, alpha: float) -> str:
+    r, g, b = (int(hex_color[i : i + 2], 16) for i in (1, 3, 5))
+    return f"rgba({r},{g},{b},{alpha})"
+
+
+def _band(
+    fig: go.Figure, x: list, curve: dict, name: str, color: str, show: bool, **pos: Any
+) -> None:
+    fig.add_trace(
+        go.Scatter(
+            x=x + x[::-1],
+            y=curve["high"] + curve["low"][::-1],
+            fill="toself",
+            mode="lines",
+            fillcolor=_rgba(color, 0.18),
+            line={"width": 0},
+            hoverinfo="skip",
+            showlegend=False,
+            legendgroup=name,
+        ),
+        **pos,
+    )
+    fig.add_trace(
+        go.Scatter(
+            x=x,
+            y=curve["mean"],
+            mode="lines+markers",
+            name=name,
+            legendgroup=name,
+            showlegend=show,
+            line={"color": color, "width": 2},
+            marker={"size": 4},
+            hovertemplate=f"{html.escape(name)}<br>episode %{{x}}<br>return %{{y:.1f}}"
+            "<extra></extra>",
+        ),
+        **pos,
+    )
+
+
+def _switch_lines(fig: go.Figure, variants: list[dict], rows_cols: list[tuple[int, int]] | None):
+    for k, v in enumerate(variants):
+        color = COLORS[k % len(COLORS)]
+        for sw in v.get("switches", []):
+            for rc in rows_cols or [None]:
+                kw: dict[str, Any] = {} if rc is None else {"row": rc[0], "col": rc[1]}
+                if rc in (None, (1, 1)):  # label the line once
+                    kw.update(
+                        annotation_text=f"{v['label']}: stage switch at episode {sw}",
+                        annotation_position="top left",
+                        annotation_font={"size": 10, "color": color},
+                    )
+                fig.add_vline(x=sw - 0.5, line={"color": color, "dash": "dash", "width": 1.5}, **kw)
+
+
+def learning_curve_figure(summary: dict[str, Any]) -> go.Figure:
+    """Thesis Fig. 7 / 8 style: mean evaluation return per variant with 95% CI bands."""
+    fig = go.Figure()
+    variants = [v for v in summary["variants"] if v.get("evaluations")]
+    for k, v in enumerate(variants):
+        _band(fig, v["episodes"], v["curve"], v["label"], COLORS[k % len(COLORS)], True)
+    _switch_lines(fig, variants, None)
+    fig.update_layout(
+        title=f"{summary['figure']}: {summary['title']} (mean over seeds, 95% bootstrap CI)",
+        xaxis_title="episode",
+        yaxis_title="evaluation return",
+        template="plotly_white",
+        height=460,
+        legend={"orientation": "h", "y": -0.18},
+        margin={"t": 60, "l": 60, "r": 20, "b": 40},
+    )
+    return fig
+
+
+def component_figure(summary: dict[str, Any]) -> go.Figure | None:
+    """One panel per reward component (cart 1, cart 2), every variant in each."""
+    variants = [v for v in summary["variants"] if v.get("evaluations")]
+    names: list[str] = []
+    for v in variants:
+        names += [c for c in v["components"] if c not in names]
+    if len(names) < 2:
+        return None
+    fig = make_subplots(rows=1, cols=len(names), subplot_titles=names, shared_yaxes=True)
+    for k, v in enumerate(variants):
+        for c, comp in enumerate(names):
+            if comp in v["component_curves"]:
+                _band(
+                    fig,
+                    v["episodes"],
+                    v["component_curves"][comp],
+                    v["label"],
+                    COLORS[k % len(COLORS)],
+                    c == 0,
+                    row=1,
+                    col=c + 1,
+                )
+    _switch_lines(fig, variants, [(1, c + 1) for c in range(len(names))])
+    fig.update_layout(
+        title="return per reward component (mean, 95% bootstrap CI)",
+        template="plotly_white",
+        height=380,
+        legend={"orientation": "h", "y": -0.22},
+        margin={"t": 70, "l": 60, "r": 20, "b": 40},
+    )
+    fig.update_xaxes(title_text="episode")
+    fig.update_yaxes(title_text="evaluation return", col=1)
+    return fig
+
+
+def _ci(d: dict[str, float] | None) -> str:
+    if not d:
+        return "—"
+    return f"{num(d['point'])} <small>[{num(d['low'])}, {num(d['high'])}]</small>"
+
+
+def _badge(verdict: str) -> str:
+    color = VERDICT_COLORS.get(verdict, "#57606a")
+    return f'<span class="badge" style="background:{color}">{html.escape(verdict)}</span>'
+
+
+def _summary_table(summary: dict[str, Any]) -> str:
+    head = (
+        "<tr><th>variant</th><th>run</th><th>status</th><th>seeds</th><th>last eval</th>"
+        "<th>final mean [95% CI]</th><th>final IQM [95% CI]</th><th>AUC [95% CI]</th>"
+        "<th>episodes to 80%</th><th>drop at switch [95% CI]</th><th>recovery (episodes)</th>"
+        "<th>verdict</th></tr>"
+    )
+    rows = []
+    for v in summary["variants"]:
+        sw = v.get("switch_effects") or []
+        drop = "<br>".join(f"@{e['switch']}: {_ci(e['drop'])}" for e in sw) or "—"
+        rec = (
+            "<br>".join(
+                str(e["recovery_episodes"]) if e["recovery_episodes"] is not None else "not in run"
+                for e in sw
+            )
+            or "—"
+        )
+        e80 = v.get("episodes_to_80")
+        status = (
+            f"{v.get('run_status', '?')} ({v.get('episodes_done', 0)}/"
+            f"{v.get('episodes_total', '?')})"
+        )
+        rows.append(
+            "<tr>"
+            f"<td>{html.escape(v['label'])}</td><td><code>{v.get('run_id') or '—'}</code></td>"
+            f"<td>{html.escape(status)}</td><td>{v.get('seeds', '—')}</td>"
+            f"<td>{v.get('final_episode', '—')}</td>"
+            f"<td>{_ci(v.get('final_mean'))}</td><td>{_ci(v.get('final_iqm'))}</td>"
+            f"<td>{_ci(v.get('auc'))}</td>"
+            f"<td>{e80 if e80 is not None else 'not reached'}</td>"
+            f"<td>{drop}</td><td>{rec}</td><td>{_badge(v.get('verdict', ''))}</td>"
+            "</tr>"
+        )
+    comps = []
+    for v in summary["variants"]:
+        for c, d in (v.get("final_components") or {}).items():
+            comps.append(f"{html.escape(v['label'])} / {html.escape(c)}: {_ci(d)}")
+    thr = summary.get("threshold_80")
+    note = (
+        f"<p class='note'>80% threshold: {num(thr)} (80% of the best variant's final mean). "
+        "AUC: area under the mean-per-seed curve divided by the episode span (the mean "
+        "return over training). Episodes are 0-based, as stored.</p>"
+        if thr is not None
+        else ""
+    )
+    comp_line = (
+        f"<p class='note'>final return per component: {'; '.join(comps)}</p>" if comps else ""
+    )
+    return f"<table>{head}{''.join(rows)}</table>{note}{comp_line}"
+
+
+def _claims_table(summary: dict[str, Any]) -> str:
+    if not summary["claims"]:
+        return "<p>This study judges no claim.</p>"
+    rows = []
+    for c in summary["claims"]:
+        prov = (
+            f"<br><small>provisional: {html.escape(c['provisional'])}</small>"
+            if c.get("provisional")
+            else ""
+        )
+        rows.append(
+            f"<tr><td>{html.escape(c['text'])}</td><td>{_badge(c['verdict'])}{prov}</td>"
+            f"<td>{html.escape(c['evidence'])}</td></tr>"
+        )
+    return (
+        "<table><tr><th>the thesis's claim</th><th>verdict</th><th>evidence (95% CIs)</th>"
+        f"</tr>{''.join(rows)}</table>"
+    )
+
+
+def _config_section(summary: dict[str, Any]) -> str:
+    defaults = ExperimentConfig().model_dump(mode="json")
+    parts = []
+    for name, cfg in summary["configs"].items():
+        changed = {
+            k: v for k, v in cfg.items() if k not in ("curriculum", "name") and v != defaults[k]
+        }
+        stages = cfg.get("curriculum") or []
+        cur = (
+            "; ".join(
+                f"from episode {s['start_episode']}: states {', '.join(map(str, s['states']))}, "
+                f"actions {', '.join(map(str, s['actions']))}"
+                for s in stages
+            )
+            or "none (normal DDPG: everything from the start)"
+        )
+        items = ", ".join(f"{k}={v}" for k, v in changed.items()) or "Table 4 defaults"
+        parts.append(
+            f"<li><b>{html.escape(name)}</b>: {html.escape(items)}<br>"
+            f"<small>curriculum: {html.escape(cur)}</small></li>"
+        )
+    full = html.escape(json.dumps(summary["configs"], indent=1))
+    return (
+        "<p>Fields that differ from the defaults (thesis Table 4):</p>"
+        f"<ul>{''.join(parts)}</ul>"
+        f"<details><summary>full configs (JSON)</summary><pre>{full}</pre></details>"
+    )
+
+
+def _fmt_wall(seconds: float) -> str:
+    s = int(seconds)
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;margin:24px auto;max-width:1200px;
+color:#1f2328;padding:0 16px}
+h1{font-size:1.5em;margin-bottom:4px} h2{font-size:1.15em;margin-top:28px;
+border-bottom:1px solid #d0d7de;padding-bottom:4px}
+table{border-collapse:collapse;width:100%;font-size:13px;margin:8px 0}
+th,td{border:1px solid #d0d7de;padding:4px 6px;text-align:left;vertical-align:top}
+th{background:#f6f8fa} small{color:#57606a} .note{font-size:12px;color:#57606a}
+.badge{color:#fff;border-radius:10px;padding:1px 8px;font-size:12px;white-space:nowrap}
+.meta{font-size:13px;color:#57606a} pre{font-size:11px;max-height:400px;overflow:auto;
+background:#f6f8fa;padding:8px} code{font-size:12px}
+"""
+
+
+def render_report(summary: dict[str, Any]) -> str:
+    """The report as one HTML string with plotly.js inlined."""
+    figs = [learning_curve_figure(summary)]
+    comp = component_figure(summary)
+    if comp is not None:
+        figs.append(comp)
+    divs = "".join(
+        f.to_html(include_plotlyjs=False, full_html=False, config={"displaylogo": False})
+        for f in figs
+    )
+    versions = ", ".join(f"{k} {v}" for k, v in summary.get("versions", {}).items())
+    backends = sorted({s.get("backend", "?") for s in summary.get("sessions", [])})
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(summary.get("summarized_at", 0)))
+    title = html.escape(f"{summary['figure']} — {summary['title']}")
+    status = html.escape(summary.get("status", ""))
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<title>flexrl study {html.escape(summary["study_id"])}</title>
+<style>{CSS}</style>
+<script type="text/javascript">{get_plotlyjs()}</script>
+</head><body>
+<h1>{title}</h1>
+<div class="meta">study <code>{html.escape(summary["study_id"])}</code> · scale
+<b>{html.escape(summary["scale"])}</b> · status <b>{status}</b> · wall time
+{_fmt_wall(summary.get("wall_s", 0.0))} · ran {html.escape(", ".join(backends) or "—")} ·
+written {when}</div>
+<p>{html.escape(summary.get("comparison", ""))}.</p>
+<p class="note">Scale: {html.escape(summary.get("scale_note", ""))}</p>
+<h2>Learning curves</h2>
+{divs}
+<h2>Claims and verdicts</h2>
+{_claims_table(summary)}
+<h2>Summary</h2>
+{_summary_table(summary)}
+<h2>Method</h2>
+<p class="note">{html.escape(summary.get("stats_method", ""))} Verdicts are decided by where
+the 95% CIs lie (flexrl_core/studies/verdicts.py states each rule); "pending" while a run
+the claim needs has not finished. Evaluation: the deterministic policy from
+<i>eval_starts</i> randomised starts every <i>eval_interval</i> episodes (thesis Fig. 7 and 8
+captions).</p>
+<h2>Config</h2>
+{_config_section(summary)}
+<h2>Versions</h2>
+<p class="note">{html.escape(versions)}</p>
+</body></html>
+"""
+
+
+def write_report(summary: dict[str, Any], path: str | Path) -> Path:
+    """Write the report atomically; returns its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temp = path.with_name(f".{path.name}.partial")
+    temp.write_text(render_report(summary), encoding="utf-8")
+    temp.replace(path)
+    return path

@@ -1,0 +1,299 @@
+"""Run a study: one ordinary run per variant in the run store, resumable, then its summary
+and report.
+
+A study lives in ``<data>/studies/<study_id>/``: ``study.json`` (what it is, its runs,
+status, wall time; written atomically), ``summary.json`` (statistics and verdicts) and
+``report.html``. Its runs are ordinary runs, named ``<study_id>/<variant>``. Running the
+same study again (same definition and scale, hence the same id) skips finished runs,
+resumes interrupted or cancelled ones from their newest checkpoint, and starts the rest.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import os
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.store import STARTABLE, RunStore
+from flexrl_core.studies.spec import Study, StudyError, expand, study_id
+
+STUDY_FILE, SUMMARY_FILE, REPORT_FILE = "study.json", "summary.json", "report.html"
+DONE = "finished"
+BROKEN = ("failed", "diverged")
+
+
+@dataclass
+class StudyOutcome:
+    study_id: str
+    status: str  # finished, failed (a run failed or diverged), interrupted
+    runs: dict[str, str]  # variant -> run id
+    folder: Path
+    report: Path | None = None
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def studies_dir(data_dir: str | Path) -> Path:
+    return Path(data_dir) / "studies"
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    """Write to a temporary name, fsync, rename: a kill never leaves half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temp = path.with_name(f".{path.name}.partial")
+    with open(temp, "w") as f:
+        json.dump(data, f, indent=1, sort_keys=False)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(temp, path)
+
+
+def read_study_record(data_dir: str | Path, sid: str) -> dict[str, Any]:
+    path = studies_dir(data_dir) / sid / STUDY_FILE
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        known = sorted(p.name for p in studies_dir(data_dir).glob("*") if p.is_dir())
+        raise StudyError(
+            f"no study {sid!r} in {data_dir} (studies there: {', '.join(known) or 'none'})"
+        ) from None
+    except json.JSONDecodeError as exc:
+        raise StudyError(f"{path} is damaged: {exc}") from None
+
+
+def list_study_records(data_dir: str | Path) -> list[dict[str, Any]]:
+    out = []
+    for path in sorted(studies_dir(data_dir).glob(f"*/{STUDY_FILE}")):
+        try:
+            out.append(json.loads(path.read_text()))
+        except (OSError, json.JSONDecodeError):
+            continue
+    return out
+
+
+def versions() -> dict[str, str]:
+    """Versions that shaped the numbers (and Ray's, when it is installed)."""
+    from importlib import metadata
+
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for dist in ("flexrl", "torch", "numpy", "scipy", "mujoco", "dm_control", "plotly", "ray"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def runtime_config(config: ExperimentConfig, device: str | None, threads: int | None):
+    """Device and torch threads are how a run is executed, not what it is: they may differ
+    between sessions of one study (and are left out of the study id)."""
+    updates: dict[str, Any] = {}
+    if device is not None:
+        updates["device"] = device
+    if threads is not None:
+        updates["torch_threads"] = threads
+    return config.with_overrides(**updates) if updates else config
+
+
+def create_tagged_run(store: RunStore, config: ExperimentConfig, name: str, sid: str) -> str:
+    """A queued run for one variant, tagged with the study where the store supports it."""
+    params = inspect.signature(store.create_run).parameters
+    if "study" in params:
+        return store.create_run(config, name=name, study=sid).id
+    return store.create_run(config, name=name).id
+
+
+class StudyRunner:
+    """Runs one study into one data folder (see the module docstring)."""
+
+    def __init__(
+        self,
+        study: Study,
+        scale: str,
+        data_dir: str | Path,
+        *,
+        device: str | None = None,
+        torch_threads: int | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        self.study, self.scale = study, scale
+        self.data_dir = Path(data_dir)
+        self.configs = expand(study, scale)
+        self.study_id = study_id(study, scale, self.configs)
+        self.folder = studies_dir(self.data_dir) / self.study_id
+        self.device, self.threads = device, torch_threads
+        self.log = log or (lambda msg: None)
+        self.record = self._load_or_create()
+
+    # -- study.json -----------------------------------------------------------------------
+    def _load_or_create(self) -> dict[str, Any]:
+        path = self.folder / STUDY_FILE
+        if path.exists():
+            record = read_study_record(self.data_dir, self.study_id)
+            record.setdefault("runs", {})
+            # the same id means the same configs; texts and claims are today's
+            record.update(
+                title=self.study.title,
+                figure=self.study.figure,
+                scale_spec=self.study.scale(self.scale).__dict__,
+                definition=self.study.to_dict(),
+            )
+            return record
+        now = time.time()
+        return {
+            "study_id": self.study_id,
+            "name": self.study.name,
+            "title": self.study.title,
+            "figure": self.study.figure,
+            "scale": self.scale,
+            "scale_spec": self.study.scale(self.scale).__dict__,
+            "definition": self.study.to_dict(),
+            "configs": {k: c.model_dump(mode="json") for k, c in self.configs.items()},
+            "runs": {},
+            "status": "queued",
+            "created_at": now,
+            "updated_at": now,
+            "wall_s": 0.0,
+            "sessions": [],
+        }
+
+    def save(self) -> None:
+        self.record["updated_at"] = time.time()
+        write_json_atomic(self.folder / STUDY_FILE, self.record)
+
+    # -- planning -------------------------------------------------------------------------
+    def plan(self, store: RunStore) -> dict[str, str]:
+        """variant -> what happens to it: ``start``, ``resume``, ``skip`` (finished),
+        ``broken`` (failed/diverged: kept, not retried) or ``busy`` (another process runs it)."""
+        out = {}
+        for variant in self.configs:
+            run_id = self.record["runs"].get(variant)
+            if run_id is None:
+                out[variant] = "start"
+                continue
+            status = store.get_run(run_id).status
+            if status == DONE:
+                out[variant] = "skip"
+            elif status in BROKEN:
+                out[variant] = "broken"
+            elif status in STARTABLE:
+                out[variant] = "resume" if status != "queued" else "start"
+            else:
+                out[variant] = "busy"
+        return out
+
+    def ensure_runs(self, store: RunStore) -> dict[str, str]:
+        """Create (queued, in study.json before any training) every run not yet made."""
+        for variant, config in self.configs.items():
+            if variant not in self.record["runs"]:
+                cfg = runtime_config(config, self.device, self.threads)
+                name = f"{self.study_id}/{variant}"
+                self.record["runs"][variant] = create_tagged_run(store, cfg, name, self.study_id)
+                self.save()
+        return dict(self.record["runs"])
+
+    # -- running --------------------------------------------------------------------------
+    def run(self, backend: Callable[[StudyRunner, list[str]], None] | None = None) -> StudyOutcome:
+        """Train every variant that needs it (in-process, or through ``backend``, e.g. the
+        Ray one), then write the summary and the report."""
+        started = time.time()
+        session = {"started_at": started, "backend": "in-process", "pid": os.getpid()}
+        if backend is not None:
+            session["backend"] = getattr(backend, "name", "custom")
+        with RunStore(self.data_dir) as store:
+            plan = self.plan(store)
+            busy = [v for v, p in plan.items() if p == "busy"]
+            if busy:
+                ids = ", ".join(self.record["runs"][v] for v in busy)
+                raise StudyError(
+                    f"study {self.study_id}: run(s) {ids} are being trained by another "
+                    "process; wait for it or stop it first"
+                )
+            self.ensure_runs(store)
+        todo = [v for v, p in plan.items() if p in ("start", "resume")]
+        for v, p in plan.items():
+            self.log(f"{self.study_id}: {v} ({self.record['runs'][v]}): {p}")
+        self.record["status"] = "running"
+        self.record["sessions"].append(session)
+        self.save()
+        try:
+            if backend is None:
+                self._run_in_process(todo)
+            else:
+                backend(self, todo)
+        except BaseException:
+            self._close_session(started, "interrupted")
+            raise
+        with RunStore(self.data_dir) as store:
+            statuses = {v: store.get_run(r).status for v, r in self.record["runs"].items()}
+        if all(s == DONE for s in statuses.values()):
+            status = "finished"
+        elif any(s in BROKEN for s in statuses.values()):
+            status = "failed"
+        else:
+            status = "interrupted"
+        self._close_session(started, status)
+        return self.finish()
+
+    def _close_session(self, started: float, status: str) -> None:
+        self.record["wall_s"] = self.record.get("wall_s", 0.0) + (time.time() - started)
+        self.record["sessions"][-1]["ended_at"] = time.time()
+        self.record["status"] = status
+        self.save()
+
+    def _run_in_process(self, todo: list[str]) -> None:
+        from flexrl_core import train
+
+        for variant in todo:
+            config = runtime_config(self.configs[variant], self.device, self.threads)
+            run_id = self.record["runs"][variant]
+            self.log(f"{self.study_id}: training {variant} ({run_id})")
+            result = train(config, data_dir=self.data_dir, run_id=run_id)
+            self.log(f"{self.study_id}: {variant} {result.status} after {result.episodes} ep.")
+
+    def finish(self) -> StudyOutcome:
+        """Summary and report from what the store holds now (any time, also mid-study)."""
+        from flexrl_core.studies.analysis import summarize
+        from flexrl_core.studies.report import write_report
+
+        summary = summarize(self.data_dir, self.record)
+        write_json_atomic(self.folder / SUMMARY_FILE, summary)
+        report = write_report(summary, self.folder / REPORT_FILE)
+        return StudyOutcome(
+            self.study_id,
+            self.record["status"],
+            dict(self.record["runs"]),
+            self.folder,
+            report,
+            summary,
+        )
+
+
+def run_study(
+    study: Study,
+    scale: str,
+    data_dir: str | Path,
+    *,
+    ray: str | None = None,
+    device: str | None = None,
+    torch_threads: int | None = None,
+    log: Callable[[str], None] | None = None,
+) -> StudyOutcome:
+    """Run (or resume) ``study`` at ``scale`` in ``data_dir``; ``ray`` is ``None`` (in
+    process), ``"auto"`` (a local Ray, or the cluster ``RAY_ADDRESS`` names) or an address."""
+    runner = StudyRunner(
+        study, scale, data_dir, device=device, torch_threads=torch_threads, log=log
+    )
+    backend = None
+    if ray is not None:
+        from flexrl_core.studies.ray_backend import RayBackend
+
+        backend = RayBackend(ray)
+    return runner.run(backend)

@@ -1,0 +1,219 @@
+"""Statistics of learning curves as plain functions of arrays (STYLE.md #14), after
+Agarwal et al. 2021, "Deep RL at the edge of the statistical precipice" (rliable).
+
+Scores come in shaped ``(seeds, points)`` (a learning curve per seed, or ``(runs, tasks)``
+for the aggregate estimates) and go out as :class:`Interval` (point estimate, CI low, CI
+high). Bootstrap CIs are percentile intervals from ``scipy.stats.bootstrap``. rliable
+itself installs with the pinned stack but pulls in arch, statsmodels, pandas, matplotlib
+and seaborn for the two functions used here; scipy is already pinned, and its bootstrap
+resamples each sample it is given independently, which *is* rliable's stratified
+bootstrap when each task's runs are one sample. Percentile intervals as rliable's default.
+
+Nothing here reads files or draws: ``analysis.py`` feeds it from the store, ``report.py``
+draws what it returns, and the tests check it against direct computations.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+from scipy import stats as sps
+
+CONFIDENCE = 0.95
+N_RESAMPLES = 5000
+SEED = 0  # the bootstrap's own generator: a report's CIs are reproducible
+
+
+class Interval(NamedTuple):
+    point: float
+    low: float
+    high: float
+
+    def excludes_zero(self) -> bool:
+        return self.low > 0 or self.high < 0
+
+    def to_dict(self) -> dict[str, float]:
+        return {"point": self.point, "low": self.low, "high": self.high}
+
+
+def iqm(scores: np.ndarray) -> float:
+    """Interquartile mean: the mean of the middle 50% of all scores (25% trimmed from each
+    end; rliable's ``aggregate_iqm``)."""
+    return float(sps.trim_mean(np.asarray(scores, dtype=float).ravel(), 0.25))
+
+
+def mean(scores: np.ndarray) -> float:
+    return float(np.mean(scores))
+
+
+def _rng(seed: int) -> np.random.Generator:
+    return np.random.default_rng(seed)
+
+
+def interval_estimate(
+    scores: np.ndarray,
+    aggregate: Callable[[np.ndarray], float],
+    *,
+    confidence: float = CONFIDENCE,
+    n_resamples: int = N_RESAMPLES,
+    seed: int = SEED,
+) -> Interval:
+    """``aggregate`` of a ``(runs, tasks)`` score matrix with a stratified-bootstrap CI:
+    the runs of each task are resampled with replacement, independently per task (rliable's
+    ``get_interval_estimates``). A 1-D array is one task. With one run the CI is the point."""
+    x = np.asarray(scores, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    point = aggregate(x)
+    if x.shape[0] < 2 or np.all(x == x[0]):
+        return Interval(point, point, point)
+
+    def statistic(*columns: np.ndarray, axis: int = -1) -> np.ndarray:
+        # columns: one (..., runs) resample per task; stack to (..., runs, tasks)
+        stacked = np.stack(columns, axis=-1)
+        flat = stacked.reshape(*stacked.shape[:-2], -1)
+        return np.apply_along_axis(aggregate, -1, flat)
+
+    res = sps.bootstrap(
+        tuple(x.T),
+        statistic,
+        vectorized=True,
+        paired=False,
+        confidence_level=confidence,
+        n_resamples=n_resamples,
+        method="percentile",
+        rng=_rng(seed),
+    )
+    return Interval(point, float(res.confidence_interval.low), float(res.confidence_interval.high))
+
+
+def curve_ci(
+    curves: np.ndarray,
+    *,
+    confidence: float = CONFIDENCE,
+    n_resamples: int = N_RESAMPLES,
+    seed: int = SEED,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over seeds of ``(seeds, points)`` curves with a percentile-bootstrap CI at every
+    point: (mean, low, high), each ``(points,)``."""
+    x = np.asarray(curves, dtype=float)
+    m = x.mean(axis=0)
+    if x.shape[0] < 2:
+        return m, m.copy(), m.copy()
+    res = sps.bootstrap(
+        (x,),
+        np.mean,
+        axis=0,
+        vectorized=True,
+        confidence_level=confidence,
+        n_resamples=n_resamples,
+        method="percentile",
+        rng=_rng(seed),
+    )
+    low = np.where(np.isnan(res.confidence_interval.low), m, res.confidence_interval.low)
+    high = np.where(np.isnan(res.confidence_interval.high), m, res.confidence_interval.high)
+    return m, low, high
+
+
+def difference_ci(
+    a: np.ndarray,
+    b: np.ndarray,
+    aggregate: Callable[[np.ndarray], float] = mean,
+    *,
+    confidence: float = CONFIDENCE,
+    n_resamples: int = N_RESAMPLES,
+    seed: int = SEED,
+) -> Interval:
+    """``aggregate(a) - aggregate(b)`` of two independent groups of seeds, with a bootstrap
+    CI that resamples each group on its own (stratified by group)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    point = aggregate(a) - aggregate(b)
+    if min(len(a), len(b)) < 2:
+        return Interval(point, point, point)
+
+    def statistic(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+        return np.apply_along_axis(aggregate, -1, x) - np.apply_along_axis(aggregate, -1, y)
+
+    res = sps.bootstrap(
+        (a, b),
+        statistic,
+        vectorized=True,
+        confidence_level=confidence,
+        n_resamples=n_resamples,
+        method="percentile",
+        rng=_rng(seed),
+    )
+    lo, hi = res.confidence_interval.low, res.confidence_interval.high
+    if np.isnan(lo) or np.isnan(hi):  # every resample identical
+        return Interval(point, point, point)
+    return Interval(point, float(lo), float(hi))
+
+
+def auc(curves: np.ndarray, episodes: np.ndarray) -> np.ndarray:
+    """Area under each ``(seeds, points)`` curve over ``episodes`` (trapezoids), divided by
+    the episode span: the mean return over training, per seed ``(seeds,)``."""
+    x = np.asarray(curves, dtype=float)
+    ep = np.asarray(episodes, dtype=float)
+    if len(ep) < 2:
+        return x[:, 0].copy()
+    return np.trapezoid(x, ep, axis=1) / (ep[-1] - ep[0])
+
+
+def episodes_to_threshold(
+    mean_curve: np.ndarray, episodes: np.ndarray, threshold: float
+) -> int | None:
+    """The first evaluated episode (0-based, as stored) at which the mean curve reaches
+    ``threshold``; ``None`` if it never does."""
+    hits = np.nonzero(np.asarray(mean_curve) >= threshold)[0]
+    return int(np.asarray(episodes)[hits[0]]) if len(hits) else None
+
+
+class SwitchEffect(NamedTuple):
+    episode: int  # first episode of the new stage
+    before_episode: int  # the last evaluation of the old stage
+    after_episode: int  # the first evaluation of the new one
+    drop: Interval  # mean over seeds of (before - after), with its CI
+    recovery_episodes: int | None  # from the switch until the mean regains `before`
+
+
+def switch_effect(
+    curves: np.ndarray,
+    episodes: np.ndarray,
+    switch: int,
+    *,
+    seed: int = SEED,
+    n_resamples: int = N_RESAMPLES,
+) -> SwitchEffect | None:
+    """The drop in return at a stage switch and the episodes until the mean curve is back at
+    its pre-switch level; ``None`` when no evaluation lies on both sides of the switch."""
+    ep = np.asarray(episodes)
+    before = np.nonzero(ep < switch)[0]
+    after = np.nonzero(ep >= switch)[0]
+    if not len(before) or not len(after):
+        return None
+    i, j = before[-1], after[0]
+    x = np.asarray(curves, dtype=float)
+    drop = interval_estimate(x[:, i] - x[:, j], mean, seed=seed, n_resamples=n_resamples)
+    level = x[:, i].mean()
+    m = x.mean(axis=0)
+    back = [k for k in after if m[k] >= level]
+    recovery = int(ep[back[0]] - switch + 1) if back else None
+    return SwitchEffect(int(switch), int(ep[i]), int(ep[j]), drop, recovery)
+
+
+__all__ = [
+    "CONFIDENCE",
+    "N_RESAMPLES",
+    "Interval",
+    "SwitchEffect",
+    "auc",
+    "curve_ci",
+    "difference_ci",
+    "episodes_to_threshold",
+    "interval_estimate",
+    "iqm",
+    "mean",
+    "switch_effect",
+]

@@ -1,0 +1,271 @@
+"""The thesis's claims judged from the CIs: ``reproduced``, ``not reproduced`` or
+``inconclusive`` (``pending`` while a run it needs has not finished).
+
+Each rule is a plain function of per-seed arrays (see ``stats.py``); a verdict is decided
+only by where a 95% CI lies, never by a point estimate alone:
+
+- ``greater`` (a ≫ b): the CI of mean(final a) - mean(final b) lies above 0 -> reproduced,
+  below 0 -> not reproduced, else inconclusive. ("≫" is judged as ">": how much more is in
+  the evidence, not in the verdict.)
+- ``similar`` (a ≈ b): with margin m = ``claim.margin`` x the larger |final mean|, the CI of
+  the difference inside [-m, m] -> reproduced, wholly outside it -> not reproduced.
+- ``faster`` (a learns faster than b): the same rule as ``greater`` on the area under the
+  curve (the mean return over training).
+- ``learns_after_switch``: gain within stage 0 (last stage-0 evaluation minus the first) has
+  a CI inside ±m and the gain after the switch a CI above m -> reproduced; a stage-0 gain
+  CI above m, or a post-switch gain CI below m, -> not reproduced. m = margin x |final|.
+- ``component_not_learned``: the component's final return has a CI under m = margin x the
+  best component's final mean -> reproduced; above m -> not reproduced.
+- ``retained``: the component at the first evaluation after the switch, minus its value at
+  the first evaluation of the run, has a CI above 0 -> reproduced (part of the stage-0
+  skill survived), below or at 0 -> not reproduced; inconclusive when stage 0 did not
+  itself learn (its gain CI reaches 0).
+- ``drop_and_recover``: the drop at the switch has a CI above 0 and the mean curve regains
+  its pre-switch level within the run -> reproduced; a drop CI below 0 (no drop) or no
+  recovery -> not reproduced.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from flexrl_core.studies.stats import (
+    Interval,
+    auc,
+    difference_ci,
+    interval_estimate,
+    mean,
+    switch_effect,
+)
+
+REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE, PENDING = (
+    "reproduced",
+    "not reproduced",
+    "inconclusive",
+    "pending",
+)
+
+
+class CurveData:
+    """One variant's evaluations: ``returns (seeds, points)``, ``components (seeds, points,
+    C)`` at ``episodes (points,)``; ``switches`` are the stage start episodes after 0."""
+
+    def __init__(
+        self,
+        episodes: np.ndarray,
+        returns: np.ndarray,
+        components: np.ndarray,
+        component_names: list[str],
+        switches: list[int],
+        finished: bool,
+    ) -> None:
+        self.episodes, self.returns, self.components = episodes, returns, components
+        self.component_names, self.switches, self.finished = component_names, switches, finished
+
+    def component(self, name: str) -> np.ndarray:
+        if name not in self.component_names:
+            raise ValueError(
+                f"no reward component {name!r}; components: {', '.join(self.component_names)}"
+            )
+        return self.components[:, :, self.component_names.index(name)]
+
+    @property
+    def final(self) -> np.ndarray:
+        return self.returns[:, -1]
+
+
+def num(x: float) -> str:
+    """A return for reading: one decimal from 10 on, three significant digits below."""
+    return f"{x:.1f}" if abs(x) >= 10 else f"{x:.3g}"
+
+
+def _fmt(i: Interval) -> str:
+    return f"{num(i.point)} [{num(i.low)}, {num(i.high)}]"
+
+
+def _ordered(d: Interval, threshold: float = 0.0) -> str:
+    if d.low > threshold:
+        return REPRODUCED
+    if d.high < threshold:
+        return NOT_REPRODUCED
+    return INCONCLUSIVE
+
+
+def judge(claim: dict[str, Any], data: dict[str, CurveData]) -> dict[str, Any]:
+    """``{verdict, evidence, numbers}`` for one claim (a ``Claim`` as a dict)."""
+    kind, margin = claim["kind"], float(claim.get("margin", 0.15))
+    a = data.get(claim["a"])
+    b = data.get(claim.get("b") or "")
+    needed = [a] + ([b] if claim.get("b") else [])
+    if any(x is None or x.returns.size == 0 for x in needed):
+        return {"verdict": PENDING, "evidence": "no evaluations yet", "numbers": {}}
+    if not all(x.finished for x in needed):
+        pending = {"verdict": PENDING, "evidence": "a run it needs has not finished"}
+    else:
+        pending = None
+    out = _judge(kind, margin, claim, a, b)
+    if pending:
+        out = {**out, **pending, "provisional": out["verdict"]}
+    return out
+
+
+def _judge(
+    kind: str, margin: float, claim: dict[str, Any], a: CurveData, b: CurveData | None
+) -> dict[str, Any]:
+    if kind in ("greater", "similar", "faster"):
+        assert b is not None
+        if kind == "faster":
+            xa, xb = auc(a.returns, a.episodes), auc(b.returns, b.episodes)
+            what = "area under the curve (mean return over training)"
+        else:
+            xa, xb = a.final, b.final
+            what = "final return"
+        d = difference_ci(xa, xb)
+        ia, ib = interval_estimate(xa, mean), interval_estimate(xb, mean)
+        numbers = {"a": ia.to_dict(), "b": ib.to_dict(), "difference": d.to_dict()}
+        text = f"{what}: {claim['a']} {_fmt(ia)}, {claim['b']} {_fmt(ib)}; difference {_fmt(d)}"
+        if kind == "similar":
+            m = margin * max(abs(ia.point), abs(ib.point))
+            numbers["margin"] = m
+            text += f"; equivalence margin ±{num(m)} ({margin:.0%} of the larger mean)"
+            if -m <= d.low and d.high <= m:
+                verdict = REPRODUCED
+            elif d.low > m or d.high < -m:
+                verdict = NOT_REPRODUCED
+            else:
+                verdict = INCONCLUSIVE
+        else:
+            verdict = _ordered(d)
+        return {"verdict": verdict, "evidence": text, "numbers": numbers}
+
+    if kind == "learns_after_switch":
+        if not a.switches:
+            return {
+                "verdict": INCONCLUSIVE,
+                "evidence": "the variant has no stage switch",
+                "numbers": {},
+            }
+        sw = a.switches[0]
+        ep = a.episodes
+        i_end0 = np.nonzero(ep < sw)[0][-1]
+        gain0 = interval_estimate(a.returns[:, i_end0] - a.returns[:, 0], mean)
+        gain1 = interval_estimate(a.returns[:, -1] - a.returns[:, i_end0], mean)
+        m = margin * abs(a.final.mean())
+        text = (
+            f"gain within stage 0 (episode {ep[0]} to {ep[i_end0]}) {_fmt(gain0)}; gain after "
+            f"the switch (to episode {ep[-1]}) {_fmt(gain1)}; margin {num(m)}"
+        )
+        if gain0.low > m or gain1.high < m:
+            verdict = NOT_REPRODUCED
+        elif -m <= gain0.low and gain0.high <= m and gain1.low > m:
+            verdict = REPRODUCED
+        else:
+            verdict = INCONCLUSIVE
+        numbers = {"gain_stage0": gain0.to_dict(), "gain_after": gain1.to_dict(), "margin": m}
+        return {"verdict": verdict, "evidence": text, "numbers": numbers}
+
+    if kind == "component_not_learned":
+        comp = a.component(claim["component"])[:, -1]
+        best = max(float(a.components[:, -1, c].mean()) for c in range(len(a.component_names)))
+        m = margin * best
+        f = interval_estimate(comp, mean)
+        text = (
+            f"final {claim['component']} return {_fmt(f)}; threshold {num(m)} "
+            f"({margin:.0%} of the best component's final mean {num(best)})"
+        )
+        verdict = REPRODUCED if f.high < m else NOT_REPRODUCED if f.low > m else INCONCLUSIVE
+        return {
+            "verdict": verdict,
+            "evidence": text,
+            "numbers": {"final": f.to_dict(), "threshold": m},
+        }
+
+    if kind == "retained":
+        if not a.switches:
+            return {
+                "verdict": INCONCLUSIVE,
+                "evidence": "the variant has no stage switch",
+                "numbers": {},
+            }
+        comp = a.component(claim["component"])
+        eff = switch_effect(comp, a.episodes, a.switches[0])
+        if eff is None:
+            return {
+                "verdict": PENDING,
+                "evidence": "no evaluation after the switch yet",
+                "numbers": {},
+            }
+        ep = list(a.episodes)
+        i, j = ep.index(eff.before_episode), ep.index(eff.after_episode)
+        learned = interval_estimate(comp[:, i] - comp[:, 0], mean)
+        kept = interval_estimate(comp[:, j] - comp[:, 0], mean)
+        frac = kept.point / learned.point if learned.point else float("nan")
+        text = (
+            f"{claim['component']}: stage 0 gained {_fmt(learned)} (episode {ep[0]} to "
+            f"{eff.before_episode}); after the switch (episode {eff.after_episode}) it is "
+            f"{_fmt(kept)} above episode {ep[0]}, {frac:.0%} of the gain kept; drop "
+            f"{_fmt(eff.drop)}"
+        )
+        if learned.low <= 0:
+            verdict = INCONCLUSIVE
+            text += "; stage 0 did not learn clearly, so nothing to retain"
+        else:
+            verdict = (
+                REPRODUCED if kept.low > 0 else NOT_REPRODUCED if kept.high <= 0 else (INCONCLUSIVE)
+            )
+        numbers = {
+            "stage0_gain": learned.to_dict(),
+            "kept": kept.to_dict(),
+            "fraction_kept": frac,
+            "drop": eff.drop.to_dict(),
+        }
+        return {"verdict": verdict, "evidence": text, "numbers": numbers}
+
+    if kind == "drop_and_recover":
+        if not a.switches:
+            return {
+                "verdict": INCONCLUSIVE,
+                "evidence": "the variant has no stage switch",
+                "numbers": {},
+            }
+        eff = switch_effect(a.returns, a.episodes, a.switches[0])
+        if eff is None:
+            return {
+                "verdict": PENDING,
+                "evidence": "no evaluation after the switch yet",
+                "numbers": {},
+            }
+        rec = eff.recovery_episodes
+        text = (
+            f"drop at the switch (episode {eff.before_episode} -> {eff.after_episode}) "
+            f"{_fmt(eff.drop)}; recovered to the pre-switch level "
+            + (f"{rec} episodes after the switch" if rec is not None else "never, within the run")
+        )
+        if eff.drop.high < 0 or (eff.drop.low > 0 and rec is None):
+            verdict = NOT_REPRODUCED
+        elif eff.drop.low > 0:
+            verdict = REPRODUCED
+        else:
+            verdict = INCONCLUSIVE
+        return {
+            "verdict": verdict,
+            "evidence": text,
+            "numbers": {"drop": eff.drop.to_dict(), "recovery_episodes": rec},
+        }
+
+    raise ValueError(f"unknown claim kind {kind!r}")
+
+
+def variant_verdict(verdicts: list[str]) -> str:
+    """One word per variant over the claims about it."""
+    if not verdicts:
+        return "no claim"
+    if PENDING in verdicts:
+        return PENDING
+    if all(v == REPRODUCED for v in verdicts):
+        return REPRODUCED
+    if NOT_REPRODUCED in verdicts:
+        return NOT_REPRODUCED
+    return INCONCLUSIVE
