@@ -10,7 +10,6 @@ resumes interrupted or cancelled ones from their newest checkpoint, and starts t
 
 from __future__ import annotations
 
-import inspect
 import json
 import os
 import platform
@@ -103,12 +102,8 @@ def runtime_config(config: ExperimentConfig, device: str | None, threads: int | 
 
 
 def create_tagged_run(store: RunStore, config: ExperimentConfig, name: str, sid: str) -> str:
-    """A queued run for one variant, tagged with the study (``RunRecord.study``). Runs made
-    by a store without the tag (schema 1) stay untagged; study.json lists them either way."""
-    params = inspect.signature(store.create_run).parameters
-    if "study" in params:
-        return store.create_run(config, name=name, study=sid).id
-    return store.create_run(config, name=name).id  # pragma: no cover - schema-1 stores
+    """A queued run for one variant, tagged with the study (``RunRecord.study``)."""
+    return store.create_run(config, name=name, study=sid).id
 
 
 class StudyRunner:

@@ -1,0 +1,446 @@
+"""Studies: grid expansion, statistics against direct computations, verdicts, the report
+in a real browser, resuming a killed study, and the Ray Tune path on a local Ray."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexrl_core.store import RunStore
+from flexrl_core.studies import (
+    StudyError,
+    builtin_studies,
+    builtin_study,
+    expand,
+    load_study,
+    run_study,
+    stats,
+    study_from_dict,
+)
+from flexrl_core.studies.spec import study_id
+from flexrl_core.studies.verdicts import (
+    INCONCLUSIVE,
+    NOT_REPRODUCED,
+    REPRODUCED,
+    CurveData,
+    judge,
+)
+
+CHROMIUM = "/usr/bin/chromium"
+
+TINY = """
+name = "tiny"
+title = "pendulum at two critic learning rates"
+comparison = "normal DDPG on the pendulum with two critic learning rates"
+
+[[variants]]
+name = "base"
+preset = "pendulum-quick"
+overrides = {{eval_interval = 2, eval_starts = 2}}
+
+[[sweeps]]
+variant = "base"
+field = "critic_lr"
+values = [1e-3, 3e-4]
+
+[[claims]]
+id = "faster-lr"
+text = "the larger critic learning rate ends higher"
+kind = "greater"
+a = "base-critic_lr=0.001"
+b = "base-critic_lr=0.0003"
+
+[scales.medium]
+seeds = 2
+episodes = {episodes}
+episode_steps = {steps}
+"""
+
+
+def tiny_study(tmp_path: Path, episodes: int = 4, steps: int = 40) -> Path:
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY.format(episodes=episodes, steps=steps))
+    return path
+
+
+# -- grid expansion -----------------------------------------------------------------------
+def test_builtin_studies_expand_at_every_scale():
+    assert set(builtin_studies()) == {"fig7", "fig8", "fig5-3", "fig6-1", "fig7-1"}
+    for study in builtin_studies().values():
+        for scale in ("smoke", "medium", "thesis"):
+            configs = expand(study, scale)
+            assert configs, study.name
+            for c in configs.values():
+                assert c.experiments >= (5 if scale != "smoke" else 2)
+
+
+def test_fig8_sweeps_the_switch_episode():
+    configs = expand(builtin_study("fig8"), "thesis")
+    assert list(configs) == ["normal", "flexible-switch=50", "flexible-switch=80"]
+    assert configs["normal"].curriculum is None
+    assert configs["flexible-switch=50"].curriculum[1].start_episode == 50
+    assert configs["flexible-switch=80"].curriculum[1].start_episode == 80
+    assert {c.experiments for c in configs.values()} == {30}  # Fig. 8 caption
+    assert {c.episodes for c in configs.values()} == {300}
+
+
+def test_scales_cut_what_they_say():
+    fig7 = builtin_study("fig7")
+    thesis, medium, smoke = (expand(fig7, s) for s in ("thesis", "medium", "smoke"))
+    assert thesis["flexible"].experiments == 15 and thesis["flexible"].episodes == 500
+    assert thesis["flexible"].curriculum[1].start_episode == 50
+    assert medium["flexible"].experiments == 5 and medium["flexible"].episodes == 80
+    assert medium["flexible"].episode_steps == 500
+    assert medium["flexible"].curriculum[1].start_episode == 40
+    # smoke: the switch is clamped into the 4-episode run, both stages are visited
+    assert 0 < smoke["flexible"].curriculum[1].start_episode < smoke["flexible"].episodes
+    assert medium["decentralized"].algorithm == "decentralized"
+
+
+def test_study_id_is_stable_and_follows_the_configs(tmp_path):
+    fig7 = builtin_study("fig7")
+    a = study_id(fig7, "smoke", expand(fig7, "smoke"))
+    assert a == study_id(fig7, "smoke", expand(fig7, "smoke"))
+    assert a.startswith("fig7-smoke-")
+    assert a != study_id(fig7, "medium", expand(fig7, "medium"))
+    s1 = load_study(tiny_study(tmp_path, episodes=4))
+    s2 = load_study(tiny_study(tmp_path, episodes=5))
+    assert study_id(s1, "medium", expand(s1, "medium")) != study_id(
+        s2, "medium", expand(s2, "medium")
+    )
+
+
+def test_toml_study_with_a_sweep(tmp_path):
+    study = load_study(tiny_study(tmp_path, episodes=6, steps=30))
+    configs = expand(study, "medium")
+    assert list(configs) == ["base-critic_lr=0.001", "base-critic_lr=0.0003"]
+    assert [c.critic_lr for c in configs.values()] == [1e-3, 3e-4]
+    assert all(c.episodes == 6 and c.episode_steps == 30 for c in configs.values())
+    assert all(c.experiments == 2 and c.eval_interval == 2 for c in configs.values())
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"name": "x", "variants": [{"name": "a", "preset": "nope"}]}, "unknown preset 'nope'"),
+        ({"name": "x", "variants": [{"name": "a", "preset": "pendulum", "colour": 1}]},
+         "unknown key(s) colour"),
+        ({"name": "x", "variants": [{"name": "a", "preset": "pendulum",
+                                     "overrides": {"critic_lrr": 1}}]},
+         "unknown config field"),
+        ({"name": "x", "variants": [{"name": "a", "preset": "pendulum",
+                                     "overrides": {"critic_lr": -1}}]}, "critic_lr"),
+        ({"name": "x", "variants": [{"name": "a", "preset": "pendulum"}],
+          "claims": [{"id": "c", "text": "t", "kind": "greater", "a": "a", "b": "zz"}]},
+         "no variant 'zz'"),
+        ({"name": "x", "variants": [{"name": "a", "preset": "pendulum"}],
+          "claims": [{"id": "c", "text": "t", "kind": "bigger", "a": "a"}]}, "unknown kind"),
+        ({"name": "x"}, "at least one [[variants]]"),
+        ({"name": "x", "variants": [{"name": "a", "preset": "pendulum"}], "scales": {"huge": {}}},
+         "unknown scale"),
+    ],
+)  # fmt: skip
+def test_bad_study_definitions_name_the_problem(data, message):
+    with pytest.raises(StudyError, match=None) as err:
+        expand(study_from_dict(data, "test.toml"), "thesis")
+    assert message in str(err.value)
+
+
+def test_unknown_builtin_study_suggests():
+    with pytest.raises(StudyError, match="Did you mean fig7"):
+        builtin_study("fig-7")
+
+
+# -- statistics against direct computations (independent oracles, fixed seeds) ------------
+def _oracle_bootstrap(groups, statistic, n=20000, seed=123):
+    """Percentile bootstrap written out: resample each group's rows with replacement."""
+    rng = np.random.default_rng(seed)
+    values = np.empty(n)
+    for k in range(n):
+        resampled = [g[rng.integers(0, len(g), len(g))] for g in groups]
+        values[k] = statistic(*resampled)
+    return np.percentile(values, [2.5, 97.5])
+
+
+def _iqm_direct(x):
+    s = np.sort(np.ravel(x))
+    q = len(s) // 4
+    return s[q : len(s) - q].mean()
+
+
+def test_iqm_is_the_mean_of_the_middle_half():
+    assert stats.iqm(np.arange(1, 9)) == pytest.approx(4.5)  # mean of 3, 4, 5, 6
+    x = np.random.default_rng(0).normal(size=40)
+    assert stats.iqm(x) == pytest.approx(_iqm_direct(x))
+    assert stats.iqm(np.array([0, 0, 0, 100.0])) == pytest.approx(0.0)  # robust to outliers
+
+
+def test_mean_ci_matches_a_direct_bootstrap_and_normal_theory():
+    x = np.random.default_rng(1).normal(10.0, 2.0, size=30)
+    got = stats.interval_estimate(x, stats.mean)
+    lo, hi = _oracle_bootstrap([x], np.mean)
+    assert got.point == pytest.approx(x.mean())
+    assert got.low == pytest.approx(lo, abs=0.05) and got.high == pytest.approx(hi, abs=0.05)
+    half = 1.96 * x.std(ddof=1) / np.sqrt(len(x))  # ~0.7; the bootstrap is a bit narrower
+    assert (got.high - got.low) / 2 == pytest.approx(half, rel=0.15)
+
+
+def test_stratified_iqm_ci_resamples_within_each_task():
+    rng = np.random.default_rng(2)
+    scores = np.stack([rng.normal(0, 1, 12), rng.normal(50, 5, 12)], axis=1)  # (runs, tasks)
+    got = stats.interval_estimate(scores, stats.iqm)
+    lo, hi = _oracle_bootstrap(
+        [scores[:, 0], scores[:, 1]], lambda a, b: _iqm_direct(np.concatenate([a, b]))
+    )
+    assert got.point == pytest.approx(_iqm_direct(scores))
+    assert got.low == pytest.approx(lo, abs=0.3) and got.high == pytest.approx(hi, abs=0.3)
+
+
+def test_curve_ci_per_point_and_difference_ci():
+    rng = np.random.default_rng(3)
+    curves = rng.normal(size=(8, 5)) + np.arange(5)
+    m, lo, hi = stats.curve_ci(curves)
+    assert np.allclose(m, curves.mean(axis=0))
+    for p in (0, 4):
+        o_lo, o_hi = _oracle_bootstrap([curves[:, p]], np.mean)
+        assert lo[p] == pytest.approx(o_lo, abs=0.06) and hi[p] == pytest.approx(o_hi, abs=0.06)
+    a, b = rng.normal(3, 1, 10), rng.normal(0, 1, 7)
+    d = stats.difference_ci(a, b)
+    o_lo, o_hi = _oracle_bootstrap([a, b], lambda x, y: x.mean() - y.mean())
+    assert d.point == pytest.approx(a.mean() - b.mean())
+    assert d.low == pytest.approx(o_lo, abs=0.06) and d.high == pytest.approx(o_hi, abs=0.06)
+    assert d.low > 0  # 3 standard deviations apart
+
+
+def test_one_seed_gives_a_point_interval():
+    got = stats.interval_estimate(np.array([4.0]), stats.mean)
+    assert got == (4.0, 4.0, 4.0)
+
+
+def test_auc_threshold_and_switch_effect_on_known_curves():
+    episodes = np.array([9, 19, 29, 39, 49])
+    ramp = np.vstack([np.array([0, 10, 20, 30, 40.0]), np.array([0, 10, 20, 30, 40.0]) + 2])
+    assert stats.auc(ramp, episodes) == pytest.approx([20.0, 22.0])  # mean of a line
+    assert stats.episodes_to_threshold(ramp.mean(axis=0), episodes, 25.0) == 39
+    assert stats.episodes_to_threshold(ramp.mean(axis=0), episodes, 1e6) is None
+    # a drop of 30 at a switch at episode 30 (last stage-0 eval 29, first after 39),
+    # back at the pre-switch level at episode 49: 20 episodes after the switch
+    dip = np.vstack([[10, 40, 50, 20, 60.0], [10, 40, 50, 20, 55.0]])
+    eff = stats.switch_effect(dip, episodes, 30)
+    assert (eff.before_episode, eff.after_episode) == (29, 39)
+    assert eff.drop.point == pytest.approx(30.0)
+    assert eff.recovery_episodes == 20
+    assert stats.switch_effect(dip, episodes, 100) is None
+
+
+# -- verdicts from constructed curves -----------------------------------------------------
+def _curves(finals, switches=(), components=None, episodes=(9, 19, 29)):
+    finals = np.asarray(finals, dtype=float)
+    P = len(episodes)
+    returns = np.linspace(0, 1, P)[None, :] * finals[:, None]
+    comps = components if components is not None else returns[:, :, None]
+    names = [f"c{k}" for k in range(comps.shape[2])]
+    return CurveData(np.asarray(episodes), returns, comps, names, list(switches), True)
+
+
+def test_greater_and_similar_verdicts_follow_the_cis():
+    high = _curves([100, 104, 98, 101, 99])
+    low = _curves([50, 52, 49, 51, 48])
+    mixed = _curves([0, 200, 10, 150, 90])
+    claim = {"id": "c", "text": "", "kind": "greater", "a": "h", "b": "l"}
+    data = {"h": high, "l": low, "m": mixed}
+    assert judge(claim, data)["verdict"] == REPRODUCED
+    assert judge({**claim, "a": "l", "b": "h"}, data)["verdict"] == NOT_REPRODUCED
+    assert judge({**claim, "b": "m"}, data)["verdict"] == INCONCLUSIVE
+    similar = {"id": "s", "text": "", "kind": "similar", "a": "h", "b": "h2", "margin": 0.15}
+    close = _curves([101, 103, 99, 100, 100])
+    assert judge(similar, {"h": high, "h2": close})["verdict"] == REPRODUCED
+    assert judge({**similar, "b": "l"}, data)["verdict"] == NOT_REPRODUCED
+
+
+def test_retained_and_drop_and_recover_verdicts():
+    episodes = (9, 19, 29, 39, 49)
+    # component 0 learns to 100 in stage 0, drops to 60 after the switch at 30, climbs back
+    comp = np.array([[0, 50, 100, 60, 110.0], [2, 48, 96, 58, 108.0], [1, 52, 98, 62, 105.0]])
+    data = CurveData(np.asarray(episodes), comp, comp[:, :, None], ["cart1"], [30], True)
+    retained = {"id": "r", "text": "", "kind": "retained", "a": "f", "component": "cart1"}
+    out = judge(retained, {"f": data})
+    assert out["verdict"] == REPRODUCED
+    assert out["numbers"]["fraction_kept"] == pytest.approx(59 / 98, rel=0.02)
+    drop = {"id": "d", "text": "", "kind": "drop_and_recover", "a": "f"}
+    assert judge(drop, {"f": data})["verdict"] == REPRODUCED
+    lost = comp.copy()
+    lost[:, 3:] = lost[:, :1]  # back to the start after the switch, never recovers
+    lost_data = CurveData(np.asarray(episodes), lost, lost[:, :, None], ["cart1"], [30], True)
+    assert judge(retained, {"f": lost_data})["verdict"] == NOT_REPRODUCED
+    assert judge(drop, {"f": lost_data})["verdict"] == NOT_REPRODUCED
+
+
+def test_component_not_learned_and_learns_after_switch():
+    episodes = np.array([9, 19, 29, 39])
+    cart1 = np.array([[10, 200, 300, 400.0]] * 3) + np.arange(3)[:, None]
+    cart2 = np.array([[0, 1, 0, 2.0], [1, 0, 1, 1], [0, 0, 2, 1]])
+    comps = np.stack([cart1, cart2], axis=2)
+    d = CurveData(episodes, cart1 + cart2, comps, ["cart1", "cart2"], [20], True)
+    claim = {"id": "n", "text": "", "kind": "component_not_learned", "a": "v", "component": "cart2"}
+    assert judge(claim, {"v": d})["verdict"] == REPRODUCED
+    assert judge({**claim, "component": "cart1"}, {"v": d})["verdict"] == NOT_REPRODUCED
+    flat_then_up = np.array([[100, 101, 300, 400.0], [99, 100, 310, 390], [101, 99, 305, 410]])
+    w = CurveData(episodes, flat_then_up, flat_then_up[:, :, None], ["cart"], [20], True)
+    after = {"id": "w", "text": "", "kind": "learns_after_switch", "a": "v"}
+    assert judge(after, {"v": w})["verdict"] == REPRODUCED
+    assert judge(after, {"v": d})["verdict"] == NOT_REPRODUCED  # d learns within stage 0
+
+
+def test_unfinished_runs_give_pending_verdicts():
+    d = _curves([100, 104, 98])
+    d.finished = False
+    claim = {"id": "c", "text": "", "kind": "greater", "a": "h", "b": "l"}
+    out = judge(claim, {"h": d, "l": _curves([1, 2, 3])})
+    assert out["verdict"] == "pending" and out["provisional"] == REPRODUCED
+
+
+# -- running studies ----------------------------------------------------------------------
+def _cli(*args, **kw):
+    return subprocess.run(
+        [sys.executable, "-m", "flexrl_core.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        **kw,
+    )
+
+
+def _dom_after_js(path: Path) -> str:
+    """The report's DOM after its scripts ran, in a real headless chromium, offline."""
+    out = subprocess.run(
+        [
+            CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu",
+            "--host-resolver-rules=MAP * ~NOTFOUND", "--virtual-time-budget=5000",
+            "--dump-dom", path.as_uri(),
+        ],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    return out.stdout
+
+
+@pytest.mark.slow
+def test_cli_study_json_and_report_open_offline(tmp_path):
+    data = tmp_path / "data"
+    p = _cli("study", str(tiny_study(tmp_path)), "--scale", "smoke", "--data", str(data),
+             "--json", "--torch-threads", "1")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert set(out) == {"study_id", "status", "runs", "report"}
+    assert out["status"] == "finished" and len(out["runs"]) == 2
+    folder = data / "studies" / out["study_id"]
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["scale"] == "smoke"
+    assert [v["verdict"] for v in summary["variants"]]  # each variant carries a verdict
+    assert summary["claims"][0]["verdict"] in (REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE)
+    with RunStore(data) as store:  # ordinary runs, tagged with the study
+        tagged = store.list_runs(study=out["study_id"])
+        assert sorted(r.id for r in tagged) == sorted(out["runs"])
+        # the summary's numbers are the store's: final mean of the first variant
+        first = summary["variants"][0]
+        finals = [m.value for m in store.metrics(first["run_id"], "eval")
+                  if m.episode == first["final_episode"]]  # fmt: skip
+        assert first["final_mean"]["point"] == pytest.approx(np.mean(finals))
+    html = Path(out["report"]).read_text()
+    assert "<script src=" not in html.replace('src=""', "")
+    assert "the larger critic learning rate ends higher" in html
+    # rewrite it elsewhere, then open it from disk in chromium with no network
+    again = tmp_path / "again.html"
+    p = _cli("report", out["study_id"], "--out", str(again), "--data", str(data))
+    assert p.returncode == 0, p.stderr
+    if not Path(CHROMIUM).exists():
+        pytest.skip("Debian's chromium is not installed (make chromium)")
+    dom = _dom_after_js(again)
+    assert "main-svg" in dom  # plotly drew the figure from the inlined plotly.js
+    assert "base-critic_lr=0.001" in dom
+
+
+@pytest.mark.slow
+def test_killed_study_resumes(tmp_path):
+    data = tmp_path / "data"
+    study = tiny_study(tmp_path, episodes=8, steps=150)
+    args = [sys.executable, "-m", "flexrl_core.cli", "study", str(study), "--scale", "medium",
+            "--data", str(data), "--json", "--torch-threads", "1"]  # fmt: skip
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 180
+        first = None
+        while time.time() < deadline:  # kill it mid-way through the first variant
+            time.sleep(0.5)
+            records = list((data / "studies").glob("*/study.json"))
+            if not records:
+                continue
+            runs = json.loads(records[0].read_text())["runs"]
+            if len(runs) < 2:
+                continue
+            first = runs["base-critic_lr=0.001"]
+            with RunStore(data) as store:
+                if store.get_run(first).episodes_done >= 3:
+                    break
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert first is not None
+    record = json.loads(records[0].read_text())
+    assert record["status"] == "running"  # killed: nothing could mark it
+    with RunStore(data) as store:
+        killed = store.get_run(first)
+        assert killed.status == "interrupted"  # its process is gone
+        assert 3 <= killed.episodes_done < 8
+    p = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert f"({first}): resume" in p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["status"] == "finished"
+    assert sorted(out["runs"]) == sorted(record["runs"].values())  # the same runs, no new
+    with RunStore(data) as store:
+        assert all(store.get_run(r).status == "finished" for r in out["runs"])
+        kinds = [e.kind for e in store.events_after(first)]
+        assert "resumed" in kinds
+        evals = {m.episode for m in store.metrics(first, "eval")}
+        assert evals == {1, 3, 5, 7}  # the whole curve, across the kill
+    # a third run skips everything
+    p = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0 and p.stderr.count(": skip") == 2, p.stderr
+
+
+@pytest.mark.slow
+def test_ray_tune_path_matches_in_process(tmp_path):
+    ray = pytest.importorskip("ray")
+    study = load_study(tiny_study(tmp_path, episodes=3, steps=30))
+    local = run_study(study, "medium", tmp_path / "local", torch_threads=1)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = run_study(study, "medium", tmp_path / "ray", ray="auto", torch_threads=1)
+    finally:
+        ray.shutdown()
+    assert local.status == remote.status == "finished"
+    assert local.study_id == remote.study_id
+    with RunStore(tmp_path / "local") as a, RunStore(tmp_path / "ray") as b:
+        for variant in local.runs:
+            ra, rb = local.runs[variant], remote.runs[variant]
+            assert b.get_run(rb).study == remote.study_id
+            ma = [(m.episode, m.experiment, m.value) for m in a.metrics(ra)]
+            mb = [(m.episode, m.experiment, m.value) for m in b.metrics(rb)]
+            assert ma == mb and ma  # same seeds, same numbers, recorded by the driver
+            tags = {c.tag for c in b.checkpoints(rb)}
+            assert {"latest", "stage-0-end", "eval-2"} <= tags  # checkpoints copied back
+            assert any(e.kind == "checkpoint" for e in b.events_after(rb))
+    record = json.loads((remote.folder / "study.json").read_text())
+    assert record["sessions"][-1]["backend"] == "ray"
+    assert os.path.isdir(remote.folder / "ray")
