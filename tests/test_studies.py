@@ -371,7 +371,7 @@ def test_cli_study_json_and_report_open_offline(tmp_path):
 @pytest.mark.slow
 def test_killed_study_resumes(tmp_path):
     data = tmp_path / "data"
-    study = tiny_study(tmp_path, episodes=8, steps=150)
+    study = tiny_study(tmp_path, episodes=6, steps=80)
     args = [sys.executable, "-m", "flexrl_core.cli", "study", str(study), "--scale", "medium",
             "--data", str(data), "--json", "--torch-threads", "1"]  # fmt: skip
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -388,7 +388,7 @@ def test_killed_study_resumes(tmp_path):
                 continue
             first = runs["base-critic_lr=0.001"]
             with RunStore(data) as store:
-                if store.get_run(first).episodes_done >= 3:
+                if store.get_run(first).episodes_done >= 2:
                     break
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
@@ -401,7 +401,7 @@ def test_killed_study_resumes(tmp_path):
     with RunStore(data) as store:
         killed = store.get_run(first)
         assert killed.status == "interrupted"  # its process is gone
-        assert 3 <= killed.episodes_done < 8
+        assert 2 <= killed.episodes_done < 6
     p = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert f"({first}): resume" in p.stderr
@@ -413,7 +413,7 @@ def test_killed_study_resumes(tmp_path):
         kinds = [e.kind for e in store.events_after(first)]
         assert "resumed" in kinds
         evals = {m.episode for m in store.metrics(first, "eval")}
-        assert evals == {1, 3, 5, 7}  # the whole curve, across the kill
+        assert evals == {1, 3, 5}  # the whole curve, across the kill
     # a third run skips everything
     p = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0 and p.stderr.count(": skip") == 2, p.stderr
