@@ -21,8 +21,8 @@ FIG7 = Study(
     name="fig7",
     title="TwoCartpoles: normal vs flexible vs decentralized DDPG",
     figure="Fig. 7",
-    comparison="normal DDPG, flexible DDPG (Table 2 curriculum, switch at episode 50) and "
-    "decentralized DDPG on TwoCartpoles",
+    comparison="normal DDPG, flexible DDPG (Table 2 curriculum; the thesis switches at "
+    "episode 50) and decentralized DDPG on TwoCartpoles",
     variants=(
         Variant("normal", "two-cartpoles-ddpg", label="normal DDPG"),
         Variant("flexible", "two-cartpoles-flexible", label="flexible DDPG"),

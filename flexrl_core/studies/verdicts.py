@@ -205,7 +205,9 @@ def _judge(
         text = (
             f"{claim['component']}: stage 0 gained {_fmt(learned)} (episode {ep[0]} to "
             f"{eff.before_episode}); after the switch (episode {eff.after_episode}) it is "
-            f"{_fmt(kept)} above episode {ep[0]}, {frac:.0%} of the gain kept; drop "
+            f"{_fmt(kept)} above episode {ep[0]}, "
+            + (f"{frac:.0%} of the gain kept" if np.isfinite(frac) else "no gain to keep")
+            + "; drop "
             f"{_fmt(eff.drop)}"
         )
         if learned.low <= 0:
@@ -213,12 +215,12 @@ def _judge(
             text += "; stage 0 did not learn clearly, so nothing to retain"
         else:
             verdict = (
-                REPRODUCED if kept.low > 0 else NOT_REPRODUCED if kept.high <= 0 else (INCONCLUSIVE)
+                REPRODUCED if kept.low > 0 else NOT_REPRODUCED if kept.high <= 0 else INCONCLUSIVE
             )
         numbers = {
             "stage0_gain": learned.to_dict(),
             "kept": kept.to_dict(),
-            "fraction_kept": frac,
+            "fraction_kept": frac if np.isfinite(frac) else None,
             "drop": eff.drop.to_dict(),
         }
         return {"verdict": verdict, "evidence": text, "numbers": numbers}
