@@ -16,10 +16,21 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from app.deps import AgentCache, open_viewer, require_token, validation_error_handler
 from app.jobs import JobManager
-from app.routes import checkpoints, config, health, metrics, pages, presets, runs, tasks, viewer
+from app.routes import (
+    checkpoints,
+    config,
+    health,
+    metrics,
+    pages,
+    presets,
+    runs,
+    studies,  # the Studies tab (flexrl_core/studies)
+    tasks,
+    viewer,
+)
 from app.settings import Settings
 
-API_ROUTERS = (health, tasks, presets, config, runs, metrics, checkpoints, viewer)
+API_ROUTERS = (health, tasks, presets, config, runs, metrics, checkpoints, viewer, studies)
 
 
 def create_app(settings: Settings) -> FastAPI:

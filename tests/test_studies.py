@@ -444,3 +444,26 @@ def test_ray_tune_path_matches_in_process(tmp_path):
     record = json.loads((remote.folder / "study.json").read_text())
     assert record["sessions"][-1]["backend"] == "ray"
     assert os.path.isdir(remote.folder / "ray")
+
+
+# -- the dashboard's Studies routes -------------------------------------------------------
+def test_studies_api_serves_list_summary_and_report(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+    from app.settings import Settings
+
+    data = tmp_path / "data"
+    study = load_study(tiny_study(tmp_path, episodes=2, steps=10))
+    done = run_study(study, "medium", data, torch_threads=1)
+    settings = Settings(data_dir=data, viewer_port=None, trusted_hosts=None)
+    with TestClient(create_app(settings)) as client:
+        listed = client.get("/api/studies").json()
+        assert [s["study_id"] for s in listed] == [done.study_id]
+        assert listed[0]["status"] == "finished"
+        summary = client.get(f"/api/studies/{done.study_id}/summary").json()
+        assert summary["variants"][0]["final_mean"] == done.summary["variants"][0]["final_mean"]
+        page = client.get(f"/api/studies/{done.study_id}/report")
+        assert page.status_code == 200 and "the larger critic learning rate" in page.text
+        missing = client.get("/api/studies/nope/summary")
+        assert missing.status_code == 404 and "no study 'nope'" in missing.json()["detail"]
