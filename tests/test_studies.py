@@ -419,31 +419,78 @@ def test_killed_study_resumes(tmp_path):
     assert p.returncode == 0 and p.stderr.count(": skip") == 2, p.stderr
 
 
+def _ray_trial_pids() -> list[int]:
+    """Processes of Ray Tune function trials (their title is ``ray::ImplicitFunc...``)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                cmd = (proc / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if cmd.startswith(b"ray::ImplicitFunc"):
+                pids.append(int(proc.name))
+    return pids
+
+
 @pytest.mark.slow
-def test_ray_tune_path_matches_in_process(tmp_path):
+def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path):
+    """Each variant is a trial; the driver's store gets its events and checkpoints. One
+    trial's worker is SIGKILLed mid-run: Tune retries it from its last checkpoint. Every
+    variant then either equals the in-process run number for number (same seeds), or is
+    the killed one and shows the resume."""
     ray = pytest.importorskip("ray")
-    study = load_study(tiny_study(tmp_path, episodes=3, steps=30))
+    import threading
+
+    study = load_study(tiny_study(tmp_path, episodes=6, steps=60))
     local = run_study(study, "medium", tmp_path / "local", torch_threads=1)
+    killed: list[int] = []
+
+    def kill_one_trial() -> None:
+        deadline = time.time() + 240
+        while time.time() < deadline and not killed:
+            time.sleep(0.3)
+            try:
+                with RunStore(tmp_path / "ray") as store:
+                    busy = [r for r in store.list_runs() if r.episodes_done >= 2]
+            except Exception:
+                continue
+            if busy and busy[0].episodes_done < 6 and (pids := _ray_trial_pids()):
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+
+    killer = threading.Thread(target=kill_one_trial, daemon=True)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
+        killer.start()
         remote = run_study(study, "medium", tmp_path / "ray", ray="auto", torch_threads=1)
     finally:
         ray.shutdown()
+        killer.join(timeout=1)
+    assert killed, "no trial was killed: the test did not exercise the retry"
     assert local.status == remote.status == "finished"
     assert local.study_id == remote.study_id
+    resumed = 0
     with RunStore(tmp_path / "local") as a, RunStore(tmp_path / "ray") as b:
         for variant in local.runs:
             ra, rb = local.runs[variant], remote.runs[variant]
             assert b.get_run(rb).study == remote.study_id
-            ma = [(m.episode, m.experiment, m.value) for m in a.metrics(ra)]
-            mb = [(m.episode, m.experiment, m.value) for m in b.metrics(rb)]
-            assert ma == mb and ma  # same seeds, same numbers, recorded by the driver
+            assert b.get_run(rb).status == "finished"
+            starts = [e.data["start_episode"] for e in b.events_after(rb) if e.kind == "started"]
+            ma = [(m.kind, m.episode, m.experiment, m.value) for m in a.metrics(ra)]
+            mb = [(m.kind, m.episode, m.experiment, m.value) for m in b.metrics(rb)]
+            assert [x[:3] for x in ma] == [x[:3] for x in mb]  # every episode recorded
+            if len(starts) > 1:  # the killed trial: retried from a checkpoint, not from 0
+                resumed += 1
+                assert starts[0] == 0 and 0 < starts[-1] <= 6
+            else:
+                assert ma == mb  # same seeds, same numbers, recorded by the driver
             tags = {c.tag for c in b.checkpoints(rb)}
-            assert {"latest", "stage-0-end", "eval-2"} <= tags  # checkpoints copied back
+            assert {"latest", "stage-0-end", "eval-5"} <= tags  # checkpoints copied back
             assert any(e.kind == "checkpoint" for e in b.events_after(rb))
+    assert resumed == 1
     record = json.loads((remote.folder / "study.json").read_text())
     assert record["sessions"][-1]["backend"] == "ray"
-    assert os.path.isdir(remote.folder / "ray")
 
 
 # -- the dashboard's Studies routes -------------------------------------------------------
