@@ -300,6 +300,21 @@ def test_component_not_learned_and_learns_after_switch():
     assert judge(after, {"v": d})["verdict"] == NOT_REPRODUCED  # d learns within stage 0
 
 
+def test_pairwise_claims_compare_at_the_common_horizon():
+    # a is ahead at episode 19, but has trained on to 49 where it is far ahead; b stopped
+    # at 19: the claim is judged at 19, where they are equal
+    ep_a, ep_b = np.array([9, 19, 29, 39, 49]), np.array([9, 19])
+    a_ret = np.array([[1, 10, 100, 200, 300.0], [2, 11, 110, 210, 310], [1, 9, 90, 190, 290]])
+    b_ret = np.array([[1, 10.0], [2, 11], [1, 9]])
+    a = CurveData(ep_a, a_ret, a_ret[:, :, None], ["c"], [], True)
+    b = CurveData(ep_b, b_ret, b_ret[:, :, None], ["c"], [], False)
+    claim = {"id": "g", "text": "", "kind": "greater", "a": "a", "b": "b"}
+    out = judge(claim, {"a": a, "b": b})
+    assert out["numbers"]["horizon"] == 19
+    assert out["numbers"]["difference"]["point"] == pytest.approx(0.0)
+    assert out["verdict"] == "pending" and out["provisional"] == INCONCLUSIVE
+
+
 def test_unfinished_runs_give_pending_verdicts():
     d = _curves([100, 104, 98])
     d.finished = False

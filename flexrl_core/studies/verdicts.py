@@ -4,6 +4,9 @@
 Each rule is a plain function of per-seed arrays (see ``stats.py``); a verdict is decided
 only by where a 95% CI lies, never by a point estimate alone:
 
+Pairwise claims compare the two variants at the last evaluation both have reached (their
+common horizon: the end of the run once both finished).
+
 - ``greater`` (a ≫ b): the CI of mean(final a) - mean(final b) lies above 0 -> reproduced,
   below 0 -> not reproduced, else inconclusive. ("≫" is judged as ">": how much more is in
   the evidence, not in the verdict.)
@@ -75,6 +78,23 @@ class CurveData:
     def final(self) -> np.ndarray:
         return self.returns[:, -1]
 
+    def until(self, episode: int) -> CurveData:
+        """The evaluations up to ``episode`` (to compare two runs at a common horizon)."""
+        keep = self.episodes <= episode
+        return CurveData(
+            self.episodes[keep],
+            self.returns[:, keep],
+            self.components[:, keep],
+            self.component_names,
+            self.switches,
+            self.finished,
+        )
+
+
+def common_horizon(a: CurveData, b: CurveData) -> int:
+    """The last evaluated episode both curves have reached."""
+    return int(min(a.episodes[-1], b.episodes[-1]))
+
 
 def num(x: float) -> str:
     """A return for reading: one decimal from 10 on, three significant digits below."""
@@ -116,15 +136,22 @@ def _judge(
 ) -> dict[str, Any]:
     if kind in ("greater", "similar", "faster"):
         assert b is not None
+        horizon = common_horizon(a, b)  # a run still training is compared where both are
+        a, b = a.until(horizon), b.until(horizon)
         if kind == "faster":
             xa, xb = auc(a.returns, a.episodes), auc(b.returns, b.episodes)
-            what = "area under the curve (mean return over training)"
+            what = f"area under the curve to episode {horizon} (mean return over training)"
         else:
             xa, xb = a.final, b.final
-            what = "final return"
+            what = f"return at episode {horizon}"
         d = difference_ci(xa, xb)
         ia, ib = interval_estimate(xa, mean), interval_estimate(xb, mean)
-        numbers = {"a": ia.to_dict(), "b": ib.to_dict(), "difference": d.to_dict()}
+        numbers = {
+            "horizon": horizon,
+            "a": ia.to_dict(),
+            "b": ib.to_dict(),
+            "difference": d.to_dict(),
+        }
         text = f"{what}: {claim['a']} {_fmt(ia)}, {claim['b']} {_fmt(ib)}; difference {_fmt(d)}"
         if kind == "similar":
             m = margin * max(abs(ia.point), abs(ib.point))
