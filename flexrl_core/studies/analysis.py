@@ -54,6 +54,15 @@ def load_curves(store: RunStore, run_id: str) -> CurveData:
     )
 
 
+def _open_session_s(record: dict[str, Any]) -> float | None:
+    """Seconds since the open session began, while the study says it is running (its
+    ``wall_s`` counts closed sessions only)."""
+    sessions = record.get("sessions") or []
+    if record.get("status") != "running" or not sessions or "ended_at" in sessions[-1]:
+        return None
+    return time.time() - sessions[-1]["started_at"]
+
+
 def _curve(x: np.ndarray) -> dict[str, list[float]]:
     m, lo, hi = stats.curve_ci(x)
     return {"mean": m.tolist(), "low": lo.tolist(), "high": hi.tolist()}
@@ -138,6 +147,7 @@ def summarize_curves(
         "scale_note": record.get("scale_spec", {}).get("note", ""),
         "status": record.get("status", ""),
         "wall_s": record.get("wall_s", 0.0),
+        "session_running_s": _open_session_s(record),
         "sessions": record.get("sessions", []),
         "created_at": record.get("created_at"),
         "summarized_at": time.time(),

@@ -152,10 +152,10 @@ def add_study(sub: Any) -> None:
 def cmd_report(args: argparse.Namespace) -> int:
     from flexrl_core.studies.analysis import summarize
     from flexrl_core.studies.report import write_report
-    from flexrl_core.studies.runner import read_study_record
+    from flexrl_core.studies.runner import current_definition, read_study_record
 
     try:
-        record = read_study_record(args.data_dir, args.study_id)
+        record = current_definition(read_study_record(args.data_dir, args.study_id))
     except StudyError as exc:
         _err("report", str(exc))
         return EXIT_FAILED

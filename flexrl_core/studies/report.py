@@ -285,6 +285,9 @@ def render_report(summary: dict[str, Any]) -> str:
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(summary.get("summarized_at", 0)))
     title = html.escape(f"{summary['figure']} — {summary['title']}")
     status = html.escape(summary.get("status", ""))
+    wall = _fmt_wall(summary.get("wall_s", 0.0))
+    if summary.get("session_running_s") is not None:
+        wall += f" + {_fmt_wall(summary['session_running_s'])} in the session still running"
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <title>flexrl study {html.escape(summary["study_id"])}</title>
@@ -294,7 +297,7 @@ def render_report(summary: dict[str, Any]) -> str:
 <h1>{title}</h1>
 <div class="meta">study <code>{html.escape(summary["study_id"])}</code> · scale
 <b>{html.escape(summary["scale"])}</b> · status <b>{status}</b> · wall time
-{_fmt_wall(summary.get("wall_s", 0.0))} · ran {html.escape(", ".join(backends) or "—")} ·
+{wall} · ran {html.escape(", ".join(backends) or "—")} ·
 written {when}</div>
 <p>{html.escape(summary.get("comparison", ""))}.</p>
 <p class="note">Scale: {html.escape(summary.get("scale_note", ""))}</p>

@@ -106,6 +106,35 @@ def create_tagged_run(store: RunStore, config: ExperimentConfig, name: str, sid:
     return store.create_run(config, name=name, study=sid).id
 
 
+def refresh_definition(record: dict[str, Any], study: Study) -> dict[str, Any]:
+    """The same id means the same configs: the texts and claims of ``study`` (today's
+    definition) replace the stored ones, so a report judges today's claims."""
+    record.update(
+        title=study.title,
+        figure=study.figure,
+        scale_spec=study.scale(record["scale"]).__dict__,
+        definition=study.to_dict(),
+    )
+    return record
+
+
+def current_definition(record: dict[str, Any]) -> dict[str, Any]:
+    """``record`` with a built-in study's current texts and claims where its configs are
+    unchanged (the id still matches); otherwise as stored."""
+    from flexrl_core.studies.builtin import builtin_studies
+
+    study = builtin_studies().get(record.get("name", ""))
+    if study is None:
+        return record
+    try:
+        configs = expand(study, record["scale"])
+    except StudyError:
+        return record
+    if study_id(study, record["scale"], configs) != record.get("study_id"):
+        return record
+    return refresh_definition(dict(record), study)
+
+
 class StudyRunner:
     """Runs one study into one data folder (see the module docstring)."""
 
@@ -134,14 +163,7 @@ class StudyRunner:
         if path.exists():
             record = read_study_record(self.data_dir, self.study_id)
             record.setdefault("runs", {})
-            # the same id means the same configs; texts and claims are today's
-            record.update(
-                title=self.study.title,
-                figure=self.study.figure,
-                scale_spec=self.study.scale(self.scale).__dict__,
-                definition=self.study.to_dict(),
-            )
-            return record
+            return refresh_definition(record, self.study)
         now = time.time()
         return {
             "study_id": self.study_id,
