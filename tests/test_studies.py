@@ -529,3 +529,30 @@ def test_studies_api_serves_list_summary_and_report(tmp_path):
         assert page.status_code == 200 and "the larger critic learning rate" in page.text
         missing = client.get("/api/studies/nope/summary")
         assert missing.status_code == 404 and "no study 'nope'" in missing.json()["detail"]
+
+
+def test_studies_command_lists_every_figure(capsys):
+    from flexrl_core.cli import main
+
+    assert main(["studies", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    by_name = {r["name"]: r for r in rows}
+    assert by_name["fig7"]["scales"]["thesis"] == {
+        "seeds": 15,
+        "episodes": 500,
+        "note": by_name["fig7"]["scales"]["thesis"]["note"],
+    }
+    assert "5 seeds" in by_name["fig7"]["scales"]["medium"]["note"]  # says what was cut
+
+
+def test_report_uses_todays_claims_while_the_configs_are_unchanged():
+    from flexrl_core.studies.runner import current_definition
+
+    fig7 = builtin_study("fig7")
+    sid = study_id(fig7, "medium", expand(fig7, "medium"))
+    old = {"study_id": sid, "name": "fig7", "scale": "medium", "title": "old",
+           "definition": {"claims": []}}  # fmt: skip
+    assert current_definition(old)["title"] == fig7.title
+    assert len(current_definition(old)["definition"]["claims"]) == len(fig7.claims)
+    moved = {**old, "study_id": "fig7-medium-00000000"}  # other configs: left as stored
+    assert current_definition(moved)["title"] == "old"
