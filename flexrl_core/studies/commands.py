@@ -163,6 +163,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     out = write_report(summary, Path(args.out))
     if args.summary:
         Path(args.summary).write_text(json.dumps(summary, indent=1) + "\n")
+    if args.markdown:
+        from flexrl_core.studies.report import render_markdown
+
+        Path(args.markdown).write_text(render_markdown(summary))
     print(f"report {out}", file=sys.stderr)
     return EXIT_OK
 
@@ -172,6 +176,7 @@ def add_report(sub: Any) -> None:
     p.add_argument("study_id", help="a study id (`<data>/studies/` lists them)")
     p.add_argument("--out", "-o", metavar="FILE.html", required=True)
     p.add_argument("--summary", metavar="FILE.json", help="also write the JSON summary here")
+    p.add_argument("--markdown", metavar="FILE.md", help="also write claims + table as Markdown")
     _data_option(p)
     p.set_defaults(func=cmd_report)
 

@@ -321,6 +321,41 @@ captions).</p>
 """
 
 
+def _ci_text(d: dict[str, float] | None) -> str:
+    return "—" if not d else f"{num(d['point'])} [{num(d['low'])}, {num(d['high'])}]"
+
+
+def render_markdown(summary: dict[str, Any]) -> str:
+    """The claims and the summary table as Markdown (for READMEs and notes)."""
+    lines = [
+        f"**{summary['figure']} — {summary['title']}** (study `{summary['study_id']}`, scale "
+        f"{summary['scale']}, status {summary.get('status', '')})",
+        "",
+        "| claim | verdict | evidence (95% CIs) |",
+        "| --- | --- | --- |",
+    ]
+    for c in summary["claims"]:
+        verdict = c["verdict"] + (f" (provisional: {c['provisional']})" if c.get("provisional")
+                                  else "")  # fmt: skip
+        lines.append(f"| {c['text']} | {verdict} | {c['evidence']} |")
+    lines += [
+        "",
+        "| variant | run | episodes done | last eval | final mean [95% CI] | final IQM [95% CI]"
+        " | AUC [95% CI] | episodes to 80% | verdict |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for v in summary["variants"]:
+        e80 = v.get("episodes_to_80")
+        lines.append(
+            f"| {v['label']} | `{v.get('run_id')}` | {v.get('episodes_done', 0)}/"
+            f"{v.get('episodes_total', '?')} | {v.get('final_episode', '—')} | "
+            f"{_ci_text(v.get('final_mean'))} | {_ci_text(v.get('final_iqm'))} | "
+            f"{_ci_text(v.get('auc'))} | {e80 if e80 is not None else 'not reached'} | "
+            f"{v.get('verdict', '')} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def write_report(summary: dict[str, Any], path: str | Path) -> Path:
     """Write the report atomically; returns its path."""
     path = Path(path)

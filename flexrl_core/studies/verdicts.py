@@ -121,13 +121,14 @@ def judge(claim: dict[str, Any], data: dict[str, CurveData]) -> dict[str, Any]:
     needed = [a] + ([b] if claim.get("b") else [])
     if any(x is None or x.returns.size == 0 for x in needed):
         return {"verdict": PENDING, "evidence": "no evaluations yet", "numbers": {}}
-    if not all(x.finished for x in needed):
-        pending = {"verdict": PENDING, "evidence": "a run it needs has not finished"}
-    else:
-        pending = None
     out = _judge(kind, margin, claim, a, b)
-    if pending:
-        out = {**out, **pending, "provisional": out["verdict"]}
+    if not all(x.finished for x in needed) and out["verdict"] != PENDING:
+        out = {
+            **out,
+            "verdict": PENDING,
+            "provisional": out["verdict"],
+            "evidence": "so far (a run it needs has not finished): " + out["evidence"],
+        }
     return out
 
 
