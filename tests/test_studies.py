@@ -556,3 +556,23 @@ def test_report_uses_todays_claims_while_the_configs_are_unchanged():
     assert len(current_definition(old)["definition"]["claims"]) == len(fig7.claims)
     moved = {**old, "study_id": "fig7-medium-00000000"}  # other configs: left as stored
     assert current_definition(moved)["title"] == "old"
+
+
+def test_rerun_skips_finished_runs_and_retrains_a_deleted_one(tmp_path):
+    study = load_study(tiny_study(tmp_path, episodes=2, steps=10))
+    first = run_study(study, "medium", tmp_path, torch_threads=1)
+    assert first.status == "finished"
+    gone = first.runs["base-critic_lr=0.001"]
+    kept = first.runs["base-critic_lr=0.0003"]
+    with RunStore(tmp_path) as store:
+        store.delete_run(gone)
+        kept_updated = store.get_run(kept).updated_at
+    second = run_study(study, "medium", tmp_path, torch_threads=1)
+    assert second.status == "finished"
+    assert second.runs["base-critic_lr=0.0003"] == kept
+    assert second.runs["base-critic_lr=0.001"] != gone
+    with RunStore(tmp_path) as store:
+        assert store.get_run(kept).updated_at == kept_updated  # not trained again
+        assert store.get_run(second.runs["base-critic_lr=0.001"]).status == "finished"
+    record = json.loads((second.folder / "study.json").read_text())
+    assert len(record["sessions"]) == 2 and record["status"] == "finished"

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.store import STARTABLE, RunStore
+from flexrl_core.store import STARTABLE, RunStore, UnknownRunError
 from flexrl_core.studies.spec import Study, StudyError, expand, study_id
 
 STUDY_FILE, SUMMARY_FILE, REPORT_FILE = "study.json", "summary.json", "report.html"
@@ -189,14 +189,20 @@ class StudyRunner:
     # -- planning -------------------------------------------------------------------------
     def plan(self, store: RunStore) -> dict[str, str]:
         """variant -> what happens to it: ``start``, ``resume``, ``skip`` (finished),
-        ``broken`` (failed/diverged: kept, not retried) or ``busy`` (another process runs it)."""
+        ``broken`` (failed/diverged: kept, not retried; delete the run to retry it) or
+        ``busy`` (another process runs it). A run deleted from the store starts anew."""
         out = {}
         for variant in self.configs:
             run_id = self.record["runs"].get(variant)
             if run_id is None:
                 out[variant] = "start"
                 continue
-            status = store.get_run(run_id).status
+            try:
+                status = store.get_run(run_id).status
+            except UnknownRunError:  # deleted (e.g. in the dashboard): train it anew
+                del self.record["runs"][variant]
+                out[variant] = "start"
+                continue
             if status == DONE:
                 out[variant] = "skip"
             elif status in BROKEN:
