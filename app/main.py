@@ -26,12 +26,13 @@ from flexrl_app.routes import (
     pages,
     presets,
     runs,
+    studies,  # the Studies tab (flexrl_core/studies)
     tasks,
     viewer,
 )
 from flexrl_app.settings import Settings
 
-API_ROUTERS = (health, tasks, presets, config, runs, metrics, checkpoints, viewer)
+API_ROUTERS = (health, tasks, presets, config, runs, metrics, checkpoints, viewer, studies)
 
 
 def create_app(settings: Settings) -> FastAPI:

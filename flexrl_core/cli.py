@@ -38,6 +38,7 @@ from flexrl_core.presets import preset, presets
 from flexrl_core.progress import ProgressView
 from flexrl_core.resources import TooLargeError, check_fits
 from flexrl_core.store import RunRecord, RunStore, StoreError, default_data_dir
+from flexrl_core.studies.commands import add_report, add_studies, add_study
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -502,6 +503,9 @@ COMMANDS: list[Callable[[Any], None]] = [
     _add_show,
     _add_resume,
     _add_export,
+    add_studies,
+    add_study,
+    add_report,  # flexrl_core/studies/commands.py
 ]
 """The library's own commands: each adds its subparser, whose ``func(args)`` returns the
 exit code."""
