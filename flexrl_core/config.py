@@ -112,6 +112,11 @@ class ExperimentConfig(BaseModel):
     """Randomised start states per evaluation (thesis Fig. 7 and 8 captions)."""
     torch_threads: int | None = Field(None, ge=1)
     """Cap on torch's intra-op threads while training; ``None`` leaves torch's default."""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """Matmul precision of the DDPG updates. ``bf16``: forward and backward matmuls in
+    bfloat16 (faster on CPUs with AVX-512 BF16 or AMX, and on GPUs), with float32 weights,
+    gradients, Adam moments and losses; acting and evaluation stay float32. Not in the
+    thesis, which trained in float32."""
 
     @model_validator(mode="after")
     def _check_against_task(self) -> ExperimentConfig:

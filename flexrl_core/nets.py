@@ -1,10 +1,12 @@
-"""Batched flexible networks: E experiments x C columns in one set of tensors.
+"""Batched flexible networks: P learners x C columns in one set of tensors.
 
 Thesis ch. 8, eq. 8-6: ``P[e,i,k] = O[e,i,j] W[e,j,k] + b[e,k]`` — every experiment has its
-own weights, and all experiments are evaluated in one batched matmul. We add a column axis
-C (the multi-column actor of thesis §4-2 / Fig. 3 and the multi-column and progressive
-critics of ch. 5), so a layer's weight is ``(E, C, in, out)`` and activations are
-``(E, C, B, features)``.
+own weights, and all experiments are evaluated in one batched matmul. The leading axis here
+is the learner axis P (an experiment of flexible/normal DDPG, or one sub-agent of an
+experiment of decentralized DDPG; see ``agents/ddpg.py``). We add a column axis C (the
+multi-column actor of thesis §4-2 / Fig. 3 and the multi-column and progressive critics of
+ch. 5), so a layer's weight is ``(P, C, in, out)`` and activations are
+``(P, C, B, features)``.
 
 Flexibility (thesis §4-1): networks always have the final stage's input and output sizes.
 Inputs not yet in the curriculum arrive as exact zeros, and the weights leaving them start
@@ -13,7 +15,7 @@ they stay zero — under Adam too, whose step is ``m / (sqrt(v) + eps) = 0`` for
 that has only ever seen zero gradients — and a new stage starts from the old functions.
 
 Two kinds of zero are kept apart:
-- ``zero_init`` (E, C, in): start at zero, free to learn once the input is non-zero.
+- ``zero_init`` (P, C, in): start at zero, free to learn once the input is non-zero.
 - ``connect`` (C, in): structural; weights outside it are multiplied by 0 in every forward
   pass and never exist (the multi-column critic's "inputs of a stage connect to one
   column only", thesis §5-1).
@@ -34,9 +36,9 @@ OUTPUT_INIT = 3e-3
 
 
 class ColumnMLP(nn.Module):
-    """C columns of an MLP for each of E experiments, in batched tensors.
+    """C columns of an MLP for each of P learners, in batched tensors.
 
-    Input (E, B, n_in), shared by all columns; output (E, C, B, n_out). With
+    Input (P, B, n_in), shared by all columns; output (P, C, B, n_out). With
     ``lateral=True`` each layer after the first of column k also receives the previous
     layer of every column j < k through zero-initialised lateral weights (progressive
     networks, Rusu et al. 2016; thesis ch. 5 and §9 recommendations).
@@ -44,7 +46,7 @@ class ColumnMLP(nn.Module):
 
     def __init__(
         self,
-        E: int,
+        P: int,
         C: int,
         n_in: int,
         hidden: int,
@@ -59,26 +61,26 @@ class ColumnMLP(nn.Module):
         super().__init__()
         if layers < 1:
             raise ValueError(f"need at least one hidden layer, got {layers}")
-        self.E, self.C, self.n_in, self.hidden, self.n_out = E, C, n_in, hidden, n_out
+        self.P, self.C, self.n_in, self.hidden, self.n_out = P, C, n_in, hidden, n_out
         self.slope = slope
         sizes = [n_in] + [hidden] * layers + [n_out]
         self.weights = nn.ParameterList(
-            nn.Parameter(torch.empty(E, C, a, b)) for a, b in itertools.pairwise(sizes)
+            nn.Parameter(torch.empty(P, C, a, b)) for a, b in itertools.pairwise(sizes)
         )
-        self.biases = nn.ParameterList(nn.Parameter(torch.zeros(E, C, 1, b)) for b in sizes[1:])
+        self.biases = nn.ParameterList(nn.Parameter(torch.zeros(P, C, 1, b)) for b in sizes[1:])
         connect = torch.ones(C, n_in, dtype=torch.bool) if connect is None else connect.bool()
         if connect.shape != (C, n_in):
             raise ValueError(f"connect mask must be ({C}, {n_in}), got {tuple(connect.shape)}")
         self.register_buffer("connect", connect[None, :, :, None].float())  # (1, C, in, 1)
         self._structural = not bool(connect.all())  # skip the multiply when all connect
-        zero_init = torch.zeros(E, C, n_in, dtype=torch.bool) if zero_init is None else zero_init
-        self.register_buffer("zero_init", zero_init.expand(E, C, n_in).bool().clone())
+        zero_init = torch.zeros(P, C, n_in, dtype=torch.bool) if zero_init is None else zero_init
+        self.register_buffer("zero_init", zero_init.expand(P, C, n_in).bool().clone())
         self.lateral = lateral and C > 1
         if self.lateral:
             # Lateral into layer l (l = 1..layers) from layer l-1 of earlier columns:
             # a (C*h_in, C*h_out) block matrix whose blocks j -> k exist only for j < k.
             self.laterals = nn.ParameterList(
-                nn.Parameter(torch.zeros(E, C * a, C * b)) for a, b in itertools.pairwise(sizes[1:])
+                nn.Parameter(torch.zeros(P, C * a, C * b)) for a, b in itertools.pairwise(sizes[1:])
             )
             for i, (a, b) in enumerate(itertools.pairwise(sizes[1:])):
                 block = torch.ones(C, C).tril(-1).T  # block[j, k] = 1 for j < k
@@ -88,11 +90,11 @@ class ColumnMLP(nn.Module):
 
     @torch.no_grad()
     def reset_parameters(self, generators: list[torch.Generator]) -> None:
-        """Initialise each experiment from its own generator (same seed, same weights,
-        whatever E is): He-uniform for leaky ReLU (He et al. 2015, the activation the
+        """Initialise each learner from its own generator (same seed, same weights,
+        whatever P is): He-uniform for leaky ReLU (He et al. 2015, the activation the
         thesis cites), small uniform output layer, zero biases and laterals."""
-        if len(generators) != self.E:
-            raise ValueError(f"need {self.E} generators, got {len(generators)}")
+        if len(generators) != self.P:
+            raise ValueError(f"need {self.P} generators, got {len(generators)}")
         gain = math.sqrt(2.0 / (1.0 + self.slope**2))
         fan_in_first = self.connect[0, :, :, 0].sum(dim=1).clamp(min=1.0)  # (C,)
         last = len(self.weights) - 1
@@ -117,29 +119,49 @@ class ColumnMLP(nn.Module):
                 lat.zero_()
 
     def forward(self, x: Tensor) -> Tensor:
-        """x (E, B, n_in) -> (E, C, B, n_out)."""
-        E, B = x.shape[0], x.shape[1]
-        w0 = self.weights[0] * self.connect if self._structural else self.weights[0]
-        h = _affine(x.unsqueeze(1).expand(E, self.C, B, x.shape[2]), w0, self.biases[0])
-        for i in range(1, len(self.weights)):
-            h = F.leaky_relu(h, self.slope)  # (E, C, B, H)
-            z = _affine(h, self.weights[i], self.biases[i])
-            if self.lateral:
+        """x (P, B, n_in) -> (P, C, B, n_out)."""
+        P, B = x.shape[0], x.shape[1]
+        h = x.unsqueeze(1).expand(P, self.C, B, x.shape[2])
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if i == 0 and self._structural:
+                w = w * self.connect
+            slope = None if i == last else self.slope
+            if self.lateral and i > 0:
+                z = _affine(h, w, b)
                 lat = self.laterals[i - 1] * getattr(self, f"lateral_mask{i - 1}")
-                flat = h.permute(0, 2, 1, 3).reshape(E, B, -1)  # (E, B, C*H)
-                z = z + torch.bmm(flat, lat).view(E, B, self.C, -1).permute(0, 2, 1, 3)
-            h = z
+                flat = h.permute(0, 2, 1, 3).reshape(P, B, -1)  # (P, B, C*H)
+                z = z + torch.bmm(flat, lat).view(P, B, self.C, -1).permute(0, 2, 1, 3)
+                h = z if slope is None else F.leaky_relu(z, slope, inplace=True)
+            else:
+                h = _affine(h, w, b, slope)  # (P, C, B, out)
         return h
 
 
-def _affine(h: Tensor, w: Tensor, b: Tensor) -> Tensor:
-    """(E, C, B, in) @ (E, C, in, out) + (E, C, 1, out) as one fused batched matmul
-    (thesis eq. 8-6 with a column axis); fusing the bias saved ~7% of an update."""
-    E, C, B, n_in = h.shape
-    out = torch.baddbmm(
-        b.reshape(E * C, 1, -1), h.reshape(E * C, B, n_in), w.reshape(E * C, n_in, -1)
-    )
-    return out.view(E, C, B, -1)
+def _affine(h: Tensor, w: Tensor, b: Tensor, slope: float | None = None) -> Tensor:
+    """(P, C, B, in) @ (P, C, in, out) + (P, C, 1, out), then leaky ReLU unless ``slope``
+    is None (thesis eq. 8-6 with a column axis).
+
+    One fused batched matmul (bias included: that saved ~7% of an update), the activation
+    in place on its result: baddbmm's backward needs neither, and leaky ReLU's backward
+    works from its output (slope >= 0). In place on the matmul's own result, not on a view
+    of it, which autograd would have to copy back into the base (``CopySlices``).
+
+    A layer with one output (every critic's last layer, and the actor's when each column
+    drives one action) is a batched dot product instead, in float32 even under bf16
+    autocast: BLAS's batched GEMM with N = 1 runs at ~2 GFLOP/s here, a ~200 µs call for
+    0.4 MFLOP, in the forward and twice more in the backward."""
+    P, C, B, n_in = h.shape
+    if w.shape[-1] == 1:
+        with torch.autocast(h.device.type, enabled=False):
+            out = torch.linalg.vecdot(h.float(), w.transpose(-1, -2)).unsqueeze(-1) + b
+    else:
+        out = torch.baddbmm(
+            b.reshape(P * C, 1, -1), h.reshape(P * C, B, n_in), w.reshape(P * C, n_in, -1)
+        )
+    if slope is not None:
+        out = F.leaky_relu(out, slope, inplace=True)
+    return out.view(P, C, B, -1)
 
 
 class Actor(nn.Module):
@@ -153,7 +175,7 @@ class Actor(nn.Module):
 
     def __init__(
         self,
-        E: int,
+        P: int,
         n_states: int,
         action_columns: list[list[int]],
         hidden: int,
@@ -164,21 +186,27 @@ class Actor(nn.Module):
     ) -> None:
         super().__init__()
         self.n_actions = sum(len(c) for c in action_columns)
-        C, G = len(action_columns), max(len(c) for c in action_columns)
-        self.net = ColumnMLP(E, C, n_states, hidden, layers, G, slope=slope, zero_init=zero_init)
-        # action a is slot (column c, position p) of the flattened (C * G) outputs
+        # every column has ``slots`` outputs, the most actions any column drives; a column
+        # with fewer leaves its last outputs unused
+        C, slots = len(action_columns), max(len(c) for c in action_columns)
+        self.net = ColumnMLP(
+            P, C, n_states, hidden, layers, slots, slope=slope, zero_init=zero_init
+        )
+        # action a is slot (column c, position k) of the flattened (C * slots) outputs
         flat = torch.empty(self.n_actions, dtype=torch.long)
         for c, actions in enumerate(action_columns):
-            for p, a in enumerate(actions):
-                flat[a] = c * G + p
+            for k, a in enumerate(actions):
+                flat[a] = c * slots + k
         self.register_buffer("flat_index", flat)
+        # the common case, one action per column in action order, needs no gather
+        self._identity = bool(torch.equal(flat, torch.arange(C * slots)))
 
     def forward(self, states: Tensor) -> Tensor:
-        """states (E, B, S), already masked -> actions (E, B, A) in [-1, 1]."""
-        out = self.net(states)  # (E, C, B, G)
-        E, C, B, G = out.shape
-        out = out.permute(0, 2, 1, 3).reshape(E, B, C * G)
-        return torch.tanh(out.index_select(2, self.flat_index))
+        """states (P, B, S), already masked -> actions (P, B, A) in [-1, 1]."""
+        out = self.net(states)  # (P, C, B, slots)
+        P, C, B, slots = out.shape
+        out = out.permute(0, 2, 1, 3).reshape(P, B, C * slots)
+        return torch.tanh(out if self._identity else out.index_select(2, self.flat_index))
 
 
 class Critic(nn.Module):
@@ -196,7 +224,7 @@ class Critic(nn.Module):
 
     def __init__(
         self,
-        E: int,
+        P: int,
         n_inputs: int,
         input_groups: Tensor,
         hidden: int,
@@ -210,13 +238,13 @@ class Critic(nn.Module):
         self.kind = kind
         if kind == "single":
             self.net = ColumnMLP(
-                E, 1, n_inputs, hidden, layers, 1, slope=slope, zero_init=zero_init
+                P, 1, n_inputs, hidden, layers, 1, slope=slope, zero_init=zero_init
             )
         elif kind in ("multi_column", "progressive"):
             groups = sorted(int(g) for g in input_groups.unique() if g >= 0)
             connect = torch.stack([input_groups == g for g in groups])  # (C, in)
             self.net = ColumnMLP(
-                E,
+                P,
                 len(groups),
                 n_inputs,
                 hidden,
@@ -233,6 +261,6 @@ class Critic(nn.Module):
             )
 
     def forward(self, states: Tensor, actions: Tensor) -> Tensor:
-        """states (E, B, S), actions (E, B, A), both masked -> Q (E, B)."""
-        out = self.net(torch.cat([states, actions], dim=-1))  # (E, C, B, 1)
+        """states (P, B, S), actions (P, B, A), both masked -> Q (P, B)."""
+        out = self.net(torch.cat([states, actions], dim=-1))  # (P, C, B, 1)
         return out.sum(dim=1).squeeze(-1)  # thesis Fig. 5-2: column outputs summed

@@ -69,6 +69,11 @@ class DDPGLearners:
         P, S, A = len(seeds), spec.n_observations, spec.n_actions
         self.P, self.S, self.A, self.device = P, S, A, device
         self.gamma, self.tau, self.batch_size = config.gamma, config.tau, config.batch_size
+        # precision = "bf16": the update's matmuls (forward and backward) in bfloat16 through
+        # autocast; parameters, gradients, Adam's moments, targets and losses stay float32
+        # (mixed precision with float32 master weights). Not in the thesis (float32).
+        self.precision = config.precision
+        self._bf16 = config.precision == "bf16"
         cols = layout.action_columns
         column_groups = np.stack(
             [[min(layout.action_groups[p, a] for a in c) for c in cols] for p in range(P)]
@@ -142,17 +147,22 @@ class DDPGLearners:
         respects the current stage."""
         sm, am = self.state_mask, self.action_mask
         s, a, s2 = batch.states * sm, batch.actions * am, batch.next_states * sm
-        with torch.no_grad():
-            a2 = self.actor_target(s2) * am
-            y = batch.rewards + self.gamma * batch.not_done * self.critic_target(s2, a2)
-        td = self.critic(s, a) - y  # (P, B)
-        critic_loss = td.pow(2).mean(dim=1)  # (P,)
+        # Two autocast regions, not one: autocast caches its bf16 copies of the weights
+        # until the region ends, and the actor's loss must see the critic after its step.
+        with self._mixed():
+            with torch.no_grad():
+                a2 = self.actor_target(s2) * am
+                q2 = self.critic_target(s2, a2).float()
+                y = batch.rewards + self.gamma * batch.not_done * q2
+            td = self.critic(s, a).float() - y  # (P, B)
+            critic_loss = td.pow(2).mean(dim=1)  # (P,)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.sum().backward()
         self.critic_opt.step()
 
-        q = self.critic(s, self.actor(s) * am)  # (P, B)
-        actor_loss = -q.mean(dim=1)
+        with self._mixed():
+            q = self.critic(s, self.actor(s) * am).float()  # (P, B)
+            actor_loss = -q.mean(dim=1)
         self.actor_opt.zero_grad(set_to_none=True)
         # Only the actor's gradients are wanted; the critic is not touched here.
         actor_loss.sum().backward(inputs=self._actor_params)
@@ -163,6 +173,9 @@ class DDPGLearners:
             torch._foreach_lerp_(self._actor_target_params, self._actor_params, self.tau)
             torch._foreach_lerp_(self._critic_target_params, self._critic_params, self.tau)
         return UpdateMetrics(critic_loss.detach(), actor_loss.detach())
+
+    def _mixed(self) -> torch.autocast:
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self._bf16)
 
     def state_dict(self) -> dict:
         return {
