@@ -11,7 +11,7 @@ the 3D viewer exactly (``qpos`` of every step, the stage's MJCF).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -58,23 +58,6 @@ class Rollout:
     components: np.ndarray  # (T, C)
     qpos: np.ndarray  # (T + 1, nq)
     model_xml: str | None
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "task": self.task,
-            "experiment": self.experiment,
-            "stage": self.stage,
-            "observation_names": self.observation_names,
-            "action_names": self.action_names,
-            "reward_components": self.reward_components,
-            "control_timestep": self.control_timestep,
-            "states": self.states.tolist(),
-            "actions": self.actions.tolist(),
-            "rewards": self.rewards.tolist(),
-            "components": self.components.tolist(),
-            "qpos": self.qpos.tolist(),
-            "model_xml": self.model_xml,
-        }
 
 
 def record_rollout(

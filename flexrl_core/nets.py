@@ -118,12 +118,26 @@ class ColumnMLP(nn.Module):
             for lat in self.laterals:
                 lat.zero_()
 
+    def _apply(self, fn, recurse=True):
+        self._layer_cache = None  # .to() / .cuda() may replace the parameter objects
+        return super()._apply(fn, recurse)
+
+    def _layers(self) -> list[tuple[Tensor, Tensor]]:
+        """(weight, bias) per layer, cached: indexing a ParameterList goes through string
+        keys and getattr, ~0.8 ms of Python per update at E = 1 (cProfile)."""
+        cache = self.__dict__.get("_layer_cache")
+        if cache is None:
+            cache = list(zip(self.weights, self.biases, strict=True))
+            self.__dict__["_layer_cache"] = cache
+        return cache
+
     def forward(self, x: Tensor) -> Tensor:
         """x (P, B, n_in) -> (P, C, B, n_out)."""
         P, B = x.shape[0], x.shape[1]
         h = x.unsqueeze(1).expand(P, self.C, B, x.shape[2])
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+        layers = self._layers()
+        last = len(layers) - 1
+        for i, (w, b) in enumerate(layers):
             if i == 0 and self._structural:
                 w = w * self.connect
             slope = None if i == last else self.slope
