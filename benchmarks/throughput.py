@@ -515,24 +515,40 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved rounds")
     parser.add_argument("--scaling", default=",".join(map(str, SCALING)), help="E values")
+    parser.add_argument("--precisions", default="fp32,bf16")
+    parser.add_argument("--sequential", default=",".join(map(str, SEQUENTIAL)), help="E values")
+    parser.add_argument("--no-ceiling", action="store_true")
     parser.add_argument("--no-profile", action="store_true")
+    parser.add_argument(
+        "--merge",
+        nargs="+",
+        type=Path,
+        help="only combine these result files (runs of parts of this benchmark) into --out",
+    )
     parser.add_argument("--no-whole-run", action="store_true")
     parser.add_argument("--whole-run", default="15,8,200,2", help="E,episodes,steps,interval")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
+    if args.merge:
+        parts = [json.loads(f.read_text()) for f in args.merge]
+        args.out.write_text(json.dumps({"parts": parts}, indent=2) + "\n")
+        print(f"wrote {args.out} from {len(parts)} parts")
+        return
     torch.set_num_threads(args.threads)
-    scaling = [int(e) for e in args.scaling.split(",")]
+    scaling = [int(e) for e in args.scaling.split(",") if e]
+    precisions = [p for p in args.precisions.split(",") if p]
+    sequential = [int(e) for e in args.sequential.split(",") if e]
     sb3_version = _sb3_available()
 
     # Every configuration is measured `--repeats` times in interleaved rounds: the best
     # round is the headline (other load only ever slows a round down), and the rounds'
     # spread is the noise.
     plan: list[tuple[str, int, Callable[[], dict[str, Any] | None]]] = []
-    for precision in ("fp32", "bf16"):
+    for precision in precisions:
         for E in scaling:
             name = f"flexrl batched E={E} {precision}"
             plan.append((name, E, partial(measure_flexrl, E, args.steps, precision)))
-    for E in SEQUENTIAL:
+    for E in sequential:
         plan.append(
             (f"flexrl sequential {E} x E=1 fp32", E, partial(measure_sequential, E, args.steps))
         )
@@ -607,7 +623,8 @@ def main() -> None:
         for r in rows
         if "bytes_per_experiment" in r and r["config"].endswith("fp32")
     }
-    print("\nmemory per experiment (bytes, fp32):")
+    if memory:
+        print("\nmemory per experiment (bytes, fp32):")
     for E, m in memory.items():
         print(
             f"  E={E:3d}: tensors {m['networks_grads_adam']:,} + replay {m['replay']:,}; "
@@ -615,7 +632,7 @@ def main() -> None:
         )
 
     ceilings = []
-    for precision in ("fp32", "bf16"):
+    for precision in [] if args.no_ceiling else precisions:
         ceil = measure_ceiling(15, precision)
         ceilings.append(ceil)
         print(
@@ -670,7 +687,7 @@ def main() -> None:
     profiles = None
     if not args.no_profile:
         profiles = {}
-        for precision in ("fp32", "bf16"):
+        for precision in precisions:
             cprof, tprof = profile_step(15, min(args.steps, 100), precision)
             print(f"\n[{precision}] " + cprof)
             print(f"torch.profiler, one E = 15 episode, {precision}, by self CPU time:")
