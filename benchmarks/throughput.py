@@ -36,6 +36,15 @@ Also measured:
 
 Writes ``benchmarks/results/throughput.json``.
 
+Tried and not adopted (December 2026, 1 thread, AMD EPYC with AVX-512 BF16, shared):
+``torch.compile`` (inductor C++) of the four networks' forward passes compiled in 66 s and
+made the update slower (53-57 ms against 30 ms eager, CPU time); oneDNN's
+``torch.backends.mkldnn.matmul.fp32_precision = "bf16"`` made fp32 matmuls ~14% faster
+here (it ran oneDNN's fp32 kernel) but would silently switch to bf16 on AMX machines;
+larger malloc mmap/trim thresholds (the update page-faults only ~6 times); batching the
+evaluation further (``mujoco.rollout``): evaluation is already one policy call per step for
+all E x eval_starts instances and ~8% of a whole run.
+
     .venv/bin/python benchmarks/throughput.py [--steps 300] [--threads 1] [--repeats 3]
 """
 
