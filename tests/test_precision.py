@@ -96,10 +96,8 @@ def test_bf16_forward_and_gradients_agree_with_fp32():
 
 
 def test_bf16_batched_experiments_equal_separate_runs():
-    """Thesis eq. 8-6 in bf16: E = 3 batched gives each experiment what E = 1 gives.
-
-    Tolerance 1e-3 (fp32: 1e-4): the bf16 kernels may block a batch of 3 and of 1
-    differently, and rounding differences in bf16 are 2^-9 relative, not 2^-24."""
+    """Thesis eq. 8-6 in bf16: E = 3 batched gives each experiment what E = 1 gives, within
+    the fp32 test's 1e-4 (measured: 3e-8; the bf16 kernels compute each batch entry alike)."""
     kw = dict(
         task="pendulum",
         episodes=3,
@@ -115,8 +113,8 @@ def test_bf16_batched_experiments_equal_separate_runs():
         np.testing.assert_allclose(
             np.array(batched.episode_returns)[:, e],
             np.array(alone.episode_returns)[:, 0],
-            rtol=1e-3,
-            atol=1e-3,
+            rtol=1e-4,
+            atol=1e-4,
         )
 
 
