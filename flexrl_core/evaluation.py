@@ -11,7 +11,7 @@ the 3D viewer exactly (``qpos`` of every step, the stage's MJCF).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -29,7 +29,7 @@ def evaluate(agent: Agent, task: Task, rngs: list[np.random.Generator], steps: i
     major: instances e*n .. e*n+n-1 belong to experiment e)."""
     E = agent.E
     n = task.num_instances // E
-    state_mask = agent.experiment_masks(agent.stage)[0]
+    state_mask = agent.stage_masks(agent.stage)[0]
     obs = task.reset(rngs)
     returns = np.zeros(task.num_instances)
     comps = np.zeros((task.num_instances, len(task.spec.reward_components)))
@@ -59,23 +59,6 @@ class Rollout:
     qpos: np.ndarray  # (T + 1, nq)
     model_xml: str | None
 
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "task": self.task,
-            "experiment": self.experiment,
-            "stage": self.stage,
-            "observation_names": self.observation_names,
-            "action_names": self.action_names,
-            "reward_components": self.reward_components,
-            "control_timestep": self.control_timestep,
-            "states": self.states.tolist(),
-            "actions": self.actions.tolist(),
-            "rewards": self.rewards.tolist(),
-            "components": self.components.tolist(),
-            "qpos": self.qpos.tolist(),
-            "model_xml": self.model_xml,
-        }
-
 
 def record_rollout(
     agent: Agent, task: Task, experiment: int, seed: int, steps: int | None = None
@@ -88,7 +71,7 @@ def record_rollout(
         raise ValueError("record_rollout needs a one-instance task")
     steps = steps or agent.config.episode_length()
     spec = task.spec
-    state_mask = agent.experiment_masks(agent.stage)[0]
+    state_mask = agent.stage_masks(agent.stage)[0]
     obs = task.reset([np.random.default_rng(seed)])
     states, actions, rewards, comps, qpos = [obs[0]], [], [], [], [task.qpos()[0]]
     batch = np.zeros((agent.E, 1, spec.n_observations))

@@ -277,7 +277,7 @@ def rollout_for(agent: Agent, experiment: int, seed: int, steps: int | None = No
     links), from the start drawn with ``seed``."""
     _check_experiment(agent, experiment)
     task = make_task(agent.config.task, 1)
-    state_mask, action_mask = agent.experiment_masks(agent.stage)
+    state_mask, action_mask = agent.stage_masks(agent.stage)
     task.set_stage(agent.stage, state_mask, action_mask)
     return record_rollout(agent, task, experiment, seed, steps or agent.config.episode_length())
 
@@ -365,7 +365,7 @@ def _others(names: Sequence[str], base: np.ndarray, skip: set[int]) -> dict[str,
 
 def _unobserved(agent: Agent, entries: list[str]) -> tuple[str, ...]:
     spec = agent.spec
-    s_mask, a_mask = agent.experiment_masks(agent.stage)
+    s_mask, a_mask = agent.stage_masks(agent.stage)
     out = []
     for name in entries:
         if name in spec.observation_names:

@@ -134,7 +134,7 @@ class Trainer:
     def enter_stage(self, stage: int) -> None:
         """Masks of ``stage`` everywhere; replay emptied (thesis §4-2)."""
         self.agent.set_stage(stage)
-        s_mask, a_mask = self.agent.experiment_masks(stage)
+        s_mask, a_mask = self.agent.stage_masks(stage)
         self.task.set_stage(stage, s_mask, a_mask)
         self.eval_task.set_stage(stage, s_mask, a_mask)
         self.replay.clear()
@@ -147,7 +147,7 @@ class Trainer:
         Returns (returns (E,), component returns (E, C), mean critic loss (P,))."""
         agent, learners, cfg = self.agent, self.agent.learners, self.config
         dev = agent.device
-        s_mask, a_mask = agent.experiment_masks(agent.stage)
+        s_mask, a_mask = agent.stage_masks(agent.stage)
         s_mask_t = torch.as_tensor(s_mask, device=dev)
         a_mask_t = torch.as_tensor(a_mask, device=dev)
         l_smask = learners.state_mask[:, 0]  # (P, S)

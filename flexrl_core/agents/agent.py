@@ -80,12 +80,12 @@ class Agent:
         self.set_stage(0)
 
     # -- stages and masks ---------------------------------------------------------------
-    def experiment_masks(self, stage: int) -> tuple[np.ndarray, np.ndarray]:
+    def stage_masks(self, stage: int) -> tuple[np.ndarray, np.ndarray]:
         st = self.curriculum.stages[stage]
         return st.state_mask, st.action_mask
 
     def set_stage(self, stage: int) -> None:
-        s_mask, a_mask = self.experiment_masks(stage)
+        s_mask, a_mask = self.stage_masks(stage)
         sm = np.tile(self._sub_s * s_mask, (self.E, 1))  # (P, S)
         am = np.tile(self._sub_a * a_mask, (self.E, 1))  # (P, A)
         self.learners.set_masks(sm, am)
