@@ -35,14 +35,17 @@ Choices the thesis leaves open:
   5 rad/s for the velocities), so the networks barely see where the target is. They are
   given in units of eq. 13's reward radius, 0.16 m (mean ≈ 0.8, at most 3): distance 1 is
   where the reward reaches 0. Measured (normal DDPG, 3 seeds, 25 episodes of 200 steps,
-  lr 1e-3, ``benchmarks/reacher_learning.py``): evaluation return 86 ± 4 (mean ± std over
+  lr 1e-3, ``actor_preact_penalty`` 0.01, ``benchmarks/reacher_learning.py``, the metre
+  run with ``Reacher._DISTANCE_UNIT = 1``): evaluation return 86 ± 4 (mean ± std over
   seeds) against 53 ± 8 in metres; the zero-action policy scores 14 ± 32 (50 starts).
 * Why DDPG did not learn before (issue 10) was the agent, not this task: the actor's
   tanh saturated, here (94-98 % of actions at ±1 within 1 000-5 000 updates, pre-tanh
   |z| ≈ 15-38) as on dm_control's own reacher-easy (``dmc_reacher.py``: 99-100 %,
-  |z| ≈ 115-210), so the arm spun at full torque; fixed for every task by
-  ``ExperimentConfig.actor_preact_penalty``. Gear, damping, time step and episode length
-  stay as they were.
+  |z| ≈ 115-210), so the arm spun at full torque. ``ExperimentConfig.actor_preact_penalty``
+  (every task) keeps the actor out of saturation; with it flexible DDPG learns at Table
+  4's rates, normal DDPG at lr 1e-3 (``tests/test_reacher_learning.py``) but not yet
+  at 1e-4 over 100 episodes of 250 steps (README, known limits). Gear, damping, time step
+  and episode length stay as they were: nothing measured pointed at them.
 * The target is a small body on two slide joints (no forces act on them, so it stays
   put): its position is part of ``qpos``, and a recorded rollout replays with the target
   in place from ``qpos`` alone.
