@@ -31,6 +31,9 @@ def _record(settings: SettingsDep, study_id: str) -> dict[str, Any]:
         raise HTTPException(status_code=404, detail=str(exc)) from None
 
 
+NOT_FOUND = {404: {"description": "no such study in the data folder"}}
+
+
 @router.get("", summary="studies in the data folder, newest first")
 def list_studies(settings: SettingsDep) -> list[dict[str, Any]]:
     records = list_study_records(settings.data_dir)
@@ -39,13 +42,20 @@ def list_studies(settings: SettingsDep) -> list[dict[str, Any]]:
     return [{k: r.get(k) for k in keys} for r in records]
 
 
-@router.get("/{study_id}/summary", summary="statistics and verdicts, computed now")
+@router.get(
+    "/{study_id}/summary", summary="statistics and verdicts, computed now", responses=NOT_FOUND
+)
 async def study_summary(settings: SettingsDep, study_id: StudyId) -> dict[str, Any]:
     record = _record(settings, study_id)
     return await to_thread.run_sync(summarize, settings.data_dir, record)
 
 
-@router.get("/{study_id}/report", response_class=HTMLResponse, summary="the report page")
+@router.get(
+    "/{study_id}/report",
+    response_class=HTMLResponse,
+    summary="the report page",
+    responses=NOT_FOUND,
+)
 async def study_report(settings: SettingsDep, study_id: StudyId) -> HTMLResponse:
     record = _record(settings, study_id)
     summary = await to_thread.run_sync(summarize, settings.data_dir, record)
