@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
+from typing import Self
 
 import torch
 import torch.nn.functional as F
@@ -43,6 +45,10 @@ class ColumnMLP(nn.Module):
     layer of every column j < k through zero-initialised lateral weights (progressive
     networks, Rusu et al. 2016; thesis ch. 5 and §9 recommendations).
     """
+
+    # buffers (register_buffer), typed here: nn.Module.__getattr__ says Tensor | Module
+    connect: Tensor
+    zero_init: Tensor
 
     def __init__(
         self,
@@ -118,9 +124,11 @@ class ColumnMLP(nn.Module):
             for lat in self.laterals:
                 lat.zero_()
 
-    def _apply(self, fn, recurse=True):
+    def _apply(self, fn: Callable[[Tensor], Tensor], recurse: bool = True) -> Self:
         self._layer_cache = None  # .to() / .cuda() may replace the parameter objects
-        return super()._apply(fn, recurse)
+        # torch leaves Module._apply unannotated
+        result: Self = super()._apply(fn, recurse)  # type: ignore[no-untyped-call]
+        return result
 
     def _layers(self) -> list[tuple[Tensor, Tensor]]:
         """(weight, bias) per layer, cached: indexing a ParameterList goes through string
@@ -166,6 +174,7 @@ def _affine(h: Tensor, w: Tensor, b: Tensor, slope: float | None = None) -> Tens
     autocast: BLAS's batched GEMM with N = 1 runs at ~2 GFLOP/s here, a ~200 µs call for
     0.4 MFLOP, in the forward and twice more in the backward."""
     P, C, B, n_in = h.shape
+    out: Tensor
     if w.shape[-1] == 1:
         with torch.autocast(h.device.type, enabled=False):
             out = torch.linalg.vecdot(h.float(), w.transpose(-1, -2)).unsqueeze(-1) + b
@@ -186,6 +195,8 @@ class Actor(nn.Module):
     states of another curriculum group than the column's start at zero (Fig. 3 caption: no
     coordination assumed at first) and may grow once both are open.
     """
+
+    flat_index: Tensor  # a buffer (register_buffer)
 
     def __init__(
         self,
@@ -221,7 +232,7 @@ class Actor(nn.Module):
 
     def preactivation(self, states: Tensor) -> Tensor:
         """states (P, B, S), already masked -> the actions before the tanh, (P, B, A)."""
-        out = self.net(states)  # (P, C, B, slots)
+        out: Tensor = self.net(states)  # (P, C, B, slots)
         P, C, B, slots = out.shape
         out = out.permute(0, 2, 1, 3).reshape(P, B, C * slots)
         return out if self._identity else out.index_select(2, self.flat_index)
@@ -259,7 +270,9 @@ class Critic(nn.Module):
                 P, 1, n_inputs, hidden, layers, 1, slope=slope, zero_init=zero_init
             )
         elif kind in ("multi_column", "progressive"):
-            groups = sorted(int(g) for g in input_groups.unique() if g >= 0)
+            # Tensor.unique is unannotated in torch
+            uniq = input_groups.unique()  # type: ignore[no-untyped-call]
+            groups = sorted(int(g) for g in uniq if g >= 0)
             connect = torch.stack([input_groups == g for g in groups])  # (C, in)
             self.net = ColumnMLP(
                 P,
@@ -280,5 +293,5 @@ class Critic(nn.Module):
 
     def forward(self, states: Tensor, actions: Tensor) -> Tensor:
         """states (P, B, S), actions (P, B, A), both masked -> Q (P, B)."""
-        out = self.net(torch.cat([states, actions], dim=-1))  # (P, C, B, 1)
+        out: Tensor = self.net(torch.cat([states, actions], dim=-1))  # (P, C, B, 1)
         return out.sum(dim=1).squeeze(-1)  # thesis Fig. 5-2: column outputs summed

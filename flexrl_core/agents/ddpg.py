@@ -13,7 +13,7 @@ critic's action input (thesis §4-1).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -24,7 +24,7 @@ from flexrl_core.nets import Actor, Critic
 from flexrl_core.replay import Batch
 
 # One fused kernel per parameter for Adam's elementwise maths (it was ~40% of an update).
-_ADAM = {"fused": True}
+_ADAM: dict[str, Any] = {"fused": True}
 
 
 class UpdateMetrics(NamedTuple):
@@ -112,10 +112,10 @@ class DDPGLearners:
         self.critic.to(device)
         self.actor_target = _clone(self.actor)
         self.critic_target = _clone(self.critic)
-        self._actor_params = list(self.actor.parameters())
-        self._critic_params = list(self.critic.parameters())
-        self._actor_target_params = list(self.actor_target.parameters())
-        self._critic_target_params = list(self.critic_target.parameters())
+        self._actor_params: list[Tensor] = list(self.actor.parameters())
+        self._critic_params: list[Tensor] = list(self.critic.parameters())
+        self._actor_target_params: list[Tensor] = list(self.actor_target.parameters())
+        self._critic_target_params: list[Tensor] = list(self.critic_target.parameters())
         # No weight decay anywhere: it would move the zero weights of closed inputs.
         self.actor_opt = torch.optim.Adam(self._actor_params, lr=config.actor_lr, **_ADAM)
         self.critic_opt = torch.optim.Adam(self._critic_params, lr=config.critic_lr, **_ADAM)
@@ -134,12 +134,14 @@ class DDPGLearners:
     @torch.no_grad()
     def act(self, states: Tensor) -> Tensor:
         """Deterministic masked policy: states (P, N, S) -> normalised actions (P, N, A)."""
-        return self.actor(states * self.state_mask) * self.action_mask
+        actions: Tensor = self.actor(states * self.state_mask)
+        return actions * self.action_mask
 
     @torch.no_grad()
     def q_value(self, states: Tensor, actions: Tensor) -> Tensor:
         """Q of normalised actions: (P, N, S), (P, N, A) -> (P, N)."""
-        return self.critic(states * self.state_mask, actions * self.action_mask)
+        q: Tensor = self.critic(states * self.state_mask, actions * self.action_mask)
+        return q
 
     @torch.no_grad()
     def saturation(self, states: Tensor, threshold: float = 0.99) -> tuple[Tensor, Tensor]:
@@ -198,7 +200,7 @@ class DDPGLearners:
     def _mixed(self) -> torch.autocast:
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self._bf16)
 
-    def state_dict(self) -> dict:
+    def state_dict(self) -> dict[str, Any]:
         return {
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict(),
@@ -208,7 +210,7 @@ class DDPGLearners:
             "critic_opt": self.critic_opt.state_dict(),
         }
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.actor_target.load_state_dict(state["actor_target"])

@@ -60,7 +60,8 @@ def _open_session_s(record: dict[str, Any]) -> float | None:
     sessions = record.get("sessions") or []
     if record.get("status") != "running" or not sessions or "ended_at" in sessions[-1]:
         return None
-    return time.time() - sessions[-1]["started_at"]
+    started_at: float = sessions[-1]["started_at"]
+    return time.time() - started_at
 
 
 def _curve(x: np.ndarray) -> dict[str, list[float]]:

@@ -40,7 +40,7 @@ def _err(command: str, msg: str) -> None:
 
 # -- flexrl studies -----------------------------------------------------------------------
 def cmd_studies(args: argparse.Namespace) -> int:
-    rows = []
+    rows: list[dict[str, Any]] = []
     for s in builtin_studies().values():
         scales = {}
         for scale in SCALES:

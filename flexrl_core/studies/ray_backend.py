@@ -52,10 +52,10 @@ def event_from_dict(data: dict[str, Any]) -> Event:
     return cls(**data)
 
 
-def checkpoint_tags(done: int, evaluated: bool, config_episodes: int, curriculum: Any) -> list:
+def checkpoint_tags(done: int, evaluated: bool, config_episodes: int, curriculum: Any) -> list[str]:
     """The tags ``RunRecorder.after_episode`` gives after ``done`` episodes (kept equal so a
     Ray-trained run's checkpoints read like an in-process one's)."""
-    tags = []
+    tags: list[str] = []
     if evaluated:
         tags.append(f"eval-{done - 1}")
     if done == config_episodes or curriculum.is_switch(done):
@@ -65,7 +65,9 @@ def checkpoint_tags(done: int, evaluated: bool, config_episodes: int, curriculum
 
 
 # -- the trial (runs in a Ray worker) -----------------------------------------------------
-def _trial(params: dict[str, Any], configs: dict[str, dict], resume: dict[str, bytes]) -> None:
+def _trial(
+    params: dict[str, Any], configs: dict[str, dict[str, Any]], resume: dict[str, bytes]
+) -> None:
     from ray import tune
 
     from flexrl_core.training import Trainer
@@ -122,12 +124,16 @@ def _make_callback(data_dir: Path, run_ids: dict[str, str]) -> Any:
                 self._store = RunStore(data_dir)
             return self._store
 
-        def on_trial_result(self, iteration, trials, trial, result, **info) -> None:
+        def on_trial_result(
+            self, iteration: int, trials: list[Any], trial: Any, result: dict[str, Any], **info: Any
+        ) -> None:
             run_id = run_ids[trial.config["variant"]]
             for data in json.loads(result.get("events", "[]")):
                 self.store.record(run_id, event_from_dict(data))
 
-        def on_checkpoint(self, iteration, trials, trial, checkpoint, **info) -> None:
+        def on_checkpoint(
+            self, iteration: int, trials: list[Any], trial: Any, checkpoint: Any, **info: Any
+        ) -> None:
             run_id = run_ids[trial.config["variant"]]
             with checkpoint.as_directory() as folder:
                 meta = json.loads((Path(folder) / _META_FILE).read_text())
@@ -141,7 +147,9 @@ def _make_callback(data_dir: Path, run_ids: dict[str, str]) -> Any:
                         run_id, CheckpointSaved(r.episode, r.stage, r.tag, str(r.path))
                     )
 
-        def on_trial_error(self, iteration, trials, trial, **info) -> None:
+        def on_trial_error(
+            self, iteration: int, trials: list[Any], trial: Any, **info: Any
+        ) -> None:
             run_id = run_ids[trial.config["variant"]]
             error = f"Ray Tune trial {trial.trial_id} failed after {MAX_FAILURES} retries"
             self.store.record(

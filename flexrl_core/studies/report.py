@@ -11,6 +11,7 @@ from __future__ import annotations
 import html
 import json
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +38,13 @@ def _rgba(hex_color: str, alpha: float) -> str:
 
 
 def _band(
-    fig: go.Figure, x: list, curve: dict, name: str, color: str, show: bool, **pos: Any
+    fig: go.Figure,
+    x: list[Any],
+    curve: dict[str, Any],
+    name: str,
+    color: str,
+    show: bool,
+    **pos: Any,
 ) -> None:
     fig.add_trace(
         go.Scatter(
@@ -70,11 +77,14 @@ def _band(
     )
 
 
-def _switch_lines(fig: go.Figure, variants: list[dict], rows_cols: list[tuple[int, int]] | None):
+def _switch_lines(
+    fig: go.Figure, variants: list[dict[str, Any]], rows_cols: list[tuple[int, int]] | None
+) -> None:
     for k, v in enumerate(variants):
         color = COLORS[k % len(COLORS)]
         for sw in v.get("switches", []):
-            for rc in rows_cols or [None]:
+            cells: Sequence[tuple[int, int] | None] = rows_cols or [None]
+            for rc in cells:
                 kw: dict[str, Any] = {} if rc is None else {"row": rc[0], "col": rc[1]}
                 if rc in (None, (1, 1)):  # label the line once
                     kw.update(

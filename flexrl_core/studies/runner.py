@@ -57,7 +57,8 @@ def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
 def read_study_record(data_dir: str | Path, sid: str) -> dict[str, Any]:
     path = studies_dir(data_dir) / sid / STUDY_FILE
     try:
-        return json.loads(path.read_text())
+        record: dict[str, Any] = json.loads(path.read_text())
+        return record
     except FileNotFoundError:
         known = sorted(p.name for p in studies_dir(data_dir).glob("*") if p.is_dir())
         raise StudyError(
@@ -90,7 +91,9 @@ def versions() -> dict[str, str]:
     return out
 
 
-def runtime_config(config: ExperimentConfig, device: str | None, threads: int | None):
+def runtime_config(
+    config: ExperimentConfig, device: str | None, threads: int | None
+) -> ExperimentConfig:
     """Device and torch threads are how a run is executed, not what it is: they may differ
     between sessions of one study (and are left out of the study id)."""
     updates: dict[str, Any] = {}

@@ -15,12 +15,17 @@ import json
 import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from pydantic import ValidationError
 
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.presets import preset
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+_D = TypeVar("_D", bound="DataclassInstance")
 
 ScaleName = Literal["smoke", "medium", "thesis"]
 SCALES: tuple[str, ...] = ("smoke", "medium", "thesis")
@@ -279,7 +284,7 @@ def study_from_dict(data: dict[str, Any], source: str = "study") -> Study:
     if not data.get("variants"):
         raise StudyError(f"{source}: at least one [[variants]] table is required")
 
-    def build(cls: type, items: Any, what: str) -> tuple:
+    def build(cls: type[_D], items: Any, what: str) -> tuple[_D, ...]:
         if not isinstance(items, list):
             raise StudyError(f"{source}: `{what}` must be an array of tables")
         out = []

@@ -134,7 +134,10 @@ def difference_ci(
         return Interval(point, point, point)
 
     def statistic(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
-        return np.apply_along_axis(aggregate, -1, x) - np.apply_along_axis(aggregate, -1, y)
+        diff: np.ndarray = np.apply_along_axis(aggregate, -1, x) - np.apply_along_axis(
+            aggregate, -1, y
+        )
+        return diff
 
     res = sps.bootstrap(
         (a, b),
@@ -158,7 +161,8 @@ def auc(curves: np.ndarray, episodes: np.ndarray) -> np.ndarray:
     ep = np.asarray(episodes, dtype=float)
     if len(ep) < 2:
         return x[:, 0].copy()
-    return np.trapezoid(x, ep, axis=1) / (ep[-1] - ep[0])
+    mean_return: np.ndarray = np.trapezoid(x, ep, axis=1) / (ep[-1] - ep[0])
+    return mean_return
 
 
 def episodes_to_threshold(

@@ -30,7 +30,7 @@ common horizon: the end of the run once both finished).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -121,8 +121,10 @@ def judge(claim: dict[str, Any], data: dict[str, CurveData]) -> dict[str, Any]:
     needed = [a] + ([b] if claim.get("b") else [])
     if any(x is None or x.returns.size == 0 for x in needed):
         return {"verdict": PENDING, "evidence": "no evaluations yet", "numbers": {}}
+    assert a is not None  # checked just above, with every other run it needs
+    present = cast("list[CurveData]", needed)
     out = _judge(kind, margin, claim, a, b)
-    if not all(x.finished for x in needed) and out["verdict"] != PENDING:
+    if not all(x.finished for x in present) and out["verdict"] != PENDING:
         out = {
             **out,
             "verdict": PENDING,
@@ -225,15 +227,15 @@ def _judge(
                 "evidence": "no evaluation after the switch yet",
                 "numbers": {},
             }
-        ep = list(a.episodes)
-        i, j = ep.index(eff.before_episode), ep.index(eff.after_episode)
+        episodes = list(a.episodes)
+        i, j = episodes.index(eff.before_episode), episodes.index(eff.after_episode)
         learned = interval_estimate(comp[:, i] - comp[:, 0], mean)
         kept = interval_estimate(comp[:, j] - comp[:, 0], mean)
         frac = kept.point / learned.point if learned.point else float("nan")
         text = (
-            f"{claim['component']}: stage 0 gained {_fmt(learned)} (episode {ep[0]} to "
+            f"{claim['component']}: stage 0 gained {_fmt(learned)} (episode {episodes[0]} to "
             f"{eff.before_episode}); after the switch (episode {eff.after_episode}) it is "
-            f"{_fmt(kept)} above episode {ep[0]}, "
+            f"{_fmt(kept)} above episode {episodes[0]}, "
             + (f"{frac:.0%} of the gain kept" if np.isfinite(frac) else "no gain to keep")
             + "; drop "
             f"{_fmt(eff.drop)}"
