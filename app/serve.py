@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from flexrl_core.commands import add_data_option
+
 EPILOG = (
     "Bound to a loopback address (the default) the API is open to this machine only. "
     "Bound to any other address every API call needs a token: $FLEXRL_TOKEN, or a fresh "
@@ -70,12 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--torch-threads", type=_positive, default=1, help="torch threads (default 1)")
     p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
-    p.add_argument(
-        "--data",
-        metavar="DIR",
-        default=argparse.SUPPRESS,
-        help="data folder (default: $FLEXRL_DATA, else ./flexrl-data)",
-    )
+    add_data_option(p)
 
 
 def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:

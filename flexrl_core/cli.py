@@ -33,14 +33,19 @@ from typing import Any, TextIO
 from pydantic import ValidationError
 
 from flexrl_core.agents.agent import resolve_device
+from flexrl_core.commands import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USAGE,
+    add_data_option,
+)
 from flexrl_core.config import ExperimentConfig, config_to_toml, parse_config, validation_problems
 from flexrl_core.presets import preset, presets
 from flexrl_core.progress import ProgressView
 from flexrl_core.resources import TooLargeError, check_fits
 from flexrl_core.store import RunRecord, RunStore, StoreError, default_data_dir
 from flexrl_core.studies.commands import add_report, add_studies, add_study
-
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 REPLAY_NOTE = (
     "The replay memory is not checkpointed: a resumed run re-enters its stage with an "
@@ -406,13 +411,6 @@ def _write_export(
 
 
 # -- the parser ---------------------------------------------------------------------------
-def _data_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--data",
-        metavar="DIR",
-        default=argparse.SUPPRESS,
-        help="data folder (default: $FLEXRL_DATA, else ./flexrl-data)",
-    )
 
 
 def _add_presets(sub: Any) -> None:
@@ -451,7 +449,7 @@ def _add_train(sub: Any) -> None:
     p.add_argument(
         "--dry-run", action="store_true", help="print the validated config as TOML and exit"
     )
-    _data_option(p)
+    add_data_option(p)
     p.set_defaults(func=cmd_train)
 
 
@@ -459,7 +457,7 @@ def _add_runs(sub: Any) -> None:
     p = sub.add_parser("runs", help="list runs (marks dead 'running' runs interrupted)")
     p.add_argument("--status", help="only runs with this status")
     p.add_argument("--json", action="store_true", help="print JSON to stdout")
-    _data_option(p)
+    add_data_option(p)
     p.set_defaults(func=cmd_runs)
 
 
@@ -468,7 +466,7 @@ def _add_show(sub: Any) -> None:
     p.add_argument("run", help="run id (or a unique prefix)")
     p.add_argument("--json", action="store_true", help="print JSON to stdout")
     p.add_argument("--toml", action="store_true", help="print the run's config as TOML")
-    _data_option(p)
+    add_data_option(p)
     p.set_defaults(func=cmd_show)
 
 
@@ -482,7 +480,7 @@ def _add_resume(sub: Any) -> None:
     p.add_argument("run", help="run id (or a unique prefix)")
     p.add_argument("--device", help="train on another device (auto, cpu, cuda)")
     p.add_argument("--json", action="store_true", help="print one final JSON line to stdout")
-    _data_option(p)
+    add_data_option(p)
     p.set_defaults(func=cmd_resume)
 
 
@@ -492,7 +490,7 @@ def _add_export(sub: Any) -> None:
     p.add_argument("--format", choices=("csv", "json"), default="csv")
     p.add_argument("--kind", choices=("train", "eval"), help="only training or evaluation rows")
     p.add_argument("--output", "-o", metavar="FILE", help="write here instead of stdout")
-    _data_option(p)
+    add_data_option(p)
     p.set_defaults(func=cmd_export)
 
 

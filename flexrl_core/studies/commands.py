@@ -12,19 +12,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from flexrl_core.commands import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USAGE,
+    add_data_option,
+)
 from flexrl_core.studies.builtin import builtin_studies, builtin_study
 from flexrl_core.studies.spec import SCALES, Study, StudyError, expand, load_study
-
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
-
-
-def _data_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--data",
-        metavar="DIR",
-        default=argparse.SUPPRESS,
-        help="data folder (default: $FLEXRL_DATA, else ./flexrl-data)",
-    )
 
 
 def resolve_study(what: str) -> Study:
@@ -144,7 +140,7 @@ def add_study(sub: Any) -> None:
     p.add_argument("--torch-threads", type=int, metavar="N", help="torch threads per run")
     p.add_argument("--json", action="store_true", help="print one final JSON line to stdout")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines on stderr")
-    _data_option(p)
+    add_data_option(p)
     p.set_defaults(func=cmd_study)
 
 
@@ -177,7 +173,7 @@ def add_report(sub: Any) -> None:
     p.add_argument("--out", "-o", metavar="FILE.html", required=True)
     p.add_argument("--summary", metavar="FILE.json", help="also write the JSON summary here")
     p.add_argument("--markdown", metavar="FILE.md", help="also write claims + table as Markdown")
-    _data_option(p)
+    add_data_option(p)
     p.set_defaults(func=cmd_report)
 
 

@@ -1,0 +1,21 @@
+"""What every ``flexrl`` command shares, whoever registers it (the CLI itself, the studies
+layer, the web side's ``serve``): the exit codes and the ``--data`` option."""
+
+from __future__ import annotations
+
+import argparse
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+"""0 done; 1 a run failed or diverged, or the command could not be done; 2 an invalid
+config or command line; 130 stopped by Ctrl-C (resumable)."""
+
+
+def add_data_option(parser: argparse.ArgumentParser) -> None:
+    """``--data DIR`` on a subcommand (also accepted before it, on ``flexrl`` itself); the
+    CLI resolves it into ``args.data_dir``."""
+    parser.add_argument(
+        "--data",
+        metavar="DIR",
+        default=argparse.SUPPRESS,
+        help="data folder (default: $FLEXRL_DATA, else ./flexrl-data)",
+    )
