@@ -15,7 +15,8 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, FastAPI, Request
-from fastapi.responses import JSONResponse
+from fastapi.exception_handlers import http_exception_handler
+from fastapi.responses import Response
 from fastapi.routing import APIRoute
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -40,16 +41,16 @@ def document(app: FastAPI, routers: list[APIRouter]) -> None:
     app.openapi = openapi  # type: ignore[method-assign]
 
 
-async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-    headers = dict(exc.headers or {})
+async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
+    """FastAPI's own answer, with a 405's ``Allow`` naming every method of the path."""
     if exc.status_code == 405:
         methods: set[str] = set()
         for route in request.app.state.api_routes:
             if route.path_regex.match(request.url.path):
                 methods |= route.methods
         if methods:
-            headers["Allow"] = ", ".join(sorted(methods))
-    return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=headers)
+            exc.headers = {**(exc.headers or {}), "Allow": ", ".join(sorted(methods))}
+    return await http_exception_handler(request, exc)
 
 
 def _link_created_run(schema: dict[str, Any]) -> None:
