@@ -12,8 +12,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from flexrl_core.commands import add_data_option
-
 EPILOG = (
     "Bound to a loopback address (the default) the API is open to this machine only. "
     "Bound to any other address every API call needs a token: $FLEXRL_TOKEN, or a fresh "
@@ -45,6 +43,7 @@ def _port(text: str) -> int:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from flexrl_app.settings import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_VIEWER_PORT  # stdlib only
+    from flexrl_core.commands import add_data_option  # here: importing flexrl_core loads torch
 
     p.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST})")
     p.add_argument("--port", type=_port, default=DEFAULT_PORT, help="dashboard port (default 8000)")
