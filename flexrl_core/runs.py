@@ -62,8 +62,10 @@ def train(
         return Trainer(config).run(on_event or (lambda event: None), stop)
 
     with RunStore(data_dir) as store:
+        checked = config is not None
         run, config = open_run(store, config, run_id=run_id, name=name, study=study)
-        check_fits(config, memory_budget)
+        if not checked:  # a stored run's config, resumed without one given
+            check_fits(config, memory_budget)
         trainer = Trainer(config)
         found = store.latest_good_checkpoint(run.id, map_location=trainer.agent.device)
         store.start_run(run.id, resume_after=found[0].episode if found else None)
