@@ -464,13 +464,15 @@ def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path
     def kill_one_trial() -> None:
         deadline = time.time() + 240
         while time.time() < deadline and not killed:
-            time.sleep(0.3)
+            time.sleep(0.1)
             try:
                 with RunStore(tmp_path / "ray") as store:
-                    busy = [r for r in store.list_runs() if r.episodes_done >= 2]
+                    done = [r.episodes_done for r in store.list_runs()]
             except Exception:
                 continue
-            if busy and busy[0].episodes_done < 6 and (pids := _ray_trial_pids()):
+            # only while no trial is near its end: whichever trial process is killed is then
+            # mid-run (killed as it reported its last episode, it was not retried: a race)
+            if done and max(done) >= 2 and max(done) < 5 and (pids := _ray_trial_pids()):
                 os.kill(pids[0], signal.SIGKILL)
                 killed.append(pids[0])
 
