@@ -29,6 +29,7 @@ from flexrl_app.routes import (
     studies,  # the Studies tab (flexrl_core/studies)
     tasks,
     viewer,
+    viewer_proxy,  # /viewer: the 3D viewer through this port and token (issue 13.5b)
 )
 from flexrl_app.settings import Settings
 
@@ -72,5 +73,6 @@ def create_app(settings: Settings) -> FastAPI:
         app.include_router(module.router, dependencies=[Depends(require_token)])
     app.include_router(metrics.kinds_router, dependencies=[Depends(require_token)])
     app.include_router(pages.router)
+    app.include_router(viewer_proxy.router)  # checks the token itself (query or cookie)
     app.mount("/static", StaticFiles(directory=settings.static_dir), name="static")
     return app

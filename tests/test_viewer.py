@@ -77,11 +77,17 @@ def runs(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def viewer(runs):
+def flex(runs):
     data, _ = runs
-    v = FlexViewer.from_store(data, port=0)
+    v = FlexViewer.from_store(data, port=0, per_client=False)
     yield v
     v.close()
+
+
+@pytest.fixture(scope="module")
+def viewer(flex):
+    """The shared view, driven through its public methods."""
+    return flex.shared
 
 
 def direct_pose(xml: str, qpos: np.ndarray) -> mujoco.MjData:
@@ -94,7 +100,7 @@ def direct_pose(xml: str, qpos: np.ndarray) -> mujoco.MjData:
 
 def body_handle(viewer: FlexViewer, body: str):
     """mjviser's batched mesh of a moving body (group 0 geoms), by its node name."""
-    handle = viewer.server.scene.get_handle_by_name(f"/bodies/{body}/group0")
+    handle = viewer.target.scene.get_handle_by_name(f"/bodies/{body}/group0")
     assert handle is not None, f"no scene handle for body {body}"
     return handle
 
@@ -453,13 +459,15 @@ def test_injected_callables_without_a_store():
         CheckpointChoice("stage-0-end", "end of stage 0", 0, 1),
         CheckpointChoice("latest", "latest", 1, 3),
     ]
-    v = FlexViewer(
+    flex = FlexViewer(
         lambda: [RunChoice("r1", "r1 · twins", 1)],
         lambda run: choices,
         lambda run, tag: LoadedAgent(agents[tag]),
         rollout,
         port=0,
+        per_client=False,
     )
+    v = flex.shared
     try:
         replays = v.load("r1", compare="stage-0-end", seed=5)
         assert [r.agent for r in replays] == [agents["stage-0-end"], agents["latest"]]
@@ -470,7 +478,7 @@ def test_injected_callables_without_a_store():
         v.load("r1", checkpoint="latest", seed=5)
         assert sorted(recorded) == [(0, 0, 5), (1, 0, 5)]  # rollouts cached, not redone
     finally:
-        v.close()
+        flex.close()
 
 
 # -- the real browser ---------------------------------------------------------------------
@@ -488,7 +496,7 @@ CHROMIUM_ARGS = [
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
-def test_viewer_screenshot_in_chromium(viewer, runs):
+def test_viewer_screenshot_in_chromium(flex, viewer, runs):
     """TwoCartpoles at the end of stage 0 and at the end, side by side from one start, with
     ghosts, and cart 2's policy over cart 1's pole angle (thesis Fig. 5-1: does cart 2's
     policy depend on cart 1?); saved to test-artifacts/viewer.png for a person to look at.
@@ -511,7 +519,7 @@ def test_viewer_screenshot_in_chromium(viewer, runs):
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
             page = browser.new_page(viewport={"width": 1600, "height": 1000})
-            page.goto(viewer.url)
+            page.goto(flex.url)
             page.wait_for_selector("canvas", timeout=60_000)
             page.get_by_text("flexrl viewer").first.wait_for(timeout=60_000)
             page.get_by_text("return so far").first.wait_for(timeout=60_000)  # the readout

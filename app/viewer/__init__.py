@@ -17,11 +17,16 @@ loop), replayed exactly from the recorded ``qpos`` with ``mj_forward``. Beside i
   Switching checkpoints redraws it: watch cart 2's policy come to depend (or not) on
   cart 1's states.
 
-Modules, one job each: ``core`` (:class:`FlexViewer`: the server, what it shows, the
-programmatic API), ``choices`` (what it is handed), ``mailbox`` (the one worker, "latest
-value wins"), ``clock`` (playback), ``gui`` (the panel's layout), ``surfaces`` (the
-Surface panel), ``readout`` (text beside the scene), ``scene`` (MuJoCo replay, ghosts and
-surface plots on viser). Importing this package imports viser: the API's routes never do.
+Every browser has its own session (run, checkpoint, playback, camera: viser's per-client
+handles), and one that names a run in its URL (the dashboard's iframe) is shown it.
+
+Modules, one job each: ``core`` (:class:`FlexViewer`: the server and its sessions),
+``session`` (:class:`ViewerSession`: one browser's view and the programmatic API),
+``choices`` (what it is handed), ``follow`` (what a browser's URL asks for), ``mailbox``
+(a session's worker, "latest value wins"), ``clock`` (playback), ``gui`` (the panel's
+layout), ``surfaces`` (the Surface panel), ``readout`` (text beside the scene), ``scene``
+(MuJoCo replay, ghosts and surface plots on viser). Importing this package imports
+viser: the API's routes never do.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from flexrl_app.labels import checkpoint_label
 from flexrl_app.viewer.choices import CheckpointChoice, Replay, RunChoice
 from flexrl_app.viewer.clock import SPEEDS
 from flexrl_app.viewer.core import DEFAULT_HOST, DEFAULT_PORT, FlexViewer
+from flexrl_app.viewer.session import ViewerSession
 from flexrl_app.viewer.surfaces import CRITIC_CHOSEN, CRITIC_POLICY
 
 __all__ = [
@@ -42,5 +48,6 @@ __all__ = [
     "FlexViewer",
     "Replay",
     "RunChoice",
+    "ViewerSession",
     "checkpoint_label",
 ]

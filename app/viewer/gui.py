@@ -9,7 +9,7 @@ from typing import Any
 import viser
 
 from flexrl_app.viewer.clock import SPEEDS
-from flexrl_app.viewer.scene import GHOST_EVERY
+from flexrl_app.viewer.scene import GHOST_EVERY, Target
 
 NONE = "(none)"
 PANEL_WIDTH = 400
@@ -27,7 +27,7 @@ class Gui:
         raise AttributeError(f"the viewer has no GUI handle {name!r}")
 
 
-def build_gui(server: viser.ViserServer) -> Gui:
+def build_gui(server: Target) -> Gui:
     """The Run, Playback and Surface folders in a panel docked right of the scene."""
     gui, g = server.gui, Gui()
     gui.configure_theme(control_width="large", show_share_button=False)  # offline: no share

@@ -52,6 +52,11 @@ _QPOS_WIDTH = {
 }
 
 
+Target = viser.ViserServer | viser.ClientHandle
+"""Where a scene is drawn: the server (every browser) or one client (viser's per-client
+``client.scene``: the handles exist for that browser only)."""
+
+
 def display_xml(rollout: Rollout) -> str | None:
     """The MJCF a rollout replays on: its own stage's model, or the drawing its task's
     spec declares (``TaskSpec.drawing_xml``, e.g. the pendulum's)."""
@@ -63,7 +68,7 @@ def display_xml(rollout: Rollout) -> str | None:
         return None
 
 
-def remove_mujoco_scene(server: viser.ViserServer) -> None:
+def remove_mujoco_scene(server: Target) -> None:
     for root in _MJVISER_ROOTS:
         server.scene.remove_by_name(root)
 
@@ -90,7 +95,7 @@ class ReplayScene:
 
     def __init__(
         self,
-        server: viser.ViserServer,
+        server: Target,
         rollouts: Sequence[Rollout],
         labels: Sequence[str],
     ) -> None:
@@ -149,7 +154,9 @@ class ReplayScene:
         remove_mujoco_scene(server)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            self.scene = ViserMujocoScene(server, self.model, num_envs=1)
+            # mjviser types it as a server; it uses only what a ClientHandle has too
+            # (.scene, .atomic(), .flush()) unless its own GUI is built, which we never do
+            self.scene = ViserMujocoScene(server, self.model, num_envs=1)  # type: ignore[arg-type]
         self.scene.camera_tracking_enabled = False  # replay in world coordinates
         self.labels = [
             server.scene.add_label(
@@ -340,7 +347,7 @@ class SurfacePlot:
     box whose corner sits at ``origin``; axes labelled with the entry names and ticked at
     both ends, z in the box's height (``z_range``, or the data's own range)."""
 
-    def __init__(self, server: viser.ViserServer, name: str, origin: np.ndarray, size: float):
+    def __init__(self, server: Target, name: str, origin: np.ndarray, size: float):
         self.server, self.name, self.size = server, name, float(size)
         self.height = self.size / 2
         self.surface: Surface | None = None
@@ -522,6 +529,7 @@ __all__ = [
     "Copy",
     "ReplayScene",
     "SurfacePlot",
+    "Target",
     "camera_for",
     "colormap",
     "display_xml",

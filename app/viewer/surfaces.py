@@ -16,7 +16,7 @@ from flexrl_app.labels import short_label
 from flexrl_app.viewer.choices import Replay
 from flexrl_app.viewer.gui import Gui
 from flexrl_app.viewer.readout import surface_info_markdown
-from flexrl_app.viewer.scene import SurfacePlot
+from flexrl_app.viewer.scene import SurfacePlot, Target
 from flexrl_core.inspection import (
     POLICY,
     Surface,
@@ -36,7 +36,7 @@ class SurfacePanel:
     """Surfaces of the shown replays, one plot beside each copy."""
 
     def __init__(
-        self, server: viser.ViserServer, gui: Gui, on_slider: Callable[[viser.GuiEvent], None]
+        self, server: Target, gui: Gui, on_slider: Callable[[viser.GuiEvent], None]
     ) -> None:
         self.server, self.gui, self._on_slider = server, gui, on_slider
         self.plots: list[SurfacePlot] = []
