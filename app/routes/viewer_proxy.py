@@ -28,7 +28,7 @@ from urllib.parse import urlencode
 import httpx
 from fastapi import APIRouter, HTTPException, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response
-from starlette.websockets import WebSocketDisconnect
+from starlette.websockets import WebSocketDisconnect, WebSocketState
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
@@ -155,5 +155,6 @@ async def viewer_ws(websocket: WebSocket) -> None:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
         await upstream.close()
-        with contextlib.suppress(RuntimeError):  # the browser may have gone already
-            await websocket.close()
+        if websocket.client_state == WebSocketState.CONNECTED:  # not gone already
+            with contextlib.suppress(RuntimeError, WebSocketDisconnect):
+                await websocket.close()

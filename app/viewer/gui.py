@@ -61,6 +61,7 @@ def build_gui(server: Target) -> Gui:
         g.ghost_every = gui.add_number(
             "Snapshot every", initial_value=GHOST_EVERY, min=1, max=1000, step=1
         )
+        g.ghost_note = gui.add_markdown("")
         g.readout = gui.add_html("")
     with gui.add_folder("Surface") as g.surface_folder:
         g.show_surface = gui.add_checkbox("Show surface", initial_value=True)
@@ -73,6 +74,12 @@ def build_gui(server: Target) -> Gui:
             "Follow replay frame",
             initial_value=False,
             hint="Other entries track the replayed state as it plays",
+        )
+        g.difference = gui.add_checkbox(
+            "Difference",
+            initial_value=False,
+            hint="With two checkpoints compared: the later one's surface minus the earlier "
+            "one's (final − end of stage 0), same grid and entries, drawn beside them",
         )
         g.use_frame = gui.add_button("Use current frame's state")
         g.zero = gui.add_button("Set other entries to 0")

@@ -38,7 +38,10 @@ GHOST_EVERY = 10  # thesis Figs. 9-17: "snapshots taken every 10 timesteps"
 GHOST_OPACITY = 0.3
 _GHOST_EARLY = np.array([205, 215, 240])  # RGB of the first snapshot ...
 _GHOST_LATE = np.array([35, 60, 170])  # ... and of the last
-_MAX_GHOSTS = 400  # instances per body; beyond it snapshots are thinned evenly
+MAX_GHOSTS = 30
+"""Snapshots drawn at most per copy; more are thinned evenly, and the panel says so.
+2 x 100 transparent snapshots (two 1000-step rollouts, every 10 steps) froze the page for
+~40 s (issue 13.5): every transparent instance is depth-sorted each frame in the browser."""
 
 # Where mjviser puts a scene's nodes (ViserMujocoScene names them from the root); removing
 # these roots removes a scene. Checked by tests/test_viewer.py.
@@ -118,8 +121,8 @@ class ReplayScene:
         extent = hi_all - lo_all
         # a surface beside each copy, about half the model's size (fonts are screen-sized)
         self.surface_size = float(np.clip(0.55 * max(extent[0], extent[2]), 0.25, 3.0))
-        # rows along +y, the first in front, each as deep as a copy or a surface
-        depth = max(float(extent[1]), self.surface_size) * 1.7
+        # rows along +y, the first in front (the surfaces stand in a row of their own)
+        depth = max(1.6 * float(extent[1]), 0.9 * self.surface_size)
         offsets = [np.array([0.0, k * depth, 0.0]) for k in range(len(rollouts))]
         if len(rollouts) == 1:
             self.model = own_models[0]  # exactly the recorded model
@@ -152,12 +155,18 @@ class ReplayScene:
                 )
             )
         remove_mujoco_scene(server)
-        with warnings.catch_warnings():
+        self.frame = -1
+        # mjviser creates every moving body's mesh at the origin and moves it on the first
+        # update: create the meshes and pose them at frame 0 in one atomic message group,
+        # so the browser never draws (or culls by) the unposed meshes and the first frame
+        # shows the carts, not only the rails (issue 13.5).
+        with server.atomic(), warnings.catch_warnings():
             warnings.simplefilter("ignore")
             # mjviser types it as a server; it uses only what a ClientHandle has too
             # (.scene, .atomic(), .flush()) unless its own GUI is built, which we never do
             self.scene = ViserMujocoScene(server, self.model, num_envs=1)  # type: ignore[arg-type]
-        self.scene.camera_tracking_enabled = False  # replay in world coordinates
+            self.scene.camera_tracking_enabled = False  # replay in world coordinates
+            self.set_frame(0)
         self.labels = [
             server.scene.add_label(
                 f"/replay_labels/{k}",
@@ -170,17 +179,16 @@ class ReplayScene:
         ]
         self.ghost_handles: dict[int, viser.BatchedMeshHandle] = {}
         self.ghost_every = GHOST_EVERY
-        self.frame = -1
 
     @property
     def frames(self) -> int:
         return max(c.frames for c in self.copies)
 
     def surface_origin(self, k: int) -> np.ndarray:
-        """Corner of copy k's surface box: on the ground, right of the copy, centred on
-        its row."""
-        c, size = self.copies[k], self.surface_size
-        return np.array([c.hi[0] + 0.2 * size, (c.lo[1] + c.hi[1] - size) / 2, 0.0])
+        """Corner of surface k's box: on the ground right of every copy, one column per
+        surface (the copies' own, then a difference), all in one row across the middle of
+        the copies' rows, so that no surface hides another from the front camera."""
+        return surface_row(self.bounds(), self.surface_size, k)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return (
@@ -210,10 +218,22 @@ class ReplayScene:
             h.visible = visible
 
     def ghost_frames(self, every: int) -> np.ndarray:
+        """The frames snapshotted: every ``every``-th, thinned evenly to :data:`MAX_GHOSTS`."""
         frames = np.arange(0, self.frames, every)
-        if len(frames) > _MAX_GHOSTS:
-            frames = frames[np.linspace(0, len(frames) - 1, _MAX_GHOSTS).round().astype(int)]
+        if len(frames) > MAX_GHOSTS:
+            frames = frames[np.linspace(0, len(frames) - 1, MAX_GHOSTS).round().astype(int)]
         return frames
+
+    def ghost_note(self, every: int) -> str:
+        """What the snapshots show, and whether they were capped."""
+        wanted = len(np.arange(0, self.frames, max(1, int(every))))
+        shown = len(self.ghost_frames(max(1, int(every))))
+        if shown < wanted:
+            return (
+                f"{shown} of {wanted} snapshots shown per copy (capped at {MAX_GHOSTS} "
+                "to keep the page responsive; raise *Snapshot every* to see them all)"
+            )
+        return f"{shown} snapshots per copy, every {every} steps"
 
     def _build_ghosts(self, every: int) -> None:
         self._remove_ghosts()
@@ -262,6 +282,17 @@ class ReplayScene:
         for label in self.labels:
             label.remove()
         remove_mujoco_scene(self.server)
+
+
+SURFACE_PITCH = 1.75
+"""Surfaces stand this many box sides apart: the box, its colour bar and their labels."""
+
+
+def surface_row(bounds: tuple[np.ndarray, np.ndarray], size: float, k: int) -> np.ndarray:
+    """Corner of the k-th surface box right of the scene box ``bounds`` (lo, hi)."""
+    lo, hi = bounds
+    x = float(hi[0]) + 0.3 * size + k * SURFACE_PITCH * size
+    return np.array([x, float(lo[1] + hi[1]) / 2 - size / 2, 0.0])
 
 
 def _compile(xml: str) -> mujoco.MjModel:
@@ -328,6 +359,7 @@ _VIRIDIS = np.array(
     [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], float
 )
 _INK = (40, 40, 40)
+COLOR_BAR_STEPS = 24
 
 
 def colormap(u: np.ndarray) -> np.ndarray:
@@ -345,7 +377,8 @@ def _fmt(v: float) -> str:
 class SurfacePlot:
     """A surface drawn as a coloured height field in a ``size`` x ``size`` x ``size/2``
     box whose corner sits at ``origin``; axes labelled with the entry names and ticked at
-    both ends, z in the box's height (``z_range``, or the data's own range)."""
+    both ends, z in the box's height (``z_range``, or the data's own range), and a colour
+    bar beside the box that maps the colours back to z."""
 
     def __init__(self, server: Target, name: str, origin: np.ndarray, size: float):
         self.server, self.name, self.size = server, name, float(size)
@@ -393,6 +426,29 @@ class SurfacePlot:
         self.marker = server.scene.add_icosphere(
             f"{name}/marker", radius=0.025 * W, color=(230, 60, 50), visible=False
         )
+        # the colour bar: upright right of the box's back corner, as tall as the box,
+        # ticked at its ends and middle (the height field's colours, dark = low)
+        bar_x, bar_y = 1.22 * W, 1.08 * W
+        u = np.linspace(0.0, 1.0, COLOR_BAR_STEPS + 1)
+        seg = np.stack([u[:-1], u[1:]], axis=1) * H  # (N, 2) heights
+        bar = np.zeros((COLOR_BAR_STEPS, 2, 3), np.float32)
+        bar[..., 0], bar[..., 1], bar[..., 2] = bar_x, bar_y, seg
+        mid = colormap((u[:-1] + u[1:]) / 2)  # (N, 3)
+        self.color_bar = server.scene.add_line_segments(
+            f"{name}/color_bar",
+            bar,
+            np.repeat(mid[:, None, :], 2, axis=1),
+            thickness=14.0,
+            thickness_units="screen",
+        )
+        for key, frac in (("c0", 0.0), ("c_mid", 0.5), ("c1", 1.0)):
+            self.labels[key] = server.scene.add_label(
+                f"{name}/{key}",
+                "",
+                position=(bar_x + 0.06 * W, bar_y, frac * H),
+                anchor="center-left",
+                font_screen_scale=0.8,
+            )
 
     def vertices(self, surface: Surface, z_range: tuple[float, float]) -> np.ndarray:
         """(ny, nx, 3) positions in the plot's frame."""
@@ -448,6 +504,9 @@ class SurfacePlot:
                 "y1": _fmt(ys[-1]),
                 "z0": _fmt(z_range[0]),
                 "z1": _fmt(z_range[1]),
+                "c0": _fmt(z_range[0]),
+                "c_mid": _fmt((z_range[0] + z_range[1]) / 2),
+                "c1": _fmt(z_range[1]),
             }
             for key, text in texts.items():
                 self.labels[key].text = text
@@ -516,16 +575,21 @@ def _bilinear(s: Surface, x: float, y: float) -> float:
 
 
 def camera_for(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(position, look_at) that frame the box lo..hi from the front (−y), right and above."""
+    """(position, look_at) that frame the box lo..hi from the front (−y), right and above.
+
+    The control panel is docked over the right quarter of the canvas: the camera looks
+    at a point right of the box's centre, so that the box sits in the visible part."""
     center = (lo + hi) / 2
     diag = float(np.linalg.norm(hi - lo))
     direction = np.array([0.3, -1.0, 0.9])
     direction /= np.linalg.norm(direction)
-    return center + direction * max(diag, 0.5) * 0.75, center
+    look_at = center + np.array([0.16 * float(hi[0] - lo[0]), 0.0, 0.0])
+    return look_at + direction * max(diag, 0.5) * 0.62, look_at
 
 
 __all__ = [
     "GHOST_EVERY",
+    "MAX_GHOSTS",
     "Copy",
     "ReplayScene",
     "SurfacePlot",

@@ -23,7 +23,14 @@ from flexrl_app.viewer.clock import SPEEDS, PlaybackClock
 from flexrl_app.viewer.gui import NONE, build_gui, set_play_button
 from flexrl_app.viewer.mailbox import Worker
 from flexrl_app.viewer.readout import error_markdown, readout_html, status_markdown
-from flexrl_app.viewer.scene import GHOST_EVERY, ReplayScene, Target, camera_for, display_xml
+from flexrl_app.viewer.scene import (
+    GHOST_EVERY,
+    ReplayScene,
+    Target,
+    camera_for,
+    display_xml,
+    surface_row,
+)
 from flexrl_app.viewer.surfaces import CRITIC_CHOSEN, CRITIC_POLICY, SurfacePanel
 from flexrl_core.inspection import Surface
 from flexrl_core.tasks.base import TaskSpec
@@ -74,6 +81,11 @@ class ViewerSession:
     @property
     def surfaces(self) -> list[Surface]:
         return self.panel.surfaces
+
+    @property
+    def difference(self) -> Surface | None:
+        """The difference surface drawn last (later − earlier checkpoint), if any."""
+        return self.panel.difference
 
     @property
     def surface_ms(self) -> float | None:
@@ -146,13 +158,16 @@ class ViewerSession:
         output: str | None = None,
         fixed: dict[str, float] | None = None,
         grid: int | None = None,
+        difference: bool | None = None,
         timeout: float = 60.0,
     ) -> list[Surface]:
         """Draw surfaces (one per shown checkpoint) as the GUI would and return them.
 
         ``output``: for the actor an action name; for the critic ``None`` / "policy" for
         Q(s, π(s)) or "chosen" for Q(s, a) with every action from ``fixed``. ``fixed``:
-        values of other state (and action) entries; entries not given keep their slider."""
+        values of other state (and action) entries; entries not given keep their slider.
+        ``difference``: with two checkpoints shown, also draw later − earlier (its surface
+        is then :attr:`difference`)."""
 
         def run() -> list[Surface]:
             g, spec = self.gui, self._spec()
@@ -178,6 +193,8 @@ class ViewerSession:
                 g.output.value = out
             if grid is not None:
                 g.grid.value = int(grid)
+            if difference is not None:
+                g.difference.value = bool(difference)
             for name in fixed or {}:
                 if name not in g.entry_sliders:
                     raise ValueError(f"fixed: {name!r} is not an entry of the shown task")
@@ -286,19 +303,20 @@ class ViewerSession:
         self.replays, self.primary = replays, primary
         labels = [r.checkpoint.label for r in replays]
         rollouts = [r.rollout for r in replays]
+        plots = len(replays) + (1 if len(replays) == 2 else 0)  # and their difference
         if all(display_xml(r) is not None for r in rollouts):
             self.replay_scene = ReplayScene(self.target, rollouts, labels)
-            origins = [self.replay_scene.surface_origin(k) for k in range(len(replays))]
+            origins = [self.replay_scene.surface_origin(k) for k in range(plots)]
             size = self.replay_scene.surface_size
             lo, hi = self.replay_scene.bounds()
         else:  # no 3D model and no drawing for this task: surfaces only
             size = 1.0
-            origins = [np.array([0.0, 1.3 * k, 0.0]) for k in range(len(replays))]
-            lo, hi = np.zeros(3), np.zeros(3)
-        self.panel.place(origins, size)
-        for o in origins:
+            origins = [surface_row((np.zeros(3), np.zeros(3)), size, k) for k in range(plots)]
+            lo, hi = origins[0], origins[0]
+        self.panel.place(origins, size, len(replays))
+        for o in origins[: len(replays)]:  # the difference plot, hidden by default, aside
             lo = np.minimum(lo, o)
-            hi = np.maximum(hi, o + np.array([size, size, size / 2]))
+            hi = np.maximum(hi, o + np.array([size * 1.3, size, size / 2]))
         self._set_camera(lo, hi)
         self.panel.sync_sliders(replays[0].agent.spec, replays)
         frames = self.replay_scene.frames if self.replay_scene else len(rollouts[0].states)
@@ -352,8 +370,11 @@ class ViewerSession:
         return t
 
     def _apply_ghosts(self) -> None:
+        g = self.gui
         if self.replay_scene is not None:
-            self.replay_scene.show_ghosts(self.gui.ghosts.value, int(self.gui.ghost_every.value))
+            every = int(g.ghost_every.value)
+            self.replay_scene.show_ghosts(g.ghosts.value, every)
+            g.ghost_note.content = self.replay_scene.ghost_note(every) if g.ghosts.value else ""
 
     def _spec(self) -> TaskSpec | None:
         return self.replays[0].agent.spec if self.replays else None
@@ -398,7 +419,15 @@ class ViewerSession:
         g.loop.on_update(lambda _: setattr(self.clock, "loop", bool(g.loop.value)))
         for handle in (g.ghosts, g.ghost_every):
             handle.on_update(user(lambda: self._post("ghosts", self._apply_ghosts)))
-        for handle in (g.kind, g.x_entry, g.y_entry, g.output, g.show_surface, g.grid):
+        for handle in (
+            g.kind,
+            g.x_entry,
+            g.y_entry,
+            g.output,
+            g.show_surface,
+            g.grid,
+            g.difference,
+        ):
             handle.on_update(user(surface))
         g.follow_frame.on_update(user(surface))
         g.use_frame.on_click(lambda _: self._post("surface", self._use_frame_from_gui))

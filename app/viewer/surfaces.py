@@ -30,6 +30,29 @@ from flexrl_core.tasks.base import TaskSpec
 CRITIC_POLICY = f"Q(s, {POLICY})"
 CRITIC_CHOSEN = "Q(s, a), a from sliders"
 SLIDER_STEPS = 200
+"""About this many steps along an entry's slider (its step is the nearest 1, 2 or 5 x 10^k)."""
+
+
+def nice_range(lo: float, hi: float, steps: int = SLIDER_STEPS) -> tuple[float, float, float]:
+    """(lo, hi, step): ``step`` the 1-2-5 number nearest (hi - lo) / ``steps``, the
+    limits rounded outward to it, so that a slider reads "-2.5 … 2.5", not
+    "-2.4871530 … 2.4871530" (issue 13.5)."""
+    if not hi > lo:
+        return float(lo), float(lo) + 1.0, 1.0 / steps
+    raw = (hi - lo) / steps
+    k = np.floor(np.log10(raw))
+    step = float(min((1.0, 2.0, 5.0, 10.0), key=lambda m: abs(m * 10**k - raw)) * 10**k)
+    digits = step_digits(step)
+    return (
+        round(float(np.floor(lo / step + 1e-9) * step), digits),
+        round(float(np.ceil(hi / step - 1e-9) * step), digits),
+        round(step, digits),
+    )
+
+
+def step_digits(step: float) -> int:
+    """Decimals that show a multiple of ``step`` exactly (0.05 -> 2, 2.0 -> 0)."""
+    return max(0, int(-np.floor(np.log10(step) + 1e-9)))
 
 
 class SurfacePanel:
@@ -41,35 +64,49 @@ class SurfacePanel:
         self.server, self.gui, self._on_slider = server, gui, on_slider
         self.plots: list[SurfacePlot] = []
         self.surfaces: list[Surface] = []
+        self.diff_plot: SurfacePlot | None = None
+        self.difference: Surface | None = None  # later minus earlier, when drawn
         self.ms: float | None = None
 
     # -- plots ----------------------------------------------------------------------------
-    def place(self, origins: Sequence[np.ndarray], size: float) -> None:
-        """New plots at ``origins`` (one per replay), the old ones removed."""
+    def place(self, origins: Sequence[np.ndarray], size: float, replays: int) -> None:
+        """New plots at ``origins``, the old ones removed: one per replay, and a last one
+        for their difference when there are two replays (thesis §9-1 on what changes at
+        a stage switch; issue 13.7)."""
         self.remove()
         self.plots = [
-            SurfacePlot(self.server, f"/surfaces/{k}", o, size) for k, o in enumerate(origins)
+            SurfacePlot(self.server, f"/surfaces/{k}", o, size)
+            for k, o in enumerate(origins[:replays])
         ]
         for plot in self.plots:
             plot.frame.visible = self.gui.show_surface.value
+        if replays == 2 and len(origins) > 2:
+            self.diff_plot = SurfacePlot(self.server, "/surfaces/difference", origins[2], size)
+            self.diff_plot.frame.visible = False  # until asked for
 
     def remove(self) -> None:
-        for plot in self.plots:
+        for plot in self.all_plots():
             plot.remove()
         self.plots, self.surfaces = [], []
+        self.diff_plot, self.difference = None, None
+
+    def all_plots(self) -> list[SurfacePlot]:
+        return self.plots + ([self.diff_plot] if self.diff_plot is not None else [])
 
     def mark(self, values: Mapping[str, float]) -> None:
         """Mark the replayed frame's (x, y) on every plot."""
-        for plot in self.plots:
+        for plot in self.all_plots():
             s = plot.surface
-            if s is not None:
+            if s is not None and plot.frame.visible:
                 plot.mark(values.get(s.x_name), values.get(s.y_name))
 
     # -- controls -------------------------------------------------------------------------
     @staticmethod
     def ranges(spec: TaskSpec, replays: Sequence[Replay]) -> dict[str, tuple[float, float]]:
+        """Every entry's range (``flexrl_core.inspection.entry_range`` over the shown
+        rollouts), rounded outward to its slider's step so the limits read cleanly."""
         states = np.concatenate([r.rollout.states for r in replays])
-        return {n: entry_range(spec, n, states) for n in spec.entry_names()}
+        return {n: nice_range(*entry_range(spec, n, states))[:2] for n in spec.entry_names()}
 
     def sync_options(self, spec: TaskSpec) -> None:
         """Axis and output choices for the chosen kind and task."""
@@ -97,8 +134,9 @@ class SurfacePanel:
                 self._rebuild_sliders(spec, ranges)
             else:
                 for name, slider in g.entry_sliders.items():
-                    lo, hi = ranges[name]
-                    slider.min, slider.max, slider.step = lo, hi, (hi - lo) / SLIDER_STEPS
+                    lo, hi, step = nice_range(*ranges[name])
+                    slider.min, slider.max, slider.step = lo, hi, step
+                    slider.precision = step_digits(step)
                     slider.value = float(np.clip(slider.value, lo, hi))
             self.sync_options(spec)
         axes = {g.x_entry.value, g.y_entry.value}
@@ -116,13 +154,9 @@ class SurfacePanel:
             g.entries_folder = self.server.gui.add_folder("Other entries", order=g.entries_order)
             with g.entries_folder:
                 for name in spec.entry_names():
-                    lo, hi = ranges[name]
+                    lo, hi, step = nice_range(*ranges[name])
                     slider = self.server.gui.add_slider(
-                        name,
-                        min=lo,
-                        max=hi,
-                        step=(hi - lo) / SLIDER_STEPS,
-                        initial_value=float(np.clip(0.0, lo, hi)),
+                        name, min=lo, max=hi, step=step, initial_value=float(np.clip(0.0, lo, hi))
                     )
                     slider.on_update(self._on_slider)
                     g.entry_sliders[name] = slider
@@ -145,8 +179,9 @@ class SurfacePanel:
         if not replays or not self.plots:
             raise RuntimeError("load a run first")
         if not g.show_surface.value:
-            for plot in self.plots:
+            for plot in self.all_plots():
                 plot.frame.visible = False
+            self.difference = None
             return []
         spec = replays[0].agent.spec
         start = time.perf_counter()
@@ -163,11 +198,37 @@ class SurfacePanel:
             plot.draw(s, z_range, title)
             plot.frame.visible = True
         self.surfaces = surfaces
+        self.difference = self._draw_difference(surfaces, replays)
         self.mark(frame_values)
         self.ms = (time.perf_counter() - start) * 1e3
         bounds = q_bounds(replays[0].agent) if surfaces[0].kind == "critic" else None
-        g.surface_info.content = surface_info_markdown(surfaces, replays, z_range, bounds, self.ms)
+        info = surface_info_markdown(surfaces, replays, z_range, bounds, self.ms)
+        if self.difference is not None:
+            d = self.difference.z
+            info += f"  \nΔ from {float(d.min()):.3g} to {float(d.max()):.3g} (later − earlier)"
+        g.surface_info.content = info
         return surfaces
+
+    def _draw_difference(
+        self, surfaces: Sequence[Surface], replays: Sequence[Replay]
+    ) -> Surface | None:
+        """The later checkpoint's surface minus the earlier one's (replays are in episode
+        order), on the same grid with the same other entries, each checkpoint evaluated
+        at its own stage: what the stage switch changed. Its z scale is symmetric about 0
+        so that no change sits mid-colour."""
+        plot = self.diff_plot
+        if plot is None or len(surfaces) != 2 or not self.gui.difference.value:
+            if plot is not None:
+                plot.frame.visible = False
+            return None
+        early, late = surfaces
+        diff = late._replace(z=late.z - early.z, z_name=f"Δ {late.z_name}", unobserved=())
+        span = float(np.abs(diff.z).max())
+        span = span if span > 1e-9 else 1.0
+        labels = [short_label(r.checkpoint.label) for r in replays]
+        plot.draw(diff, (-span, span), f"{labels[1]} − {labels[0]} · {diff.kind}")
+        plot.frame.visible = True
+        return diff
 
     def _compute(
         self, r: Replay, spec: TaskSpec, ranges: dict[str, tuple[float, float]]
