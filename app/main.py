@@ -20,6 +20,7 @@ from flexrl_app.deps import open_viewer, require_token, validation_error_handler
 from flexrl_app.jobs import JobManager
 from flexrl_app.routes import (
     checkpoints,
+    compare,  # two checkpoints from one start, filmstrips (issue 13.8)
     config,
     health,
     metrics,
@@ -33,7 +34,9 @@ from flexrl_app.routes import (
 )
 from flexrl_app.settings import Settings
 
-API_ROUTERS = (health, tasks, presets, config, runs, metrics, checkpoints, viewer, studies)
+API_ROUTERS = (
+    health, tasks, presets, config, runs, metrics, checkpoints, compare, viewer, studies,
+)  # fmt: skip
 
 
 def create_app(settings: Settings) -> FastAPI:

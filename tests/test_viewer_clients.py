@@ -8,6 +8,7 @@ compare layout with colour bars and the difference surface (screenshots under
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import os
 import socket
@@ -319,8 +320,11 @@ def test_viewer_through_the_dashboards_port_and_token(public_server, store):
 def _shot(page, path: Path) -> np.ndarray:
     from PIL import Image
 
+    page.bring_to_front()  # a background tab draws no frames
+    time.sleep(2)
     for close in page.locator(".mantine-Notification-closeButton").all():
-        close.click()  # the "software WebGL" notice would hide a corner
+        with contextlib.suppress(Exception):  # the "software WebGL" notice hides a corner
+            close.click(timeout=3000)
     time.sleep(1)
     page.screenshot(path=str(path))
     return np.asarray(Image.open(path).convert("RGB")).astype(float)
@@ -362,6 +366,8 @@ def test_two_tabs_and_the_dashboard_iframe_in_chromium(public_server, store):
             wood = (scene[..., 0] > 170) & (scene[..., 1] > 130) & (scene[..., 2] < 140)
             assert wood.sum() > 50, "no cart drawn on the first frame"
 
+            for tab in tabs:  # two software-rendered scenes would starve the third
+                tab.close()
             dash = browser.new_page(viewport={"width": 1500, "height": 1000})
             dash.goto(f"{url}/?token={token}")
             dash.locator(f"#runs li:has-text('{reacher}')").first.click()

@@ -583,8 +583,8 @@ def camera_for(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     diag = float(np.linalg.norm(hi - lo))
     direction = np.array([0.3, -1.0, 0.9])
     direction /= np.linalg.norm(direction)
-    look_at = center + np.array([0.16 * float(hi[0] - lo[0]), 0.0, 0.0])
-    return look_at + direction * max(diag, 0.5) * 0.62, look_at
+    look_at = center + np.array([0.12 * float(hi[0] - lo[0]), 0.0, 0.0])
+    return look_at + direction * max(diag, 0.5) * 0.7, look_at
 
 
 __all__ = [
