@@ -27,9 +27,9 @@ from flexrl_core.evaluation import Rollout
 from flexrl_core.tasks import task_spec
 
 EVERY = 10  # thesis Figs. 9-17
-MAX_FRAMES = 40
-"""Snapshots per strip at most; more are thinned evenly (a 1000-step rollout every 10
-steps would be 100 frames, 16 000 pixels wide)."""
+MAX_FRAMES = 30
+"""Snapshots per row at most; more are thinned evenly (a 1000-step rollout every 10
+steps would be 100 frames, 20 000 pixels wide and ~20 s to render on a CPU)."""
 _LOCK = threading.Lock()  # one GL context at a time: EGL contexts are per thread
 
 

@@ -16,7 +16,8 @@ EPILOG = (
     "Bound to a loopback address (the default) the API is open to this machine only. "
     "Bound to any other address every API call needs a token: $FLEXRL_TOKEN, or a fresh "
     "one printed at start (open the printed URL). The 3D viewer has no login of its own "
-    "and stays on 127.0.0.1 unless --viewer-host says otherwise."
+    "and stays on 127.0.0.1 unless --viewer-host says otherwise; the dashboard serves it "
+    "under /viewer on its own address, with its token."
 )
 
 
@@ -158,7 +159,9 @@ def _announce(settings: Any, app: Any, port: int | None) -> None:
     print(f"flexrl dashboard at {url}", flush=True)
     viewer = getattr(app.state, "viewer", None)
     if viewer is not None:
-        print(f"3D viewer at {viewer.url}", flush=True)
+        print(
+            f"3D viewer at {viewer.url} (and under /viewer/ on the dashboard's address)", flush=True
+        )
     if settings.token:
         print(
             "the API needs this access token (the URL above carries it): " + settings.token,

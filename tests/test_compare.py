@@ -101,8 +101,8 @@ def test_filmstrip_of_the_pendulum_drawing_and_bad_input(client):
 
 def test_snapshot_steps_and_png():
     assert snapshot_steps(41) == [0, 10, 20, 30, 40]
-    many = snapshot_steps(1001)  # 101 snapshots: thinned evenly to 40, first and last kept
-    assert len(many) == 40 and many[0] == 0 and many[-1] == 1000
+    many = snapshot_steps(1001)  # 101 snapshots: thinned evenly to 30, first and last kept
+    assert len(many) == 30 and many[0] == 0 and many[-1] == 1000
     image = (np.arange(2 * 3 * 3) * 13 % 256).astype(np.uint8).reshape(2, 3, 3)
     np.testing.assert_array_equal(decode(png_bytes(image)), image)
     assert issubclass(FilmstripUnavailableError, RuntimeError)

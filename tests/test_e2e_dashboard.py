@@ -214,11 +214,14 @@ def test_dashboard_launch_watch_cancel_and_inspect(server):
             assert page.evaluate(f"{draws}") <= before + 5  # debounced: at most one per move
             expect(page.locator("#sf-info")).to_contain_text("ms on the server")
 
-            # the 3D viewer, embedded at the URL the server reports
+            # the 3D viewer, embedded through this server's /viewer proxy (issue 13.5b),
+            # told to show the inspected run (tests/test_viewer_clients.py goes further)
             viewer_url = server.api("GET", "/api/viewer").json()["url"]
             assert viewer_url == f"http://127.0.0.1:{server.viewer_port}"
             page.click("[data-tab='viewer']")
-            expect(page.locator("#viewer-frame")).to_have_attribute("src", viewer_url)
+            expect(page.locator("#viewer-frame")).to_have_attribute(
+                "src", re.compile(r"^/viewer/\?.*websocket=.*%2Fviewer%2Fws")
+            )
 
             # the API docs render from this server's own assets (issue 12.4)
             docs = browser.new_page()

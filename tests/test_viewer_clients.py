@@ -332,52 +332,48 @@ def _shot(page, path: Path) -> np.ndarray:
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
-def test_two_tabs_and_the_dashboard_iframe_in_chromium(public_server, store):
-    """Through the public address: the dashboard's viewer tab follows the inspected run
-    (the iframe's URL names it), and a second tab on another run keeps its own state.
-    Screenshots: test-artifacts/viewer-tab-*.png and viewer-dashboard.png."""
+def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
+    """Through the public address, two browser clients at once: a viewer tab on the
+    cartpoles (compare mode: colour bars, surfaces side by side, carts on the first
+    frame), and the dashboard's viewer tab, which follows the inspected run (the reacher)
+    while the first tab keeps its own. Screenshots: test-artifacts/viewer-tab.png,
+    viewer-dashboard.png."""
     from playwright.sync_api import sync_playwright
 
     url, _, token = public_server
     _, cartpoles, reacher = store
     ARTIFACTS.mkdir(exist_ok=True)
-
-    def viewer_url(run, checkpoint, extra=""):
-        host = url.split("//")[1]
-        ws = f"ws://{host}/viewer/ws?token={token}&run={run}&checkpoint={checkpoint}{extra}"
-        return f"{url}/viewer/?token={token}&websocket={quote(ws, safe='')}"
-
+    host = url.split("//")[1]
+    ws = f"ws://{host}/viewer/ws?token={token}&run={cartpoles}&compare=stage-0-end"
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            tabs = [browser.new_page(viewport={"width": 1400, "height": 850}) for _ in range(2)]
-            tabs[0].goto(viewer_url(cartpoles, "latest", "&compare=stage-0-end"))
-            tabs[1].goto(viewer_url(reacher, "stage-0-end"))
-            for tab, want in zip(tabs, ("end of stage 0", "end of stage 0"), strict=True):
-                tab.get_by_text("return so far").first.wait_for(timeout=90_000)
-                tab.get_by_text(want).first.wait_for(timeout=30_000)
-            time.sleep(6)  # swiftshader renders the meshes in software
-            images = [_shot(t, ARTIFACTS / f"viewer-tab-{k}.png") for k, t in enumerate(tabs)]
-            assert "two_cartpoles" in tabs[0].content() and "reacher" in tabs[1].content()
-            for image in images:
-                assert image[:, : int(image.shape[1] * 0.7)].std() > 10  # a scene is drawn
-            # the first frame shows the carts: their wood colour is in the scene
-            scene = images[0][:, : int(images[0].shape[1] * 0.7)]
-            wood = (scene[..., 0] > 170) & (scene[..., 1] > 130) & (scene[..., 2] < 140)
+            tab = browser.new_page(viewport={"width": 1200, "height": 720})
+            tab.goto(f"{url}/viewer/?token={token}&websocket={quote(ws, safe='')}")
+            tab.get_by_text("return so far").first.wait_for(timeout=120_000)
+            tab.get_by_text("end of stage 0").first.wait_for(timeout=30_000)
+            time.sleep(5)  # swiftshader renders the meshes in software
+            image = _shot(tab, ARTIFACTS / "viewer-tab.png")
+            assert image[:, : int(image.shape[1] * 0.7)].std() > 10  # a scene is drawn
+            # the first frame shows the carts: their wood colour left of the surfaces
+            copies = image[:, : int(image.shape[1] * 0.25)]
+            wood = (copies[..., 0] > 170) & (copies[..., 1] > 130) & (copies[..., 2] < 140)
             assert wood.sum() > 50, "no cart drawn on the first frame"
 
-            for tab in tabs:  # two software-rendered scenes would starve the third
-                tab.close()
-            dash = browser.new_page(viewport={"width": 1500, "height": 1000})
+            dash = browser.new_page(viewport={"width": 1300, "height": 800})
             dash.goto(f"{url}/?token={token}")
             dash.locator(f"#runs li:has-text('{reacher}')").first.click()
             dash.locator(".tabs [data-tab=viewer]").click()
             frame = dash.frame_locator("#viewer-frame")
-            frame.get_by_text("return so far").first.wait_for(timeout=90_000)
+            frame.get_by_text("return so far").first.wait_for(timeout=120_000)
             src = dash.locator("#viewer-frame").get_attribute("src")
             assert src.startswith("/viewer/?") and f"run%3D{reacher}" in src
-            time.sleep(6)
-            _shot(dash, ARTIFACTS / "viewer-dashboard.png")
             assert reacher in frame.locator("body").inner_text()
+            time.sleep(4)
+            _shot(dash, ARTIFACTS / "viewer-dashboard.png")
+            # the other client kept its own run and its compare view
+            text = tab.locator("body").inner_text()
+            assert cartpoles in text and reacher not in text.split("Refresh runs")[0]
+            assert "end of stage 0" in text and "latest" in text
         finally:
             browser.close()

@@ -9,7 +9,6 @@ never blocks the event loop.
 
 from __future__ import annotations
 
-import re
 from typing import Annotated
 
 import numpy as np
@@ -24,6 +23,7 @@ from flexrl_app.schemas import RolloutOut
 from flexrl_core.inspection import rollout_for
 
 router = APIRouter(prefix="/api/runs", tags=["checkpoints"])
+MAX_ROWS = 2  # A and B: a strip renders up to 2 x 30 frames, a few seconds on a CPU
 
 CheckpointQuery = Annotated[str, Query(pattern=TAG_PATTERN, description="checkpoint tag")]
 Experiment = Annotated[int, Query(ge=0, description="which experiment's policy")]
@@ -75,21 +75,19 @@ def filmstrip(
     run: RunDep,
     agents: AgentsDep,
     tag: Annotated[
-        list[str] | None, Query(description="checkpoint tags, one row each (at most 4)")
+        list[Annotated[str, Field(pattern=TAG_PATTERN)]] | None,
+        Query(min_length=1, max_length=MAX_ROWS, description="checkpoint tags, a row each"),
     ] = None,
     experiment: Experiment = 0,
     seed: Seed = 0,
     every: Annotated[int, Query(ge=1, le=1000, description="steps between snapshots")] = EVERY,
 ) -> Response:
     """Snapshots of each checkpoint's rollout from the start drawn with ``seed``, every
-    ``every`` steps from the first (at most 40, thinned evenly): one PNG, one row per
+    ``every`` steps from the first (at most 30, thinned evenly): one PNG, one row per
     tag, one camera for all. Header ``X-Filmstrip-Steps`` lists each column's step."""
     tag = tag or ["latest"]
-    if not 1 <= len(tag) <= 4:
-        raise field_error(["query", "tag"], f"give 1 to 4 checkpoint tags, got {len(tag)}")
-    for t in tag:
-        if not re.match(TAG_PATTERN, t):
-            raise field_error(["query", "tag"], f"{t!r} is not a checkpoint tag")
+    if not 1 <= len(tag) <= MAX_ROWS:  # the schema says so too
+        raise field_error(["query", "tag"], f"give 1 to {MAX_ROWS} checkpoint tags")
     if experiment >= run.experiments:
         detail = f"run {run.id} has no experiment {experiment} (query.experiment)"
         raise HTTPException(status_code=404, detail=detail)

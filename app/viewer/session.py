@@ -268,7 +268,7 @@ class ViewerSession:
             raise ValueError(f"run {run_id} has no checkpoint yet")
         by_tag = {c.tag: c for c in choices}
         if tag is None:
-            primary = max(choices, key=lambda c: c.episode)
+            primary = max(choices, key=lambda c: (c.episode, c.tag == "latest"))
         elif tag in by_tag:
             primary = by_tag[tag]
         else:
@@ -314,7 +314,7 @@ class ViewerSession:
             origins = [surface_row((np.zeros(3), np.zeros(3)), size, k) for k in range(plots)]
             lo, hi = origins[0], origins[0]
         self.panel.place(origins, size, len(replays))
-        for o in origins[: len(replays)]:  # the difference plot, hidden by default, aside
+        for o in origins:  # the difference plot's place too: ticking it keeps the view
             lo = np.minimum(lo, o)
             hi = np.maximum(hi, o + np.array([size * 1.3, size, size / 2]))
         self._set_camera(lo, hi)
