@@ -2,7 +2,7 @@
 // start, their states and actions overlaid (thesis Figs. 4-1 to 4-8 side by side), and
 // each rollout as a filmstrip of snapshots every 10 steps (thesis Figs. 9-17), rendered
 // by MuJoCo offscreen on the server (GET /api/runs/{id}/compare, …/filmstrip.png).
-// Builds its own panel at the end of the Rollout tab; the page only loads this module.
+// Builds its own panel at the end of the Rollout tab (main.js calls wireCompare once).
 
 import { api, describeDetail } from "./api.js";
 import { checkpoints } from "./checkpoints.js";
@@ -133,10 +133,8 @@ async function strips(runId, which, params) {
   figure.append(el("div", { class: "strip-scroll", style: "overflow-x:auto;max-width:100%" }, img, el("div", { style: "display:flex" }, ...ticks)));
 }
 
-function init() {
+// The hook main.js calls once: the panel, and its checkpoint lists kept in step.
+export function wireCompare() {
   build();
   setInterval(() => { if (dash.tab === "rollout") syncOptions(); }, 1000);
 }
-
-if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", init);
-else init();

@@ -5,6 +5,7 @@
 
 import { api } from "./api.js";
 import { checkpoints, refreshCheckpoints } from "./checkpoints.js";
+import { wireCompare } from "./compare.js";
 import { wireCurves } from "./curves.js";
 import { $ } from "./dom.js";
 import { buildForm } from "./launch.js";
@@ -31,6 +32,7 @@ async function init() {
   wireCurves();
   wireRollout();
   wireSurfaces();
+  wireCompare(); // rollout comparison, in the Rollout tab (issue 13.8)
   showTab("launch");
   try {
     const [schema, tasks, presets, kinds] = await Promise.all([
