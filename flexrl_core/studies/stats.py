@@ -48,6 +48,22 @@ def mean(scores: np.ndarray) -> float:
     return float(np.mean(scores))
 
 
+# The bootstrap hands its statistic every resample at once, as ``(..., runs)``; these are the
+# known aggregates along that last axis (one call instead of ``n_resamples`` Python calls:
+# 98 s -> about 1 s for fig7's medium summary). Any other aggregate goes row by row.
+_ALONG_LAST_AXIS: dict[Callable[[np.ndarray], float], Callable[[np.ndarray], np.ndarray]] = {
+    iqm: lambda x: np.asarray(sps.trim_mean(x, 0.25, axis=-1)),
+    mean: lambda x: np.asarray(np.mean(x, axis=-1)),
+}
+
+
+def _along_last_axis(aggregate: Callable[[np.ndarray], float], x: np.ndarray) -> np.ndarray:
+    vectorized = _ALONG_LAST_AXIS.get(aggregate)
+    if vectorized is not None:
+        return vectorized(x)
+    return np.asarray(np.apply_along_axis(aggregate, -1, x))
+
+
 def _rng(seed: int) -> np.random.Generator:
     return np.random.default_rng(seed)
 
@@ -74,7 +90,7 @@ def interval_estimate(
         # columns: one (..., runs) resample per task; stack to (..., runs, tasks)
         stacked = np.stack(columns, axis=-1)
         flat = stacked.reshape(*stacked.shape[:-2], -1)
-        return np.apply_along_axis(aggregate, -1, flat)
+        return _along_last_axis(aggregate, flat)
 
     res = sps.bootstrap(
         tuple(x.T),
@@ -134,9 +150,7 @@ def difference_ci(
         return Interval(point, point, point)
 
     def statistic(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
-        diff: np.ndarray = np.apply_along_axis(aggregate, -1, x) - np.apply_along_axis(
-            aggregate, -1, y
-        )
+        diff: np.ndarray = _along_last_axis(aggregate, x) - _along_last_axis(aggregate, y)
         return diff
 
     res = sps.bootstrap(
