@@ -5,6 +5,9 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 CHROMIUM ?= /usr/bin/chromium
 FLEXRL_DATA ?= ./flexrl-data
+# Test processes: the suite is single-threaded per test (OMP_NUM_THREADS=1), so one worker
+# per core; each test file runs whole on one worker (its module fixtures are built once).
+TEST_WORKERS ?= 2
 
 .PHONY: install run test test-fast lint format chromium bench wheel-check clean
 
@@ -28,10 +31,10 @@ run: install
 	$(VENV)/bin/flexrl serve --data $(FLEXRL_DATA)
 
 test: install chromium
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 test-fast: install
-	$(PY) -m pytest -m "not slow"
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not slow"
 
 lint: install
 	$(VENV)/bin/ruff check .
