@@ -19,7 +19,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 import httpx
-import msgpack
+import msgspec
 import numpy as np
 import pytest
 import viser
@@ -76,9 +76,10 @@ CAMERA = {  # what viser's browser client sends first: a client counts as connec
 
 async def viser_client(url: str, **kwargs):
     """A websocket client that speaks enough of viser's protocol to count as a browser:
-    its version subprotocol, then a camera message (msgpack, as the browser sends it)."""
+    its version subprotocol, then a camera message (msgpack, as the browser sends it;
+    msgspec and zstandard come with viser)."""
     ws = await connect(url, subprotocols=[PROTOCOL], max_size=None, **kwargs)
-    await ws.send(msgpack.packb(CAMERA))
+    await ws.send(msgspec.msgpack.encode(CAMERA))
     return ws
 
 
