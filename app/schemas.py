@@ -229,6 +229,14 @@ class CurvePoint(BaseModel):
     components: list[Stats] = Field(description="per reward component, in the task's order")
     per_experiment: list[float | None]
     critic_loss: Stats | None = None
+    preact_abs: Stats | None = Field(
+        None,
+        description="train: the actor's mean |pre-tanh| on the episode's states, across "
+        "experiments (issue 10: a saturated tanh locks the policy into constant actions)",
+    )
+    saturated: Stats | None = Field(
+        None, description="train: the fraction of actions with |tanh z| > 0.99, across experiments"
+    )
 
 
 class MetricsOut(BaseModel):
@@ -318,6 +326,13 @@ class SurfaceRequest(BaseModel):
     grid: int = Field(41, ge=2, le=101)
     x_range: tuple[float, float] | None = None
     y_range: tuple[float, float] | None = None
+    reference: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9_.-]{1,64}$",
+        description="a second checkpoint of the same run (tag or episode): z is then this "
+        "checkpoint's surface minus the reference's, on the same grid and fixed entries "
+        "(issue 13 item 7: what changed at the switch, e.g. latest − stage-0-end)",
+    )
 
 
 SurfaceOut = model_from(
@@ -343,6 +358,11 @@ SurfaceOut = model_from(
         Field(description="actor: the action's bounds; critic: r/(1-γ) bounds (thesis §9-1)"),
     ),
     ms=(float, Field(description="server time to compute, milliseconds")),
+    reference=(
+        str | None,
+        Field(None, description="the reference checkpoint's tag: z is the difference"),
+    ),
+    reference_stage=(int | None, Field(None, description="the reference checkpoint's stage")),
 )
 """A surface: :class:`flexrl_core.inspection.Surface`'s fields (arrays as nested lists),
 with the run and checkpoint it was computed from."""

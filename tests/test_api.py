@@ -406,7 +406,8 @@ def test_checkpoints_are_listed_with_labels(trained):
     tags = {c["tag"]: c for c in cks}
     assert {"latest", "stage-0-end", "stage-1-end"} <= set(tags)
     assert tags["stage-0-end"]["episode"] == 1 and tags["stage-0-end"]["stage"] == 0
-    assert tags["stage-0-end"]["label"] == "end of stage 0 (episode 1)"
+    # episode is the 0-based index of the last trained episode; labels count from 1
+    assert tags["stage-0-end"]["label"] == "end of stage 0 (episode 2)"
     assert "path" not in tags["latest"]  # no file system paths leave the server
 
 
@@ -506,6 +507,40 @@ def test_surfaces_equal_a_hand_computed_network_from_the_checkpoint(trained):
     ).json()
     assert s0["unobserved"] == ["p2/cos"]
     assert np.allclose(np.ptp(np.asarray(s0["z"]), axis=0), 0)
+
+
+def test_a_difference_surface_is_this_checkpoint_minus_the_reference(trained):
+    """Issue 13 item 7: ``reference`` gives z(checkpoint) − z(reference) on one grid,
+    each checkpoint at its own stage (stage 0 does not control pole 2)."""
+    client, run, _ = trained
+    base = f"/api/runs/{run['id']}/checkpoints"
+    for body in (
+        {"kind": "actor", "x": "p1/cos", "y": "p2/ang_vel", "action": "p2/torque",
+         "fixed": {"p1/sin": 0.5}, "grid": 6},
+        {"kind": "critic", "x": "p1/cos", "y": "p2/torque", "grid": 5,
+         "held_actions": ["p1/torque"], "fixed_actions": {"p1/torque": 1.0}},
+    ):  # fmt: skip
+        final = client.post(f"{base}/stage-1-end/surface", json=body).json()
+        first = client.post(f"{base}/stage-0-end/surface", json=body).json()
+        r = client.post(f"{base}/stage-1-end/surface", json={**body, "reference": "stage-0-end"})
+        assert r.status_code == 200, r.text
+        d = r.json()
+        want = np.asarray(final["z"]) - np.asarray(first["z"])
+        np.testing.assert_allclose(np.asarray(d["z"]), want, rtol=1e-6, atol=1e-7)
+        assert np.ptp(want) > 1e-4  # stage 1 changed the policy / value: not a zero difference
+        assert d["reference"] == "stage-0-end" and d["reference_stage"] == 0 and d["stage"] == 1
+        assert d["z_name"] == "Δ " + final["z_name"]
+        lo, hi = final["z_bounds"]
+        assert d["z_bounds"] == pytest.approx([-(hi - lo), hi - lo])
+    assert first["reference"] is None and first["reference_stage"] is None
+    missing = client.post(
+        f"{base}/latest/surface", json={"x": "p1/cos", "y": "p1/sin", "reference": "stage-7-end"}
+    )
+    assert missing.status_code == 422 and ["body", "reference"] in locs(missing), missing.text
+    assert "stage-7-end" in missing.text
+    body = {"x": "p1/cos", "y": "p1/sin", "reference": "a b"}
+    bad = client.post(f"{base}/latest/surface", json=body)
+    assert bad.status_code == 422 and ["body", "reference"] in locs(bad)
 
 
 @pytest.mark.parametrize(

@@ -14,11 +14,18 @@ from typing import Annotated
 import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 
+from flexrl_app.agents import LoadedAgent
 from flexrl_app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error, loaded_agent
 from flexrl_app.labels import checkpoint_label
 from flexrl_app.schemas import CheckpointOut, RolloutOut, SurfaceOut, SurfaceRequest
-from flexrl_core.inspection import actor_surface, critic_surface, q_bounds, rollout_for
-from flexrl_core.store import CheckpointRecord, RunRecord
+from flexrl_core.inspection import (
+    Surface,
+    actor_surface,
+    critic_surface,
+    q_bounds,
+    rollout_for,
+)
+from flexrl_core.store import CheckpointError, CheckpointRecord, RunRecord
 
 router = APIRouter(prefix="/api/runs", tags=["checkpoints"])
 
@@ -119,35 +126,64 @@ def _check_names(body: SurfaceRequest, states: tuple[str, ...], actions: tuple[s
             raise field_error(["body", field], "must be [low, high] with low < high")
 
 
+def _surface_of(
+    loaded: LoadedAgent, body: SurfaceRequest
+) -> tuple[Surface, tuple[float | None, float | None]]:
+    """One checkpoint's surface as the body asks, with its z bounds."""
+    agent = loaded.agent
+    spec = agent.spec
+    with loaded.lock:
+        if body.kind == "actor":
+            action = body.action or spec.action_names[0]
+            s = actor_surface(
+                agent, body.experiment, body.x, body.y, action, body.fixed, body.grid,
+                body.x_range, body.y_range, loaded.views,
+            )  # fmt: skip
+            i = spec.action_names.index(action)
+            return s, (spec.action_low[i], spec.action_high[i])
+        held = [n for n in body.held_actions or [] if n not in (body.x, body.y)]
+        fixed_actions = {k: v for k, v in body.fixed_actions.items() if k in held}
+        s = critic_surface(
+            agent, body.experiment, body.x, body.y, held or None, body.fixed,
+            fixed_actions, body.grid, body.x_range, body.y_range, loaded.views,
+        )  # fmt: skip
+        lo, hi = q_bounds(agent)
+    return s, (lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None)
+
+
+def _difference_bounds(b: tuple[float | None, float | None]) -> tuple[float | None, float | None]:
+    """The range of a − b for a, b in [lo, hi]: ±(hi − lo)."""
+    if b[0] is None or b[1] is None:
+        return (None, None)
+    span = float(b[1]) - float(b[0])
+    return (-span, span)
+
+
 @router.post("/{run_id}/checkpoints/{tag}/surface", response_model=SurfaceOut, responses=NOT_FOUND)
 def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> SurfaceOut:
     """The actor's action, or the critic's value, over a grid of two entries with every
-    other entry at ``fixed`` (default 0) — the verification plots of thesis §9-1."""
+    other entry at ``fixed`` (default 0) — the verification plots of thesis §9-1.
+
+    With ``reference`` (another checkpoint of the run), z is this checkpoint's surface
+    minus the reference's over the same grid, e.g. ``latest`` − ``stage-0-end``: what
+    the switch changed. Each checkpoint is evaluated at its own stage (its masks)."""
     _check_experiment(run, body.experiment, ["body", "experiment"])
     loaded = loaded_agent(agents, run, tag)
-    record, agent = loaded.checkpoint, loaded.agent
-    spec = agent.spec
+    record, spec = loaded.checkpoint, loaded.agent.spec
     _check_names(body, spec.observation_names, spec.action_names)
+    reference = None
+    if body.reference is not None:
+        try:
+            reference = agents.get(run.id, body.reference)
+        except CheckpointError as exc:
+            raise field_error(["body", "reference"], str(exc)) from None
     t0 = time.perf_counter()
     try:
-        with loaded.lock:
-            if body.kind == "actor":
-                action = body.action or spec.action_names[0]
-                s = actor_surface(
-                    agent, body.experiment, body.x, body.y, action, body.fixed, body.grid,
-                    body.x_range, body.y_range, loaded.views,
-                )  # fmt: skip
-                i = spec.action_names.index(action)
-                bounds = (spec.action_low[i], spec.action_high[i])
-            else:
-                held = [n for n in body.held_actions or [] if n not in (body.x, body.y)]
-                fixed_actions = {k: v for k, v in body.fixed_actions.items() if k in held}
-                s = critic_surface(
-                    agent, body.experiment, body.x, body.y, held or None, body.fixed,
-                    fixed_actions, body.grid, body.x_range, body.y_range, loaded.views,
-                )  # fmt: skip
-                lo, hi = q_bounds(agent)
-                bounds = (lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None)
+        s, bounds = _surface_of(loaded, body)
+        if reference is not None:
+            r, _ = _surface_of(reference, body)
+            s = s._replace(z=s.z - r.z, z_name=f"Δ {s.z_name}")
+            bounds = _difference_bounds(bounds)
     except ValueError as exc:  # anything the checks above did not foresee, named
         raise field_error(["body"], str(exc)) from None
     return SurfaceOut(
@@ -162,4 +198,6 @@ def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> S
         checkpoint=record.tag,
         z_bounds=bounds,
         ms=(time.perf_counter() - t0) * 1e3,
+        reference=reference.checkpoint.tag if reference is not None else None,
+        reference_stage=reference.agent.stage if reference is not None else None,
     )
