@@ -120,9 +120,10 @@ def test_binds_the_given_host_and_reports_the_real_port():
 
 
 def test_checkpoint_labels():
-    assert checkpoint_label("stage-0-end", 0, 49) == "end of stage 0 (episode 49)"
-    assert checkpoint_label("latest", 1, 299) == "latest (episode 299, stage 1)"
-    assert checkpoint_label("eval-9", 0, 9) == "evaluation at episode 9 (stage 0)"
+    # the stored episode is a 0-based index; labels count episodes from 1 (issue 13 item 2)
+    assert checkpoint_label("stage-0-end", 0, 49) == "end of stage 0 (episode 50)"
+    assert checkpoint_label("latest", 1, 299) == "latest (episode 300, stage 1)"
+    assert checkpoint_label("eval-9", 0, 9) == "evaluation at episode 10 (stage 0)"
 
 
 def test_gui_lists_runs_and_checkpoints_from_the_store(viewer, runs):
