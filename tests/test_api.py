@@ -5,6 +5,8 @@ while a job trains."""
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import re
 import socket
@@ -156,6 +158,33 @@ def test_config_validate_names_the_field(client):
     assert "known tasks" in bad.json()["detail"][0]["msg"]
 
 
+def test_config_validate_reports_every_problem_at_once(client):
+    """Issue 13 item 3: a bad field no longer hides a stage's problem, and every bad
+    stage is named, each at its own row."""
+    stages = [
+        {"start_episode": 0, "states": [1, 1, 0], "actions": [1]},
+        {"start_episode": 2, "states": [1, 0, 1], "actions": [1]},  # closes pole/sin
+        {"start_episode": 3, "states": [1, 1, 1], "actions": [0]},  # controls no action
+    ]
+    body = {**TINY, "experiments": 0, "gamma": 2, "curriculum": stages}
+    r = client.post("/api/config/validate", json=body)
+    assert r.status_code == 422
+    got = locs(r)
+    assert ["body", "experiments"] in got and ["body", "gamma"] in got
+    assert ["body", "curriculum", 1] in got and ["body", "curriculum", 2] in got, got
+    msgs = {tuple(p["loc"]): p["msg"] for p in r.json()["detail"]}
+    assert "closes pole/sin" in msgs[("body", "curriculum", 1)]
+    assert "controls no action" in msgs[("body", "curriculum", 2)]
+    assert len(got) == len({tuple(x) for x in got})  # each problem once
+    # a stage check against a field that is itself wrong is not reported
+    late = [{"start_episode": 0}, {"start_episode": 50}]
+    r = client.post("/api/config/validate", json={**TINY, "episodes": -1, "curriculum": late})
+    assert locs(r) == [["body", "episodes"]], r.json()
+    # a valid body still validates
+    ok = client.post("/api/config/validate", json={**TINY, "curriculum": stages[:1]})
+    assert ok.status_code == 200, ok.text
+
+
 # -- creating runs ----------------------------------------------------------------------------
 def test_create_from_a_preset_with_overrides_trains_and_lists(client):
     overrides = {k: v for k, v in TINY.items() if k != "task"}
@@ -303,6 +332,52 @@ def test_metrics_aggregate_across_experiments_and_components(trained):
     first = [r for r in train_rows if r.episode == 0]
     assert_stats(t["points"][0]["critic_loss"], stats([r.critic_loss for r in first]))
     assert client.get(f"/api/runs/{run['id']}/metrics", params={"kind": "x"}).status_code == 422
+
+
+def test_training_points_carry_the_actors_saturation(trained):
+    """Issue 10: the per-episode pre-tanh magnitude and saturated fraction each
+    EpisodeEnd records reach the curves, aggregated across experiments like a return."""
+    client, run, data = trained
+    with RunStore(data) as store:
+        ends = {
+            e.data["episode"]: e.data for e in store.events_after(run["id"]) if e.kind == "episode"
+        }
+    t = client.get(f"/api/runs/{run['id']}/metrics", params={"kind": "train"}).json()
+    for point in t["points"]:
+        stored = ends[point["episode"]]
+        assert len(stored["preact_abs"]) == 3
+        assert_stats(point["preact_abs"], stats(stored["preact_abs"]))
+        assert_stats(point["saturated"], stats(stored["saturated"]))
+        assert 0 <= point["saturated"]["min"] <= point["saturated"]["max"] <= 1
+    assert t["points"][0]["preact_abs"]["mean"] > 0
+    e = client.get(f"/api/runs/{run['id']}/metrics").json()
+    assert all(p["preact_abs"] is None for p in e["points"])  # evaluations: not recorded
+
+
+def test_a_runs_curves_download_as_csv(trained):
+    client, run, data = trained
+    with RunStore(data) as store:
+        rows = store.metrics(run["id"], "eval")
+    r = client.get(f"/api/runs/{run['id']}/metrics.csv")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    assert f"{run['id']}-eval.csv" in r.headers["content-disposition"]
+    table = list(csv.DictReader(io.StringIO(r.text)))
+    assert [int(row["episode"]) for row in table] == sorted({r.episode for r in rows})
+    for row in table:
+        mine = sorted(
+            (m for m in rows if m.episode == int(row["episode"])), key=lambda m: m.experiment
+        )
+        assert int(row["episodes_trained"]) == int(row["episode"]) + 1  # one numbering: from 1
+        assert float(row["return_mean"]) == pytest.approx(np.mean([m.value for m in mine]))
+        assert float(row["p2_max"]) == pytest.approx(max(m.components[1] for m in mine))
+        assert [float(row[f"return_experiment_{k}"]) for k in range(3)] == pytest.approx(
+            [m.value for m in mine]
+        )
+    train = client.get(f"/api/runs/{run['id']}/metrics.csv", params={"kind": "train"})
+    header = train.text.splitlines()[0].split(",")
+    assert {"critic_loss_mean", "preact_abs_mean", "saturated_mean"} <= set(header)
+    assert len(train.text.splitlines()) == 1 + 6
+    assert client.get("/api/runs/nope/metrics.csv").status_code == 404
 
 
 def test_stream_of_a_finished_run_replays_its_events_and_ends(trained):

@@ -4,14 +4,17 @@ form from the library's one definition and shows errors at the field before laun
 
 from __future__ import annotations
 
+import re
 from functools import cache
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, HTTPException
 from pydantic import ValidationError
 
-from flexrl_app.deps import invalid
+from flexrl_app.deps import describe_errors
 from flexrl_core.config import ExperimentConfig, parse_config
+from flexrl_core.curriculum import Curriculum
+from flexrl_core.tasks import task_names, task_spec
 
 router = APIRouter(prefix="/api/config", tags=["config"])
 
@@ -45,8 +48,84 @@ def get_schema() -> dict[str, Any]:
     },
 )
 def validate_config(body: dict[str, Any]) -> ExperimentConfig:
-    """Validate a config without creating a run; 422 names every offending field."""
+    """Validate a config without creating a run; 422 names every offending field, all at
+    once: the config's own checks (curriculum stages, task, algorithm) are reported even
+    where a field (e.g. ``experiments = 0``) fails too, and every stage's problem at its
+    stage (see :func:`config_problems`)."""
     try:
         return parse_config(body)
+    except ValidationError:
+        raise HTTPException(status_code=422, detail=config_problems(body)) from None
+
+
+_STAGE_MSG = re.compile(r"^curriculum stage (\d+)")
+
+
+def config_problems(body: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every problem of a config body, each at its field (``[]`` when it is valid).
+
+    pydantic runs the config's own checks (``ExperimentConfig._check_against_task``) only
+    when every field is valid, and the curriculum stops at its first bad stage (issue 13
+    item 3: ``experiments = 0`` hid a stage error). So, after the first pass: the body is
+    checked again with the failing fields left at their defaults, and each stage is
+    checked against the one before it on its own; what these find is added, once."""
+    try:
+        parse_config(body)
+        return []
     except ValidationError as exc:
-        raise invalid(exc, ("body",)) from None
+        out = describe_errors(exc, ("body",))
+    seen = {(tuple(p["loc"]), p["msg"]) for p in out}
+
+    def add(problems: list[dict[str, Any]]) -> None:
+        for p in problems:
+            key = (tuple(p["loc"]), p["msg"])
+            if key not in seen:
+                seen.add(key)
+                out.append(p)
+
+    fields = set(ExperimentConfig.model_fields)
+    bad = {p["loc"][1] for p in out if len(p["loc"]) > 1 and p["loc"][1] in fields}
+    if bad - {"curriculum", "task"}:
+        rest = {k: v for k, v in body.items() if k not in bad or k in ("curriculum", "task")}
+        try:
+            parse_config(rest)
+        except ValidationError as exc:
+            again = describe_errors(exc, ("body",))
+            # a check against a field that was itself wrong (e.g. stage starts past a bad
+            # `episodes`) would be against its default: not reported
+            add(
+                [
+                    p
+                    for p in again
+                    if not any(f"{f} " in p["msg"] or p["loc"][1:2] == [f] for f in bad)
+                ]
+            )
+    add(_stage_problems(body))
+    return out
+
+
+def _stage_problems(body: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each stage checked with the stage before it alone (``flexrl_core.curriculum`` stops
+    at the first bad stage); located at ``["body", "curriculum", k]``."""
+    stages = body.get("curriculum")
+    task = body.get("task", ExperimentConfig.model_fields["task"].default)
+    if not isinstance(stages, list) or len(stages) < 2 or task not in task_names():
+        return []
+    spec, out = task_spec(task), []
+    for k in range(1, len(stages)):
+        prev, stage = stages[k - 1], stages[k]
+        if not (isinstance(prev, dict) and isinstance(stage, dict)):
+            continue
+        # the starts' order is the whole curriculum's check; here the entries only
+        pair = [{**prev, "start_episode": 0}, {**stage, "start_episode": 1}]
+        try:
+            Curriculum(spec, pair)
+        except ValueError as exc:
+            msg = str(exc)
+            m = _STAGE_MSG.match(msg)
+            if m is None:
+                continue
+            at = k - 1 + int(m.group(1))
+            msg = _STAGE_MSG.sub(f"curriculum stage {at}", msg, count=1)
+            out.append({"loc": ["body", "curriculum", at], "msg": msg, "type": "value_error"})
+    return out

@@ -16,15 +16,19 @@ neither queued nor running.
 from __future__ import annotations
 
 import asyncio
+import csv
+import io
 from collections.abc import AsyncIterable, Sequence
 from typing import Annotated, Literal
 
 import numpy as np
 from anyio import to_thread
 from fastapi import APIRouter, Header, Query, Request
+from fastapi.responses import PlainTextResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from flexrl_app.deps import JobsDep, RunDep, SettingsDep, StoreDep
+from flexrl_app.labels import episode_number
 from flexrl_app.schemas import CurvePoint, EventKindsOut, MetricsOut, Stats, StreamMessage
 from flexrl_core.events import (
     EpisodeEnd,
@@ -33,7 +37,7 @@ from flexrl_core.events import (
     StatusChanged,
     event_kinds,
 )
-from flexrl_core.store import EventRecord, MetricRow, StoreError
+from flexrl_core.store import EventRecord, MetricRow, RunStore, StoreError
 
 router = APIRouter(prefix="/api/runs", tags=["metrics"])
 kinds_router = APIRouter(prefix="/api/events", tags=["metrics"])
@@ -58,6 +62,8 @@ def curve_point(
     values: Sequence[float | None],
     components: Sequence[Sequence[float | None]],
     critic_loss: Sequence[float | None] | None = None,
+    preact_abs: Sequence[float | None] | None = None,
+    saturated: Sequence[float | None] | None = None,
 ) -> CurvePoint:
     """One curve point from per-experiment returns (E,) and component returns (E, C)."""
 
@@ -67,6 +73,8 @@ def curve_point(
     v = arr(values)  # (E,)
     comps = np.array([arr(c) for c in components]).reshape(len(values), -1)  # (E, C)
     losses = arr(critic_loss) if critic_loss else None
+    z_abs = arr(preact_abs) if preact_abs else None
+    sat = arr(saturated) if saturated else None
     return CurvePoint(
         episode=episode,
         stage=stage,
@@ -75,10 +83,31 @@ def curve_point(
         components=[stats(comps[:, c]) for c in range(comps.shape[1])],
         per_experiment=[float(x) if np.isfinite(x) else None for x in v],
         critic_loss=stats(losses) if losses is not None and losses.size else None,
+        preact_abs=stats(z_abs) if z_abs is not None and z_abs.size else None,
+        saturated=stats(sat) if sat is not None and sat.size else None,
     )
 
 
-def points_from_rows(rows: list[MetricRow]) -> list[CurvePoint]:
+def saturation_by_episode(store: RunStore, run_id: str) -> dict[int, tuple[list, list]]:
+    """Episode index -> (preact_abs, saturated) per experiment, from the run's
+    ``EpisodeEnd`` events (the metrics table does not hold them; issue 10). A resumed run
+    trains its later episodes again: the newest event of an episode wins."""
+    out: dict[int, tuple[list, list]] = {}
+    seq = 0
+    while True:
+        events = store.events_after(run_id, seq, 5_000)
+        for ev in events:
+            if ev.kind == EpisodeEnd.kind and ev.data.get("preact_abs"):
+                out[ev.data["episode"]] = (ev.data["preact_abs"], ev.data.get("saturated") or [])
+        if len(events) < 5_000:
+            return out
+        seq = events[-1].seq
+
+
+def points_from_rows(
+    rows: list[MetricRow], saturation: dict[int, tuple[list, list]] | None = None
+) -> list[CurvePoint]:
+    saturation = saturation or {}
     by_episode: dict[int, list[MetricRow]] = {}
     for r in rows:
         by_episode.setdefault(r.episode, []).append(r)
@@ -86,6 +115,7 @@ def points_from_rows(rows: list[MetricRow]) -> list[CurvePoint]:
     for episode, group in sorted(by_episode.items()):
         group.sort(key=lambda r: r.experiment)
         losses = [r.critic_loss for r in group] if group[0].kind == "train" else None
+        z_abs, sat = saturation.get(episode, (None, None))
         out.append(
             curve_point(
                 episode,
@@ -93,6 +123,8 @@ def points_from_rows(rows: list[MetricRow]) -> list[CurvePoint]:
                 [r.value for r in group],
                 [r.components for r in group],
                 losses,
+                z_abs,
+                sat,
             )
         )
     return out
@@ -103,8 +135,9 @@ def message(ev: EventRecord) -> StreamMessage:
     point = None
     if ev.kind in (EpisodeEnd.kind, Evaluation.kind):
         point = curve_point(
-            d["episode"], d["stage"], d["returns"], d["components"], d.get("critic_loss")
-        )
+            d["episode"], d["stage"], d["returns"], d["components"], d.get("critic_loss"),
+            d.get("preact_abs"), d.get("saturated"),
+        )  # fmt: skip
     status = d.get("status") if ev.kind in (StatusChanged.kind, RunEnded.kind) else None
     if ev.kind == Evaluation.kind:
         d = {k: v for k, v in d.items() if k not in ("returns", "components", "returns_std")}
@@ -142,7 +175,65 @@ def get_metrics(
         experiments=run.experiments,
         stage_starts=[s.start_episode for s in config.build_curriculum().stages],
         last_seq=last_seq,
-        points=points_from_rows(store.metrics(run.id, kind)),
+        points=points_from_rows(
+            store.metrics(run.id, kind),
+            saturation_by_episode(store, run.id) if kind == "train" else None,
+        ),
+    )
+
+
+@router.get(
+    "/{run_id}/metrics.csv",
+    response_class=PlainTextResponse,
+    responses={200: {"content": {"text/csv": {}}}, 404: {}},
+)
+def get_metrics_csv(
+    run: RunDep,
+    store: StoreDep,
+    kind: Annotated[
+        Literal["eval", "train"],
+        Query(description="eval: the thesis's evaluations; train: every training episode"),
+    ] = "eval",
+) -> PlainTextResponse:
+    """A run's learning curve as CSV (issue 13 item 9): one row per point, the same numbers
+    as ``/metrics``. ``episode`` is the 0-based index, ``episodes_trained`` the number
+    the page plots (``flexrl_app.labels.episode_number``)."""
+    config = run.experiment_config()
+    comps = list(config.task_spec().reward_components)
+    points = points_from_rows(
+        store.metrics(run.id, kind),
+        saturation_by_episode(store, run.id) if kind == "train" else None,
+    )
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    stat_names = ("mean", "std", "min", "max")
+    extra = ["critic_loss_mean", "preact_abs_mean", "saturated_mean"] if kind == "train" else []
+    w.writerow(
+        ["episode", "episodes_trained", "stage", "n"]
+        + [f"return_{s}" for s in stat_names]
+        + [f"{c}_{s}" for c in comps for s in stat_names]
+        + extra
+        + [f"return_experiment_{e}" for e in range(run.experiments)]
+    )
+
+    def num(v: float | None) -> str:
+        return "" if v is None else repr(float(v))
+
+    for p in points:
+        row = [p.episode, episode_number(p.episode), p.stage, p.n]
+        row += [num(getattr(p.value, s)) for s in stat_names]
+        row += [num(getattr(c, s)) for c in p.components for s in stat_names]
+        if kind == "train":
+            row += [
+                num(x.mean if x is not None else None)
+                for x in (p.critic_loss, p.preact_abs, p.saturated)
+            ]
+        row += [num(v) for v in p.per_experiment]
+        w.writerow(row)
+    return PlainTextResponse(
+        buf.getvalue(),
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="{run.id}-{kind}.csv"'},
     )
 
 
