@@ -101,6 +101,11 @@ class TaskOut(BaseModel):
     units: dict[str, str] = Field(
         description="unit of every entry ('' for dimensionless), from the task's spec"
     )
+    action_scales: dict[str, tuple[float, str]] = Field(
+        default_factory=dict,
+        description="action -> [task units per unit of the network's output, unit]: a MuJoCo "
+        "motor's gear ('normalised' actions), else [1, the action's unit]",
+    )
     subtask_masks: dict[str, StageMask] = Field(
         description="per sub-task (reward component), the 0/1 entries that belong to it"
     )
@@ -358,6 +363,15 @@ SurfaceOut = model_from(
         Field(description="actor: the action's bounds; critic: r/(1-γ) bounds (thesis §9-1)"),
     ),
     ms=(float, Field(description="server time to compute, milliseconds")),
+    z_scale=(
+        float,
+        Field(
+            1.0,
+            description="actor: task units per unit of z (a MuJoCo motor's gear; 1 where the "
+            "action is in task units already); z × z_scale is in z_unit",
+        ),
+    ),
+    z_unit=(str, Field("", description="actor: the unit of z × z_scale (N, N·m); critic: ''")),
     reference=(
         str | None,
         Field(None, description="the reference checkpoint's tag: z is the difference"),
@@ -366,6 +380,19 @@ SurfaceOut = model_from(
 )
 """A surface: :class:`flexrl_core.inspection.Surface`'s fields (arrays as nested lists),
 with the run and checkpoint it was computed from."""
+
+
+class RangesOut(BaseModel):
+    """Slider / axis ranges from a checkpoint's own rollouts (issue 13 item 4)."""
+
+    run_id: str
+    checkpoint: str
+    experiment: int
+    seeds: list[int] = Field(description="the rollouts' start seeds")
+    steps: int = Field(description="states the ranges were taken from")
+    ranges: dict[str, tuple[float, float]] = Field(
+        description="every state entry, declared angle and action: [low, high]"
+    )
 
 
 class ViewerOut(BaseModel):

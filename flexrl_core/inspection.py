@@ -16,7 +16,8 @@ that one experiment (same weights, same stage) and is what the surfaces evaluate
 
 from __future__ import annotations
 
-from collections.abc import Mapping, MutableMapping, Sequence
+from collections.abc import Callable, Mapping, MutableMapping, Sequence
+from functools import lru_cache
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -25,6 +26,7 @@ import torch
 from flexrl_core.agents.agent import Agent
 from flexrl_core.evaluation import Rollout, record_rollout
 from flexrl_core.tasks import make_task
+from flexrl_core.tasks import task_spec as task_spec_of
 from flexrl_core.tasks.base import TaskSpec
 
 SurfaceKind = Literal["actor", "critic"]
@@ -57,13 +59,16 @@ class Surface(NamedTuple):
 def entry_range(spec: TaskSpec, name: str, states: np.ndarray | None = None) -> tuple[float, float]:
     """The default axis/slider range of an entry.
 
-    Actions: the task's bounds. States with finite bounds (cosines, the reacher's angles):
-    those bounds. Unbounded states: ±:data:`DEFAULT_SPAN`, widened to the span of
-    ``states`` (T, S) — a rollout's observations — padded by 10 %.
+    Actions: the task's bounds. A declared angle (``spec.angles``): (−π, π). States with
+    finite bounds (cosines, the reacher's angles): those bounds. Unbounded states:
+    ±:data:`DEFAULT_SPAN`, widened to the span of ``states`` (T, S) — a rollout's
+    observations — padded by 10 %.
     """
     if name in spec.action_names:
         i = spec.action_names.index(name)
         return float(spec.action_low[i]), float(spec.action_high[i])
+    if name in spec.angles:
+        return -float(np.pi), float(np.pi)
     i = _index(spec.observation_names, name, "state entry", spec)
     lo = spec.observation_low[i] if spec.observation_low is not None else -np.inf
     hi = spec.observation_high[i] if spec.observation_high is not None else np.inf
@@ -80,6 +85,82 @@ def entry_range(spec: TaskSpec, name: str, states: np.ndarray | None = None) -> 
     lo = float(lo) if np.isfinite(lo) else lo_d
     hi = float(hi) if np.isfinite(hi) else hi_d
     return lo, hi
+
+
+def rollout_ranges(
+    spec: TaskSpec, states: np.ndarray, pad: float = 0.1
+) -> dict[str, tuple[float, float]]:
+    """Slider / axis ranges from recorded observations ``states`` (T, S), e.g. a
+    checkpoint's rollouts (issue 13 item 4: the pole's angular velocity reaches ±40 rad/s
+    where the default slides over ±2). Each entry's span in the data, padded by ``pad`` of
+    it (at least ±0.05 around a constant), and kept within the entry's bounds where it has
+    any. Declared angles (``spec.angles``) range over (−π, π]."""
+    data = np.asarray(states, dtype=np.float64)
+    out: dict[str, tuple[float, float]] = {}
+    for i, name in enumerate(spec.observation_names):
+        column = data[:, i][np.isfinite(data[:, i])] if len(data) else np.zeros(0)
+        if not column.size:
+            out[name] = entry_range(spec, name)
+            continue
+        lo, hi = float(column.min()), float(column.max())
+        margin = max(pad * (hi - lo), 0.05)
+        lo, hi = lo - margin, hi + margin
+        b_lo = spec.observation_low[i] if spec.observation_low is not None else -np.inf
+        b_hi = spec.observation_high[i] if spec.observation_high is not None else np.inf
+        lo, hi = max(lo, float(b_lo)), min(hi, float(b_hi))
+        out[name] = (lo, hi) if lo < hi else entry_range(spec, name)
+    for angle in spec.angles:
+        out[angle] = (-float(np.pi), float(np.pi))
+    return out
+
+
+def _action_scales(task_name: str) -> dict[str, tuple[float, str]]:
+    """Action -> (task units per unit of the network's output, unit) (issue 13 item 4).
+
+    An action the task calls 'normalised' drives a MuJoCo motor, which multiplies it by
+    its gear: the force (N) of a slide joint's motor, the torque (N·m) of a hinge's. The
+    gears are read from the task's own model with every action open (the Reacher's two
+    links), so they cannot drift from the physics; motor i takes action i. Any other
+    action is in task units already: scale 1, its declared unit."""
+    spec = task_spec_of(task_name)
+    out = {n: (1.0, spec.units.get(n, "")) for n in spec.action_names}
+    if not any(u == "normalised" for _, u in out.values()):
+        return out
+    import mujoco  # only for the MuJoCo tasks
+
+    task = make_task(task_name, 1)
+    task.set_stage(0, np.ones(spec.n_observations), np.ones(spec.n_actions))
+    xml = task.model_xml()
+    if xml is None:  # pragma: no cover - a normalised action without a model
+        return out
+    model = _compiled(xml)
+    if model.nu != spec.n_actions:  # pragma: no cover - the tasks send action i to motor i
+        raise RuntimeError(f"{task_name}: {model.nu} motors for {spec.n_actions} actions")
+    for i, name in enumerate(spec.action_names):  # motor i takes action i (ctrl = actions)
+        if out[name][1] != "normalised":
+            continue
+        joint = int(model.actuator_trnid[i, 0])
+        slide = model.jnt_type[joint] == mujoco.mjtJoint.mjJNT_SLIDE
+        out[name] = (float(model.actuator_gear[i, 0]), "N" if slide else "N·m")
+    return out
+
+
+@lru_cache(maxsize=64)
+def _action_scales_cached(task_name: str) -> tuple[tuple[str, float, str], ...]:
+    return tuple((n, *v) for n, v in _action_scales(task_name).items())
+
+
+def action_scales(task_name: str) -> dict[str, tuple[float, str]]:
+    """Action -> (task units per unit of the network's output, unit): see
+    :func:`_action_scales`; computed once per task."""
+    return {n: (scale, unit) for n, scale, unit in _action_scales_cached(task_name)}
+
+
+@lru_cache(maxsize=16)
+def _compiled(xml: str):
+    import mujoco
+
+    return mujoco.MjModel.from_xml_string(xml)
 
 
 # -- one experiment's agent ---------------------------------------------------------------
@@ -149,14 +230,13 @@ def actor_surface(
     ``x`` or ``y`` is ignored: the grid sets those. ``views``: see :func:`experiment_view`."""
     spec = agent.spec
     _check_experiment(agent, experiment)
-    xi = _index(spec.observation_names, x, "x entry", spec)
-    yi = _index(spec.observation_names, y, "y entry", spec)
+    xc = _columns(spec, spec.observation_names, x, "x entry")
+    yc = _columns(spec, spec.observation_names, y, "y entry")
     ai = _index(spec.action_names, action, "action", spec)
-    if xi == yi:
-        raise ValueError(f"x and y are both {x!r}; choose two different state entries")
+    _check_distinct(x, y, xc, yc, "state entries")
     base = _fixed_vector(spec.observation_names, fixed, "fixed")
     xs, ys = _axes(spec, x, y, grid, x_range, y_range)
-    states = _grid(base, xi, yi, xs, ys)  # (N, S)
+    states = _grid(base, xc, yc, xs, ys)  # (N, S)
     view = experiment_view(agent, experiment, views)
     z = view.act(states[None])[0, :, ai]  # (N,)
     return Surface(
@@ -169,7 +249,7 @@ def actor_surface(
         experiment=experiment,
         kind="actor",
         stage=agent.stage,
-        fixed=_others(spec.observation_names, base, {xi, yi}),
+        fixed=_others(spec.observation_names, base, {c for c, _ in xc + yc}),
         unobserved=_unobserved(agent, [x, y]),
     )
 
@@ -200,10 +280,10 @@ def critic_surface(
     _check_experiment(agent, experiment)
     S = spec.n_observations
     names = spec.observation_names + spec.action_names  # states then actions, as the critic
-    xi = _index(names, x, "x entry", spec)
-    yi = _index(names, y, "y entry", spec)
-    if xi == yi:
-        raise ValueError(f"x and y are both {x!r}; choose two different entries")
+    xc = _columns(spec, names, x, "x entry")
+    yc = _columns(spec, names, y, "y entry")
+    _check_distinct(x, y, xc, yc, "entries")
+    axis_cols = {c for c, _ in xc + yc}
     if action is None:
         held_names: list[str] = []
     elif isinstance(action, str):
@@ -211,7 +291,7 @@ def critic_surface(
     else:
         held_names = list(action)
     held = {_index(spec.action_names, n, "action", spec) for n in held_names}
-    held |= {i - S for i in (xi, yi) if i >= S}  # actions on an axis are held at the grid
+    held |= {i - S for i in axis_cols if i >= S}  # actions on an axis are held at the grid
     base_s = _fixed_vector(spec.observation_names, fixed_states, "fixed_states")
     base_a = _fixed_vector(spec.action_names, fixed_actions, "fixed_actions")
     stray = [
@@ -223,7 +303,7 @@ def critic_surface(
             "`action` to hold them at that value"
         )
     xs, ys = _axes(spec, x, y, grid, x_range, y_range)
-    inputs = _grid(np.concatenate([base_s, base_a]), xi, yi, xs, ys)  # (N, S + A)
+    inputs = _grid(np.concatenate([base_s, base_a]), xc, yc, xs, ys)  # (N, S + A)
     states, chosen = inputs[:, :S], inputs[:, S:]
     view = experiment_view(agent, experiment, views)
     if len(held) < spec.n_actions:  # some actions follow the policy: one batched act
@@ -240,9 +320,9 @@ def critic_surface(
     else:
         free = [spec.action_names[i] for i in range(spec.n_actions) if i not in held]
         z_name = f"Q(s, a), {', '.join(free)} = {POLICY}"
-    fixed = _others(spec.observation_names, base_s, {xi, yi})
+    fixed = _others(spec.observation_names, base_s, axis_cols)
     fixed.update(
-        {spec.action_names[i]: float(base_a[i]) for i in sorted(held) if i + S not in (xi, yi)}
+        {spec.action_names[i]: float(base_a[i]) for i in sorted(held) if i + S not in axis_cols}
     )
     return Surface(
         x_name=x,
@@ -351,11 +431,32 @@ def _axes(
     return _axis(spec, x, nx, x_range, "x_range"), _axis(spec, y, ny, y_range, "y_range")
 
 
-def _grid(base: np.ndarray, xi: int, yi: int, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    """(ny * nx, D) copies of ``base`` with entries xi, yi over the grid, x fastest."""
+Columns = list[tuple[int, Callable[[np.ndarray], np.ndarray] | None]]
+"""The input columns an axis sets, each with the function of the axis value it takes
+(``None``: the value itself); a declared angle sets its cosine and its sine."""
+
+
+def _columns(spec: TaskSpec, names: Sequence[str], name: str, what: str) -> Columns:
+    if name in spec.angles:
+        cos_name, sin_name = spec.angles[name]
+        return [(list(names).index(cos_name), np.cos), (list(names).index(sin_name), np.sin)]
+    return [(_index(names, name, what, spec), None)]
+
+
+def _check_distinct(x: str, y: str, xc: Columns, yc: Columns, what: str) -> None:
+    if x == y:
+        raise ValueError(f"x and y are both {x!r}; choose two different {what}")
+    if {c for c, _ in xc} & {c for c, _ in yc}:
+        raise ValueError(f"x {x!r} and y {y!r} set the same entry; choose two different {what}")
+
+
+def _grid(base: np.ndarray, xc: Columns, yc: Columns, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """(ny * nx, D) copies of ``base`` with the axes' columns over the grid, x fastest."""
     out = np.repeat(base[None].astype(np.float32), len(xs) * len(ys), axis=0)
-    out[:, xi] = np.tile(xs, len(ys))
-    out[:, yi] = np.repeat(ys, len(xs))
+    gx, gy = np.tile(xs, len(ys)), np.repeat(ys, len(xs))
+    for cols, values in ((xc, gx), (yc, gy)):
+        for col, fn in cols:
+            out[:, col] = values if fn is None else fn(values)
     return out
 
 
@@ -368,7 +469,9 @@ def _unobserved(agent: Agent, entries: list[str]) -> tuple[str, ...]:
     s_mask, a_mask = agent.stage_masks(agent.stage)
     out = []
     for name in entries:
-        if name in spec.observation_names:
+        if name in spec.angles:  # observed when its cosine is
+            open_ = s_mask[spec.observation_names.index(spec.angles[name][0])]
+        elif name in spec.observation_names:
             open_ = s_mask[spec.observation_names.index(name)]
         else:
             open_ = a_mask[spec.action_names.index(name)]
@@ -383,10 +486,12 @@ __all__ = [
     "Surface",
     "SurfaceKind",
     "Views",
+    "action_scales",
     "actor_surface",
     "critic_surface",
     "entry_range",
     "experiment_view",
     "q_bounds",
     "rollout_for",
+    "rollout_ranges",
 ]

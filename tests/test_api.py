@@ -618,6 +618,40 @@ def test_a_difference_surface_is_this_checkpoint_minus_the_reference(trained):
     assert bad.status_code == 422 and ["body", "reference"] in locs(bad)
 
 
+def test_slider_ranges_come_from_the_checkpoints_own_rollouts(trained):
+    """Issue 13 item 4: the ranges span what the policy visits, from its rollouts."""
+    client, run, _ = trained
+    base = f"/api/runs/{run['id']}/checkpoints/stage-1-end"
+    r = client.get(f"{base}/ranges", params={"experiment": 1})
+    assert r.status_code == 200, r.text
+    got = r.json()
+    assert got["seeds"] == [0, 1, 2] and got["checkpoint"] == "stage-1-end"
+    visited = np.concatenate([
+        client.get(f"{base}/rollout", params={"experiment": 1, "seed": k}).json()["states"]
+        for k in got["seeds"]
+    ])  # fmt: skip
+    assert got["steps"] == len(visited)
+    names = ["p1/cos", "p1/sin", "p2/cos", "p2/sin", "p1/ang_vel", "p2/ang_vel"]
+    for i, name in enumerate(names):
+        lo, hi = got["ranges"][name]
+        vmin, vmax = visited[:, i].min(), visited[:, i].max()
+        margin = max(0.1 * (vmax - vmin), 0.05)
+        # (the test task declares no bounds; bounds are tested in test_inspection.py)
+        assert (lo, hi) == pytest.approx((vmin - margin, vmax + margin)), name
+    assert got["ranges"]["p1/torque"] == [-5.0, 5.0]
+    assert client.get(f"{base}/ranges", params={"experiment": 3}).status_code == 404
+
+
+def test_tasks_declare_angles_and_motor_gears(client):
+    tasks = {t["spec"]["name"]: t for t in client.get("/api/tasks").json()}
+    cart = tasks["cartpole"]
+    assert cart["spec"]["angles"] == {"cart/pole_angle": ["cart/pole_cos", "cart/pole_sin"]}
+    assert cart["units"]["cart/pole_angle"] == "rad"
+    assert cart["entry_ranges"]["cart/pole_angle"] == pytest.approx([-np.pi, np.pi])
+    assert cart["action_scales"] == {"cart/force": [10.0, "N"]}  # dm_control's gear 10
+    assert tasks["pendulum"]["action_scales"] == {"pole/torque": [1.0, "N·m"]}
+
+
 @pytest.mark.parametrize(
     ("body", "loc"),
     [

@@ -12,12 +12,14 @@ from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import (
     DEFAULT_SPAN,
+    action_scales,
     actor_surface,
     critic_surface,
     entry_range,
     experiment_view,
     q_bounds,
     rollout_for,
+    rollout_ranges,
 )
 from flexrl_core.tasks import task_spec
 
@@ -217,6 +219,71 @@ def test_default_ranges():
     agent = Agent(ExperimentConfig(task="two_cartpoles", episodes=1, **SMALL), torch.device("cpu"))
     s = actor_surface(agent, 0, "cart1/x", "cart1/pole_sin", "cart1/force", grid=3)
     assert list(s.x_values) == [-2.0, 0.0, 2.0] and list(s.y_values) == [-1.0, 0.0, 1.0]
+
+
+def pendulum_agent(E=2):
+    config = ExperimentConfig(task="pendulum", episodes=1, experiments=E, **SMALL)
+    agent = Agent(config, device=torch.device("cpu"))
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        for module in (agent.learners.actor, agent.learners.critic):
+            for p in module.parameters():
+                p.add_(torch.randn(p.shape, generator=gen) * 0.3)
+    return agent
+
+
+def test_a_declared_angle_is_one_axis_setting_its_cos_and_sin():
+    """Issue 13 item 4: the pendulum declares pole/angle = (pole/cos, pole/sin); an axis
+    over it sets both, so the grid holds only states the pole can be in."""
+    agent = pendulum_agent()
+    assert agent.spec.angles == {"pole/angle": ("pole/cos", "pole/sin")}
+    s = actor_surface(agent, 1, "pole/angle", "pole/ang_vel", "pole/torque", grid=(9, 4))
+    assert s.x_values[0] == pytest.approx(-np.pi) and s.x_values[-1] == pytest.approx(np.pi)
+    T, V = np.meshgrid(s.x_values, s.y_values)
+    states = np.zeros((2, T.size, 3), np.float32)
+    states[1] = np.stack([np.cos(T.ravel()), np.sin(T.ravel()), V.ravel()], axis=1)
+    want = agent.act(states)[1, :, 0].reshape(T.shape)
+    np.testing.assert_allclose(s.z, want, rtol=1e-5, atol=1e-6)
+    assert np.ptp(s.z) > 1e-3 and s.fixed == {}  # both of the angle's entries are on the axis
+    c = critic_surface(agent, 0, "pole/torque", "pole/angle", grid=5)
+    A, T = np.meshgrid(c.x_values, c.y_values)
+    states = np.zeros((2, T.size, 3), np.float32)
+    states[0, :, 0], states[0, :, 1] = np.cos(T.ravel()), np.sin(T.ravel())
+    actions = np.zeros((2, T.size, 1), np.float32)
+    actions[0, :, 0] = A.ravel()
+    want = agent.q_value(states, actions)[0].reshape(T.shape)
+    np.testing.assert_allclose(c.z, want, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="set the same entry"):
+        actor_surface(agent, 0, "pole/angle", "pole/sin", "pole/torque")
+
+
+def test_rollout_ranges_span_the_visited_states_within_the_bounds():
+    spec = task_spec("cartpole")
+    states = np.zeros((4, spec.n_observations))
+    names = list(spec.observation_names)
+    states[:, names.index("cart/pole_ang_vel")] = [-40, 3, 10, 0]
+    states[:, names.index("cart/pole_cos")] = [-1, 1, 0.5, 0]
+    states[:, names.index("cart/x")] = 0.3  # constant: a small span around it
+    r = rollout_ranges(spec, states)
+    assert r["cart/pole_ang_vel"] == pytest.approx((-45.0, 15.0))  # the span + 10 % each side
+    assert r["cart/pole_cos"] == (-1.0, 1.0)  # padded, then held within its bounds
+    assert r["cart/x"] == pytest.approx((0.25, 0.35))
+    assert r["cart/pole_angle"] == pytest.approx((-np.pi, np.pi))
+
+
+def test_action_scales_are_the_motors_gears():
+    # dm_control's cartpole.xml: <motor joint="slider" gear="10"/>, a slide joint: newtons
+    assert action_scales("two_cartpoles") == {
+        "cart1/force": (10.0, "N"),
+        "cart2/force": (10.0, "N"),
+    }
+    from flexrl_core.tasks.reacher import Reacher
+
+    assert action_scales("reacher") == {
+        "inner/torque": (Reacher._INNER_GEAR, "N·m"),
+        "outer/torque": (Reacher._OUTER_GEAR, "N·m"),
+    }
+    assert action_scales("pendulum") == {"pole/torque": (1.0, "N·m")}  # task units already
 
 
 @pytest.mark.parametrize(

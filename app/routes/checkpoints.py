@@ -8,7 +8,10 @@ computed never blocks the event loop (and the live streams with it).
 
 from __future__ import annotations
 
+import threading
 import time
+from collections import OrderedDict
+from collections.abc import Mapping
 from typing import Annotated
 
 import numpy as np
@@ -17,13 +20,15 @@ from fastapi import APIRouter, HTTPException, Query
 from flexrl_app.agents import LoadedAgent
 from flexrl_app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error, loaded_agent
 from flexrl_app.labels import checkpoint_label
-from flexrl_app.schemas import CheckpointOut, RolloutOut, SurfaceOut, SurfaceRequest
+from flexrl_app.schemas import CheckpointOut, RangesOut, RolloutOut, SurfaceOut, SurfaceRequest
 from flexrl_core.inspection import (
     Surface,
+    action_scales,
     actor_surface,
     critic_surface,
     q_bounds,
     rollout_for,
+    rollout_ranges,
 )
 from flexrl_core.store import CheckpointError, CheckpointRecord, RunRecord
 
@@ -97,9 +102,63 @@ def rollout(
     )
 
 
-def _check_names(body: SurfaceRequest, states: tuple[str, ...], actions: tuple[str, ...]) -> None:
+RANGE_STARTS = 3
+"""Rollouts (start seeds 0, 1, 2: the rollout view's first starts) a checkpoint's slider
+ranges are taken from."""
+_ranges_cache: OrderedDict[tuple, RangesOut] = OrderedDict()
+_ranges_lock = threading.Lock()
+
+
+@router.get("/{run_id}/checkpoints/{tag}/ranges", response_model=RangesOut, responses=NOT_FOUND)
+def ranges(
+    run: RunDep,
+    tag: Tag,
+    agents: AgentsDep,
+    experiment: Annotated[int, Query(ge=0, description="whose rollouts")] = 0,
+) -> RangesOut:
+    """Slider and axis ranges of every state entry (and declared angle) from the states
+    this checkpoint's policy visits: its deterministic rollouts from the first
+    ``RANGE_STARTS`` start seeds (issue 13 item 4), padded by 10 % and kept within each
+    entry's bounds. Computed once per checkpoint file and experiment."""
+    _check_experiment(run, experiment, ["query", "experiment"])
+    loaded = loaded_agent(agents, run, tag)
+    key = (run.id, loaded.checkpoint.sha256, experiment)
+    with _ranges_lock:
+        if key in _ranges_cache:
+            return _ranges_cache[key]
+    with loaded.lock:
+        rollouts = [rollout_for(loaded.agent, experiment, seed) for seed in range(RANGE_STARTS)]
+    states = np.concatenate([r.states for r in rollouts])
+    spec = loaded.agent.spec
+    out = RangesOut(
+        run_id=run.id,
+        checkpoint=loaded.checkpoint.tag,
+        experiment=experiment,
+        seeds=list(range(RANGE_STARTS)),
+        steps=len(states),
+        ranges={**rollout_ranges(spec, states), **{n: _pair(spec, n) for n in spec.action_names}},
+    )
+    with _ranges_lock:
+        _ranges_cache[key] = out
+        while len(_ranges_cache) > 64:
+            _ranges_cache.popitem(last=False)
+    return out
+
+
+def _pair(spec, name: str) -> tuple[float, float]:
+    i = spec.action_names.index(name)
+    return float(spec.action_low[i]), float(spec.action_high[i])
+
+
+def _check_names(
+    body: SurfaceRequest,
+    states: tuple[str, ...],
+    actions: tuple[str, ...],
+    spec_angles: Mapping[str, tuple[str, str]],
+) -> None:
     """Every entry the body names must be the task's: a 422 at that field otherwise."""
-    axis_ok = states + actions if body.kind == "critic" else states
+    angles = tuple(spec_angles)
+    axis_ok = (states + angles + actions) if body.kind == "critic" else states + angles
     for field in ("x", "y"):
         name = getattr(body, field)
         if name not in axis_ok:
@@ -170,7 +229,7 @@ def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> S
     _check_experiment(run, body.experiment, ["body", "experiment"])
     loaded = loaded_agent(agents, run, tag)
     record, spec = loaded.checkpoint, loaded.agent.spec
-    _check_names(body, spec.observation_names, spec.action_names)
+    _check_names(body, spec.observation_names, spec.action_names, spec.angles)
     reference = None
     if body.reference is not None:
         try:
@@ -184,6 +243,9 @@ def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> S
             r, _ = _surface_of(reference, body)
             s = s._replace(z=s.z - r.z, z_name=f"Δ {s.z_name}")
             bounds = _difference_bounds(bounds)
+        scale, unit = 1.0, ""
+        if body.kind == "actor":
+            scale, unit = action_scales(run.task)[s.z_name.removeprefix("Δ ")]
     except ValueError as exc:  # anything the checks above did not foresee, named
         raise field_error(["body"], str(exc)) from None
     return SurfaceOut(
@@ -198,6 +260,8 @@ def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> S
         checkpoint=record.tag,
         z_bounds=bounds,
         ms=(time.perf_counter() - t0) * 1e3,
+        z_scale=scale,
+        z_unit=unit,
         reference=reference.checkpoint.tag if reference is not None else None,
         reference_stage=reference.agent.stage if reference is not None else None,
     )

@@ -6,7 +6,7 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException, Path
 
 from flexrl_app.schemas import StageMask, TaskOut, task_spec_out
-from flexrl_core.inspection import entry_range
+from flexrl_core.inspection import action_scales, entry_range
 from flexrl_core.tasks import task_names, task_spec
 from flexrl_core.tasks.base import TaskSpec
 
@@ -23,11 +23,13 @@ def _mask(spec: TaskSpec, patterns: tuple[str, ...]) -> StageMask:
 
 
 def task_out(spec: TaskSpec) -> TaskOut:
-    names = spec.observation_names + spec.action_names
+    # declared angles (spec.angles) are entries of their own for sliders and axes, in rad
+    names = spec.observation_names + tuple(spec.angles) + spec.action_names
     return TaskOut(
         spec=task_spec_out(spec),
         entry_ranges={n: entry_range(spec, n) for n in names},
-        units={n: spec.units.get(n, "") for n in names},
+        units={**{n: spec.units.get(n, "") for n in names}, **dict.fromkeys(spec.angles, "rad")},
+        action_scales=action_scales(spec.name),
         subtask_masks={k: _mask(spec, v) for k, v in spec.subtasks.items()},
     )
 

@@ -49,6 +49,10 @@ class TaskSpec:
     units: Mapping[str, str] = field(default_factory=dict)
     """Unit of every entry (observations and actions) by name; '' is dimensionless.
     Actions in [-1, 1] that a motor scales by its gear are 'normalised'."""
+    angles: Mapping[str, tuple[str, str]] = field(default_factory=dict)
+    """Angles observed as a cosine and a sine: angle name -> (cos entry, sin entry). The
+    pair is one quantity, so an inspector sets both from one angle (an entry of its own
+    for surfaces and sliders, in rad); the names are not observation entries."""
     drawing_xml: str | None = field(default=None, repr=False)
     """For a task without a MuJoCo model: an MJCF drawing whose joints take the task's
     ``qpos``, so the 3D viewer can replay it. ``None`` for MuJoCo tasks (they replay their
@@ -65,6 +69,10 @@ class TaskSpec:
     def entry_names(self) -> tuple[str, ...]:
         """Observation names followed by action names: the columns of a curriculum table."""
         return self.observation_names + self.action_names
+
+    def angle_of(self, name: str) -> str | None:
+        """The declared angle whose cosine or sine ``name`` is, or ``None``."""
+        return next((a for a, pair in self.angles.items() if name in pair), None)
 
     def match(self, pattern: str) -> list[str]:
         """Entry names (observations and actions) matching a name or glob pattern."""

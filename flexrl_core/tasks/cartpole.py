@@ -126,6 +126,7 @@ def _cartpoles_spec(name: str, description: str, carts: Sequence[str]) -> TaskSp
         observation_high=tuple(hi for _, hi in bounds),
         subtasks={c: (f"{c}/*",) for c in carts} if len(carts) > 1 else {},
         units={n: _UNITS[n.rsplit("/", 1)[1]] for n in [*positions, *velocities, *actions]},
+        angles={f"{c}/pole_angle": (f"{c}/pole_cos", f"{c}/pole_sin") for c in carts},
     )
 
 

@@ -66,6 +66,7 @@ _SPEC = TaskSpec(
     observation_high=(1.0, 1.0, np.inf),
     uses_mujoco=False,
     units={"pole/cos": "", "pole/sin": "", "pole/ang_vel": "rad/s", "pole/torque": "N·m"},
+    angles={"pole/angle": ("pole/cos", "pole/sin")},
     drawing_xml=_DRAWING,  # qpos = (θ,), the drawing's one hinge
 )
 
