@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 
 from flexrl_core.store import RunStore
@@ -317,3 +318,307 @@ def test_live_stream_resume_shutdown_restart_and_crash(tmp_path):
         )
     finally:
         assert srv.stop() == 0
+
+
+# -- issue 13: the dashboard's state, numbering, validation, surfaces, differences --------
+# One server and one browser for all of these (module scope); each test a fresh page.
+PENDULUM_FLEX = {
+    **TINY, "episodes": 8, "episode_steps": 30,
+    "curriculum": [
+        {"start_episode": 0, "states": [1, 1, 0], "actions": [1]},  # no angular velocity
+        {"start_episode": 4, "states": ["*"], "actions": ["*"]},
+    ],
+}  # fmt: skip
+CARTPOLE = {**TINY, "task": "cartpole", "episodes": 2, "episode_steps": 50}
+SHOTS = Path(os.environ.get("FLEXRL_SHOTS", str(ARTIFACTS)))
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    """A server holding a finished two-stage pendulum run and a finished cartpole run,
+    and a browser; yields (server, browser, {"flex": id, "cart": id})."""
+    from playwright.sync_api import sync_playwright
+
+    if not Path(CHROMIUM).exists():
+        pytest.skip("Debian's chromium is not installed (make chromium)")
+    srv = Server(tmp_path_factory.mktemp("lab"))
+    ids = {}
+    try:
+        for key, config in (("flex", PENDULUM_FLEX), ("cart", CARTPOLE)):
+            r = srv.api("POST", "/api/runs", json={"config": config, "name": key})
+            assert r.status_code == 201, r.text
+            ids[key] = r.json()["id"]
+        for rid in ids.values():
+            wait_for(
+                lambda rid=rid: srv.api("GET", f"/api/runs/{rid}").json()["status"] == "finished",
+                what=f"run {rid} to finish",
+            )
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+            try:
+                yield srv, browser, ids
+            finally:
+                browser.close()
+    finally:
+        srv.stop()
+
+
+@pytest.fixture
+def page(lab):
+    _, browser, _ = lab
+    page = browser.new_page(viewport={"width": 1440, "height": 900}, accept_downloads=True)
+    problems: list[str] = []
+    page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+    page.on(
+        "console",
+        lambda m: (
+            problems.append(m.text) if m.type == "error" and "status of 422" not in m.text else None
+        ),
+    )
+    yield page
+    page.close()
+    assert not problems, problems
+
+
+def card_color(page, run_id: str) -> str:
+    return page.evaluate(
+        f"document.querySelector('.run[data-run=\"{run_id}\"]').style.getPropertyValue('--run-color')"
+    )
+
+
+def test_reload_keeps_the_view_in_the_address_and_starts_at_the_training_run(lab, page):
+    """Item 1: the active run, not the newest queued one, on a fresh page; ticked runs,
+    inspected run, tab and colours survive a reload and travel in a link; an empty chart
+    says what it waits for."""
+    from playwright.sync_api import expect
+
+    srv, _, ids = lab
+    long = {**TINY, "episodes": 100_000, "episode_steps": 200}
+    active = srv.api("POST", "/api/runs", json={"config": long, "name": "active"}).json()["id"]
+    queued = srv.api("POST", "/api/runs", json={"config": long, "name": "queued"}).json()["id"]
+    try:
+        wait_for(lambda: srv.api("GET", f"/api/runs/{active}").json()["status"] == "running")
+        assert srv.api("GET", f"/api/runs/{queued}").json()["status"] == "queued"
+        page.goto(srv.url)
+        expect(page.locator("#current-run")).to_contain_text(active, timeout=20_000)
+        expect(page.locator(f'.run[data-run="{active}"] input[type=checkbox]')).to_be_checked()
+        expect(page.locator(f'.run[data-run="{queued}"] input[type=checkbox]')).not_to_be_checked()
+        expect(page.locator("#tab-curves")).to_be_visible()
+        assert (
+            f"run={active}" in page.url
+            and f"plot={active}" in page.url
+            and "tab=curves" in page.url
+        )
+
+        # tick the finished run, inspect it, go to the surfaces: all of it in the address
+        flex = ids["flex"]
+        page.locator(f'.run[data-run="{flex}"] input[type=checkbox]').check()
+        page.locator(f'.run[data-run="{flex}"] .run-name').click()
+        page.click("[data-tab='surfaces']")
+        expect(page.locator("#current-run")).to_contain_text(flex)
+        colors = {rid: card_color(page, rid) for rid in (active, flex)}
+        assert colors[active] != colors[flex]
+        before = page.url
+        assert f"run={flex}" in before and "tab=surfaces" in before
+        page.reload()
+        expect(page.locator("#tab-surfaces")).to_be_visible(timeout=20_000)
+        expect(page.locator("#current-run")).to_contain_text(flex)
+        for rid in (active, flex):
+            expect(page.locator(f'.run[data-run="{rid}"] input[type=checkbox]')).to_be_checked()
+        assert {rid: card_color(page, rid) for rid in (active, flex)} == colors
+        assert page.url == before
+
+        # a shared link with its own colour; a queued run's empty chart waits, and says so
+        page.goto(f"{srv.url}/?plot={queued}&run={queued}&tab=curves&colors={queued}:123456")
+        expect(page.locator("#curve")).to_contain_text("waiting for the first evaluation")
+        assert card_color(page, queued) == "#123456"
+        page.screenshot(path=str(SHOTS / "waiting.png"))
+    finally:
+        for rid in (queued, active):
+            srv.api("POST", f"/api/runs/{rid}/cancel")
+        for rid in (queued, active):
+            wait_for(
+                lambda rid=rid: (
+                    srv.api("GET", f"/api/runs/{rid}").json()["status"] not in ("running", "queued")
+                ),
+                what="the runs to stop",
+            )
+
+
+def test_curves_cards_and_checkpoint_labels_count_episodes_alike(lab, page):
+    """Item 2: the checkpoint after the last episode of stage 0 reads 'episode 4' in the
+    label, the stage marker and the curve (4 episodes trained: the stage-1 start is 4)."""
+    from playwright.sync_api import expect
+
+    srv, _, ids = lab
+    flex = ids["flex"]
+    page.goto(f"{srv.url}/?plot={flex}&run={flex}&tab=curves")
+    curve = "document.querySelector('#curve')"
+    page.wait_for_function(f"Number({curve}.dataset.points) >= 4", timeout=20_000)
+    xs = page.evaluate(
+        f"{curve}.data.find(t => t.name && t.name.includes('{flex}') && t.mode.includes('lines')).x"
+    )
+    marker = page.evaluate(f"{curve}.layout.shapes[0].x0")
+    card = page.locator(f'.run[data-run="{flex}"]')
+    expect(card).to_contain_text("episode 8 / 8")
+    expect(card).to_contain_text("(episode 8)")  # its last evaluation
+    assert xs[-1] == 8 and marker == 4
+    expect(page.locator("#curve-saturation")).to_be_visible()
+    assert page.evaluate("Number(document.querySelector('#curve-saturation').dataset.points)") == 8
+    page.screenshot(path=str(SHOTS / "curves.png"), full_page=True)
+    page.click("[data-tab='rollout']")
+    page.wait_for_selector("#ro-checkpoint option[value='stage-0-end']", state="attached")
+    labels = page.eval_on_selector_all("#ro-checkpoint option", "os => os.map(o => o.textContent)")
+    assert "end of stage 0 (episode 4)" in labels, labels
+    assert "evaluation at episode 8 (stage 1)" in labels, labels
+    assert "latest (episode 8, stage 1)" in labels, labels
+    # every curve as CSV, from the page
+    with page.expect_download() as dl:
+        page.click("[data-tab='curves']")
+        page.click("#curve-csv")
+    text = Path(dl.value.path()).read_text()
+    assert text.splitlines()[0].startswith("episode,episodes_trained,stage")
+    assert len(text.splitlines()) == 1 + 4  # evaluations after episodes 2, 4, 6, 8
+    # every plot as SVG (or PNG) from its mode bar, drawn in the page
+    page.hover("#curve")
+    with page.expect_download() as dl:
+        page.locator("#curve .modebar-btn[data-title='Download plot as SVG']").click()
+    assert dl.value.suggested_filename.endswith(".svg")
+    expect(page.locator("#curve .modebar-btn[data-title^='Share']")).to_have_count(0)  # no cloud
+    assert Path(dl.value.path()).read_text().lstrip().startswith("<svg")
+
+
+def test_the_form_shows_every_problem_at_once_at_its_field(lab, page):
+    """Item 3: experiments = 0 does not hide the stages' problems; each stage's problem is
+    under its row, at the input it is about."""
+    from playwright.sync_api import expect
+
+    srv, _, _ = lab
+    page.goto(f"{srv.url}/?tab=launch")
+    page.wait_for_selector("#preset option[value='pendulum-quick']", state="attached")
+    page.select_option("#preset", "pendulum-quick")
+    page.check("#use-curriculum")
+    page.click("text=+ add stage")  # stage 2, a copy of stage 1
+    page.fill('[data-field="experiments"]', "0")
+    page.uncheck('[aria-label="stage 1 pole/sin"]')  # closes what stage 0 opened
+    page.uncheck('[aria-label="stage 2 pole/torque"]')  # controls nothing
+    expect(page.locator('[data-error-for="experiments"]')).to_contain_text("greater than")
+    row1 = page.locator('#curriculum [data-stage-error="1"]')
+    row2 = page.locator('#curriculum [data-stage-error="2"]')
+    expect(row1).to_contain_text("closes pole/sin")
+    expect(row2).to_contain_text("controls no action")
+    expect(page.locator('[aria-label="stage 1 pole/sin"]')).to_have_class(re.compile("invalid"))
+    expect(page.locator('[aria-label="stage 2 pole/torque"]')).to_have_class(re.compile("invalid"))
+    expect(page.locator('[aria-label="stage 1 pole/cos"]')).not_to_have_class(re.compile("invalid"))
+    expect(page.locator('[data-field="experiments"]')).to_have_class(re.compile("invalid"))
+    page.screenshot(path=str(SHOTS / "launch-errors.png"), full_page=True)
+    page.click("#launch")  # refused, and still every problem shown
+    expect(page.locator("#launch-status")).to_contain_text("fix the marked fields")
+    expect(row1).to_contain_text("closes pole/sin")
+    expect(row2).to_contain_text("controls no action")
+    page.fill('[data-field="experiments"]', "1")
+    page.check('[aria-label="stage 1 pole/sin"]')
+    page.check('[aria-label="stage 2 pole/torque"]')
+    expect(row1).to_be_hidden()
+    expect(row2).to_be_hidden()
+    expect(page.locator('[data-error-for="experiments"]')).to_be_empty()
+
+
+def test_surface_sliders_ranges_angles_and_units(lab, page):
+    """Item 4: ranges from the checkpoint's rollouts (or typed in), one slider for an
+    angle's cos and sin, the actor's force in newtons (dm_control's gear 10) or
+    normalised."""
+    from playwright.sync_api import expect
+
+    srv, _, ids = lab
+    cart = ids["cart"]
+    bodies: list[dict] = []
+    page.on(
+        "request",
+        lambda r: bodies.append(r.post_data_json) if r.url.endswith("/surface") else None,
+    )
+    page.goto(f"{srv.url}/?plot={cart}&run={cart}&tab=surfaces")
+    draws = "Number(document.querySelector('#sf-plot').dataset.draws)"
+    page.wait_for_function(f"{draws} >= 1", timeout=30_000)
+    expect(page.locator("#sf-x")).to_have_value("cart/pole_angle")  # one axis for cos and sin
+    ranges = srv.api("GET", f"/api/runs/{cart}/checkpoints/latest/ranges").json()["ranges"]
+    expect(page.locator("#sf-ranges-note")).to_contain_text("states visited")
+    vel = page.locator('#sf-sliders [data-entry="cart/pole_ang_vel"] input[type=range]')
+    expect(vel).to_have_attribute("max", str(ranges["cart/pole_ang_vel"][1]))
+    # the angle off the axes: one slider, setting cos and sin together
+    page.select_option("#sf-x", "cart/x_vel")
+    angle = page.locator('#sf-sliders [data-entry="cart/pole_angle"] input[type=range]')
+    expect(angle).to_be_visible()
+    for entry in ("cart/pole_cos", "cart/pole_sin"):
+        expect(page.locator(f'#sf-sliders [data-entry="{entry}"]')).to_have_count(0)
+    n = page.evaluate(draws)
+    angle.fill("1.2")
+    page.wait_for_function(f"n => {draws} > n", arg=n, timeout=30_000)
+    fixed = bodies[-1]["fixed"]
+    theta = float(angle.input_value())  # 1.2 on the slider's steps of 2π / 200
+    assert theta == pytest.approx(1.2, abs=np.pi / 200)
+    assert fixed["cart/pole_cos"] == pytest.approx(np.cos(theta), abs=1e-6)
+    assert fixed["cart/pole_sin"] == pytest.approx(np.sin(theta), abs=1e-6)
+    assert bodies[-1]["y_range"] == pytest.approx(ranges["cart/x"])  # y is cart/x
+    # a range typed in: the slider follows, a bad one is named at its inputs
+    page.click('[data-range-for="cart/pole_ang_vel"]')
+    page.fill('[aria-label="cart/pole_ang_vel low"]', "3")
+    page.fill('[aria-label="cart/pole_ang_vel high"]', "1")
+    page.click('#sf-sliders [data-entry="cart/pole_ang_vel"] button:text("set")')
+    expect(page.locator('#sf-sliders [data-entry="cart/pole_ang_vel"] .error')).to_contain_text(
+        "low < high"
+    )
+    page.fill('[aria-label="cart/pole_ang_vel low"]', "-40")
+    page.fill('[aria-label="cart/pole_ang_vel high"]', "40")
+    page.click('#sf-sliders [data-entry="cart/pole_ang_vel"] button:text("set")')
+    expect(vel).to_have_attribute("max", "40")
+    expect(vel).to_have_attribute("min", "-40")
+    # units: newtons, and the same surface normalised (÷ the gear)
+    page.wait_for_function("document.querySelector('#sf-plot').dataset.unit === 'N'")
+    newtons = np.array(page.evaluate("document.querySelector('#sf-plot').data[0].z"), dtype=float)
+    expect(page.locator("#sf-plot")).to_contain_text("cart/force [N]")
+    page.screenshot(path=str(SHOTS / "surfaces-cartpole.png"), full_page=True)
+    page.select_option("#sf-units", "normalised")
+    page.wait_for_function("document.querySelector('#sf-plot').dataset.unit === 'normalised'")
+    unit = np.array(page.evaluate("document.querySelector('#sf-plot').data[0].z"), dtype=float)
+    np.testing.assert_allclose(newtons, 10.0 * unit, rtol=1e-9)
+    assert np.abs(unit).max() <= 1.0 and np.ptp(unit) > 0
+
+
+def test_a_difference_surface_from_the_page(lab, page):
+    """Item 7: 'Minus' draws this checkpoint's surface minus the reference's, for the
+    actor and the critic; the plot is the API's two surfaces subtracted."""
+    from playwright.sync_api import expect
+
+    srv, _, ids = lab
+    flex = ids["flex"]
+    bodies: list[dict] = []
+    page.on(
+        "request",
+        lambda r: bodies.append(r.post_data_json) if r.url.endswith("/surface") else None,
+    )
+    page.goto(f"{srv.url}/?plot={flex}&run={flex}&tab=surfaces")
+    page.wait_for_function("Number(document.querySelector('#sf-plot').dataset.draws) >= 1")
+    for kind in ("actor", "critic"):
+        page.select_option("#sf-kind", kind)
+        if kind == "actor":
+            page.select_option("#sf-units", "normalised")
+        page.select_option("#sf-reference", "stage-0-end")
+        page.wait_for_function(
+            "k => { const n = document.querySelector('#sf-plot');"
+            " return n.dataset.reference === 'stage-0-end' && n.layout.title.text.startsWith(k); }",
+            arg=kind.capitalize(),
+            timeout=30_000,
+        )
+        shown = np.array(page.evaluate("document.querySelector('#sf-plot').data[0].z"), dtype=float)
+        body = {k: v for k, v in bodies[-1].items() if k != "reference"}
+        assert bodies[-1]["reference"] == "stage-0-end" and body["kind"] == kind
+        base = f"/api/runs/{flex}/checkpoints"
+        z = [np.array(srv.api("POST", f"{base}/{t}/surface", json=body).json()["z"], dtype=float)
+             for t in ("latest", "stage-0-end")]  # fmt: skip
+        np.testing.assert_allclose(shown, z[0] - z[1], rtol=1e-6, atol=1e-9)
+        assert np.ptp(shown) > 0  # stage 1 changed it
+        expect(page.locator("#sf-info")).to_contain_text("minus stage-0-end")
+        page.screenshot(path=str(SHOTS / f"difference-{kind}.png"), full_page=True)
+        page.select_option("#sf-reference", "")

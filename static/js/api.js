@@ -23,6 +23,31 @@ export function withToken(path) {
   return path + (path.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(session.token);
 }
 
+// A text answer (e.g. text/csv), with the token in the header as for api().
+export async function apiText(path) {
+  const headers = session.token ? { Authorization: `Bearer ${session.token}` } : {};
+  const res = await fetch(path, { headers });
+  if (res.status === 401) $("#auth-banner").hidden = false;
+  const text = await res.text();
+  if (!res.ok) {
+    let detail = text;
+    try { detail = JSON.parse(text).detail; } catch { /* not JSON */ }
+    throw new ApiError(res.status, detail || res.statusText);
+  }
+  return text;
+}
+
+export function saveBlob(blob, filename) {
+  const url = URL.createObjectURL(blob);
+  const a = document.createElement("a");
+  a.href = url;
+  a.download = filename;
+  document.body.append(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 1000);
+}
+
 export async function api(path, { method = "GET", body, signal } = {}) {
   const headers = {};
   if (body !== undefined) headers["Content-Type"] = "application/json";

@@ -14,6 +14,7 @@ export async function refreshCheckpoints() {
   const selects = [$("#ro-checkpoint"), $("#sf-checkpoint")];
   if (!run) {
     for (const s of selects) s.replaceChildren(el("option", { value: "", text: "click a run first" }));
+    $("#sf-reference").replaceChildren(el("option", { value: "", text: "— nothing (the surface itself)" }));
     return;
   }
   let list;
@@ -28,6 +29,15 @@ export async function refreshCheckpoints() {
     const fallback = list.find((c) => c.tag === "latest") || list[list.length - 1];
     s.value = list.some((c) => c.tag === keep) ? keep : fallback ? fallback.tag : "";
   }
+  // the difference surface's reference (issue 13 item 7): none, or another checkpoint;
+  // by default none, and the end of stage 0 is listed first where there is one
+  const ref = $("#sf-reference");
+  const keepRef = ref.value;
+  ref.replaceChildren(el("option", { value: "", text: "— nothing (the surface itself)" }));
+  const order = [...list].sort((a, b) => (b.tag === "stage-0-end") - (a.tag === "stage-0-end"));
+  for (const c of order) ref.append(el("option", { value: c.tag, text: c.label }));
+  ref.value = list.some((c) => c.tag === keepRef) ? keepRef : "";
+  for (const s of [...selects, ref]) s.title = s.selectedOptions[0] ? s.selectedOptions[0].textContent : "";
   $("#ro-experiment").max = run.experiments - 1;
   $("#sf-experiment").max = run.experiments - 1;
   // new checkpoints arrive while a run trains: rebuild the controls only for another run,

@@ -1,10 +1,12 @@
 // Learning curves, live over Server-Sent Events: points per run and kind, the streams
 // that extend them, and the plots (thesis Figs. 7, 5-3).
 
-import { api, withToken } from "./api.js";
+import { api, apiText, saveBlob, withToken } from "./api.js";
 import { checkpoints } from "./checkpoints.js";
 import { $ } from "./dom.js";
-import { colorOf, COMPONENT_DASH, PLOT_CONFIG, rgba, runById, runLabel } from "./format.js";
+import { colorOf, COMPONENT_DASH, episodeNumber, plotConfig, rgba, runById, runLabel } from "./format.js";
+
+const MARKER_DASH = ["dash", "dot", "dashdot", "longdash"];
 import { pollRuns, renderRuns } from "./runs.js";
 import { catalog, dash } from "./state.js";
 
@@ -154,17 +156,17 @@ export function drawCurves() {
   const band = $("#curve-band").value;
   const w = Number($("#curve-smooth").value);
   $("#curve-smooth-out").textContent = w <= 1 ? "off" : `${w} points`;
-  const traces = [], compTraces = [], shapes = [], annotations = [];
-  let total = 0, multiComponent = false;
+  const traces = [], compTraces = [], shapes = [], annotations = [], satTraces = [];
+  let total = 0, multiComponent = false, satTotal = 0;
   const ids = dash.runs.map((r) => r.id).filter((id) => dash.plotted.has(id)).reverse(); // oldest first
-  for (const id of ids) {
+  ids.forEach((id, r) => {
     const run = runById(id);
     const curve = curveOf(id, kind);
     if (!curve.loaded && !curve.loading) loadCurve(id, kind);
     const pts = [...curve.points.values()].sort((a, b) => a.episode - b.episode);
     total += pts.length;
     const color = colorOf(id);
-    const x = pts.map((p) => p.episode + 1); // episodes trained when the point was taken
+    const x = pts.map((p) => episodeNumber(p.episode)); // episodes trained when the point was taken
     traces.push(...curveTraces(x, pts.map((p) => p.value), { name: runLabel(run), color, band, w, group: id, hover: "return" }));
     const comps = curve.components || [];
     if (comps.length > 1) {
@@ -175,31 +177,67 @@ export function drawCurves() {
         }));
       });
     }
+    // overlaid runs: each run's stage labels on a row of their own (issue 13 item 6), its
+    // marker lines in its colour with a dash of its own, so that switches at one episode
+    // stay readable
     (curve.stage_starts || []).slice(1).forEach((s, k) => {
-      shapes.push({ type: "line", x0: s, x1: s, yref: "paper", y0: 0, y1: 1, line: { color, dash: "dash", width: 1.5 } });
-      annotations.push({ x: s, y: 1, yref: "paper", yanchor: "bottom", text: `stage ${k + 1}`, showarrow: false, font: { size: 11, color } });
+      shapes.push({ type: "line", x0: s, x1: s, yref: "paper", y0: 0, y1: 1, line: { color, dash: MARKER_DASH[r % MARKER_DASH.length], width: 1.5 } });
+      annotations.push({
+        x: s, y: 1, yref: "paper", yanchor: "top", xanchor: "left", yshift: -2 - 15 * r, xshift: 2,
+        text: ids.length > 1 ? `stage ${k + 1} · ${run.name}` : `stage ${k + 1}`,
+        showarrow: false, font: { size: 11, color }, bgcolor: "rgba(255,255,255,0.8)",
+      });
     });
-  }
+    // the actor's saturation per training episode (issue 10)
+    const train = curveOf(id, "train");
+    if (!train.loaded && !train.loading) loadCurve(id, "train");
+    const tpts = [...train.points.values()].filter((p) => p.saturated).sort((a, b) => a.episode - b.episode);
+    const tx = tpts.map((p) => episodeNumber(p.episode));
+    satTraces.push(...curveTraces(tx, tpts.map((p) => p.saturated), { name: `${runLabel(run)} · saturated fraction`, color, band: "none", w, group: `${id}/sat`, hover: "saturated" }));
+    satTraces.push(...curveTraces(tx, tpts.map((p) => p.preact_abs), { name: `${runLabel(run)} · mean |pre-tanh|`, color, band: "none", w, dash: "dot", group: `${id}/z`, hover: "mean |z|" }).map((t) => ({ ...t, yaxis: "y2" })));
+    satTotal += tpts.length;
+  });
   $("#curve-empty").hidden = ids.length > 0;
   const node = $("#curve");
   node.dataset.points = String(total);
   const what = kind === "eval" ? "evaluation return" : "training return";
   const bandText = band === "std" ? ", band ± std" : band === "minmax" ? ", band min–max" : "";
-  const layout = (title, yTitle) => ({
+  // the legend right of the plot, clear of the axis titles (issue 13 item 6)
+  const layout = (title, yTitle, notes = annotations) => ({
     title: { text: title, font: { size: 14 } },
     margin: { l: 70, r: 20, t: 50, b: 50 },
     xaxis: { title: { text: "training episodes completed" }, rangemode: "tozero", zeroline: false },
     yaxis: { title: { text: yTitle }, zeroline: false },
-    legend: { orientation: "h", y: -0.2 },
-    shapes, annotations, hovermode: "closest",
+    legend: { orientation: "v", x: 1.02, xanchor: "left", y: 1, yanchor: "top", font: { size: 11 } },
+    shapes, annotations: notes, hovermode: "closest",
   });
+  // an empty chart says what it waits for (issue 13 item 1)
+  const waiting = (text) => [...annotations, { x: 0.5, y: 0.5, xref: "paper", yref: "paper", text, showarrow: false, font: { size: 15, color: "#5f6b7a" } }];
   const evalNote = kind === "eval" ? " (deterministic policy, mean over randomised starts)" : " (with exploration noise)";
-  Plotly.react(node, traces, layout(`${what}${evalNote}: mean over experiments${bandText}`, `${what} [Σ reward per episode]`), PLOT_CONFIG);
+  const empty = ids.length > 0 && total === 0;
+  node.dataset.waiting = String(empty);
+  const notes = empty ? waiting(kind === "eval" ? "waiting for the first evaluation" : "waiting for the first training episode") : annotations;
+  Plotly.react(node, traces, layout(`${what}${evalNote}: mean over experiments${bandText}`, `${what} [Σ reward per episode]`, notes), plotConfig(`curves-${kind}`));
   const compNode = $("#curve-components-plot");
   const showComps = $("#curve-components").checked && multiComponent;
   compNode.hidden = !showComps;
   if (showComps) {
-    Plotly.react(compNode, compTraces, layout(`${what} per reward component (line style = component)`, `${what} of the component [Σ reward]`), PLOT_CONFIG);
+    Plotly.react(compNode, compTraces, layout(`${what} per reward component (line style = component)`, `${what} of the component [Σ reward]`), plotConfig(`components-${kind}`));
+  }
+  const satNode = $("#curve-saturation");
+  satNode.hidden = !ids.length;
+  satNode.dataset.points = String(satTotal);
+  if (ids.length) {
+    const satLayout = {
+      ...layout("", "saturated fraction", satTotal ? annotations : waiting("waiting for the first training episode")),
+      yaxis: { title: { text: "saturated fraction" }, range: [0, 1.02], zeroline: false },
+      yaxis2: { title: { text: "mean |pre-tanh z|" }, overlaying: "y", side: "right", rangemode: "tozero", zeroline: false, showgrid: false },
+      title: { text: "actor saturation per training episode: share of actions with |tanh z| > 0.99 (solid, left), mean |z| before the tanh (dotted, right)", font: { size: 13 } },
+      margin: { l: 70, r: 70, t: 40, b: 40 },
+      xaxis: { rangemode: "tozero", zeroline: false },
+      legend: { orientation: "v", x: 1.08, xanchor: "left", y: 1, yanchor: "top", font: { size: 11 } },
+    };
+    Plotly.react(satNode, satTraces, satLayout, plotConfig("saturation"));
   }
 }
 
@@ -210,4 +248,20 @@ export function forgetCurves(id) {
 
 export function wireCurves() {
   for (const id of ["#curve-kind", "#curve-band", "#curve-smooth", "#curve-components"]) $(id).addEventListener("input", drawCurves);
+  $("#curve-csv").addEventListener("click", downloadCsv);
+}
+
+// The inspected run's curve (the series shown) as CSV, from the API (issue 13 item 9).
+async function downloadCsv() {
+  const run = runById(dash.current) || runById([...dash.plotted][0]);
+  const status = $("#curve-csv-status");
+  if (!run) { status.textContent = "click a run first"; return; }
+  const kind = $("#curve-kind").value;
+  try {
+    const text = await apiText(`/api/runs/${run.id}/metrics.csv?kind=${kind}`);
+    saveBlob(new Blob([text], { type: "text/csv" }), `${run.id}-${kind}.csv`);
+    status.textContent = `${run.id}-${kind}.csv: ${text.trim().split("\n").length - 1} rows`;
+  } catch (err) {
+    status.textContent = `no CSV: ${err.message}`;
+  }
 }

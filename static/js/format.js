@@ -1,10 +1,32 @@
 // How numbers, durations, entries, fields and runs read on the page.
 
 import { catalog, dash } from "./state.js";
+import { writeUrlState } from "./url.js";
 
 export const PALETTE = ["#2563eb", "#dc2626", "#16a34a", "#9333ea", "#ea580c", "#0891b2", "#be185d", "#4d7c0f", "#7c3aed", "#b45309"];
 export const COMPONENT_DASH = ["solid", "dot", "dash", "longdash", "dashdot"];
-export const PLOT_CONFIG = { responsive: true, displaylogo: false };
+// (plotly's own "share chart" button uploads to Plotly Cloud: not offered, the page works
+// offline)
+export const PLOT_CONFIG = {
+  responsive: true, displaylogo: false, modeBarButtonsToRemove: ["sendChartToCloud", "sendDataToCloud"],
+};
+
+// Every plot exports itself (issue 13 item 9): the camera button saves a PNG, the disk
+// button an SVG, both drawn by the bundled plotly in the page (offline), named after the
+// plot and the inspected run.
+export function plotConfig(name) {
+  const filename = () => `flexrl-${dash.current || "runs"}-${name}`;
+  return {
+    ...PLOT_CONFIG,
+    toImageButtonOptions: { format: "png", filename: filename(), scale: 2 },
+    modeBarButtonsToAdd: [{
+      name: "download-svg",
+      title: "Download plot as SVG",
+      icon: window.Plotly && Plotly.Icons ? Plotly.Icons.disk : undefined,
+      click: (gd) => Plotly.downloadImage(gd, { format: "svg", filename: filename() }),
+    }],
+  };
+}
 
 export function fmt(v, digits = 3) {
   if (v === null || v === undefined || Number.isNaN(v)) return "–";
@@ -43,10 +65,26 @@ export function locLabel(loc) {
   return [fieldTitle(parts[0]), ...parts.slice(1)].join(" › ");
 }
 
+// A run keeps its colour: from the address (url.js) when it names one, else the palette
+// entry its id hashes to, moved on past colours other runs hold. Either way the same run
+// gets the same colour on every load.
 export function colorOf(id) {
-  if (!(id in dash.colors)) dash.colors[id] = PALETTE[Object.keys(dash.colors).length % PALETTE.length];
+  if (!(id in dash.colors)) {
+    let h = 0;
+    for (const ch of id) h = (h * 31 + ch.charCodeAt(0)) >>> 0;
+    const taken = new Set(Object.values(dash.colors));
+    let k = h % PALETTE.length;
+    for (let i = 0; i < PALETTE.length && taken.has(PALETTE[k]); i++) k = (k + 1) % PALETTE.length;
+    dash.colors[id] = PALETTE[k];
+    writeUrlState();
+  }
   return dash.colors[id];
 }
+
+// Episodes count from 1 on the page: episode N is the state after N episodes trained, as
+// the thesis counts them (flexrl_app/labels.py, the same for checkpoint labels). The API
+// gives 0-based indices.
+export const episodeNumber = (index) => index + 1;
 
 export function rgba(hex, alpha) {
   const n = parseInt(hex.slice(1), 16);

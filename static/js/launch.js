@@ -7,6 +7,7 @@ import { entryLabel, locLabel } from "./format.js";
 import { pollRuns } from "./runs.js";
 import { catalog, dash } from "./state.js";
 import { showTab } from "./tabs.js";
+import { writeUrlState } from "./url.js";
 
 // Layout of the launch form. Which group a field goes in is presentation; the fields,
 // types, bounds, defaults and descriptions come from the schema. A field not named here
@@ -61,7 +62,7 @@ function buildField(name, prop) {
     // the field's own name: what TOML files, `flexrl train --set` and the API use
     el("span", { class: "label" }, name, " ", el("span", { class: "default", text: `default ${def}` })),
     input,
-    el("span", { class: "help", text: help }),
+    el("span", { class: "help", text: help, title: "click: the whole text", onclick: (ev) => { ev.preventDefault(); ev.currentTarget.classList.toggle("open"); } }),
     el("span", { class: "error", "data-error-for": name }),
   );
 }
@@ -201,7 +202,7 @@ function renderCurriculum() {
         oninput: (ev) => { stage.start_episode = parseInt(ev.target.value, 10); validateSoon(); },
       })));
     const box01 = (list, i, name) => el("td", {}, el("input", {
-      type: "checkbox", checked: list[i] === 1, title: `stage ${k}: ${name}`,
+      type: "checkbox", checked: list[i] === 1, title: `stage ${k}: ${name}`, "data-entry": name,
       "aria-label": `stage ${k} ${name}`,
       onchange: (ev) => { list[i] = ev.target.checked ? 1 : 0; validateSoon(); },
     }));
@@ -251,9 +252,29 @@ function readForm() {
 function clearErrors() {
   for (const e of document.querySelectorAll("#launch-form [data-error-for]")) e.textContent = "";
   for (const e of document.querySelectorAll("#launch-form .invalid")) e.classList.remove("invalid");
-  for (const e of document.querySelectorAll("#curriculum [data-stage-error]")) e.hidden = true;
+  for (const e of document.querySelectorAll("#curriculum [data-stage-error]")) {
+    e.hidden = true;
+    e.querySelector("td").replaceChildren();
+  }
+  for (const e of document.querySelectorAll("#curriculum tr.invalid")) e.classList.remove("invalid");
   $("#form-errors").hidden = true;
   $("#form-errors").replaceChildren();
+}
+
+// The inputs of a stage's row a problem is about (issue 13 item 3): its start episode, the
+// entries it names, or all its state / action boxes.
+function stageInputs(k, loc, msg) {
+  const row = document.querySelector(`#curriculum tr[data-stage="${k}"]`);
+  if (!row) return [];
+  const spec = catalog.tasks[$("#task").value].spec;
+  const boxes = (names) => names.map((n) => row.querySelector(`input[data-entry="${CSS.escape(n)}"]`)).filter(Boolean);
+  if (loc.includes("start_episode") || /start_episode|starts at episode/.test(msg)) return [row.querySelector("input[type=number]")];
+  const words = new Set(msg.split(/[\s,;:'"()]+/));
+  const named = [...spec.observation_names, ...spec.action_names].filter((n) => words.has(n));
+  if (named.length) return boxes(named);
+  if (loc.includes("actions") || /action/.test(msg)) return boxes(spec.action_names);
+  if (loc.includes("states") || /observes no state|states/.test(msg)) return boxes(spec.observation_names);
+  return [];
 }
 
 function showErrors(detail) {
@@ -266,8 +287,13 @@ function showErrors(detail) {
     if (field === "curriculum" && typeof loc[1] === "number") {
       const row = document.querySelector(`#curriculum [data-stage-error="${loc[1]}"]`);
       if (row) {
+        // every problem of the stage under its row, each input it is about marked
         row.hidden = false;
-        row.querySelector("td").textContent = err.msg + (loc.length > 2 ? ` (${loc.slice(2).join(" › ")})` : "");
+        const cell = row.querySelector("td");
+        const text = err.msg + (loc.length > 2 ? ` (${loc.slice(2).join(" › ")})` : "");
+        cell.append(el("div", { class: "stage-problem", text }));
+        document.querySelector(`#curriculum tr[data-stage="${loc[1]}"]`).classList.add("invalid");
+        for (const input of stageInputs(loc[1], loc, err.msg)) input.classList.add("invalid");
         continue;
       }
     }
@@ -275,7 +301,11 @@ function showErrors(detail) {
     if (slot) {
       slot.textContent = slot.textContent ? `${slot.textContent}; ${err.msg}` : err.msg;
       const input = document.querySelector(`#launch-form [data-field="${field}"]`);
-      if (input) input.classList.add("invalid");
+      if (input) {
+        input.classList.add("invalid");
+        const details = input.closest("details");
+        if (details) details.open = true; // a problem in a folded group is shown
+      }
       continue;
     }
     loose.push(`${locLabel(err.loc)}: ${err.msg}`);
@@ -309,11 +339,22 @@ async function launch() {
     status.textContent = `launched run ${run.id}`;
     dash.plotted.add(run.id);
     dash.current = run.id;
+    writeUrlState();
     await pollRuns();
     showTab("curves");
   } catch (err) {
     status.textContent = err.status === 422 ? "fix the marked fields" : `not launched: ${err.message}`;
-    if (err.status === 422) showErrors(err.detail);
+    if (err.status === 422) {
+      // the run's 422 stops at the first failing check; the validator names them all
+      let detail = err.detail;
+      // (a config that validates failed a later check, e.g. its size: keep that answer)
+      try {
+        await api("/api/config/validate", { method: "POST", body: readForm() });
+      } catch (v) {
+        if (v.status === 422) detail = v.detail;
+      }
+      showErrors(detail);
+    }
   } finally {
     button.disabled = false;
   }

@@ -13,13 +13,16 @@ import { pollRuns } from "./runs.js";
 import { catalog, dash, session } from "./state.js";
 import { wireSurfaces } from "./surfaces.js";
 import { showTab } from "./tabs.js";
+import { fromUrl, readUrlState } from "./url.js";
 
 async function init() {
   const params = new URLSearchParams(location.search);
   if (params.get("token")) {
     sessionStorage.setItem("flexrl-token", params.get("token"));
-    history.replaceState(null, "", location.pathname); // keep the token out of the address bar
+    params.delete("token"); // keep the token out of the address bar (the rest is view state)
+    history.replaceState(null, "", location.pathname + (params.size ? `?${params}` : ""));
   }
+  readUrlState();
   session.token = sessionStorage.getItem("flexrl-token");
   $("#auth-save").addEventListener("click", () => {
     session.token = $("#auth-token").value.trim();
@@ -31,7 +34,7 @@ async function init() {
   wireCurves();
   wireRollout();
   wireSurfaces();
-  showTab("launch");
+  showTab(fromUrl.tab || "launch");
   try {
     const [schema, tasks, presets, kinds] = await Promise.all([
       api("/api/config/schema"), api("/api/tasks"), api("/api/presets"), api("/api/events/kinds"),

@@ -3,7 +3,7 @@
 import { api, describeDetail } from "./api.js";
 import { checkpointOf, checkpoints } from "./checkpoints.js";
 import { $ } from "./dom.js";
-import { COMPONENT_DASH, entryLabel, fmt, PALETTE, PLOT_CONFIG, runById } from "./format.js";
+import { COMPONENT_DASH, entryLabel, fmt, PALETTE, plotConfig, runById } from "./format.js";
 import { dash } from "./state.js";
 
 async function doRollout() {
@@ -47,7 +47,7 @@ function drawRollout(r) {
   });
   const statesNode = $("#ro-states");
   statesNode.style.height = `${layout.height}px`;
-  Plotly.react(statesNode, traces, layout, PLOT_CONFIG);
+  Plotly.react(statesNode, traces, layout, plotConfig("rollout-states"));
 
   const tAct = r.time.slice(0, -1);
   Plotly.react($("#ro-actions"), r.action_names.map((name, j) => ({
@@ -55,16 +55,16 @@ function drawRollout(r) {
   })), {
     title: { text: "Actions sent to the task", font: { size: 14 } },
     margin: { l: 60, r: 20, t: 50, b: 40 },
-    xaxis: { title: { text: "time [s]" } }, yaxis: { title: { text: "action" } }, legend: { orientation: "h", y: -0.25 },
-  }, PLOT_CONFIG);
+    xaxis: { title: { text: "time [s]" } }, yaxis: { title: { text: "action" } }, legend: { x: 1.02, y: 1 },
+  }, plotConfig("rollout-actions"));
 
   const rewardTraces = r.reward_components.map((c, k) => ({ x: tAct, y: r.components.map((v) => v[k]), mode: "lines", name: `${c} (component)`, line: { width: 1.5, dash: COMPONENT_DASH[k % COMPONENT_DASH.length] } }));
   if (r.reward_components.length > 1) rewardTraces.push({ x: tAct, y: r.rewards, mode: "lines", name: "reward (sum)", line: { width: 2, color: "#111" } });
   Plotly.react($("#ro-rewards"), rewardTraces, {
     title: { text: "Reward per step, per component", font: { size: 14 } },
     margin: { l: 60, r: 20, t: 50, b: 40 },
-    xaxis: { title: { text: "time [s]" } }, yaxis: { title: { text: "reward per step" } }, legend: { orientation: "h", y: -0.25 },
-  }, PLOT_CONFIG);
+    xaxis: { title: { text: "time [s]" } }, yaxis: { title: { text: "reward per step" } }, legend: { x: 1.02, y: 1 },
+  }, plotConfig("rollout-rewards"));
 }
 
 export function wireRollout() {

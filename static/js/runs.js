@@ -4,9 +4,10 @@ import { api } from "./api.js";
 import { checkpoints, refreshCheckpoints } from "./checkpoints.js";
 import { closeStream, drawCurves, forgetCurves, syncStreams } from "./curves.js";
 import { $, el } from "./dom.js";
-import { colorOf, fmt, fmtDuration, runById, runLabel } from "./format.js";
+import { colorOf, episodeNumber, fmt, fmtDuration, runById, runLabel } from "./format.js";
 import { dash } from "./state.js";
 import { showTab } from "./tabs.js";
+import { fromUrl, writeUrlState } from "./url.js";
 
 const runEls = new Map(); // run id -> elements of its card, updated in place (clicks survive)
 
@@ -16,6 +17,7 @@ function runCard(run) {
   parts.plot.addEventListener("click", (ev) => ev.stopPropagation());
   parts.plot.addEventListener("change", () => {
     if (parts.plot.checked) dash.plotted.add(run.id); else dash.plotted.delete(run.id);
+    writeUrlState();
     syncStreams();
     drawCurves();
   });
@@ -73,7 +75,7 @@ export function renderRuns() {
     if (p.stages > 1) line += ` · stage ${p.stage} (stages 0–${p.stages - 1})`;
     if (p.eta_s !== null && run.status === "running") line += ` · ETA ${fmtDuration(p.eta_s)}`;
     const ev = run.latest_evaluation;
-    if (ev) line += ` · last eval ${fmt(ev.mean)} (ep ${ev.episode + 1})`;
+    if (ev) line += ` · last eval ${fmt(ev.mean)} (episode ${episodeNumber(ev.episode)})`;
     parts.progress.textContent = line;
     parts.error.textContent = run.error ? run.error.split("\n")[0] : "";
     parts.error.hidden = !run.error;
@@ -104,20 +106,37 @@ function renderCurrent() {
 export async function pollRuns() {
   try {
     dash.runs = await api("/api/runs");
-    if (dash.firstPoll && dash.runs.length && !dash.plotted.size) {
-      dash.plotted.add(dash.runs[0].id); // the newest, so the curves tab is not empty
-      if (!dash.current) dash.current = dash.runs[0].id;
+    const first = dash.firstPoll;
+    if (first) {
+      // what the address named and still exists; else the run that trains (issue 13
+      // item 1: not the newest queued one, which has nothing to show yet)
+      for (const id of [...dash.plotted]) if (!runById(id)) dash.plotted.delete(id);
+      if (dash.current && !runById(dash.current)) dash.current = null;
+      const start = defaultRun(dash.runs);
+      if (start && !dash.plotted.size) dash.plotted.add(start.id);
+      if (start && !dash.current) dash.current = dash.plotted.size ? [...dash.plotted][0] : start.id;
+      if (dash.runs.length && dash.tab === "launch" && !fromUrl.tab) showTab("curves");
     }
-    if (dash.firstPoll && dash.runs.length && dash.tab === "launch") showTab("curves");
     dash.firstPoll = false;
     for (const id of [...dash.plotted]) if (!runById(id)) dash.plotted.delete(id);
     if (dash.current && !runById(dash.current)) dash.current = null;
+    writeUrlState();
     renderRuns();
     syncStreams();
+    // a view named by the address draws once its run is known
+    if (first && fromUrl.tab && fromUrl.tab !== "launch") showTab(fromUrl.tab);
     pollHealth(); // the job counts change with the runs
   } catch (err) {
     $("#health").textContent = `server unreachable: ${err.message}`;
   }
+}
+
+// The run a fresh page shows: one that trains (the newest of them), else the newest with
+// something recorded, else the newest.
+export function defaultRun(runs) {
+  return runs.find((r) => r.status === "running")
+    || runs.find((r) => r.progress.episodes_done > 0 || r.latest_evaluation)
+    || runs[0];
 }
 
 async function pollHealth() {
@@ -160,6 +179,7 @@ async function deleteRun(id) {
 function selectRun(id) {
   dash.current = id;
   if (!dash.plotted.size) dash.plotted.add(id);
+  writeUrlState();
   renderRuns();
   syncStreams();
   drawCurves();

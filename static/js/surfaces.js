@@ -1,69 +1,206 @@
 // Policy and value surfaces over two entries, a slider for every other entry
 // (thesis §9-1, Figs. 5-1, 5-4).
+//
+// Issue 13 item 4: the slider and axis ranges come from the checkpoint's own rollouts
+// (/ranges) unless the task's defaults are chosen or a range is typed in; an angle the
+// task declares as a cos/sin pair (spec.angles) is one slider, and one axis, that sets
+// both; the actor's output reads in the task's units (the motor's gear) or normalised.
+// Item 7: "Minus" subtracts a second checkpoint's surface (the API's `reference`).
 
 import { api, describeDetail } from "./api.js";
-import { checkpointOf, checkpoints } from "./checkpoints.js";
+import { checkpointOf } from "./checkpoints.js";
 import { $, debounce, el } from "./dom.js";
-import { entryLabel, fmt, PLOT_CONFIG, runById } from "./format.js";
+import { entryLabel, fmt, plotConfig, runById } from "./format.js";
 import { catalog, dash } from "./state.js";
 
-export const surface = { values: {}, controller: null, seq: 0, task: null, run: null };
+export const surface = {
+  values: {}, // entry or angle name -> slider value (an angle in rad)
+  custom: {}, // name -> [lo, hi] typed in by the user
+  rollout: {}, // "run/tag/experiment" -> RangesOut.ranges
+  controller: null, seq: 0, task: null, run: null,
+};
+
+function specOf(run) {
+  return run && catalog.tasks[run.task] ? catalog.tasks[run.task].spec : null;
+}
+
+// The entries an axis may take: each declared angle just before its cos and sin.
+function axisNames(spec, kind) {
+  const out = [];
+  for (const n of spec.observation_names) {
+    const angle = Object.keys(spec.angles || {}).find((a) => spec.angles[a][0] === n);
+    if (angle) out.push(angle);
+    out.push(n);
+  }
+  return kind === "critic" ? [...out, ...spec.action_names] : out;
+}
+
+// The observation columns an axis sets: an angle sets its cos and sin.
+function columnsOf(spec, name) {
+  return (spec.angles || {})[name] ? [...spec.angles[name]] : [name];
+}
+
+function rolloutKey() {
+  return `${dash.current}/${$("#sf-checkpoint").value}/${Number($("#sf-experiment").value) || 0}`;
+}
+
+// The range a slider or axis spans now: typed in > the checkpoint's rollouts > the task's.
+export function rangeOf(name) {
+  const run = runById(dash.current);
+  if (surface.custom[name]) return surface.custom[name];
+  if ((catalog.tasks[run.task].spec.angles || {})[name]) return [-Math.PI, Math.PI];
+  const fromRollouts = $("#sf-ranges").value === "rollouts" ? surface.rollout[rolloutKey()] : null;
+  if (fromRollouts && fromRollouts[name]) return fromRollouts[name];
+  return catalog.tasks[run.task].entry_ranges[name];
+}
+
+async function loadRolloutRanges() {
+  const run = runById(dash.current);
+  const tag = $("#sf-checkpoint").value;
+  const key = rolloutKey();
+  const note = $("#sf-ranges-note");
+  if (!run || !tag || $("#sf-ranges").value !== "rollouts") {
+    note.textContent = $("#sf-ranges").value === "task" ? "the task's default ranges (±2 where unbounded)" : "";
+    return;
+  }
+  if (!surface.rollout[key]) {
+    note.textContent = "reading this checkpoint's rollouts…";
+    try {
+      const r = await api(`/api/runs/${run.id}/checkpoints/${encodeURIComponent(tag)}/ranges?experiment=${Number($("#sf-experiment").value) || 0}`);
+      surface.rollout[key] = r.ranges;
+      note.textContent = `ranges of ${r.steps} states visited from start seeds ${r.seeds.join(", ")}`;
+    } catch (err) {
+      note.textContent = `task defaults: no rollout ranges (${err.message})`;
+      return;
+    }
+  }
+  if (key === rolloutKey()) { renderSliders(); requestSurface(); }
+}
 
 export function setupSurfaceControls() {
   const run = runById(dash.current);
-  if (!run || !catalog.tasks[run.task]) return;
-  const spec = catalog.tasks[run.task].spec;
+  const spec = specOf(run);
+  if (!spec) return;
   const kind = $("#sf-kind").value;
   surface.run = run.id;
   if (surface.task !== run.task) {
     surface.task = run.task;
     surface.values = {};
+    surface.custom = {};
   }
-  const axisNames = kind === "critic" ? [...spec.observation_names, ...spec.action_names] : [...spec.observation_names];
-  const fill = (select, names, preferred) => {
+  const names = axisNames(spec, kind);
+  const angles = Object.keys(spec.angles || {});
+  const fill = (select, preferred) => {
     const keep = select.value;
     select.replaceChildren(...names.map((n) => el("option", { value: n, text: entryLabel(run.task, n) })));
     select.value = names.includes(keep) ? keep : preferred;
   };
-  fill($("#sf-x"), axisNames, axisNames[0]);
-  fill($("#sf-y"), axisNames, axisNames[1] || axisNames[0]);
-  if ($("#sf-y").value === $("#sf-x").value) $("#sf-y").value = axisNames.find((n) => n !== $("#sf-x").value);
+  // default axes: the first angle (one axis for its cos and sin) and the next entry apart
+  const x0 = angles[0] || names[0];
+  const y0 = names.find((n) => n !== x0 && !columnsOf(spec, n).some((c) => columnsOf(spec, x0).includes(c))) || names[1];
+  fill($("#sf-x"), x0);
+  fill($("#sf-y"), y0);
+  if ($("#sf-y").value === $("#sf-x").value) $("#sf-y").value = names.find((n) => n !== $("#sf-x").value);
   const out = $("#sf-output");
   const keep = out.value;
   if (kind === "actor") {
-    out.replaceChildren(...spec.action_names.map((n) => el("option", { value: n, text: `π(s): ${entryLabel(run.task, n)}` })));
+    out.replaceChildren(...spec.action_names.map((n) => el("option", { value: n, text: `π(s): ${n}` })));
     out.value = spec.action_names.includes(keep) ? keep : spec.action_names[0];
   } else {
     out.replaceChildren(
-      el("option", { value: "policy", text: "Q(s, π(s)): actions from the policy" }),
-      el("option", { value: "chosen", text: "Q(s, a): actions from the sliders" }));
+      el("option", { value: "policy", text: "Q(s, π(s)): a from the policy" }),
+      el("option", { value: "chosen", text: "Q(s, a): a from the sliders" }));
     out.value = ["policy", "chosen"].includes(keep) ? keep : "policy";
   }
+  $("#sf-units-row").hidden = kind !== "actor";
   renderSliders();
+  loadRolloutRanges();
   requestSurface();
+}
+
+// A range shown as a button; clicked, two number inputs to type another into.
+function rangeEditor(name, onChange) {
+  const [lo, hi] = rangeOf(name);
+  const box = el("span", { class: "range" });
+  const show = el("button", {
+    type: "button", class: "range-show", title: "set this range", "data-range-for": name,
+    text: `${fmt(lo)} … ${fmt(hi)}${surface.custom[name] ? " (set)" : ""}`,
+  });
+  show.addEventListener("click", () => {
+    const loIn = el("input", { type: "number", step: "any", value: fmt(lo, 4), "aria-label": `${name} low` });
+    const hiIn = el("input", { type: "number", step: "any", value: fmt(hi, 4), "aria-label": `${name} high` });
+    const error = el("span", { class: "error" });
+    const apply = () => {
+      const a = Number(loIn.value), b = Number(hiIn.value);
+      if (!(Number.isFinite(a) && Number.isFinite(b) && a < b)) {
+        error.textContent = "low < high, both numbers";
+        loIn.classList.add("invalid"); hiIn.classList.add("invalid");
+        return;
+      }
+      surface.custom[name] = [a, b];
+      onChange();
+    };
+    const reset = el("button", { type: "button", class: "small", text: "auto", title: "back to the chosen source" });
+    reset.addEventListener("click", () => { delete surface.custom[name]; onChange(); });
+    const ok = el("button", { type: "button", class: "small", text: "set" });
+    ok.addEventListener("click", apply);
+    for (const input of [loIn, hiIn]) input.addEventListener("keydown", (ev) => { if (ev.key === "Enter") { ev.preventDefault(); apply(); } });
+    box.replaceChildren(loIn, el("span", { text: "…" }), hiIn, ok, reset, error);
+    loIn.focus();
+  });
+  box.append(show);
+  return box;
+}
+
+function renderAxisRanges() {
+  const run = runById(dash.current);
+  const box = $("#sf-axis-ranges");
+  if (!box) return;
+  box.replaceChildren();
+  if (!run) return;
+  for (const [axis, id] of [["x", "#sf-x"], ["y", "#sf-y"]]) {
+    const name = $(id).value;
+    if (!name) continue;
+    box.append(el("div", { class: "axis-range" }, el("span", { class: "name", text: `${axis} range` }),
+      rangeEditor(name, () => { renderSliders(); requestSurface(); })));
+  }
 }
 
 function renderSliders() {
   const run = runById(dash.current);
   const box = $("#sf-sliders");
   box.replaceChildren();
+  renderAxisRanges();
   if (!run) return;
-  const task = catalog.tasks[run.task];
-  const spec = task.spec;
-  const axes = [$("#sf-x").value, $("#sf-y").value];
+  const spec = specOf(run);
+  const onAxes = new Set([...columnsOf(spec, $("#sf-x").value), ...columnsOf(spec, $("#sf-y").value)]);
   const ck = checkpointOf($("#sf-checkpoint").value);
   const stageRow = ck ? run.stages[ck.stage] : null;
-  const names = spec.observation_names.filter((n) => !axes.includes(n));
-  if ($("#sf-kind").value === "critic" && $("#sf-output").value === "chosen") {
-    names.push(...spec.action_names.filter((n) => !axes.includes(n)));
+  const isOpen = (n) => {
+    if (!stageRow) return true;
+    const si = spec.observation_names.indexOf(n);
+    return (si >= 0 ? stageRow.states[si] : stageRow.actions[spec.action_names.indexOf(n)]) === 1;
+  };
+  // an angle whose cos and sin are both free is one slider; otherwise each entry its own
+  const items = [];
+  const angleOf = (n) => Object.keys(spec.angles || {}).find((a) => spec.angles[a].includes(n));
+  for (const n of spec.observation_names) {
+    if (onAxes.has(n)) continue;
+    const a = angleOf(n);
+    if (a && !spec.angles[a].some((c) => onAxes.has(c))) {
+      if (spec.angles[a][0] === n) items.push({ name: a, angle: true, open: isOpen(n) });
+      continue;
+    }
+    items.push({ name: n, open: isOpen(n) });
   }
-  for (const name of names) {
-    const [lo, hi] = task.entry_ranges[name];
+  if ($("#sf-kind").value === "critic" && $("#sf-output").value === "chosen") {
+    for (const n of spec.action_names) if (!onAxes.has(n)) items.push({ name: n, open: isOpen(n) });
+  }
+  for (const item of items) {
+    const { name } = item;
+    const [lo, hi] = rangeOf(name);
     const value = Math.min(hi, Math.max(lo, surface.values[name] ?? 0));
     surface.values[name] = value;
-    const si = spec.observation_names.indexOf(name);
-    const ai = spec.action_names.indexOf(name);
-    const open = stageRow ? (si >= 0 ? stageRow.states[si] : stageRow.actions[ai]) === 1 : true;
     const output = el("output", { text: fmt(value) });
     const input = el("input", {
       type: "range", min: lo, max: hi, step: (hi - lo) / 200, value, "aria-label": name,
@@ -73,24 +210,46 @@ function renderSliders() {
         requestSurface();
       },
     });
-    box.append(el("div", { class: "slider" },
-      el("span", { class: open ? "name" : "name off", text: entryLabel(run.task, name) + (open ? "" : " · not observed at this stage"), title: name }),
-      input, output));
+    const label = item.angle
+      ? `${name} [rad] · sets ${spec.angles[name].join(" and ")}`
+      : entryLabel(run.task, name);
+    box.append(el("div", { class: "slider", "data-entry": name },
+      el("span", { class: item.open ? "name" : "name off", text: label + (item.open ? "" : " · not observed at this stage"), title: name }),
+      input, output, rangeEditor(name, () => { renderSliders(); requestSurface(); })));
   }
-  if (!names.length) box.append(el("p", { class: "hint", text: "Every entry is on an axis." }));
+  if (!items.length) box.append(el("p", { class: "hint", text: "Every entry is on an axis." }));
+}
+
+// Every state entry not on an axis, from the sliders (an angle as its cos and sin).
+function fixedStates(spec, x, y) {
+  const onAxes = new Set([...columnsOf(spec, x), ...columnsOf(spec, y)]);
+  const fixed = {};
+  for (const n of spec.observation_names) {
+    if (onAxes.has(n)) continue;
+    const a = Object.keys(spec.angles || {}).find((k) => spec.angles[k].includes(n));
+    if (a && a in surface.values && !spec.angles[a].some((c) => onAxes.has(c))) {
+      const theta = surface.values[a];
+      fixed[n] = spec.angles[a][0] === n ? Math.cos(theta) : Math.sin(theta);
+    } else {
+      fixed[n] = surface.values[n] ?? 0;
+    }
+  }
+  return fixed;
 }
 
 export const requestSurface = debounce(async () => {
   const run = runById(dash.current);
   const tag = $("#sf-checkpoint").value;
   if (!run || !tag || dash.tab !== "surfaces") return;
-  const spec = catalog.tasks[run.task].spec;
+  const spec = specOf(run);
   const kind = $("#sf-kind").value;
   const x = $("#sf-x").value, y = $("#sf-y").value;
   const body = {
     kind, x, y, experiment: Number($("#sf-experiment").value) || 0, grid: Number($("#sf-grid").value),
-    fixed: Object.fromEntries(spec.observation_names.filter((n) => n !== x && n !== y).map((n) => [n, surface.values[n] ?? 0])),
+    fixed: fixedStates(spec, x, y), x_range: rangeOf(x), y_range: rangeOf(y),
   };
+  const reference = $("#sf-reference").value;
+  if (reference) body.reference = reference;
   if (kind === "actor") body.action = $("#sf-output").value;
   else if ($("#sf-output").value === "chosen") {
     body.held_actions = spec.action_names.filter((n) => n !== x && n !== y);
@@ -112,31 +271,50 @@ export const requestSurface = debounce(async () => {
 
 function drawSurface(s, run) {
   const view = $("#sf-view").value;
-  const zTitle = s.kind === "actor" ? entryLabel(run.task, s.z_name) : s.z_name;
-  const [zmin, zmax] = s.kind === "actor" ? s.z_bounds : [null, null]; // a fixed scale shows what a slider changes
-  const common = { x: s.x_values, y: s.y_values, z: s.z, colorscale: "RdBu", reversescale: true, colorbar: { title: { text: zTitle } }, hovertemplate: `${s.x_name} %{x:.3f}<br>${s.y_name} %{y:.3f}<br>${s.z_name} %{z:.3f}<extra></extra>` };
+  const taskUnits = s.kind === "actor" && $("#sf-units").value === "task";
+  const scale = taskUnits ? s.z_scale : 1;
+  const unit = s.kind === "actor" ? (taskUnits ? s.z_unit : "normalised") : "";
+  const z = scale === 1 ? s.z : s.z.map((row) => row.map((v) => (v === null ? null : v * scale)));
+  const zTitle = unit ? `${s.z_name} [${unit}]` : s.z_name;
+  let [zmin, zmax] = s.kind === "actor" ? s.z_bounds.map((b) => (b === null ? null : b * scale)) : [null, null]; // a fixed scale shows what a slider changes
+  if (s.reference) { // a difference: symmetric about 0, scaled to what changed
+    const m = Math.max(1e-9, ...z.flat().filter((v) => v !== null).map(Math.abs));
+    [zmin, zmax] = [-m, m];
+  }
+  const axisTitle = (name) => ((catalog.tasks[run.task].spec.angles || {})[name] ? `${name} [rad]` : entryLabel(run.task, name));
+  const common = { x: s.x_values, y: s.y_values, z, colorscale: "RdBu", reversescale: true, colorbar: { title: { text: zTitle, side: "right" } }, hovertemplate: `${s.x_name} %{x:.3f}<br>${s.y_name} %{y:.3f}<br>${s.z_name} %{z:.4g}${unit ? " " + unit : ""}<extra></extra>` };
   if (zmin !== null && zmax !== null) Object.assign(common, view === "surface" ? { cmin: zmin, cmax: zmax } : { zmin, zmax });
-  const title = `${s.kind === "actor" ? "Actor" : "Critic"} ${s.z_name} · experiment ${s.experiment} · stage ${s.stage}`;
+  const what = s.reference ? `${s.checkpoint} − ${s.reference} (stage ${s.stage} − stage ${s.reference_stage})` : `stage ${s.stage}`;
+  const title = `${s.kind === "actor" ? "Actor" : "Critic"} ${s.z_name}${unit ? ` [${unit}]` : ""} · experiment ${s.experiment} · ${what}`;
   const layout = view === "surface"
-    ? { title: { text: title, font: { size: 14 } }, margin: { l: 0, r: 0, t: 40, b: 0 }, scene: { xaxis: { title: { text: entryLabel(run.task, s.x_name) } }, yaxis: { title: { text: entryLabel(run.task, s.y_name) } }, zaxis: { title: { text: zTitle }, range: zmin !== null ? [zmin, zmax] : undefined } } }
-    : { title: { text: title, font: { size: 14 } }, margin: { l: 70, r: 20, t: 40, b: 50 }, xaxis: { title: { text: entryLabel(run.task, s.x_name) } }, yaxis: { title: { text: entryLabel(run.task, s.y_name) } } };
+    ? { title: { text: title, font: { size: 14 } }, margin: { l: 0, r: 0, t: 40, b: 0 }, scene: { xaxis: { title: { text: axisTitle(s.x_name) } }, yaxis: { title: { text: axisTitle(s.y_name) } }, zaxis: { title: { text: zTitle }, range: zmin !== null ? [zmin, zmax] : undefined } } }
+    : { title: { text: title, font: { size: 14 } }, margin: { l: 70, r: 20, t: 40, b: 50 }, xaxis: { title: { text: axisTitle(s.x_name) } }, yaxis: { title: { text: axisTitle(s.y_name) } } };
   const node = $("#sf-plot");
-  Plotly.react(node, [{ ...common, type: view === "surface" ? "surface" : "heatmap" }], layout, PLOT_CONFIG);
+  Plotly.react(node, [{ ...common, type: view === "surface" ? "surface" : "heatmap" }], layout, plotConfig(`surface-${s.kind}`));
   node.dataset.draws = String(Number(node.dataset.draws) + 1);
+  node.dataset.reference = s.reference || "";
+  node.dataset.unit = unit;
   let info = `${s.ms.toFixed(0)} ms on the server · checkpoint ${s.checkpoint}`;
+  if (s.reference) info += ` minus ${s.reference}`;
+  if (s.kind === "actor" && s.z_scale !== 1) info += ` · ${s.z_name} × ${fmt(s.z_scale)} ${s.z_unit} (the motor's gear)`;
   if (s.unobserved.length) info += ` · ${s.unobserved.join(" and ")} not observed at this stage: the surface is flat along it`;
   $("#sf-info").textContent = info;
 }
 
 export function wireSurfaces() {
-  $("#sf-checkpoint").addEventListener("change", () => { renderSliders(); requestSurface(); });
+  $("#sf-checkpoint").addEventListener("change", () => { renderSliders(); loadRolloutRanges(); requestSurface(); });
+  $("#sf-reference").addEventListener("change", requestSurface);
   $("#sf-kind").addEventListener("change", setupSurfaceControls);
+  $("#sf-ranges").addEventListener("change", () => { renderSliders(); loadRolloutRanges(); requestSurface(); });
+  $("#sf-units").addEventListener("change", requestSurface);
   for (const id of ["#sf-x", "#sf-y"]) {
     $(id).addEventListener("change", () => {
-      if ($("#sf-x").value === $("#sf-y").value) {
+      const spec = specOf(runById(dash.current));
+      const clash = (a, b) => columnsOf(spec, a).some((c) => columnsOf(spec, b).includes(c));
+      if (clash($("#sf-x").value, $("#sf-y").value)) {
         const other = id === "#sf-x" ? "#sf-y" : "#sf-x";
         const opts = [...$(other).options].map((o) => o.value);
-        $(other).value = opts.find((n) => n !== $(id).value);
+        $(other).value = opts.find((n) => !clash(n, $(id).value));
       }
       renderSliders();
       requestSurface();
@@ -144,7 +322,7 @@ export function wireSurfaces() {
   }
   $("#sf-output").addEventListener("change", () => { renderSliders(); requestSurface(); });
   $("#sf-view").addEventListener("change", requestSurface);
-  $("#sf-experiment").addEventListener("input", requestSurface);
+  $("#sf-experiment").addEventListener("input", () => { loadRolloutRanges(); requestSurface(); });
   $("#sf-grid").addEventListener("input", () => { $("#sf-grid-out").textContent = $("#sf-grid").value; requestSurface(); });
   $("#sf-zero").addEventListener("click", () => {
     for (const k of Object.keys(surface.values)) surface.values[k] = 0;

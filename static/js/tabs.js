@@ -4,10 +4,12 @@ import { refreshCheckpoints } from "./checkpoints.js";
 import { drawCurves } from "./curves.js";
 import { dash } from "./state.js";
 import { requestSurface } from "./surfaces.js";
+import { writeUrlState } from "./url.js";
 import { loadViewer } from "./viewer.js";
 
 export function showTab(name) {
   dash.tab = name;
+  writeUrlState();
   for (const b of document.querySelectorAll(".tabs [data-tab]")) {
     b.setAttribute("aria-selected", String(b.dataset.tab === name));
   }

@@ -1,0 +1,48 @@
+// What the user looks at, kept in the address bar (issue 13 item 1): the ticked runs, the
+// inspected run, the tab and each run's colour survive a reload, and a copied link opens
+// the same view. ?plot=ID,ID&run=ID&tab=NAME&colors=ID:RRGGBB,ID:RRGGBB (history
+// .replaceState: no history entry per click). The token is never written here.
+
+import { dash } from "./state.js";
+
+const TABS = ["launch", "curves", "rollout", "surfaces", "viewer", "studies"];
+const ID = /^[A-Za-z0-9_-]{1,64}$/;
+
+// What the address asked for at load; `tab` null when it named none.
+export const fromUrl = { plotted: [], current: null, tab: null, colors: {} };
+
+export function readUrlState() {
+  const p = new URLSearchParams(location.search);
+  fromUrl.plotted = (p.get("plot") || "").split(",").filter((id) => ID.test(id));
+  fromUrl.current = ID.test(p.get("run") || "") ? p.get("run") : null;
+  fromUrl.tab = TABS.includes(p.get("tab")) ? p.get("tab") : null;
+  for (const pair of (p.get("colors") || "").split(",")) {
+    const [id, hex] = pair.split(":");
+    if (ID.test(id || "") && /^[0-9a-fA-F]{6}$/.test(hex || "")) fromUrl.colors[id] = `#${hex.toLowerCase()}`;
+  }
+  for (const id of fromUrl.plotted) dash.plotted.add(id);
+  if (fromUrl.current) dash.current = fromUrl.current;
+  Object.assign(dash.colors, fromUrl.colors);
+}
+
+let pending = false;
+export function writeUrlState() {
+  if (pending) return;
+  pending = true;
+  queueMicrotask(() => {
+    pending = false;
+    const p = new URLSearchParams();
+    const known = (id) => !dash.runs.length || dash.runs.some((r) => r.id === id);
+    const plotted = [...dash.plotted].filter(known);
+    if (plotted.length) p.set("plot", plotted.join(","));
+    if (dash.current) p.set("run", dash.current);
+    if (dash.tab) p.set("tab", dash.tab);
+    // colours of the runs shown: ticked, inspected
+    const shown = new Set([...plotted, dash.current].filter(Boolean));
+    const colors = [...shown].filter((id) => dash.colors[id]).map((id) => `${id}:${dash.colors[id].slice(1)}`);
+    if (colors.length) p.set("colors", colors.join(","));
+    const query = p.toString().replace(/%2C/g, ",").replace(/%3A/g, ":");
+    const url = location.pathname + (query ? `?${query}` : "") + location.hash;
+    if (url !== location.pathname + location.search + location.hash) history.replaceState(null, "", url);
+  });
+}
