@@ -201,7 +201,9 @@ def _run_training(args: argparse.Namespace, run: RunRecord, config: ExperimentCo
         summary = store.latest_evaluation(run.id)
     line = f"run {final.id} {final.status} after {final.episodes_done}/{final.episodes} episodes"
     if summary is not None:
-        line += f"; evaluation at episode {summary.episode}: {summary.mean:.1f} ± {summary.std:.1f}"
+        # episodes count from 1 for people, as on the dashboard (flexrl_app.labels)
+        n = summary.episode + 1
+        line += f"; evaluation at episode {n}: {summary.mean:.1f} ± {summary.std:.1f}"
     if final.status in ("cancelled", "interrupted"):
         line += f". `flexrl resume {final.id}` continues it."
     elif final.error:

@@ -56,7 +56,7 @@ class ProgressView:
             if not self.live:
                 self.say(
                     f"{event.episode + 1}/{self.total} episodes, stage {event.stage}, "
-                    f"{self.eval_text} (episode {event.episode}), elapsed "
+                    f"{self.eval_text} (episode {event.episode + 1}), elapsed "
                     f"{_fmt_duration(self._elapsed())}, eta {_fmt_duration(self._eta())}"
                 )
             self._update()

@@ -134,8 +134,8 @@ def test_gui_lists_runs_and_checkpoints_from_the_store(viewer, runs):
     viewer.gui.run.value = next(o for o in options if ids["reacher"] in o)
     viewer._on_run_chosen()
     labels = viewer.gui.checkpoint.options
-    assert "end of stage 0 (episode 1)" in labels and labels[-1].startswith("latest")
-    assert viewer.gui.compare_with.value == "end of stage 0 (episode 1)"
+    assert "end of stage 0 (episode 2)" in labels and labels[-1].startswith("latest")
+    assert viewer.gui.compare_with.value == "end of stage 0 (episode 2)"
     assert viewer.gui.experiment.options == ("0", "1")
 
 

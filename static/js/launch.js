@@ -184,7 +184,9 @@ function renderCurriculum() {
   const S = spec.observation_names.length, A = spec.action_names.length;
   const head1 = el("tr", {},
     el("th", { rowspan: 2, text: "Stage" }),
-    el("th", { rowspan: 2, text: "starts at episode" }),
+    // start_episode is the number of episodes trained before the stage: "after episode N"
+    // in the page's numbering (episodes count from 1; the thesis's "switch episode at 50")
+    el("th", { rowspan: 2, text: "starts after episode", title: "start_episode: the episodes trained before this stage; its marker on the curves is at this x" }),
     el("th", { colspan: S, class: "group", text: "States observed" }),
     el("th", { colspan: A, class: "group", text: "Actions controlled" }),
     el("th", { rowspan: 2 }));
