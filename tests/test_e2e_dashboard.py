@@ -207,6 +207,10 @@ def test_dashboard_launch_watch_cancel_and_inspect(server):
             page.click("[data-tab='surfaces']")
             draws = "Number(document.querySelector('#sf-plot').dataset.draws)"
             page.wait_for_function(f"{draws} >= 1", timeout=30_000)
+            # the pendulum's default axes are its angle and angular velocity: every entry
+            # is on an axis; with pole/cos on x, pole/sin has a slider of its own
+            page.select_option("#sf-x", "pole/cos")
+            page.wait_for_function(f"{draws} >= 2", timeout=30_000)
             before = page.evaluate(draws)
             slider = page.locator("#sf-sliders input[type=range]").first
             for _ in range(5):
@@ -602,8 +606,8 @@ def test_a_difference_surface_from_the_page(lab, page):
     page.wait_for_function("Number(document.querySelector('#sf-plot').dataset.draws) >= 1")
     for kind in ("actor", "critic"):
         page.select_option("#sf-kind", kind)
-        if kind == "actor":
-            page.select_option("#sf-units", "normalised")
+        if kind == "actor":  # the pendulum's torque is in N·m already: shown as the API's
+            expect(page.locator("#sf-units")).to_have_value("task")
         page.select_option("#sf-reference", "stage-0-end")
         page.wait_for_function(
             "k => { const n = document.querySelector('#sf-plot');"

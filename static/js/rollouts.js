@@ -4,7 +4,7 @@ import { api, describeDetail } from "./api.js";
 import { checkpointOf, checkpoints } from "./checkpoints.js";
 import { $ } from "./dom.js";
 import { COMPONENT_DASH, entryLabel, fmt, PALETTE, plotConfig, runById } from "./format.js";
-import { dash } from "./state.js";
+import { catalog, dash } from "./state.js";
 
 async function doRollout() {
   const run = runById(dash.current);
@@ -49,13 +49,21 @@ function drawRollout(r) {
   statesNode.style.height = `${layout.height}px`;
   Plotly.react(statesNode, traces, layout, plotConfig("rollout-states"));
 
+  // actions in the task's units (a motor's gear times the normalised action), the
+  // normalised value beside it on hover (issue 13 item 4)
   const tAct = r.time.slice(0, -1);
-  Plotly.react($("#ro-actions"), r.action_names.map((name, j) => ({
-    x: tAct, y: r.actions.map((a) => a[j]), mode: "lines", name: entryLabel(r.task, name), line: { shape: "hv", width: 1.5 },
-  })), {
-    title: { text: "Actions sent to the task", font: { size: 14 } },
+  const scales = (catalog.tasks[r.task] && catalog.tasks[r.task].action_scales) || {};
+  Plotly.react($("#ro-actions"), r.action_names.map((name, j) => {
+    const [scale, unit] = scales[name] || [1, ""];
+    return {
+      x: tAct, y: r.actions.map((a) => a[j] * scale), customdata: r.actions.map((a) => a[j]),
+      mode: "lines", name: unit ? `${name} [${unit}]` : name, line: { shape: "hv", width: 1.5 },
+      hovertemplate: `t %{x:.2f} s<br>${name} %{y:.3f} ${unit}${scale !== 1 ? " (normalised %{customdata:.3f})" : ""}<extra></extra>`,
+    };
+  }), {
+    title: { text: "Actions sent to the task, in the task's units", font: { size: 14 } },
     margin: { l: 60, r: 20, t: 50, b: 40 },
-    xaxis: { title: { text: "time [s]" } }, yaxis: { title: { text: "action" } }, legend: { x: 1.02, y: 1 },
+    xaxis: { title: { text: "time [s]" } }, yaxis: { title: { text: "action [task units]" } }, legend: { x: 1.02, y: 1 },
   }, plotConfig("rollout-actions"));
 
   const rewardTraces = r.reward_components.map((c, k) => ({ x: tAct, y: r.components.map((v) => v[k]), mode: "lines", name: `${c} (component)`, line: { width: 1.5, dash: COMPONENT_DASH[k % COMPONENT_DASH.length] } }));

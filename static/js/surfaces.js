@@ -271,12 +271,25 @@ export const requestSurface = debounce(async () => {
 
 function drawSurface(s, run) {
   const view = $("#sf-view").value;
-  const taskUnits = s.kind === "actor" && $("#sf-units").value === "task";
-  const scale = taskUnits ? s.z_scale : 1;
-  const unit = s.kind === "actor" ? (taskUnits ? s.z_unit : "normalised") : "";
-  const z = scale === 1 ? s.z : s.z.map((row) => row.map((v) => (v === null ? null : v * scale)));
+  // the actor's z is in the action's own units (spec.action_low/high): × z_scale (a
+  // motor's gear) gives the task's physical units; normalised is the network's tanh
+  // output in [-1, 1], the action's bounds mapped onto it
+  let map = (v) => v, unit = "";
+  if (s.kind === "actor") {
+    const spec = catalog.tasks[run.task].spec;
+    const i = spec.action_names.indexOf(s.z_name.replace(/^Δ /, ""));
+    const [lo, hi] = [spec.action_low[i], spec.action_high[i]];
+    if ($("#sf-units").value === "task") {
+      map = (v) => v * s.z_scale;
+      unit = s.z_unit;
+    } else {
+      map = s.reference ? (v) => (2 * v) / (hi - lo) : (v) => (2 * v - (hi + lo)) / (hi - lo);
+      unit = "normalised";
+    }
+  }
+  const z = s.z.map((row) => row.map((v) => (v === null ? null : map(v))));
   const zTitle = unit ? `${s.z_name} [${unit}]` : s.z_name;
-  let [zmin, zmax] = s.kind === "actor" ? s.z_bounds.map((b) => (b === null ? null : b * scale)) : [null, null]; // a fixed scale shows what a slider changes
+  let [zmin, zmax] = s.kind === "actor" ? s.z_bounds.map((b) => (b === null ? null : map(b))) : [null, null]; // a fixed scale shows what a slider changes
   if (s.reference) { // a difference: symmetric about 0, scaled to what changed
     const m = Math.max(1e-9, ...z.flat().filter((v) => v !== null).map(Math.abs));
     [zmin, zmax] = [-m, m];
