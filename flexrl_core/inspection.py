@@ -133,7 +133,9 @@ def _action_scales(task_name: str) -> dict[str, tuple[float, str]]:
     xml = task.model_xml()
     if xml is None:  # pragma: no cover - a normalised action without a model
         return out
-    model = _compiled(xml)
+    from flexrl_core.tasks.mujoco import _compile  # the task's own cached compile
+
+    model = _compile(xml)
     if model.nu != spec.n_actions:  # pragma: no cover - the tasks send action i to motor i
         raise RuntimeError(f"{task_name}: {model.nu} motors for {spec.n_actions} actions")
     for i, name in enumerate(spec.action_names):  # motor i takes action i (ctrl = actions)
@@ -154,13 +156,6 @@ def action_scales(task_name: str) -> dict[str, tuple[float, str]]:
     """Action -> (task units per unit of the network's output, unit): see
     :func:`_action_scales`; computed once per task."""
     return {n: (scale, unit) for n, scale, unit in _action_scales_cached(task_name)}
-
-
-@lru_cache(maxsize=16)
-def _compiled(xml: str):
-    import mujoco
-
-    return mujoco.MjModel.from_xml_string(xml)
 
 
 # -- one experiment's agent ---------------------------------------------------------------
