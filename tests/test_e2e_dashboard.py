@@ -517,6 +517,19 @@ def test_the_form_shows_every_problem_at_once_at_its_field(lab, page):
     expect(page.locator('[aria-label="stage 1 pole/cos"]')).not_to_have_class(re.compile("invalid"))
     expect(page.locator('[data-field="experiments"]')).to_have_class(re.compile("invalid"))
     page.screenshot(path=str(SHOTS / "launch-errors.png"), full_page=True)
+    # item 6: the rotated entry names stay below "States observed"; a help text cut at
+    # two lines opens whole on a click
+    gap = page.evaluate(
+        "() => { const g = document.querySelector('#curriculum th.group').getBoundingClientRect();"
+        " return Math.min(...[...document.querySelectorAll('#curriculum th.entry')].map(th => {"
+        " const r = document.createRange(); r.selectNodeContents(th);"  # the text, not the cell
+        " return r.getBoundingClientRect().top; })) - g.bottom; }"
+    )
+    assert gap >= -1, gap
+    cut = page.locator(".field .help").filter(has_text="seed + e").first
+    assert cut.evaluate("e => e.scrollHeight > e.clientHeight + 1")  # clamped at two lines
+    cut.click()
+    assert cut.evaluate("e => e.scrollHeight <= e.clientHeight + 1")
     page.click("#launch")  # refused, and still every problem shown
     expect(page.locator("#launch-status")).to_contain_text("fix the marked fields")
     expect(row1).to_contain_text("closes pole/sin")
