@@ -31,6 +31,7 @@ from flexrl_core.inspection import (
     rollout_ranges,
 )
 from flexrl_core.store import CheckpointError, CheckpointRecord, RunRecord
+from flexrl_core.tasks.base import TaskSpec
 
 router = APIRouter(prefix="/api/runs", tags=["checkpoints"])
 
@@ -145,7 +146,7 @@ def ranges(
     return out
 
 
-def _pair(spec, name: str) -> tuple[float, float]:
+def _pair(spec: TaskSpec, name: str) -> tuple[float, float]:
     i = spec.action_names.index(name)
     return float(spec.action_low[i]), float(spec.action_high[i])
 
