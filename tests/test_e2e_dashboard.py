@@ -569,15 +569,25 @@ def test_surface_sliders_ranges_angles_and_units(lab, page):
     expect(angle).to_be_visible()
     for entry in ("cart/pole_cos", "cart/pole_sin"):
         expect(page.locator(f'#sf-sliders [data-entry="{entry}"]')).to_have_count(0)
-    n = page.evaluate(draws)
-    angle.fill("1.2")
-    page.wait_for_function(f"n => {draws} > n", arg=n, timeout=30_000)
-    fixed = bodies[-1]["fixed"]
+
+    # the request the move sends (the one answer awaited; under load an earlier request's
+    # draw may land after the move): one angle -> its cos and sin together
+    def moved(request) -> bool:
+        fixed = (
+            (request.post_data_json or {}).get("fixed", {})
+            if request.url.endswith("/surface")
+            else {}
+        )
+        return "cart/pole_cos" in fixed and abs(fixed["cart/pole_cos"] - 1.0) > 1e-3
+
+    with page.expect_request(moved, timeout=30_000) as sent:
+        angle.fill("1.2")
+    fixed = sent.value.post_data_json["fixed"]
     theta = float(angle.input_value())  # 1.2 on the slider's steps of 2π / 200
     assert theta == pytest.approx(1.2, abs=np.pi / 200)
     assert fixed["cart/pole_cos"] == pytest.approx(np.cos(theta), abs=1e-6)
     assert fixed["cart/pole_sin"] == pytest.approx(np.sin(theta), abs=1e-6)
-    assert bodies[-1]["y_range"] == pytest.approx(ranges["cart/x"])  # y is cart/x
+    assert sent.value.post_data_json["y_range"] == pytest.approx(ranges["cart/x"])  # y: cart/x
     # a range typed in: the slider follows, a bad one is named at its inputs
     page.click('[data-range-for="cart/pole_ang_vel"]')
     page.fill('[aria-label="cart/pole_ang_vel low"]', "3")
@@ -628,9 +638,18 @@ def test_a_difference_surface_from_the_page(lab, page):
             arg=kind.capitalize(),
             timeout=30_000,
         )
-        shown = np.array(page.evaluate("document.querySelector('#sf-plot').data[0].z"), dtype=float)
-        body = {k: v for k, v in bodies[-1].items() if k != "reference"}
-        assert bodies[-1]["reference"] == "stage-0-end" and body["kind"] == kind
+        plot = page.evaluate("(() => { const d = document.querySelector('#sf-plot').data[0];"
+                             " return {x: d.x, y: d.y, z: d.z}; })()")  # fmt: skip
+        shown = np.array(plot["z"], dtype=float)
+        # the request this plot answers: its grid (a later redraw may have been asked for)
+        drawn = [
+            b for b in bodies
+            if b.get("reference") == "stage-0-end" and b["kind"] == kind
+            and b["x_range"] == pytest.approx([plot["x"][0], plot["x"][-1]])
+            and b["y_range"] == pytest.approx([plot["y"][0], plot["y"][-1]])
+        ]  # fmt: skip
+        assert drawn, bodies
+        body = {k: v for k, v in drawn[-1].items() if k != "reference"}
         base = f"/api/runs/{flex}/checkpoints"
         z = [np.array(srv.api("POST", f"{base}/{t}/surface", json=body).json()["z"], dtype=float)
              for t in ("latest", "stage-0-end")]  # fmt: skip
