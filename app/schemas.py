@@ -101,6 +101,11 @@ class TaskOut(BaseModel):
     units: dict[str, str] = Field(
         description="unit of every entry ('' for dimensionless), from the task's spec"
     )
+    action_scales: dict[str, tuple[float, str]] = Field(
+        default_factory=dict,
+        description="action -> [task units per unit of the network's output, unit]: a MuJoCo "
+        "motor's gear ('normalised' actions), else [1, the action's unit]",
+    )
     subtask_masks: dict[str, StageMask] = Field(
         description="per sub-task (reward component), the 0/1 entries that belong to it"
     )
@@ -229,6 +234,14 @@ class CurvePoint(BaseModel):
     components: list[Stats] = Field(description="per reward component, in the task's order")
     per_experiment: list[float | None]
     critic_loss: Stats | None = None
+    preact_abs: Stats | None = Field(
+        None,
+        description="train: the actor's mean |pre-tanh| on the episode's states, across "
+        "experiments (issue 10: a saturated tanh locks the policy into constant actions)",
+    )
+    saturated: Stats | None = Field(
+        None, description="train: the fraction of actions with |tanh z| > 0.99, across experiments"
+    )
 
 
 class MetricsOut(BaseModel):
@@ -318,6 +331,13 @@ class SurfaceRequest(BaseModel):
     grid: int = Field(41, ge=2, le=101)
     x_range: tuple[float, float] | None = None
     y_range: tuple[float, float] | None = None
+    reference: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9_.-]{1,64}$",
+        description="a second checkpoint of the same run (tag or episode): z is then this "
+        "checkpoint's surface minus the reference's, on the same grid and fixed entries "
+        "(issue 13 item 7: what changed at the switch, e.g. latest − stage-0-end)",
+    )
 
 
 SurfaceOut = model_from(
@@ -343,9 +363,36 @@ SurfaceOut = model_from(
         Field(description="actor: the action's bounds; critic: r/(1-γ) bounds (thesis §9-1)"),
     ),
     ms=(float, Field(description="server time to compute, milliseconds")),
+    z_scale=(
+        float,
+        Field(
+            1.0,
+            description="actor: task units per unit of z (a MuJoCo motor's gear; 1 where the "
+            "action is in task units already); z × z_scale is in z_unit",
+        ),
+    ),
+    z_unit=(str, Field("", description="actor: the unit of z × z_scale (N, N·m); critic: ''")),
+    reference=(
+        str | None,
+        Field(None, description="the reference checkpoint's tag: z is the difference"),
+    ),
+    reference_stage=(int | None, Field(None, description="the reference checkpoint's stage")),
 )
 """A surface: :class:`flexrl_core.inspection.Surface`'s fields (arrays as nested lists),
 with the run and checkpoint it was computed from."""
+
+
+class RangesOut(BaseModel):
+    """Slider / axis ranges from a checkpoint's own rollouts (issue 13 item 4)."""
+
+    run_id: str
+    checkpoint: str
+    experiment: int
+    seeds: list[int] = Field(description="the rollouts' start seeds")
+    steps: int = Field(description="states the ranges were taken from")
+    ranges: dict[str, tuple[float, float]] = Field(
+        description="every state entry, declared angle and action: [low, high]"
+    )
 
 
 class ViewerOut(BaseModel):

@@ -5,6 +5,8 @@ while a job trains."""
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import re
 import socket
@@ -156,6 +158,33 @@ def test_config_validate_names_the_field(client):
     assert "known tasks" in bad.json()["detail"][0]["msg"]
 
 
+def test_config_validate_reports_every_problem_at_once(client):
+    """Issue 13 item 3: a bad field no longer hides a stage's problem, and every bad
+    stage is named, each at its own row."""
+    stages = [
+        {"start_episode": 0, "states": [1, 1, 0], "actions": [1]},
+        {"start_episode": 2, "states": [1, 0, 1], "actions": [1]},  # closes pole/sin
+        {"start_episode": 3, "states": [1, 1, 1], "actions": [0]},  # controls no action
+    ]
+    body = {**TINY, "experiments": 0, "gamma": 2, "curriculum": stages}
+    r = client.post("/api/config/validate", json=body)
+    assert r.status_code == 422
+    got = locs(r)
+    assert ["body", "experiments"] in got and ["body", "gamma"] in got
+    assert ["body", "curriculum", 1] in got and ["body", "curriculum", 2] in got, got
+    msgs = {tuple(p["loc"]): p["msg"] for p in r.json()["detail"]}
+    assert "closes pole/sin" in msgs[("body", "curriculum", 1)]
+    assert "controls no action" in msgs[("body", "curriculum", 2)]
+    assert len(got) == len({tuple(x) for x in got})  # each problem once
+    # a stage check against a field that is itself wrong is not reported
+    late = [{"start_episode": 0}, {"start_episode": 50}]
+    r = client.post("/api/config/validate", json={**TINY, "episodes": -1, "curriculum": late})
+    assert locs(r) == [["body", "episodes"]], r.json()
+    # a valid body still validates
+    ok = client.post("/api/config/validate", json={**TINY, "curriculum": stages[:1]})
+    assert ok.status_code == 200, ok.text
+
+
 # -- creating runs ----------------------------------------------------------------------------
 def test_create_from_a_preset_with_overrides_trains_and_lists(client):
     overrides = {k: v for k, v in TINY.items() if k != "task"}
@@ -305,6 +334,52 @@ def test_metrics_aggregate_across_experiments_and_components(trained):
     assert client.get(f"/api/runs/{run['id']}/metrics", params={"kind": "x"}).status_code == 422
 
 
+def test_training_points_carry_the_actors_saturation(trained):
+    """Issue 10: the per-episode pre-tanh magnitude and saturated fraction each
+    EpisodeEnd records reach the curves, aggregated across experiments like a return."""
+    client, run, data = trained
+    with RunStore(data) as store:
+        ends = {
+            e.data["episode"]: e.data for e in store.events_after(run["id"]) if e.kind == "episode"
+        }
+    t = client.get(f"/api/runs/{run['id']}/metrics", params={"kind": "train"}).json()
+    for point in t["points"]:
+        stored = ends[point["episode"]]
+        assert len(stored["preact_abs"]) == 3
+        assert_stats(point["preact_abs"], stats(stored["preact_abs"]))
+        assert_stats(point["saturated"], stats(stored["saturated"]))
+        assert 0 <= point["saturated"]["min"] <= point["saturated"]["max"] <= 1
+    assert t["points"][0]["preact_abs"]["mean"] > 0
+    e = client.get(f"/api/runs/{run['id']}/metrics").json()
+    assert all(p["preact_abs"] is None for p in e["points"])  # evaluations: not recorded
+
+
+def test_a_runs_curves_download_as_csv(trained):
+    client, run, data = trained
+    with RunStore(data) as store:
+        rows = store.metrics(run["id"], "eval")
+    r = client.get(f"/api/runs/{run['id']}/metrics.csv")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    assert f"{run['id']}-eval.csv" in r.headers["content-disposition"]
+    table = list(csv.DictReader(io.StringIO(r.text)))
+    assert [int(row["episode"]) for row in table] == sorted({r.episode for r in rows})
+    for row in table:
+        mine = sorted(
+            (m for m in rows if m.episode == int(row["episode"])), key=lambda m: m.experiment
+        )
+        assert int(row["episodes_trained"]) == int(row["episode"]) + 1  # one numbering: from 1
+        assert float(row["return_mean"]) == pytest.approx(np.mean([m.value for m in mine]))
+        assert float(row["p2_max"]) == pytest.approx(max(m.components[1] for m in mine))
+        assert [float(row[f"return_experiment_{k}"]) for k in range(3)] == pytest.approx(
+            [m.value for m in mine]
+        )
+    train = client.get(f"/api/runs/{run['id']}/metrics.csv", params={"kind": "train"})
+    header = train.text.splitlines()[0].split(",")
+    assert {"critic_loss_mean", "preact_abs_mean", "saturated_mean"} <= set(header)
+    assert len(train.text.splitlines()) == 1 + 6
+    assert client.get("/api/runs/nope/metrics.csv").status_code == 404
+
+
 def test_stream_of_a_finished_run_replays_its_events_and_ends(trained):
     client, run, _ = trained
     r = client.get(f"/api/runs/{run['id']}/stream")
@@ -406,7 +481,8 @@ def test_checkpoints_are_listed_with_labels(trained):
     tags = {c["tag"]: c for c in cks}
     assert {"latest", "stage-0-end", "stage-1-end"} <= set(tags)
     assert tags["stage-0-end"]["episode"] == 1 and tags["stage-0-end"]["stage"] == 0
-    assert tags["stage-0-end"]["label"] == "end of stage 0 (episode 1)"
+    # episode is the 0-based index of the last trained episode; labels count from 1
+    assert tags["stage-0-end"]["label"] == "end of stage 0 (episode 2)"
     assert "path" not in tags["latest"]  # no file system paths leave the server
 
 
@@ -506,6 +582,74 @@ def test_surfaces_equal_a_hand_computed_network_from_the_checkpoint(trained):
     ).json()
     assert s0["unobserved"] == ["p2/cos"]
     assert np.allclose(np.ptp(np.asarray(s0["z"]), axis=0), 0)
+
+
+def test_a_difference_surface_is_this_checkpoint_minus_the_reference(trained):
+    """Issue 13 item 7: ``reference`` gives z(checkpoint) − z(reference) on one grid,
+    each checkpoint at its own stage (stage 0 does not control pole 2)."""
+    client, run, _ = trained
+    base = f"/api/runs/{run['id']}/checkpoints"
+    for body in (
+        {"kind": "actor", "x": "p1/cos", "y": "p2/ang_vel", "action": "p2/torque",
+         "fixed": {"p1/sin": 0.5}, "grid": 6},
+        {"kind": "critic", "x": "p1/cos", "y": "p2/torque", "grid": 5,
+         "held_actions": ["p1/torque"], "fixed_actions": {"p1/torque": 1.0}},
+    ):  # fmt: skip
+        final = client.post(f"{base}/stage-1-end/surface", json=body).json()
+        first = client.post(f"{base}/stage-0-end/surface", json=body).json()
+        r = client.post(f"{base}/stage-1-end/surface", json={**body, "reference": "stage-0-end"})
+        assert r.status_code == 200, r.text
+        d = r.json()
+        want = np.asarray(final["z"]) - np.asarray(first["z"])
+        np.testing.assert_allclose(np.asarray(d["z"]), want, rtol=1e-6, atol=1e-7)
+        assert np.ptp(want) > 1e-4  # stage 1 changed the policy / value: not a zero difference
+        assert d["reference"] == "stage-0-end" and d["reference_stage"] == 0 and d["stage"] == 1
+        assert d["z_name"] == "Δ " + final["z_name"]
+        lo, hi = final["z_bounds"]
+        assert d["z_bounds"] == pytest.approx([-(hi - lo), hi - lo])
+    assert first["reference"] is None and first["reference_stage"] is None
+    missing = client.post(
+        f"{base}/latest/surface", json={"x": "p1/cos", "y": "p1/sin", "reference": "stage-7-end"}
+    )
+    assert missing.status_code == 422 and ["body", "reference"] in locs(missing), missing.text
+    assert "stage-7-end" in missing.text
+    body = {"x": "p1/cos", "y": "p1/sin", "reference": "a b"}
+    bad = client.post(f"{base}/latest/surface", json=body)
+    assert bad.status_code == 422 and ["body", "reference"] in locs(bad)
+
+
+def test_slider_ranges_come_from_the_checkpoints_own_rollouts(trained):
+    """Issue 13 item 4: the ranges span what the policy visits, from its rollouts."""
+    client, run, _ = trained
+    base = f"/api/runs/{run['id']}/checkpoints/stage-1-end"
+    r = client.get(f"{base}/ranges", params={"experiment": 1})
+    assert r.status_code == 200, r.text
+    got = r.json()
+    assert got["seeds"] == [0, 1, 2] and got["checkpoint"] == "stage-1-end"
+    visited = np.concatenate([
+        client.get(f"{base}/rollout", params={"experiment": 1, "seed": k}).json()["states"]
+        for k in got["seeds"]
+    ])  # fmt: skip
+    assert got["steps"] == len(visited)
+    names = ["p1/cos", "p1/sin", "p2/cos", "p2/sin", "p1/ang_vel", "p2/ang_vel"]
+    for i, name in enumerate(names):
+        lo, hi = got["ranges"][name]
+        vmin, vmax = visited[:, i].min(), visited[:, i].max()
+        margin = max(0.1 * (vmax - vmin), 0.05)
+        # (the test task declares no bounds; bounds are tested in test_inspection.py)
+        assert (lo, hi) == pytest.approx((vmin - margin, vmax + margin)), name
+    assert got["ranges"]["p1/torque"] == [-5.0, 5.0]
+    assert client.get(f"{base}/ranges", params={"experiment": 3}).status_code == 404
+
+
+def test_tasks_declare_angles_and_motor_gears(client):
+    tasks = {t["spec"]["name"]: t for t in client.get("/api/tasks").json()}
+    cart = tasks["cartpole"]
+    assert cart["spec"]["angles"] == {"cart/pole_angle": ["cart/pole_cos", "cart/pole_sin"]}
+    assert cart["units"]["cart/pole_angle"] == "rad"
+    assert cart["entry_ranges"]["cart/pole_angle"] == pytest.approx([-np.pi, np.pi])
+    assert cart["action_scales"] == {"cart/force": [10.0, "N"]}  # dm_control's gear 10
+    assert tasks["pendulum"]["action_scales"] == {"pole/torque": [1.0, "N·m"]}
 
 
 @pytest.mark.parametrize(

@@ -8,17 +8,30 @@ computed never blocks the event loop (and the live streams with it).
 
 from __future__ import annotations
 
+import threading
 import time
+from collections import OrderedDict
+from collections.abc import Mapping
 from typing import Annotated
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 
+from flexrl_app.agents import LoadedAgent
 from flexrl_app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error, loaded_agent
 from flexrl_app.labels import checkpoint_label
-from flexrl_app.schemas import CheckpointOut, RolloutOut, SurfaceOut, SurfaceRequest
-from flexrl_core.inspection import actor_surface, critic_surface, q_bounds, rollout_for
-from flexrl_core.store import CheckpointRecord, RunRecord
+from flexrl_app.schemas import CheckpointOut, RangesOut, RolloutOut, SurfaceOut, SurfaceRequest
+from flexrl_core.inspection import (
+    Surface,
+    action_scales,
+    actor_surface,
+    critic_surface,
+    q_bounds,
+    rollout_for,
+    rollout_ranges,
+)
+from flexrl_core.store import CheckpointError, CheckpointRecord, RunRecord
+from flexrl_core.tasks.base import TaskSpec
 
 router = APIRouter(prefix="/api/runs", tags=["checkpoints"])
 
@@ -90,9 +103,63 @@ def rollout(
     )
 
 
-def _check_names(body: SurfaceRequest, states: tuple[str, ...], actions: tuple[str, ...]) -> None:
+RANGE_STARTS = 3
+"""Rollouts (start seeds 0, 1, 2: the rollout view's first starts) a checkpoint's slider
+ranges are taken from."""
+_ranges_cache: OrderedDict[tuple, RangesOut] = OrderedDict()
+_ranges_lock = threading.Lock()
+
+
+@router.get("/{run_id}/checkpoints/{tag}/ranges", response_model=RangesOut, responses=NOT_FOUND)
+def ranges(
+    run: RunDep,
+    tag: Tag,
+    agents: AgentsDep,
+    experiment: Annotated[int, Query(ge=0, description="whose rollouts")] = 0,
+) -> RangesOut:
+    """Slider and axis ranges of every state entry (and declared angle) from the states
+    this checkpoint's policy visits: its deterministic rollouts from the first
+    ``RANGE_STARTS`` start seeds (issue 13 item 4), padded by 10 % and kept within each
+    entry's bounds. Computed once per checkpoint file and experiment."""
+    _check_experiment(run, experiment, ["query", "experiment"])
+    loaded = loaded_agent(agents, run, tag)
+    key = (run.id, loaded.checkpoint.sha256, experiment)
+    with _ranges_lock:
+        if key in _ranges_cache:
+            return _ranges_cache[key]
+    with loaded.lock:
+        rollouts = [rollout_for(loaded.agent, experiment, seed) for seed in range(RANGE_STARTS)]
+    states = np.concatenate([r.states for r in rollouts])
+    spec = loaded.agent.spec
+    out = RangesOut(
+        run_id=run.id,
+        checkpoint=loaded.checkpoint.tag,
+        experiment=experiment,
+        seeds=list(range(RANGE_STARTS)),
+        steps=len(states),
+        ranges={**rollout_ranges(spec, states), **{n: _pair(spec, n) for n in spec.action_names}},
+    )
+    with _ranges_lock:
+        _ranges_cache[key] = out
+        while len(_ranges_cache) > 64:
+            _ranges_cache.popitem(last=False)
+    return out
+
+
+def _pair(spec: TaskSpec, name: str) -> tuple[float, float]:
+    i = spec.action_names.index(name)
+    return float(spec.action_low[i]), float(spec.action_high[i])
+
+
+def _check_names(
+    body: SurfaceRequest,
+    states: tuple[str, ...],
+    actions: tuple[str, ...],
+    spec_angles: Mapping[str, tuple[str, str]],
+) -> None:
     """Every entry the body names must be the task's: a 422 at that field otherwise."""
-    axis_ok = states + actions if body.kind == "critic" else states
+    angles = tuple(spec_angles)
+    axis_ok = (states + angles + actions) if body.kind == "critic" else states + angles
     for field in ("x", "y"):
         name = getattr(body, field)
         if name not in axis_ok:
@@ -119,35 +186,67 @@ def _check_names(body: SurfaceRequest, states: tuple[str, ...], actions: tuple[s
             raise field_error(["body", field], "must be [low, high] with low < high")
 
 
+def _surface_of(
+    loaded: LoadedAgent, body: SurfaceRequest
+) -> tuple[Surface, tuple[float | None, float | None]]:
+    """One checkpoint's surface as the body asks, with its z bounds."""
+    agent = loaded.agent
+    spec = agent.spec
+    with loaded.lock:
+        if body.kind == "actor":
+            action = body.action or spec.action_names[0]
+            s = actor_surface(
+                agent, body.experiment, body.x, body.y, action, body.fixed, body.grid,
+                body.x_range, body.y_range, loaded.views,
+            )  # fmt: skip
+            i = spec.action_names.index(action)
+            return s, (spec.action_low[i], spec.action_high[i])
+        held = [n for n in body.held_actions or [] if n not in (body.x, body.y)]
+        fixed_actions = {k: v for k, v in body.fixed_actions.items() if k in held}
+        s = critic_surface(
+            agent, body.experiment, body.x, body.y, held or None, body.fixed,
+            fixed_actions, body.grid, body.x_range, body.y_range, loaded.views,
+        )  # fmt: skip
+        lo, hi = q_bounds(agent)
+    return s, (lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None)
+
+
+def _difference_bounds(b: tuple[float | None, float | None]) -> tuple[float | None, float | None]:
+    """The range of a − b for a, b in [lo, hi]: ±(hi − lo)."""
+    if b[0] is None or b[1] is None:
+        return (None, None)
+    span = float(b[1]) - float(b[0])
+    return (-span, span)
+
+
 @router.post("/{run_id}/checkpoints/{tag}/surface", response_model=SurfaceOut, responses=NOT_FOUND)
 def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> SurfaceOut:
     """The actor's action, or the critic's value, over a grid of two entries with every
-    other entry at ``fixed`` (default 0) — the verification plots of thesis §9-1."""
+    other entry at ``fixed`` (default 0) — the verification plots of thesis §9-1.
+
+    With ``reference`` (another checkpoint of the run), z is this checkpoint's surface
+    minus the reference's over the same grid, e.g. ``latest`` − ``stage-0-end``: what
+    the switch changed. Each checkpoint is evaluated at its own stage (its masks)."""
     _check_experiment(run, body.experiment, ["body", "experiment"])
     loaded = loaded_agent(agents, run, tag)
-    record, agent = loaded.checkpoint, loaded.agent
-    spec = agent.spec
-    _check_names(body, spec.observation_names, spec.action_names)
+    record, spec = loaded.checkpoint, loaded.agent.spec
+    _check_names(body, spec.observation_names, spec.action_names, spec.angles)
+    reference = None
+    if body.reference is not None:
+        try:
+            reference = agents.get(run.id, body.reference)
+        except CheckpointError as exc:
+            raise field_error(["body", "reference"], str(exc)) from None
     t0 = time.perf_counter()
     try:
-        with loaded.lock:
-            if body.kind == "actor":
-                action = body.action or spec.action_names[0]
-                s = actor_surface(
-                    agent, body.experiment, body.x, body.y, action, body.fixed, body.grid,
-                    body.x_range, body.y_range, loaded.views,
-                )  # fmt: skip
-                i = spec.action_names.index(action)
-                bounds = (spec.action_low[i], spec.action_high[i])
-            else:
-                held = [n for n in body.held_actions or [] if n not in (body.x, body.y)]
-                fixed_actions = {k: v for k, v in body.fixed_actions.items() if k in held}
-                s = critic_surface(
-                    agent, body.experiment, body.x, body.y, held or None, body.fixed,
-                    fixed_actions, body.grid, body.x_range, body.y_range, loaded.views,
-                )  # fmt: skip
-                lo, hi = q_bounds(agent)
-                bounds = (lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None)
+        s, bounds = _surface_of(loaded, body)
+        if reference is not None:
+            r, _ = _surface_of(reference, body)
+            s = s._replace(z=s.z - r.z, z_name=f"Δ {s.z_name}")
+            bounds = _difference_bounds(bounds)
+        scale, unit = 1.0, ""
+        if body.kind == "actor":
+            scale, unit = action_scales(run.task)[s.z_name.removeprefix("Δ ")]
     except ValueError as exc:  # anything the checks above did not foresee, named
         raise field_error(["body"], str(exc)) from None
     return SurfaceOut(
@@ -162,4 +261,8 @@ def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> S
         checkpoint=record.tag,
         z_bounds=bounds,
         ms=(time.perf_counter() - t0) * 1e3,
+        z_scale=scale,
+        z_unit=unit,
+        reference=reference.checkpoint.tag if reference is not None else None,
+        reference_stage=reference.agent.stage if reference is not None else None,
     )

@@ -14,13 +14,16 @@ import { pollRuns } from "./runs.js";
 import { catalog, dash, session } from "./state.js";
 import { wireSurfaces } from "./surfaces.js";
 import { showTab } from "./tabs.js";
+import { fromUrl, readUrlState } from "./url.js";
 
 async function init() {
   const params = new URLSearchParams(location.search);
   if (params.get("token")) {
     sessionStorage.setItem("flexrl-token", params.get("token"));
-    history.replaceState(null, "", location.pathname); // keep the token out of the address bar
+    params.delete("token"); // keep the token out of the address bar (the rest is view state)
+    history.replaceState(null, "", location.pathname + (params.size ? `?${params}` : ""));
   }
+  readUrlState();
   session.token = sessionStorage.getItem("flexrl-token");
   $("#auth-save").addEventListener("click", () => {
     session.token = $("#auth-token").value.trim();
@@ -33,7 +36,7 @@ async function init() {
   wireRollout();
   wireSurfaces();
   wireCompare(); // rollout comparison, in the Rollout tab (issue 13.8)
-  showTab("launch");
+  showTab(fromUrl.tab || "launch");
   try {
     const [schema, tasks, presets, kinds] = await Promise.all([
       api("/api/config/schema"), api("/api/tasks"), api("/api/presets"), api("/api/events/kinds"),
