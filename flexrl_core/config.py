@@ -18,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.tasks import task_names, task_spec
 from flexrl_core.tasks.base import TaskSpec
+from flexrl_core.tasks.teachers import teacher_names
 
 
 class StageConfig(BaseModel):
@@ -127,6 +128,46 @@ class ExperimentConfig(BaseModel):
     gradients, Adam moments and losses; acting and evaluation stay float32. Not in the
     thesis, which trained in float32."""
 
+    # -- beyond the thesis (issue 15: its recommendations, Part I §9 and ch. 11) ----------
+    # Every default below is the thesis's flexible DDPG exactly; ``methods.py`` says how
+    # each option works and ``_check_methods`` rejects combinations that would not act.
+    noise_sigmas: list[list[float]] | None = None
+    """OU σ per stage (rows) and per action group (columns; an action's group is the stage
+    that opens it), e.g. ``[[0.3, 0.3], [0.1, 0.3]]`` lowers the stage-0 actions' σ after
+    the switch (thesis §9, ch. 11: "lower the exploration noise on the previously learned
+    action"). ``None``: ``ou_sigma`` for every action in every stage (Table 4)."""
+    noise_schedule: Literal["constant", "linear", "exponential"] = "constant"
+    """How a group's σ moves from its value in the previous stage (``ou_sigma`` in stage 0)
+    to its ``noise_sigmas`` entry: at once, linearly over ``noise_decay_episodes``, or
+    exponentially with that time constant. Not in the thesis."""
+    noise_decay_episodes: int = Field(20, ge=1, le=1_000_000)
+    """Episodes of the linear schedule / time constant of the exponential one."""
+    teacher: Literal["zero", "scripted"] = "zero"
+    """What drives the actions a stage does not control yet. ``zero``: nothing (thesis
+    Alg. 3, masked actions are 0). ``scripted``: the task's scripted controller
+    (``tasks/teachers.py``), so the states those actions affect get visited (thesis §9,
+    ch. 11 "teacher" for uncontrollable actions). Not in the thesis's experiments."""
+    replay_at_switch: Literal["clear", "keep", "mix"] = "clear"
+    """``clear``: the replay memory is emptied at every stage switch (thesis §4-2).
+    ``keep``: transitions are stored unmasked and kept; the current stage's masks are
+    applied when a batch is drawn. ``mix``: kept as well, but each minibatch takes a fixed
+    share ``replay_old_fraction`` from earlier stages' transitions. Not in the thesis
+    (its conclusion, ch. 10, blames the clearing for part of the drop at the switch)."""
+    replay_old_fraction: float | None = Field(None, ge=0, le=1)
+    """``mix`` only: share of each minibatch drawn from earlier stages (default 0.25)."""
+    critic_freeze_earlier: bool = False
+    """Multi-column / progressive critic: from stage k on, the columns of groups < k (and
+    the laterals into them) are frozen, as Rusu et al. 2016 freeze earlier columns; only
+    the new column and its laterals from earlier columns learn. ``False``: every column
+    keeps training (the thesis does not ask for freezing)."""
+    distill_weight: float = Field(0.0, ge=0, le=1_000)
+    """Kickstarting (Schmitt et al. 2018, arXiv:1803.03835): after a switch, λ·mean
+    (π(s) − π_prev(s))² over the actions of earlier stages joins the actor's loss, π_prev
+    the actor frozen at the switch; λ decays as ``distill_weight``·exp(−t /
+    ``distill_decay_episodes``). 0: off (the thesis)."""
+    distill_decay_episodes: int = Field(20, ge=1, le=1_000_000)
+    """Time constant (episodes after the switch) of the kickstarting weight's decay."""
+
     @model_validator(mode="after")
     def _check_against_task(self) -> ExperimentConfig:
         if self.task not in task_names():
@@ -150,7 +191,57 @@ class ExperimentConfig(BaseModel):
             if self.critic != "single":
                 raise ValueError("algorithm 'decentralized' uses its own single critics")
         self.build_action_columns()
+        self._check_methods(curriculum)
         return self
+
+    def _check_methods(self, curriculum: Curriculum) -> None:
+        """Issue 15's options: each error names the field and what it needs."""
+        n = curriculum.num_stages
+        if self.noise_sigmas is not None:
+            if len(self.noise_sigmas) != n:
+                raise ValueError(
+                    f"noise_sigmas: needs one row per stage ({n}), got {len(self.noise_sigmas)}"
+                )
+            for k, row in enumerate(self.noise_sigmas):
+                if len(row) != n:
+                    raise ValueError(
+                        f"noise_sigmas: row {k} needs one σ per action group ({n}: the group "
+                        f"of an action is the stage that opens it), got {len(row)}"
+                    )
+                if any(not (0.0 <= x < float("inf")) for x in row):
+                    raise ValueError(f"noise_sigmas: row {k} must hold finite σ >= 0, got {row}")
+        elif self.noise_schedule != "constant":
+            raise ValueError(
+                f"noise_schedule: {self.noise_schedule!r} needs noise_sigmas (the σ to move to)"
+            )
+        staged = {
+            "teacher": self.teacher != "zero",
+            "replay_at_switch": self.replay_at_switch != "clear",
+            "critic_freeze_earlier": self.critic_freeze_earlier,
+            "distill_weight": self.distill_weight > 0,
+        }
+        for name, used in staged.items():
+            if not used:
+                continue
+            if self.algorithm != "ddpg":
+                raise ValueError(f"{name}: works with algorithm 'ddpg' only")
+            if n < 2:
+                raise ValueError(f"{name}: needs a curriculum of at least two stages")
+        if self.replay_old_fraction is not None and self.replay_at_switch != "mix":
+            raise ValueError(
+                "replay_old_fraction: applies to replay_at_switch = 'mix' only, "
+                f"not {self.replay_at_switch!r}"
+            )
+        if self.critic_freeze_earlier and self.critic == "single":
+            raise ValueError(
+                "critic_freeze_earlier: needs critic 'multi_column' or 'progressive' (a "
+                "single critic has no earlier columns)"
+            )
+        if self.teacher == "scripted" and self.task not in teacher_names():
+            known = ", ".join(teacher_names()) or "none"
+            raise ValueError(
+                f"teacher: task {self.task!r} has no scripted teacher; tasks with one: {known}"
+            )
 
     def task_spec(self) -> TaskSpec:
         return task_spec(self.task)

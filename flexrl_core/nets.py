@@ -124,6 +124,18 @@ class ColumnMLP(nn.Module):
             for lat in self.laterals:
                 lat.zero_()
 
+    def column_masks(self, trainable: Tensor) -> list[tuple[nn.Parameter, Tensor]]:
+        """Every parameter with a 0/1 mask of its entries that belong to a column marked
+        ``trainable`` (C,) — the laterals *into* that column included — broadcastable to
+        the parameter (issue 15: freezing earlier columns, as Rusu et al. 2016 do)."""
+        col = trainable.float().to(self.connect.device)
+        per_column = col.view(1, self.C, 1, 1)  # weights (P, C, in, out), biases (P, C, 1, out)
+        out = [(p, per_column) for p in (*self.weights, *self.biases)]
+        if self.lateral:
+            for lat in self.laterals:  # (P, C*h_in, C*h_out): output block k is column k
+                out.append((lat, col.repeat_interleave(lat.shape[2] // self.C).view(1, 1, -1)))
+        return out
+
     def _apply(self, fn: Callable[[Tensor], Tensor], recurse: bool = True) -> Self:
         self._layer_cache = None  # .to() / .cuda() may replace the parameter objects
         # torch leaves Module._apply unannotated
@@ -265,6 +277,7 @@ class Critic(nn.Module):
     ) -> None:
         super().__init__()
         self.kind = kind
+        self.column_groups: list[int] = [0]  # curriculum group of each column
         if kind == "single":
             self.net = ColumnMLP(
                 P, 1, n_inputs, hidden, layers, 1, slope=slope, zero_init=zero_init
@@ -273,6 +286,7 @@ class Critic(nn.Module):
             # Tensor.unique is unannotated in torch
             uniq = input_groups.unique()  # type: ignore[no-untyped-call]
             groups = sorted(int(g) for g in uniq if g >= 0)
+            self.column_groups = groups
             connect = torch.stack([input_groups == g for g in groups])  # (C, in)
             self.net = ColumnMLP(
                 P,

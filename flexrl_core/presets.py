@@ -205,6 +205,84 @@ _add(
     eval_interval=5,
 )
 
+# -- beyond the thesis: issue 15, the recommendations of Part I §9 and ch. 11 -------------
+# Each method on the thesis's flexible DDPG (Table 2 / Table 3 curricula, switch at 50),
+# everything else Table 4's. The quick variants shorten decays with the runs.
+_LOW_NOISE = {  # σ of the stage-0 action 0.3 -> 0.1 over 20 episodes after the switch
+    "noise_sigmas": [[0.3, 0.3], [0.1, 0.3]],
+    "noise_schedule": "linear",
+    "noise_decay_episodes": 20,
+}
+_KICK = {"distill_weight": 5.0, "distill_decay_episodes": 20}
+_QUICK_DECAY = {"noise_decay_episodes": 5, "distill_decay_episodes": 5}
+_METHODS: dict[str, tuple[str, dict[str, Any], bool]] = {
+    # name: (what it is, with its source; config fields; TwoCartpoles only)
+    "low-noise": (
+        "stage-0 action's OU σ 0.3 -> 0.1 after the switch (§9, ch. 11)",
+        _LOW_NOISE,
+        False,
+    ),
+    "teacher": (
+        "a scripted energy-pumping teacher drives cart 2 in stage 0, replay kept (§9, ch. 11)",
+        {"teacher": "scripted", "replay_at_switch": "keep"},
+        True,
+    ),
+    "keep-replay": (
+        "replay kept at the switch, masks applied at sampling (§4-2 clears it; ch. 10)",
+        {"replay_at_switch": "keep"},
+        False,
+    ),
+    "mix-replay": (
+        "replay kept, 25% of each batch from stage 0 (§4-2 clears it; ch. 10)",
+        {"replay_at_switch": "mix", "replay_old_fraction": 0.25},
+        False,
+    ),
+    "progressive-frozen": (
+        "progressive critic with the stage-0 column frozen (§9, ch. 11; Rusu et al. 2016)",
+        {"critic": "progressive", "critic_freeze_earlier": True},
+        False,
+    ),
+    "kickstart": (
+        "kickstarting: actor distilled towards its switch-time self, decaying (Schmitt et al. "
+        "2018; §9 retention)",
+        _KICK,
+        False,
+    ),
+    "beyond": (
+        "low noise + teacher + mixed replay + kickstarting together (§9, ch. 11)",
+        {**_LOW_NOISE, **_KICK, "teacher": "scripted", "replay_at_switch": "mix"},
+        True,
+    ),
+}
+for _m, (_what, _fields, _cartpoles_only) in _METHODS.items():
+    _add_pair(
+        f"two-cartpoles-{_m}",
+        f"beyond the thesis, flexible DDPG on TwoCartpoles: {_what}",
+        {**_TC, "curriculum": _table_2(50), **_fields},
+        {**_TC_QUICK, "curriculum": _table_2(15), **_QUICK_DECAY},
+    )
+    if _cartpoles_only:
+        continue
+    _add_pair(
+        f"reacher-{_m}",
+        f"beyond the thesis, flexible DDPG on the Reacher: {_what}",
+        {**_RE, "curriculum": _table_3(50), **_fields},
+        {**_RE_QUICK, "curriculum": _table_3(10), **_QUICK_DECAY},
+    )
+_add_pair(
+    "reacher-progressive",
+    "variant: flexible DDPG on the Reacher with a progressive critic (ch. 9; Rusu 2016)",
+    {**_RE, "curriculum": _table_3(50), "critic": "progressive"},
+    {**_RE_QUICK, "curriculum": _table_3(10)},
+)
+_add_pair(  # the Reacher's combination: no teacher (stage 0 has no outer link to drive)
+    "reacher-beyond",
+    "beyond the thesis, flexible DDPG on the Reacher: low noise + mixed replay + "
+    "kickstarting together (§9, ch. 11)",
+    {**_RE, "curriculum": _table_3(50), **_LOW_NOISE, **_KICK, "replay_at_switch": "mix"},
+    {**_RE_QUICK, "curriculum": _table_3(10), **_QUICK_DECAY},
+)
+
 
 def presets() -> dict[str, Preset]:
     """Every preset by name, in a stable order (thesis experiments, then the pendulum)."""

@@ -3,7 +3,9 @@
 Each of the P learners (experiments, or experiments x sub-agents for decentralized DDPG)
 has its own contents and its own sampling generator, so learners stay independent of each
 other: the batch of learner p is drawn only from p's transitions with p's generator.
-Transitions arrive already masked (thesis Algorithm 3: "append masked state transitions").
+Transitions arrive already masked (thesis Algorithm 3: "append masked state transitions"),
+unless a run keeps its memory across stage switches (``replay_at_switch``, issue 15): then
+they arrive unmasked and the update applies the current stage's masks to every batch.
 All learners step in lockstep, so one write index serves all of them.
 """
 
@@ -48,6 +50,7 @@ class ReplayMemory:
         self._rows = torch.arange(P, device=device)[:, None]  # (P, 1)
         self.size = 0
         self._next = 0
+        self.new = 0  # transitions added since the last mark_stage(), at most capacity
 
     def __len__(self) -> int:
         return self.size
@@ -56,6 +59,12 @@ class ReplayMemory:
         """Forget everything (thesis §4-2: emptied at every stage switch)."""
         self.size = 0
         self._next = 0
+        self.new = 0
+
+    def mark_stage(self) -> None:
+        """A stage begins and the memory is kept (issue 15): what is stored so far counts
+        as earlier stages' transitions for :meth:`sample`'s ``old_fraction``."""
+        self.new = 0
 
     def add(
         self,
@@ -74,12 +83,35 @@ class ReplayMemory:
         self.not_done[:, i] = 1.0 if not_done is None else not_done
         self._next = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
+        self.new = min(self.new + 1, self.capacity)
 
-    def sample(self, batch_size: int) -> Batch:
-        """A uniform minibatch for every learner, each from its own generator."""
+    def sample(self, batch_size: int, old_fraction: float | None = None) -> Batch:
+        """A uniform minibatch for every learner, each from its own generator.
+
+        ``old_fraction``: ``round(old_fraction * batch_size)`` of the batch come uniformly
+        from the transitions stored before the last :meth:`mark_stage`, the rest from those
+        after it (all from the newer ones while no older ones are left)."""
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay memory")
-        idx = np.stack([rng.integers(0, self.size, size=batch_size) for rng in self.rngs])
+        old = self.size - self.new
+        if old_fraction is None or old == 0 or self.new == 0:
+            idx = np.stack([rng.integers(0, self.size, size=batch_size) for rng in self.rngs])
+        else:
+            n_old = round(old_fraction * batch_size)
+            # k-th newest transition sits at (_next - 1 - k) mod capacity; the newest
+            # ``new`` ones are this stage's, the ``old`` ones before them earlier stages'
+            back = np.stack(
+                [
+                    np.concatenate(
+                        [
+                            rng.integers(0, self.new, size=batch_size - n_old),
+                            self.new + rng.integers(0, old, size=n_old),
+                        ]
+                    )
+                    for rng in self.rngs
+                ]
+            )
+            idx = (self._next - 1 - back) % self.capacity
         idx_t = torch.from_numpy(idx).to(self.device)  # (P, B)
         r = self._rows
         return Batch(

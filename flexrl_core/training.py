@@ -31,9 +31,10 @@ from flexrl_core.events import (
     RunStarted,
     StageSwitch,
 )
-from flexrl_core.noise import OUNoise
+from flexrl_core.noise import OUNoise, scheduled_sigma
 from flexrl_core.replay import ReplayMemory
 from flexrl_core.tasks import make_task
+from flexrl_core.tasks.teachers import make_teacher
 
 # Stream names for the per-experiment generators: rng([seed + e, STREAM, learner]).
 _ENV, _EVAL, _NOISE, _REPLAY = 1, 2, 3, 4
@@ -96,6 +97,25 @@ class Trainer:
         self.curriculum = self.agent.curriculum
         self.steps = config.episode_length()
         self.episode = 0  # next training episode
+        # issue 15 (thesis §9 / ch. 11 recommendations); all off by default
+        self.teacher = make_teacher(config.task) if config.teacher == "scripted" else None
+        self.keep_replay = config.replay_at_switch != "clear"
+        self.old_fraction = (
+            (0.25 if config.replay_old_fraction is None else config.replay_old_fraction)
+            if config.replay_at_switch == "mix"
+            else None
+        )
+        # What the replay stores when a teacher acts or the memory outlives a stage: the
+        # *executed* action and the *unmasked* states, with the current masks applied when a
+        # batch is drawn (DDPGLearners.update masks every batch). Thesis §4-2 masks before
+        # storing, and must then empty the memory at a switch because "the replay memory
+        # still contains masked values from the old curriculum". A transition (s, a, r, s')
+        # is only a sample of the dynamics for the action that was really sent: a teacher's
+        # push stored as 0 would tell the critic, once that action opens, that doing nothing
+        # moved the cart. Within a stage the masks hide the difference, so for the thesis's
+        # setting (zero teacher, cleared memory) both choices train identically.
+        self.store_unmasked = self.keep_replay or self.teacher is not None
+        self._stage_start = 0  # first episode of the stage being trained
 
     # -- checkpoints ----------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -137,7 +157,41 @@ class Trainer:
         s_mask, a_mask = self.agent.stage_masks(stage)
         self.task.set_stage(stage, s_mask, a_mask)
         self.eval_task.set_stage(stage, s_mask, a_mask)
-        self.replay.clear()
+        if self.keep_replay and stage > 0:
+            self.replay.mark_stage()  # issue 15: kept; masks applied at sampling
+        else:
+            self.replay.clear()
+        self._stage_start = self.curriculum.stages[stage].start_episode
+        cfg = self.config
+        if cfg.distill_weight > 0 and stage > 0:  # kickstarting from the switch's actor
+            prev = np.tile(self.agent.stage_masks(stage - 1)[1], (self.agent.P, 1))
+            self.agent.learners.start_distillation(prev)
+        self.schedule(self._stage_start)
+
+    def schedule(self, episode: int) -> None:
+        """Per-episode settings of issue 15's methods: the per-action σ and the
+        kickstarting weight, from the episodes since the stage began (warm-up counts 0)."""
+        cfg = self.config
+        t = episode - self._stage_start
+        stage = self.agent.stage
+        if cfg.noise_sigmas is not None:
+            self.noise.set_sigma(
+                scheduled_sigma(
+                    cfg.noise_sigmas,
+                    self.curriculum.action_groups(),
+                    stage,
+                    t,
+                    start_sigma=cfg.ou_sigma,
+                    schedule=cfg.noise_schedule,
+                    decay_episodes=cfg.noise_decay_episodes,
+                )
+            )
+        if cfg.distill_weight > 0:
+            self.agent.learners.distill_coef = (
+                cfg.distill_weight * float(np.exp(-t / cfg.distill_decay_episodes))
+                if stage > 0
+                else 0.0
+            )
 
     # -- one episode ----------------------------------------------------------------------
     def run_episode(self, learn: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -159,28 +213,38 @@ class Trainer:
         n_updates = 0
         self.noise.reset(self.steps)
         obs = self.task.reset(self.env_rngs)
-        s = torch.from_numpy(obs.astype(np.float32)).to(dev) * s_mask_t  # (E, S)
+        raw = torch.from_numpy(obs.astype(np.float32)).to(dev)  # (E, S), unmasked
+        s = raw * s_mask_t  # (E, S)
         s_l = agent.to_learners(s) * l_smask  # (P, S)
+        unmasked = self.store_unmasked  # only with algorithm "ddpg" (config): P == E
         for _ in range(self.steps):
             a_l = learners.act(s_l[:, None])[:, 0]  # (P, A) in [-1, 1]
             noise = torch.from_numpy(self.noise.sample().astype(np.float32)).to(dev)
             a_l = (a_l + noise).clamp_(-1.0, 1.0) * l_amask
             a_e = agent.to_experiments(a_l[:, None])[:, 0] * a_mask_t  # (E, A)
+            if self.teacher is not None:
+                # thesis §9 / ch. 11: a teacher drives the actions not yet controlled
+                taught = torch.from_numpy(self.teacher(obs).astype(np.float32)).to(dev)
+                a_e = a_e + taught * (1.0 - a_mask_t)  # (E, A), as executed
             obs, reward, components = self.task.step(
                 agent.scale(a_e).cpu().numpy().astype(np.float64)
             )
-            s2 = torch.from_numpy(obs.astype(np.float32)).to(dev) * s_mask_t
+            raw2 = torch.from_numpy(obs.astype(np.float32)).to(dev)
+            s2 = raw2 * s_mask_t
             s2_l = agent.to_learners(s2) * l_smask
             r_l = torch.from_numpy(agent.learner_rewards(reward, components).astype(np.float32))
-            self.replay.add(s_l, a_l, r_l.to(dev), s2_l)  # masked (thesis Alg. 3)
+            if unmasked:  # executed action, unmasked states (see __init__)
+                self.replay.add(raw, a_e, r_l.to(dev), raw2)
+            else:
+                self.replay.add(s_l, a_l, r_l.to(dev), s2_l)  # masked (thesis Alg. 3)
             if learn and len(self.replay) >= cfg.batch_size:
                 for _ in range(cfg.updates_per_step):
-                    metrics = learners.update(self.replay.sample(cfg.batch_size))
+                    metrics = learners.update(self.replay.sample(cfg.batch_size, self.old_fraction))
                     loss_sum += metrics.critic_loss
                     n_updates += 1
             returns += reward
             comps += components
-            s_l = s2_l
+            s_l, raw = s2_l, raw2
         return returns, comps, (loss_sum / max(n_updates, 1)).cpu().numpy()
 
     def saturation(self) -> tuple[np.ndarray, np.ndarray]:
@@ -264,6 +328,7 @@ class Trainer:
                     for _ in range(cfg.warmup_episodes):  # thesis Alg. 3: warm-up
                         self.run_episode(learn=False)
                     fresh_stage = False
+                self.schedule(ep)
                 returns, comps, loss = self.run_episode(learn=True)
                 self.check_finite(ep, loss, returns)
                 preact_abs, saturated = self.saturation()

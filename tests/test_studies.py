@@ -73,7 +73,15 @@ def tiny_study(tmp_path: Path, episodes: int = 4, steps: int = 40) -> Path:
 
 # -- grid expansion -----------------------------------------------------------------------
 def test_builtin_studies_expand_at_every_scale():
-    assert set(builtin_studies()) == {"fig7", "fig8", "fig5-3", "fig6-1", "fig7-1"}
+    assert set(builtin_studies()) == {
+        "fig7",
+        "fig8",
+        "fig5-3",
+        "fig6-1",
+        "fig7-1",
+        "beyond-twocartpoles",
+        "beyond-reacher",
+    }
     for study in builtin_studies().values():
         for scale in ("smoke", "medium", "thesis"):
             configs = expand(study, scale)

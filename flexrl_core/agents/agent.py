@@ -89,6 +89,8 @@ class Agent:
         sm = np.tile(self._sub_s * s_mask, (self.E, 1))  # (P, S)
         am = np.tile(self._sub_a * a_mask, (self.E, 1))  # (P, A)
         self.learners.set_masks(sm, am)
+        if self.config.critic_freeze_earlier:  # issue 15: earlier columns frozen
+            self.learners.freeze_critic_columns(below=stage)
         self._action_mask = torch.as_tensor(a_mask, device=self.device)  # (A,), for act()
         self.stage = stage
 

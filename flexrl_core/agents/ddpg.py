@@ -121,6 +121,33 @@ class DDPGLearners:
         self.critic_opt = torch.optim.Adam(self._critic_params, lr=config.critic_lr, **_ADAM)
         self.state_mask = torch.ones(P, 1, S, device=device)
         self.action_mask = torch.ones(P, 1, A, device=device)
+        # issue 15 (none of it acts with the defaults, the thesis's flexible DDPG):
+        self._frozen: list[tuple[Tensor, Tensor, Tensor]] = []  # (param, keep, frozen part)
+        self.distill_actor: torch.nn.Module | None = None  # kickstarting teacher
+        self.distill_mask = torch.zeros(P, 1, A, device=device)
+        self.distill_coef = 0.0
+
+    @torch.no_grad()
+    def freeze_critic_columns(self, below: int) -> None:
+        """Freeze the critic's columns of curriculum groups < ``below`` at their present
+        values, laterals into them included (``critic_freeze_earlier``; Rusu et al. 2016
+        freeze earlier columns). Adam keeps moving a weight whose gradient turned zero (its
+        momentum), so frozen entries are restored after every critic step instead."""
+        groups = torch.tensor(self.critic.column_groups)
+        trainable = (groups >= below).to(self.device)
+        self._frozen = [
+            (p, keep, p.detach() * (1.0 - keep))
+            for p, keep in self.critic.net.column_masks(trainable)
+            if not bool(keep.all())
+        ]
+
+    def start_distillation(self, previous_action_mask: np.ndarray) -> None:
+        """Kickstarting (``distill_weight``): the actor as it is now becomes the teacher of
+        the actions open in ``previous_action_mask`` (P, A)."""
+        self.distill_actor = _clone(self.actor)
+        self.distill_mask = torch.as_tensor(
+            previous_action_mask, dtype=torch.float32, device=self.device
+        )[:, None]
 
     def set_masks(self, state_mask: np.ndarray, action_mask: np.ndarray) -> None:
         """Per-learner masks, (P, S) and (P, A)."""
@@ -173,6 +200,10 @@ class DDPGLearners:
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.sum().backward()
         self.critic_opt.step()
+        if self._frozen:
+            with torch.no_grad():
+                for p, keep, frozen in self._frozen:
+                    p.mul_(keep).add_(frozen)
 
         with self._mixed():
             z = self.actor.preactivation(s)  # (P, B, A), before the tanh
@@ -180,13 +211,23 @@ class DDPGLearners:
         actor_loss = -q.mean(dim=1)
         self.actor_opt.zero_grad(set_to_none=True)
         # Only the actor's gradients are wanted; the critic is not touched here.
+        extra: Tensor | None = None
         if self.preact_penalty:
             # Keeps the actor out of tanh saturation (config.actor_preact_penalty, issue
             # 10): λ·mean z² over the open actions only, so masked columns get no gradient
             # and their zero weights stay zero. Reported actor_loss stays −Q.
             zf = z.float()
-            penalty = self.preact_penalty * (zf * am).pow(2).sum(dim=2).mean(dim=1)  # (P,)
-            (actor_loss + penalty).sum().backward(inputs=self._actor_params)
+            extra = self.preact_penalty * (zf * am).pow(2).sum(dim=2).mean(dim=1)  # (P,)
+        if self.distill_actor is not None and self.distill_coef > 0:
+            # Kickstarting (Schmitt et al. 2018): keep the actions learned in earlier
+            # stages near the actor frozen at the switch, with a decaying weight.
+            with torch.no_grad():
+                teacher = self.distill_actor(s)  # (P, B, A)
+            gap = (torch.tanh(z.float()) - teacher) * self.distill_mask
+            kick = self.distill_coef * gap.pow(2).sum(dim=2).mean(dim=1)  # (P,)
+            extra = kick if extra is None else extra + kick
+        if extra is not None:
+            (actor_loss + extra).sum().backward(inputs=self._actor_params)
         else:
             actor_loss.sum().backward(inputs=self._actor_params)
         self.actor_opt.step()

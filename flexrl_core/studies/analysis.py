@@ -18,13 +18,20 @@ from flexrl_core.studies import stats
 from flexrl_core.studies.verdicts import CurveData, judge, variant_verdict
 
 THRESHOLD = 0.8  # episodes to reach 80% of the best variant's final return (issue 9)
+REFERENCE = "normal"  # issue 15: ratios and differences against normal DDPG's variant
+COMPARED = ("normal", "flexible")  # final-return differences against these variants
 
 STATS_METHOD = (
     "95% percentile-bootstrap CIs (scipy.stats.bootstrap, 5000 resamples, seeded) over "
     "seeds: per evaluation for the curves; for the final return's mean and IQM "
     "(interquartile mean) a stratified bootstrap as in rliable (Agarwal et al. 2021); "
     "differences between variants resample each variant's seeds independently. Final "
-    "return: the last evaluation (mean over the evaluation starts) of each seed."
+    "return: the last evaluation (mean over the evaluation starts) of each seed. "
+    "episodes_to_threshold_ratio (issue 15): training episodes the variant's mean curve "
+    "needs to reach 80% of normal DDPG's final mean return, divided by normal DDPG's own; "
+    "its CI resamples both variants' seeds independently and recomputes the threshold; a "
+    "curve that never reaches it counts the run's episodes (the ratio is then a lower "
+    "bound, marked censored)."
 )
 
 
@@ -137,6 +144,7 @@ def summarize_curves(
                 if (e := stats.switch_effect(c.returns, c.episodes, sw)) is not None
             ],
         )
+        entry.update(_against_references(name, c, curves, runs))
         variants.append(entry)
     return {
         "study_id": record["study_id"],
@@ -158,6 +166,40 @@ def summarize_curves(
         "claims": claims,
         "configs": record["configs"],
     }
+
+
+def _against_references(
+    name: str, c: CurveData, curves: dict[str, CurveData], runs: dict[str, dict[str, Any]]
+) -> dict[str, Any]:
+    """Issue 15's comparisons of one variant: ``episodes_to_threshold_ratio`` against
+    normal DDPG (the variant named ``REFERENCE``), and final-return differences against
+    normal and the thesis's flexible DDPG, each with its 95% CI."""
+    out: dict[str, Any] = {}
+    ref = curves.get(REFERENCE)
+    if ref is not None and ref.returns.size:
+        r = stats.episodes_to_threshold_ratio(
+            c.returns,
+            c.episodes,
+            ref.returns,  # the reference itself: the same array, ratio exactly 1
+            ref.episodes,
+            fraction=THRESHOLD,
+            censor=runs.get(name, {}).get("episodes_total"),
+            reference_censor=runs.get(REFERENCE, {}).get("episodes_total"),
+        )
+        out["episodes_to_threshold_ratio"] = {
+            **r.ratio.to_dict(),
+            "reference": REFERENCE,
+            "threshold": r.threshold,
+            "episodes": r.episodes,
+            "reference_episodes": r.reference_episodes,
+            "censored": r.censored,
+        }
+    out["final_difference"] = {
+        other: stats.difference_ci(c.final, curves[other].final).to_dict()
+        for other in COMPARED
+        if other != name and other in curves and curves[other].returns.size
+    }
+    return out
 
 
 def summarize(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:

@@ -1,4 +1,5 @@
-"""The thesis's figures with learning curves as studies: fig7, fig8, fig5-3, fig6-1, fig7-1.
+"""The thesis's figures with learning curves as studies: fig7, fig8, fig5-3, fig6-1, fig7-1;
+and beyond-twocartpoles, beyond-reacher: the thesis's recommendations measured (issue 15).
 
 ``medium`` scales are sized for a 2-core CPU from the speed measured on this machine
 (TwoCartpoles, 5 experiments batched, 1000 steps, shared by five processes: 11-29 s per
@@ -205,7 +206,96 @@ FIG7_1 = Study(
     },
 )
 
-_BUILTIN: dict[str, Study] = {s.name: s for s in (FIG7, FIG8, FIG5_3, FIG6_1, FIG7_1)}
+# -- beyond the thesis (issue 15): its recommendations against normal and flexible DDPG ----
+# Each summary's variants carry ``episodes_to_threshold_ratio`` (episodes to 80% of normal
+# DDPG's final return over normal DDPG's, 95% CI) and ``final_difference`` (against
+# normal and flexible DDPG). The goal: <= 0.7 with the CI below 1.0 on both tasks.
+_BEYOND_CLAIM = Claim(
+    "flexible-similar-normal",
+    "flexible DDPG ≈ normal DDPG (Figs. 7 and 8), the baseline the methods should beat",
+    "similar",
+    a="flexible",
+    b="normal",
+)
+_BEYOND_GOAL = (
+    "episodes to 80% of normal DDPG's final return: each method (Part I §9, ch. 11) "
+    "against the thesis's flexible DDPG and normal DDPG; the goal is a ratio <= 0.7 with "
+    "its CI below 1.0"
+)
+
+BEYOND_TWOCARTPOLES = Study(
+    name="beyond-twocartpoles",
+    title="TwoCartpoles: the thesis's recommendations, measured",
+    figure="Fig. 7, §9",
+    comparison=_BEYOND_GOAL + " (TwoCartpoles, Table 2 curriculum, switch 50)",
+    variants=(
+        Variant("normal", "two-cartpoles-ddpg", label="normal DDPG"),
+        Variant("flexible", "two-cartpoles-flexible", label="flexible DDPG (thesis)"),
+        Variant("low-noise", "two-cartpoles-low-noise", label="lower σ on learned action"),
+        Variant("teacher", "two-cartpoles-teacher", label="scripted teacher + kept replay"),
+        Variant("keep-replay", "two-cartpoles-keep-replay", label="replay kept"),
+        Variant("mix-replay", "two-cartpoles-mix-replay", label="replay kept, 25% old"),
+        Variant("progressive", "two-cartpoles-progressive", label="progressive critic"),
+        Variant(
+            "progressive-frozen",
+            "two-cartpoles-progressive-frozen",
+            label="progressive critic, frozen column",
+        ),
+        Variant("kickstart", "two-cartpoles-kickstart", label="kickstarting"),
+        Variant("beyond", "two-cartpoles-beyond", label="all combined"),
+    ),
+    claims=(_BEYOND_CLAIM,),
+    scales={
+        "medium": Scale(
+            seeds=5,
+            episodes=80,
+            episode_steps=500,
+            eval_interval=5,
+            switch_factor=0.8,
+            note="fig7's medium scale for every variant: 5 seeds (thesis 15) x 80 episodes "
+            "(thesis 500) of 500 steps (thesis 1000), switch at 40 (thesis 50), evaluation "
+            "every 5 episodes from 10 starts. Ten variants: ~4-5 h on a shared 2-core CPU "
+            "(fig7's three took ~80 min), not run here.",
+        )
+    },
+)
+
+BEYOND_REACHER = Study(
+    name="beyond-reacher",
+    title="Reacher: the thesis's recommendations, measured",
+    figure="Fig. 8, §9",
+    comparison=_BEYOND_GOAL + " (Reacher, Table 3 curriculum, switch 50; no teacher: the "
+    "outer link does not exist in stage 0)",
+    variants=(
+        Variant("normal", "reacher-ddpg", label="normal DDPG"),
+        Variant("flexible", "reacher-flexible-50", label="flexible DDPG (thesis)"),
+        Variant("low-noise", "reacher-low-noise", label="lower σ on learned action"),
+        Variant("keep-replay", "reacher-keep-replay", label="replay kept"),
+        Variant("mix-replay", "reacher-mix-replay", label="replay kept, 25% old"),
+        Variant("progressive", "reacher-progressive", label="progressive critic"),
+        Variant(
+            "progressive-frozen",
+            "reacher-progressive-frozen",
+            label="progressive critic, frozen column",
+        ),
+        Variant("kickstart", "reacher-kickstart", label="kickstarting"),
+        Variant("beyond", "reacher-beyond", label="all combined"),
+    ),
+    claims=(_BEYOND_CLAIM,),
+    scales={
+        "medium": Scale(
+            seeds=5,
+            episodes=120,
+            note="fig8's medium scale for every variant: 5 seeds (thesis 30) x 120 episodes "
+            "(thesis 300), switch kept at 50. Nine variants: several hours on a shared "
+            "2-core CPU, not run here.",
+        )
+    },
+)
+
+_BUILTIN: dict[str, Study] = {
+    s.name: s for s in (FIG7, FIG8, FIG5_3, FIG6_1, FIG7_1, BEYOND_TWOCARTPOLES, BEYOND_REACHER)
+}
 
 
 def builtin_studies() -> dict[str, Study]:

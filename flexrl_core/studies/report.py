@@ -155,6 +155,13 @@ def _ci(d: dict[str, float] | None) -> str:
     return f"{num(d['point'])} <small>[{num(d['low'])}, {num(d['high'])}]</small>"
 
 
+def _ratio(d: dict[str, Any] | None) -> str:
+    """issue 15's episodes_to_threshold_ratio; '≥' where the curve never got there."""
+    if not d:
+        return "—"
+    return ("≥ " if d.get("censored") else "") + _ci(d)
+
+
 def _badge(verdict: str) -> str:
     color = VERDICT_COLORS.get(verdict, "#57606a")
     return f'<span class="badge" style="background:{color}">{html.escape(verdict)}</span>'
@@ -164,7 +171,8 @@ def _summary_table(summary: dict[str, Any]) -> str:
     head = (
         "<tr><th>variant</th><th>run</th><th>status</th><th>seeds</th><th>last eval</th>"
         "<th>final mean [95% CI]</th><th>final IQM [95% CI]</th><th>AUC [95% CI]</th>"
-        "<th>episodes to 80%</th><th>drop at switch [95% CI]</th><th>recovery (episodes)</th>"
+        "<th>episodes to 80%</th><th>÷ normal DDPG's [95% CI]</th>"
+        "<th>drop at switch [95% CI]</th><th>recovery (episodes)</th>"
         "<th>verdict</th></tr>"
     )
     rows = []
@@ -191,6 +199,7 @@ def _summary_table(summary: dict[str, Any]) -> str:
             f"<td>{_ci(v.get('final_mean'))}</td><td>{_ci(v.get('final_iqm'))}</td>"
             f"<td>{_ci(v.get('auc'))}</td>"
             f"<td>{e80 if e80 is not None else 'not reached'}</td>"
+            f"<td>{_ratio(v.get('episodes_to_threshold_ratio'))}</td>"
             f"<td>{drop}</td><td>{rec}</td><td>{_badge(v.get('verdict', ''))}</td>"
             "</tr>"
         )

@@ -174,6 +174,98 @@ def episodes_to_threshold(
     return int(np.asarray(episodes)[hits[0]]) if len(hits) else None
 
 
+def _episodes_to_reach(
+    mean_curves: np.ndarray, episodes: np.ndarray, threshold: np.ndarray, censor: int
+) -> np.ndarray:
+    """Training episodes done (evaluated episode + 1) when each ``(R, points)`` mean curve
+    first reaches its ``threshold`` (R,); ``censor`` where it never does."""
+    hit = mean_curves >= threshold[:, None]  # (R, points)
+    first = hit.argmax(axis=1)
+    done = np.asarray(episodes, dtype=float)[first] + 1.0
+    return np.where(hit.any(axis=1), done, float(censor))
+
+
+class ThresholdRatio(NamedTuple):
+    """``episodes_to_threshold_ratio`` of a variant against a reference (issue 15)."""
+
+    ratio: Interval  # episodes to threshold of the variant / of the reference, 95% CI
+    threshold: float  # fraction x the reference's final mean return
+    episodes: float  # training episodes the variant's mean curve needed (or the censor)
+    reference_episodes: float  # ... the reference's
+    censored: bool  # the variant's mean curve never reached it: the ratio is a lower bound
+
+
+def episodes_to_threshold_ratio(
+    curves: np.ndarray,
+    episodes: np.ndarray,
+    reference: np.ndarray,
+    reference_episodes: np.ndarray,
+    *,
+    fraction: float = 0.8,
+    censor: int | None = None,
+    reference_censor: int | None = None,
+    confidence: float = CONFIDENCE,
+    n_resamples: int = N_RESAMPLES,
+    seed: int = SEED,
+) -> ThresholdRatio:
+    """Episodes a variant's mean curve needs to reach ``fraction`` of the reference's final
+    mean return, divided by the episodes the reference's own mean curve needs.
+
+    ``curves`` (seeds, points) at ``episodes`` (0-based evaluated episodes, as stored);
+    ``reference`` likewise. An evaluation at episode e counts e + 1 training episodes. A
+    curve that never reaches the threshold counts ``censor`` episodes (default: its last
+    evaluated episode + 1), so its ratio is a lower bound. The CI is a percentile bootstrap
+    (``scipy.stats.bootstrap``) that resamples the variant's seeds and the reference's
+    seeds independently (stratified by group, as :func:`difference_ci`): each resample
+    recomputes the threshold from the resampled reference, both mean curves and both
+    crossing episodes. ``curves is reference`` (the reference against itself) gives 1 with
+    no spread: both sides are the same seeds, not independent groups."""
+    x = np.asarray(curves, dtype=float)
+    ref = np.asarray(reference, dtype=float)
+    ep, ref_ep = np.asarray(episodes), np.asarray(reference_episodes)
+    c_x = int(ep[-1]) + 1 if censor is None else censor
+    c_ref = int(ref_ep[-1]) + 1 if reference_censor is None else reference_censor
+
+    def ratios(ia: np.ndarray, ib: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # ia (R, seeds), ib (R, reference seeds): seed indices of R resamples
+        m_x = x[ia].mean(axis=1)  # (R, points)
+        m_ref = ref[ib].mean(axis=1)
+        thr = fraction * m_ref[:, -1]  # (R,)
+        n_x = _episodes_to_reach(m_x, ep, thr, c_x)
+        n_ref = _episodes_to_reach(m_ref, ref_ep, thr, c_ref)
+        return n_x / n_ref, n_x, n_ref
+
+    ia0, ib0 = np.arange(x.shape[0])[None], np.arange(ref.shape[0])[None]
+    r0, n_x0, n_ref0 = ratios(ia0, ib0)
+    point = float(r0[0])
+    thr0 = float(fraction * ref.mean(axis=0)[-1])
+    reached = bool((x.mean(axis=0) >= thr0).any())
+    interval = Interval(point, point, point)
+    same = curves is reference  # a variant against itself: the same seeds, exactly 1
+    if min(x.shape[0], ref.shape[0]) >= 2 and not same:
+
+        def statistic(ia: np.ndarray, ib: np.ndarray, axis: int = -1) -> np.ndarray:
+            a, b = np.asarray(ia).astype(int), np.asarray(ib).astype(int)
+            shape = a.shape[:-1]
+            r = ratios(a.reshape(-1, a.shape[-1]), b.reshape(-1, b.shape[-1]))[0]
+            return r.reshape(shape)
+
+        res = sps.bootstrap(
+            (np.arange(x.shape[0]), np.arange(ref.shape[0])),
+            statistic,
+            vectorized=True,
+            paired=False,
+            confidence_level=confidence,
+            n_resamples=n_resamples,
+            method="percentile",
+            rng=_rng(seed),
+        )
+        lo, hi = res.confidence_interval.low, res.confidence_interval.high
+        if not (np.isnan(lo) or np.isnan(hi)):  # NaN: every resample identical
+            interval = Interval(point, float(lo), float(hi))
+    return ThresholdRatio(interval, thr0, float(n_x0[0]), float(n_ref0[0]), not reached)
+
+
 class SwitchEffect(NamedTuple):
     episode: int  # first episode of the new stage
     before_episode: int  # the last evaluation of the old stage
@@ -212,10 +304,12 @@ __all__ = [
     "N_RESAMPLES",
     "Interval",
     "SwitchEffect",
+    "ThresholdRatio",
     "auc",
     "curve_ci",
     "difference_ci",
     "episodes_to_threshold",
+    "episodes_to_threshold_ratio",
     "interval_estimate",
     "iqm",
     "mean",
