@@ -271,7 +271,7 @@ for _m, (_what, _fields, _cartpoles_only) in _METHODS.items():
     )
 _add_pair(
     "reacher-progressive",
-    "variant: flexible DDPG on the Reacher with a progressive critic (ch. 9; Rusu 2016)",
+    "variant: flexible DDPG on the Reacher with a progressive critic (§5-1 end, ch. 9; Rusu 2016)",
     {**_RE, "curriculum": _table_3(50), "critic": "progressive"},
     {**_RE_QUICK, "curriculum": _table_3(10)},
 )

@@ -19,7 +19,8 @@ const HYPER_FIELDS = [
   "eval_starts",
 ];
 // Edited elsewhere on the form, or decided by the server (it caps torch threads itself).
-const SPECIAL_FIELDS = ["name", "task", "curriculum", "action_columns", "torch_threads"];
+// noise_sigmas (a stage x group table, issue 15) rides along from a preset like action_columns.
+const SPECIAL_FIELDS = ["name", "task", "curriculum", "action_columns", "torch_threads", "noise_sigmas"];
 
 // The form's working state: the curriculum rows being edited and preset fields the
 // form does not show.
@@ -134,6 +135,7 @@ function applyPreset(name) {
     else input.value = v === null || v === undefined ? "" : String(v);
   }
   form.extraConfig = config.action_columns ? { action_columns: config.action_columns } : {};
+  if (config.noise_sigmas) form.extraConfig.noise_sigmas = config.noise_sigmas;
   form.stages = preset && config.curriculum ? preset.stages.map((s) => ({ ...s })) : fullStages(config.task);
   $("#use-curriculum").checked = Boolean(config.curriculum);
   renderTaskInfo();
