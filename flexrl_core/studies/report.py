@@ -372,7 +372,35 @@ def render_markdown(summary: dict[str, Any]) -> str:
             f"{_ci_text(v.get('auc'))} | {e80 if e80 is not None else 'not reached'} | "
             f"{v.get('verdict', '')} |"
         )
+    lines += _against_normal_markdown(summary)
     return "\n".join(lines) + "\n"
+
+
+def _against_normal_markdown(summary: dict[str, Any]) -> list[str]:
+    """Issue 15's table: each variant against normal and flexible DDPG (none if the study
+    has no normal DDPG variant)."""
+    rows = [v for v in summary["variants"] if v.get("episodes_to_threshold_ratio")]
+    if not rows:
+        return []
+    out = [
+        "",
+        "| variant | episodes to 80% of normal's final | ÷ normal DDPG's [95% CI] | "
+        "final − normal [95% CI] | final − flexible [95% CI] | drop at switch [95% CI] |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for v in rows:
+        r = v["episodes_to_threshold_ratio"]
+        diff = v.get("final_difference") or {}
+        drops = "; ".join(f"@{e['switch']}: {_ci_text(e['drop'])}" for e in v["switch_effects"])
+        reached = (
+            f"{r['episodes']:g}" if not r["censored"] else f"not reached (≥ {r['episodes']:g})"
+        )
+        out.append(
+            f"| {v['label']} | {reached} | {'≥ ' if r['censored'] else ''}{_ci_text(r)} | "
+            f"{_ci_text(diff.get('normal'))} | {_ci_text(diff.get('flexible'))} | "
+            f"{drops or '—'} |"
+        )
+    return out
 
 
 def write_report(summary: dict[str, Any], path: str | Path) -> Path:
