@@ -22,7 +22,11 @@ from plotly.subplots import make_subplots
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.studies.verdicts import num
 
-COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf"]
+# ten distinct colours: the beyond-* studies (issue 15) draw nine or ten variants
+COLORS = [
+    "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e",
+    "#8c564b", "#17becf", "#e377c2", "#7f7f7f", "#bcbd22",
+]  # fmt: skip
 VERDICT_COLORS = {
     "reproduced": "#1a7f37",
     "not reproduced": "#cf222e",
