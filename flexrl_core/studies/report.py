@@ -22,7 +22,11 @@ from plotly.subplots import make_subplots
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.studies.verdicts import num
 
-COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf"]
+# ten distinct colours: the beyond-* studies (issue 15) draw nine or ten variants
+COLORS = [
+    "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e",
+    "#8c564b", "#17becf", "#e377c2", "#7f7f7f", "#bcbd22",
+]  # fmt: skip
 VERDICT_COLORS = {
     "reproduced": "#1a7f37",
     "not reproduced": "#cf222e",
@@ -155,6 +159,13 @@ def _ci(d: dict[str, float] | None) -> str:
     return f"{num(d['point'])} <small>[{num(d['low'])}, {num(d['high'])}]</small>"
 
 
+def _ratio(d: dict[str, Any] | None) -> str:
+    """issue 15's episodes_to_threshold_ratio; '≥' where the curve never got there."""
+    if not d:
+        return "—"
+    return ("≥ " if d.get("censored") else "") + _ci(d)
+
+
 def _badge(verdict: str) -> str:
     color = VERDICT_COLORS.get(verdict, "#57606a")
     return f'<span class="badge" style="background:{color}">{html.escape(verdict)}</span>'
@@ -164,7 +175,8 @@ def _summary_table(summary: dict[str, Any]) -> str:
     head = (
         "<tr><th>variant</th><th>run</th><th>status</th><th>seeds</th><th>last eval</th>"
         "<th>final mean [95% CI]</th><th>final IQM [95% CI]</th><th>AUC [95% CI]</th>"
-        "<th>episodes to 80%</th><th>drop at switch [95% CI]</th><th>recovery (episodes)</th>"
+        "<th>episodes to 80%</th><th>÷ normal DDPG's [95% CI]</th>"
+        "<th>drop at switch [95% CI]</th><th>recovery (episodes)</th>"
         "<th>verdict</th></tr>"
     )
     rows = []
@@ -191,6 +203,7 @@ def _summary_table(summary: dict[str, Any]) -> str:
             f"<td>{_ci(v.get('final_mean'))}</td><td>{_ci(v.get('final_iqm'))}</td>"
             f"<td>{_ci(v.get('auc'))}</td>"
             f"<td>{e80 if e80 is not None else 'not reached'}</td>"
+            f"<td>{_ratio(v.get('episodes_to_threshold_ratio'))}</td>"
             f"<td>{drop}</td><td>{rec}</td><td>{_badge(v.get('verdict', ''))}</td>"
             "</tr>"
         )
@@ -363,7 +376,35 @@ def render_markdown(summary: dict[str, Any]) -> str:
             f"{_ci_text(v.get('auc'))} | {e80 if e80 is not None else 'not reached'} | "
             f"{v.get('verdict', '')} |"
         )
+    lines += _against_normal_markdown(summary)
     return "\n".join(lines) + "\n"
+
+
+def _against_normal_markdown(summary: dict[str, Any]) -> list[str]:
+    """Issue 15's table: each variant against normal and flexible DDPG (none if the study
+    has no normal DDPG variant)."""
+    rows = [v for v in summary["variants"] if v.get("episodes_to_threshold_ratio")]
+    if not rows:
+        return []
+    out = [
+        "",
+        "| variant | episodes to 80% of normal's final | ÷ normal DDPG's [95% CI] | "
+        "final − normal [95% CI] | final − flexible [95% CI] | drop at switch [95% CI] |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for v in rows:
+        r = v["episodes_to_threshold_ratio"]
+        diff = v.get("final_difference") or {}
+        drops = "; ".join(f"@{e['switch']}: {_ci_text(e['drop'])}" for e in v["switch_effects"])
+        reached = (
+            f"{r['episodes']:g}" if not r["censored"] else f"not reached (≥ {r['episodes']:g})"
+        )
+        out.append(
+            f"| {v['label']} | {reached} | {'≥ ' if r['censored'] else ''}{_ci_text(r)} | "
+            f"{_ci_text(diff.get('normal'))} | {_ci_text(diff.get('flexible'))} | "
+            f"{drops or '—'} |"
+        )
+    return out
 
 
 def write_report(summary: dict[str, Any], path: str | Path) -> Path:
