@@ -19,6 +19,14 @@ from flexrl_core.curriculum import Curriculum
 from flexrl_core.tasks import task_names, task_spec
 from flexrl_core.tasks.base import TaskSpec
 
+Algorithm = Literal[
+    "ddpg", "decentralized", "monte_carlo", "sarsa", "sarsa_lambda", "q_learning", "dqn"
+]
+TABULAR: tuple[str, ...] = ("monte_carlo", "sarsa", "sarsa_lambda", "q_learning")
+"""The tabular learners of thesis §2-4-1; they need a discrete task."""
+CHAPTER_2: tuple[str, ...] = (*TABULAR, "dqn")
+"""Chapter 2's learners: none of them takes a curriculum."""
+
 
 class StageConfig(BaseModel):
     """One curriculum stage (thesis Tables 2, 3, 6-1 are lists of these)."""
@@ -49,9 +57,12 @@ class ExperimentConfig(BaseModel):
     """Free label shown in listings."""
     task: str = "pendulum"
     """A registered task (see ``flexrl_core.tasks.task_names()``)."""
-    algorithm: Literal["ddpg", "decentralized"] = "ddpg"
+    algorithm: Algorithm = "ddpg"
     """``ddpg``: normal DDPG without a curriculum, flexible DDPG with one (thesis Alg. 3).
-    ``decentralized``: one independent DDPG per reward component (thesis §3-3, Fig. 7)."""
+    ``decentralized``: one independent DDPG per reward component (thesis §3-3, Fig. 7).
+    Chapter 2's learners, without a curriculum: on a discrete task (the maze) the tabular
+    ``monte_carlo`` (Alg. 6), ``sarsa`` (eq. 2-22), ``sarsa_lambda`` (Alg. 3) and
+    ``q_learning`` (Alg. 4); on a continuous one ``dqn`` (Alg. 7)."""
     curriculum: list[StageConfig] | None = Field(None, min_length=1)
     """Stages; ``None`` is normal DDPG (one stage, everything observed and controlled)."""
     critic: Literal["single", "multi_column", "progressive"] = "single"
@@ -115,6 +126,30 @@ class ExperimentConfig(BaseModel):
     leaky_slope: float = Field(0.01, ge=0, lt=1)
     """Negative slope of the leaky ReLU; 0.01 is Lasagne's default, the thesis's library."""
 
+    # -- chapter 2's learners (Part II, Examples 2.1-2.6, Tables A-1..A-6) -----------------
+    epsilon: float = Field(1.0, ge=0, le=1)
+    """Initial exploration probability of the ε-greedy learners (tabular, DQN). The thesis
+    does not give it; 1 (explore only) is ours."""
+    exploration_decay: float = Field(1.0, gt=0, le=1)
+    """Factor on the exploration after every training episode: on ε (tabular, DQN), on the
+    noise's σ (DDPG). Tables A-1..A-6 (their "ϵ"); 1 keeps it constant, as Table 4 does."""
+    alpha: float = Field(0.2, gt=0, le=1)
+    """Step size of the tabular TD learners, Tables A-2, A-3. Monte Carlo control averages
+    its returns (1/N, Alg. 6) instead."""
+    trace_lambda: float = Field(0.7, ge=0, le=1)
+    """λ of SARSA(λ)'s accumulating eligibility traces, Table A-3."""
+    target_update_steps: int = Field(0, ge=0, le=1_000_000)
+    """0: soft target updates with ``tau`` (Table 4). N > 0: the target networks are hard
+    copies of the learned ones, renewed every N updates (Table A-4: 10, Table A-6: 100)."""
+    discrete_actions: int = Field(3, ge=2, le=1_024)
+    """DQN on a continuous-action task: torques evenly spaced over the action bounds. The
+    thesis does not give the count; its Fig. 2-17 colours three (clockwise, none,
+    counterclockwise)."""
+    eval_policy: Literal["greedy", "behaviour"] = "greedy"
+    """``greedy``: evaluate the deterministic policy (thesis Figs. 7, 8). ``behaviour``:
+    the ε-greedy policy at the current ε, as the captions of Figs. 2-8..2-18 say ("the
+    stochastic policy is evaluated")."""
+
     eval_interval: int = Field(10, ge=1, le=1_000_000)
     """Evaluate every this many episodes (thesis Fig. 7 and 8 captions)."""
     eval_starts: int = Field(10, ge=1, le=100_000)
@@ -139,6 +174,19 @@ class ExperimentConfig(BaseModel):
                 f"curriculum stage {curriculum.num_stages - 1} starts at episode {last} but "
                 f"the run has only {self.episodes} episodes"
             )
+        if (self.algorithm in TABULAR) != spec.discrete:
+            kind = "a discrete" if spec.discrete else "a continuous"
+            raise ValueError(
+                f"algorithm {self.algorithm!r} does not learn {kind} task such as "
+                f"{self.task!r}; "
+                + (
+                    "use one of " + ", ".join(TABULAR)
+                    if spec.discrete
+                    else "the tabular learners need the maze"
+                )
+            )
+        if self.algorithm in CHAPTER_2 and self.curriculum is not None:
+            raise ValueError(f"algorithm {self.algorithm!r} takes no curriculum")
         if self.algorithm == "decentralized":
             if not spec.subtasks:
                 raise ValueError(

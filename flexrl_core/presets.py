@@ -25,6 +25,7 @@ thesis's 200-episode first stage): they are smoke tests of the protocol, and say
 from __future__ import annotations
 
 import difflib
+import math
 from typing import Any, NamedTuple
 
 from flexrl_core.config import ExperimentConfig
@@ -203,6 +204,61 @@ _add(
     experiments=2,
     episodes=30,
     eval_interval=5,
+)
+
+
+# -- Part II, chapter 2: the maze (Examples 2.1-2.3) ---------------------------------------
+def episodes_to_epsilon(decay: float, epsilon: float = 0.1, start: float = 1.0) -> int:
+    """Episodes until ε, starting at ``start`` and multiplied by ``decay`` after each, is
+    down to ``epsilon``: the training length of chapter 2's examples, whose figures run
+    "until ϵ is equal to 0.1" (captions of Figs. 2-8, 2-11, 2-14, 2-18)."""
+    return math.ceil(math.log(epsilon / start) / math.log(decay))
+
+
+# γ 0.95 and 100-step episodes (Tables A-1..A-3); evaluation as the figures: 10 episodes
+# from the blue square with the ε-greedy policy. 5 experiments: the thesis shows one run.
+_MAZE = {"task": "maze", "gamma": 0.95, "experiments": 5, "eval_policy": "behaviour"}
+_add(
+    "maze-monte-carlo",
+    "first-visit Monte Carlo control on the maze, ε x0.9996 per episode (Example 2.1, "
+    "Table A-1, Figs. 2-6..2-8)",
+    **_MAZE,
+    algorithm="monte_carlo",
+    exploration_decay=0.9996,
+    episodes=episodes_to_epsilon(0.9996),
+    eval_interval=50,
+)
+_add(
+    "maze-sarsa",
+    "SARSA on the maze, α 0.2, ε x0.999 (Example 2.2, Table A-2, Figs. 2-9..2-11)",
+    **_MAZE,
+    algorithm="sarsa",
+    alpha=0.2,
+    exploration_decay=0.999,
+    episodes=episodes_to_epsilon(0.999),
+    eval_interval=20,
+)
+_add(
+    "maze-sarsa-lambda",
+    "backward SARSA(λ) on the maze, λ 0.7, α 0.2, ε x0.996 (Example 2.3, Table A-3, "
+    "Figs. 2-12..2-14)",
+    **_MAZE,
+    algorithm="sarsa_lambda",
+    alpha=0.2,
+    trace_lambda=0.7,
+    exploration_decay=0.996,
+    episodes=episodes_to_epsilon(0.996),
+    eval_interval=5,
+)
+_add(
+    "maze-q-learning",
+    "Q-learning on the maze (Alg. 4; no example in the thesis: Table A-2's α 0.2, ε x0.999)",
+    **_MAZE,
+    algorithm="q_learning",
+    alpha=0.2,
+    exploration_decay=0.999,
+    episodes=episodes_to_epsilon(0.999),
+    eval_interval=20,
 )
 
 

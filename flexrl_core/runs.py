@@ -19,7 +19,8 @@ from flexrl_core.config import ExperimentConfig
 from flexrl_core.events import CheckpointSaved, Evaluation, Event, RunEnded, RunStarted
 from flexrl_core.resources import check_fits
 from flexrl_core.store import CheckpointError, CheckpointRecord, RunRecord, RunStore
-from flexrl_core.training import StopSignal, Trainer, TrainResult
+from flexrl_core.trainers import RunnableTrainer, make_agent, make_trainer
+from flexrl_core.training import StopSignal, TrainResult
 
 
 def train(
@@ -59,14 +60,14 @@ def train(
             raise TypeError("train(): run_id= needs data_dir=")
         if config is None:
             raise TypeError("train(): config is required without a stored run to resume")
-        return Trainer(config).run(on_event or (lambda event: None), stop)
+        return make_trainer(config).run(on_event or (lambda event: None), stop)
 
     with RunStore(data_dir) as store:
         checked = config is not None
         run, config = open_run(store, config, run_id=run_id, name=name, study=study)
         if not checked:  # a stored run's config, resumed without one given
             check_fits(config, memory_budget)
-        trainer = Trainer(config)
+        trainer = make_trainer(config)
         found = store.latest_good_checkpoint(run.id, map_location=trainer.agent.device)
         store.start_run(run.id, resume_after=found[0].episode if found else None)
         if found:
@@ -141,7 +142,7 @@ class RunRecorder:
         if self.on_event is not None:
             self.on_event(event)
 
-    def after_episode(self, trainer: Trainer, evaluation: Evaluation | None) -> None:
+    def after_episode(self, trainer: RunnableTrainer, evaluation: Evaluation | None) -> None:
         """Checkpoint at evaluations, at the end of every stage, and every
         ``checkpoint_every`` episodes as ``latest``."""
         done = trainer.episode  # episodes trained so far; the last one is done - 1
@@ -155,7 +156,7 @@ class RunRecorder:
             tags.append("latest")
             self.checkpoint(trainer, tags)
 
-    def checkpoint(self, trainer: Trainer, tags: list[str]) -> list[CheckpointRecord]:
+    def checkpoint(self, trainer: RunnableTrainer, tags: list[str]) -> list[CheckpointRecord]:
         episode = trainer.episode - 1
         stage = trainer.curriculum.stage(episode)
         records = self.store.save_checkpoint(
@@ -167,7 +168,7 @@ class RunRecorder:
                 self.emit(CheckpointSaved(episode, stage, r.tag, str(r.path)))
         return records
 
-    def finish(self, trainer: Trainer, error: BaseException | None) -> None:
+    def finish(self, trainer: RunnableTrainer, error: BaseException | None) -> None:
         """After :meth:`Trainer.run` returned or raised: a cancelled run gets a final
         ``latest`` checkpoint (it stopped at an episode boundary); a run that ended without
         a ``RunEnded`` (Ctrl-C, a crash outside the loop) is marked ``interrupted``."""
@@ -205,7 +206,7 @@ def load_agent(
         config = run.experiment_config()
         dev = torch.device(device) if device is not None else resolve_device(config.device)
         state = store.load_checkpoint(record, map_location=dev)
-    agent = Agent(config, device=dev)
+    agent: Agent = make_agent(config, dev)  # or a chapter-2 agent, with the same interface
     try:
         agent.learners.load_state_dict(state["learners"])
     except (KeyError, RuntimeError) as exc:

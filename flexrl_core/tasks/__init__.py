@@ -3,6 +3,7 @@
 from flexrl_core.tasks import (
     cartpole,  # noqa: F401  (registers "cartpole", "two_cartpoles", "two_cartpoles_sparse")
     dmc_reacher,  # noqa: F401  (registers "dmc_reacher_easy")
+    maze,  # noqa: F401  (registers "maze")
     pendulum,  # noqa: F401  (registers "pendulum")
     reacher,  # noqa: F401  (registers "reacher")
 )

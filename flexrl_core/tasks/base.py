@@ -53,6 +53,14 @@ class TaskSpec:
     """For a task without a MuJoCo model: an MJCF drawing whose joints take the task's
     ``qpos``, so the 3D viewer can replay it. ``None`` for MuJoCo tasks (they replay their
     own stage's model, ``Task.model_xml``)."""
+    discrete: bool = False
+    """Observations and actions are integers within their bounds: a tabular task (the
+    maze), for the tabular learners (``flexrl_core.agents.tabular``) and only them."""
+    action_labels: tuple[str, ...] = ()
+    """For a discrete task: the name of each value of its one action (``left``, ...)."""
+    evaluation_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    """``make_task`` keyword arguments of the evaluation tasks, where the thesis evaluates
+    from other starts than it trains from (the maze's blue square, the pendulum at rest)."""
 
     @property
     def n_observations(self) -> int:

@@ -1,0 +1,173 @@
+"""The episode loop of chapter 2's learners (thesis §2-4): no curriculum, no warm-up; a
+training episode, an :class:`~flexrl_core.events.EpisodeEnd`, an evaluation every
+``eval_interval`` episodes, and exploration decayed once per episode (Tables A-1..A-6).
+
+It emits the same events and offers the run store the same hooks (``episode``,
+``curriculum``, ``config``, ``state_dict``) as :class:`flexrl_core.training.Trainer`, so
+runs of these learners are recorded, checkpointed, resumed and shown like any other.
+"""
+
+from __future__ import annotations
+
+import abc
+import traceback
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.curriculum import Curriculum
+from flexrl_core.events import EpisodeEnd, Evaluation, Event, RunEnded, RunStarted
+from flexrl_core.training import DivergedError, StopSignal, TrainResult
+
+# Stream names for the per-experiment generators, as flexrl_core.training's.
+ENV, EVAL, EXPLORE = 1, 2, 3
+
+
+class EpisodeLoop(abc.ABC):
+    """One run of a chapter-2 learner over E experiments."""
+
+    agent: Any  # the experiment-level agent (act / q_value on (E, N, dim))
+
+    def __init__(self, config: ExperimentConfig) -> None:
+        self.config = config
+        self.spec = config.task_spec()
+        self.curriculum: Curriculum = config.build_curriculum()  # one stage: everything
+        self.steps = config.episode_length()
+        self.episode = 0  # next training episode
+        seeds = [config.seed + e for e in range(config.experiments)]
+        self.env_rngs = [np.random.default_rng([s, ENV]) for s in seeds]
+        self.eval_rngs = [np.random.default_rng([s, EVAL]) for s in seeds]
+        self.explore_rngs = [np.random.default_rng([s, EXPLORE]) for s in seeds]
+
+    # -- what a learner provides ----------------------------------------------------------
+    @abc.abstractmethod
+    def run_episode(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One training episode of every experiment, learning as it goes.
+        Returns (returns (E,), component returns (E, C), mean loss (E,))."""
+
+    @abc.abstractmethod
+    def evaluate(self, rngs: Sequence[np.random.Generator]) -> tuple[np.ndarray, np.ndarray]:
+        """Evaluation episodes from ``rngs`` (E x n, experiment-major): returns (E, n) and
+        component returns (E, n, C)."""
+
+    @abc.abstractmethod
+    def learner_state(self) -> dict[str, Any]: ...
+
+    @abc.abstractmethod
+    def load_learner_state(self, state: dict[str, Any]) -> None: ...
+
+    def exploration(self, episode: int) -> float:
+        """ε (or σ) of ``episode``: the initial value times the decay per episode."""
+        return self.initial_exploration() * self.config.exploration_decay**episode
+
+    def initial_exploration(self) -> float:
+        return self.config.epsilon
+
+    def extra_state(self) -> dict[str, list[Any]]:
+        """More generators to checkpoint, by name."""
+        return {}
+
+    # -- checkpoints ----------------------------------------------------------------------
+    def _generators(self) -> dict[str, list[np.random.Generator]]:
+        return {
+            "env": self.env_rngs,
+            "eval": self.eval_rngs,
+            "explore": self.explore_rngs,
+            **self.extra_state(),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "episode": self.episode,
+            "stage": 0,
+            "learners": self.learner_state(),
+            "rngs": {k: [g.bit_generator.state for g in v] for k, v in self._generators().items()},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.load_learner_state(state["learners"])
+        for key, rngs in self._generators().items():
+            for g, st in zip(rngs, state["rngs"][key], strict=True):
+                g.bit_generator.state = st
+        self.episode = int(state["episode"])
+
+    # -- evaluation -----------------------------------------------------------------------
+    def evaluate_now(self, episode: int) -> Evaluation:
+        n = self.config.eval_starts
+        rngs = [
+            np.random.default_rng(seed)
+            for rng in self.eval_rngs
+            for seed in rng.integers(0, 2**63 - 1, size=n)
+        ]
+        returns, components = self.evaluate(rngs)
+        return Evaluation(
+            episode=episode,
+            stage=0,
+            returns=returns.mean(axis=1).tolist(),
+            returns_std=returns.std(axis=1).tolist(),
+            components=components.mean(axis=1).tolist(),
+        )
+
+    def eval_due(self, episode: int) -> bool:
+        cfg = self.config
+        return (episode + 1) % cfg.eval_interval == 0 or episode + 1 == cfg.episodes
+
+    # -- the loop -------------------------------------------------------------------------
+    def run(
+        self,
+        emit: Callable[[Event], None],
+        stop: StopSignal | None = None,
+        after_episode: Callable[[Any, Evaluation | None], None] | None = None,
+    ) -> TrainResult:
+        cfg = self.config
+        result = TrainResult(status="finished", episodes=self.episode, agent=self.agent)
+        emit(
+            RunStarted(
+                experiments=cfg.experiments,
+                episodes=cfg.episodes,
+                stages=[0],
+                start_episode=self.episode,
+            )
+        )
+        try:
+            while self.episode < cfg.episodes:
+                if stop is not None and stop.is_set():
+                    result.status = "cancelled"
+                    break
+                ep = self.episode
+                returns, comps, loss = self.run_episode()
+                bad = ~np.isfinite(returns) | ~np.isfinite(loss)
+                if bad.any():
+                    raise DivergedError(ep, int(np.argmax(bad)), "episode return or loss")
+                emit(
+                    EpisodeEnd(
+                        episode=ep,
+                        stage=0,
+                        returns=returns.tolist(),
+                        components=comps.tolist(),
+                        critic_loss=loss.tolist(),
+                    )
+                )
+                result.episode_returns.append(returns.tolist())
+                evaluation = None
+                if self.eval_due(ep):
+                    evaluation = self.evaluate_now(ep)
+                    result.evaluations.append(evaluation)
+                    emit(evaluation)
+                self.episode = ep + 1
+                result.episodes = self.episode
+                if after_episode is not None:
+                    after_episode(self, evaluation)
+        except DivergedError as exc:
+            result.status, result.error = "diverged", str(exc)
+            emit(RunEnded("diverged", self.episode, str(exc), exc.experiment))
+            return result
+        except Exception as exc:
+            result.status = "failed"
+            result.error = f"{type(exc).__name__}: {exc}"
+            emit(RunEnded("failed", self.episode, result.error + "\n" + traceback.format_exc()))
+            raise
+        emit(RunEnded(result.status, self.episode))  # type: ignore[arg-type]
+        return result
