@@ -22,6 +22,7 @@ from flexrl_app.routes import (
     checkpoints,
     config,
     health,
+    maze,  # chapter 2's maze heat maps (static/js/maze.js)
     metrics,
     pages,
     presets,
@@ -32,7 +33,7 @@ from flexrl_app.routes import (
 )
 from flexrl_app.settings import Settings
 
-API_ROUTERS = (health, tasks, presets, config, runs, metrics, checkpoints, viewer, studies)
+API_ROUTERS = (health, tasks, presets, config, runs, metrics, checkpoints, viewer, studies, maze)
 
 
 def create_app(settings: Settings) -> FastAPI:

@@ -8,6 +8,9 @@ import { colorOf, fmt, fmtDuration, runById, runLabel } from "./format.js";
 import { dash } from "./state.js";
 import { showTab } from "./tabs.js";
 
+// chapter 2's learners (config.algorithm), as the thesis names them
+const CHAPTER_2 = { monte_carlo: "Monte Carlo control", sarsa: "SARSA", sarsa_lambda: "SARSA(λ)", q_learning: "Q-learning", dqn: "DQN", mlac: "MLAC" };
+
 const runEls = new Map(); // run id -> elements of its card, updated in place (clicks survive)
 
 function runCard(run) {
@@ -65,7 +68,7 @@ export function renderRuns() {
     parts.status.textContent = run.status;
     parts.status.className = `status ${run.status}`;
     const cfg = run.config;
-    const algo = cfg.algorithm === "decentralized" ? "decentralized DDPG" : run.stages.length > 1 ? "flexible DDPG" : "DDPG";
+    const algo = CHAPTER_2[cfg.algorithm] || (cfg.algorithm === "decentralized" ? "decentralized DDPG" : run.stages.length > 1 ? "flexible DDPG" : "DDPG");
     parts.meta.textContent = `${run.id} · ${run.task} · ${algo}${cfg.critic !== "single" ? ` (${cfg.critic} critic)` : ""} · ${run.experiments} exp.`;
     const p = run.progress;
     parts.fill.style.width = `${Math.round(100 * p.fraction)}%`;
