@@ -101,6 +101,9 @@ def experiment_view(agent: Agent, experiment: int, views: Views | None = None) -
     lives here so that the engine stays as it is.)
     """
     _check_experiment(agent, experiment)
+    own_view = getattr(agent, "experiment_view", None)  # chapter 2's agents make their own
+    if own_view is not None:
+        return own_view(experiment)  # type: ignore[no-any-return]
     if agent.E == 1:
         return agent
     view = views.get(experiment) if views is not None else None

@@ -262,6 +262,53 @@ _add(
 )
 
 
+# -- Part II, chapter 2: the pendulum in (θ, θ̇) (Examples 2.4-2.6, Tables A-4..A-6) --------
+# Evaluation from rest hanging down (the task's evaluation start), 10 episodes, as the
+# captions of Figs. 2-18, 2-21 and 2-24. Batch size 64 (Table 4; Tables A-4, A-6 omit it).
+_add(
+    "pendulum-dqn",
+    "DQN on the (θ, θ̇) pendulum, 3 torques, 2x400 ReLU, lr 5e-4, target copied every 10 "
+    "steps, ε x0.98 (Example 2.4, Table A-4, Figs. 2-16..2-18)",
+    task="pendulum_theta",
+    algorithm="dqn",
+    experiments=5,
+    episodes=episodes_to_epsilon(0.98),
+    gamma=0.99,
+    critic_lr=5e-4,
+    buffer_size=100_000,
+    episode_steps=200,  # 10 s
+    target_update_steps=10,
+    critic_hidden=400,
+    critic_layers=2,
+    leaky_slope=0.0,  # ReLU
+    discrete_actions=3,
+    exploration_decay=0.98,
+    eval_policy="behaviour",
+)
+
+_add(
+    "pendulum-ddpg-a6",
+    "DDPG on the (θ, θ̇) pendulum as Table A-6 sets it: 15 s episodes, lr 1e-3 / 1e-4, "
+    "2x400 ReLU, hard target copies every 100 steps, noise x0.98 (Example 2.6, "
+    "Figs. 2-22..2-24)",
+    task="pendulum_theta",
+    experiments=5,
+    episodes=episodes_to_epsilon(0.98),
+    gamma=0.99,
+    actor_lr=1e-3,
+    critic_lr=1e-4,
+    buffer_size=100_000,
+    episode_steps=300,  # 15 s
+    target_update_steps=100,
+    actor_hidden=400,
+    actor_layers=2,
+    critic_hidden=400,
+    critic_layers=2,
+    leaky_slope=0.0,  # ReLU
+    exploration_decay=0.98,
+)
+
+
 def presets() -> dict[str, Preset]:
     """Every preset by name, in a stable order (thesis experiments, then the pendulum)."""
     return dict(_PRESETS)

@@ -157,6 +157,8 @@ class Trainer:
         comps = np.zeros((E, len(self.spec.reward_components)))
         loss_sum = torch.zeros(agent.P, device=dev)
         n_updates = 0
+        # exploration decayed per episode (thesis Table A-6: σ x0.98; 1 keeps Table 4's σ)
+        self.noise.sigma = cfg.ou_sigma * cfg.exploration_decay**self.episode
         self.noise.reset(self.steps)
         obs = self.task.reset(self.env_rngs)
         s = torch.from_numpy(obs.astype(np.float32)).to(dev) * s_mask_t  # (E, S)

@@ -69,6 +69,8 @@ class DDPGLearners:
         P, S, A = len(seeds), spec.n_observations, spec.n_actions
         self.P, self.S, self.A, self.device = P, S, A, device
         self.gamma, self.tau, self.batch_size = config.gamma, config.tau, config.batch_size
+        # Table A-6: hard target copies every N updates instead of soft tracking (0: soft)
+        self.copy_every, self.updates = config.target_update_steps, 0
         self.preact_penalty = config.actor_preact_penalty
         # precision = "bf16": the update's matmuls (forward and backward) in bfloat16 through
         # autocast; parameters, gradients, Adam's moments, targets and losses stay float32
@@ -192,9 +194,14 @@ class DDPGLearners:
         self.actor_opt.step()
 
         with torch.no_grad():
-            # θ' ← τ θ + (1 − τ) θ' (thesis Alg. 2)
-            torch._foreach_lerp_(self._actor_target_params, self._actor_params, self.tau)
-            torch._foreach_lerp_(self._critic_target_params, self._critic_params, self.tau)
+            self.updates += 1
+            if self.copy_every:  # θ' ← θ every N updates (thesis Table A-6: 100)
+                if self.updates % self.copy_every == 0:
+                    torch._foreach_copy_(self._actor_target_params, self._actor_params)
+                    torch._foreach_copy_(self._critic_target_params, self._critic_params)
+            else:  # θ' ← τ θ + (1 − τ) θ' (thesis Alg. 2)
+                torch._foreach_lerp_(self._actor_target_params, self._actor_params, self.tau)
+                torch._foreach_lerp_(self._critic_target_params, self._critic_params, self.tau)
         return UpdateMetrics(critic_loss.detach(), actor_loss.detach())
 
     def _mixed(self) -> torch.autocast:
@@ -208,6 +215,7 @@ class DDPGLearners:
             "critic_target": self.critic_target.state_dict(),
             "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": self.critic_opt.state_dict(),
+            "updates": self.updates,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -217,6 +225,7 @@ class DDPGLearners:
         self.critic_target.load_state_dict(state["critic_target"])
         self.actor_opt.load_state_dict(state["actor_opt"])
         self.critic_opt.load_state_dict(state["critic_opt"])
+        self.updates = int(state.get("updates", 0))  # absent in checkpoints before Table A-6
 
     def finite(self) -> Tensor:
         """(P,) True where every weight of the learner is finite."""

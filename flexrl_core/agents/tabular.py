@@ -154,6 +154,15 @@ class TabularAgent:
     def set_stage(self, stage: int) -> None:
         self.stage = stage
 
+    def experiment_view(self, experiment: int) -> TabularAgent:
+        """The agent of experiment ``experiment`` alone (its table copied)."""
+        if self.E == 1:
+            return self
+        config = self.config.with_overrides(experiments=1, seed=self.config.seed + experiment)
+        view = TabularAgent(config)
+        view.learners.q[:] = self.learners.q[experiment : experiment + 1]
+        return view
+
     def tables(self) -> np.ndarray:
         """Q as (E, *state sizes, nA): for the maze (E, rows, columns, moves)."""
         L = self.learners

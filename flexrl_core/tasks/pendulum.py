@@ -20,11 +20,23 @@ Table 4's exploration often settles in the local optimum of a constant saturated
 (about 20 per episode here), while random starts show it upright states from the first
 episode. No MuJoCo: the stepping is
 vectorised numpy over all instances.
+
+Two registered forms of the same plant:
+
+- ``pendulum``: observations (cos θ, sin θ, ω), continuous across the bottom, evaluated
+  from random starts like training;
+- ``pendulum_theta``: the thesis's state (θ, ω) itself (Example 2.4: "the states ... are
+  the angle θ and the angular speed ω", θ in [−π, π), −π at the bottom), trained from
+  random starts and evaluated as Figs. 2-18, 2-21 and 2-24 are: from the rest position
+  hanging down (``start="rest"``, the spec's ``evaluation_kwargs``). Chapter 2's presets
+  (DQN, DDPG of Table A-6) use this one, so their surfaces are over (θ, θ̇) as in
+  Figs. 2-16..2-23.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 
@@ -70,7 +82,27 @@ _SPEC = TaskSpec(
 )
 
 
-@register("pendulum", _SPEC)
+_THETA_SPEC = TaskSpec(
+    name="pendulum_theta",
+    description="The pendulum in the thesis's (θ, θ̇) state, evaluated from rest (Examples 2.4-2.6)",
+    observation_names=("pole/angle", "pole/ang_vel"),
+    action_names=("pole/torque",),
+    action_low=(-5.0,),
+    action_high=(5.0,),
+    reward_components=("upright",),
+    episode_steps=200,  # 10 s at dt = 0.05 (Table A-4)
+    control_timestep=0.05,
+    observation_low=(-np.pi, -np.inf),
+    observation_high=(np.pi, np.inf),
+    uses_mujoco=False,
+    units={"pole/angle": "rad", "pole/ang_vel": "rad/s", "pole/torque": "N·m"},
+    drawing_xml=_DRAWING,
+    evaluation_kwargs={"start": "rest"},
+)
+
+
+@register("pendulum", _SPEC, observe="cos_sin")
+@register("pendulum_theta", _THETA_SPEC, observe="angle")
 class Pendulum(Task):
     spec = _SPEC
 
@@ -81,8 +113,20 @@ class Pendulum(Task):
     _DT = 0.05
     _VELOCITY_SCALE = 4.0  # rad/s; see the module docstring for the reward
 
-    def __init__(self, num_instances: int = 1, spec: TaskSpec | None = None) -> None:
+    def __init__(
+        self,
+        num_instances: int = 1,
+        spec: TaskSpec | None = None,
+        observe: Literal["cos_sin", "angle"] = "cos_sin",
+        start: Literal["random", "rest"] = "random",
+    ) -> None:
         super().__init__(num_instances, spec)
+        if observe not in ("cos_sin", "angle") or start not in ("random", "rest"):
+            raise ValueError(
+                f"pendulum: observe must be 'cos_sin' or 'angle' (got {observe!r}), start "
+                f"'random' or 'rest' (got {start!r})"
+            )
+        self.observe, self.start = observe, start
         self._state = np.zeros((num_instances, 2))  # (N, [θ, ω])
 
     def _derivative(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -95,12 +139,17 @@ class Pendulum(Task):
 
     def _observation(self) -> np.ndarray:
         theta, omega = self._state[:, 0], self._state[:, 1]
+        if self.observe == "angle":
+            return self._state.copy()
         return np.stack([np.cos(theta), np.sin(theta), omega], axis=1)
 
     def reset(self, rngs: Sequence[np.random.Generator]) -> np.ndarray:
         self._check_rngs(rngs)
         for i, rng in enumerate(rngs):
-            self._state[i] = (rng.uniform(-np.pi, np.pi), rng.uniform(-1.0, 1.0))
+            if self.start == "rest":  # hanging down, at rest (thesis Fig. 2-18 caption)
+                self._state[i] = (-np.pi, 0.0)
+            else:
+                self._state[i] = (rng.uniform(-np.pi, np.pi), rng.uniform(-1.0, 1.0))
         return self._observation()
 
     def step(self, actions: np.ndarray) -> StepResult:

@@ -16,6 +16,7 @@ from typing import Any, Protocol
 import torch
 
 from flexrl_core.agents.agent import Agent
+from flexrl_core.agents.dqn import DQNAgent
 from flexrl_core.agents.tabular import TabularAgent
 from flexrl_core.config import TABULAR, ExperimentConfig
 from flexrl_core.curriculum import Curriculum
@@ -49,6 +50,10 @@ def make_trainer(config: ExperimentConfig) -> RunnableTrainer:
         from flexrl_core.trainers.tabular import TabularTrainer
 
         return TabularTrainer(config)
+    if config.algorithm == "dqn":
+        from flexrl_core.trainers.dqn import DQNTrainer
+
+        return DQNTrainer(config)
     return Trainer(config)
 
 
@@ -56,6 +61,8 @@ def make_agent(config: ExperimentConfig, device: torch.device) -> Any:
     """A fresh agent of ``config.algorithm`` (a checkpoint's ``learners`` load into it)."""
     if config.algorithm in TABULAR:
         return TabularAgent(config)
+    if config.algorithm == "dqn":
+        return DQNAgent(config, device=device)
     return Agent(config, device=device)
 
 

@@ -1,0 +1,145 @@
+"""The thesis's pendulum in its (θ, θ̇) form (Example 2.4, Table 2-2) and chapter 2's
+learners on it: DQN (Table A-4), DDPG as Table A-6 sets it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from flexrl_core import preset, train
+from flexrl_core.agents.dqn import DQNAgent
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.inspection import actor_surface, critic_surface
+from flexrl_core.replay import Batch
+from flexrl_core.tasks import make_task, task_spec
+from flexrl_core.training import Trainer
+
+
+def rollout(name: str, torques: np.ndarray, seeds: list[int], **kw) -> np.ndarray:
+    task = make_task(name, len(seeds), **kw)
+    obs = [task.reset([np.random.default_rng(s) for s in seeds])]
+    for u in torques:
+        obs.append(task.step(np.full((len(seeds), 1), u)).observation)
+    return np.array(obs)  # (T + 1, N, S)
+
+
+def test_theta_form_is_the_same_plant_as_the_cos_sin_form() -> None:
+    torques = np.random.default_rng(0).uniform(-5, 5, 80)
+    angle = rollout("pendulum_theta", torques, [1, 2])
+    trig = rollout("pendulum", torques, [1, 2])
+    np.testing.assert_allclose(np.cos(angle[..., 0]), trig[..., 0], atol=1e-12)
+    np.testing.assert_allclose(np.sin(angle[..., 0]), trig[..., 1], atol=1e-12)
+    np.testing.assert_allclose(angle[..., 1], trig[..., 2], atol=1e-12)
+    assert task_spec("pendulum_theta").observation_names == ("pole/angle", "pole/ang_vel")
+
+
+def test_rk4_at_0_05_s_follows_equations_2_35_and_2_36() -> None:
+    """One control step equals a fine integration of eq. 2-35/2-36 (m 1, g 9.8, l 1,
+    c 0.1) to RK4's accuracy, and not a plain Euler step."""
+    task = make_task("pendulum_theta", 1)
+    task.reset([np.random.default_rng(0)])
+    task._state[:] = (2.0, -1.5)
+    u = 3.0
+
+    def f(x: np.ndarray) -> np.ndarray:
+        return np.array([x[1], np.sin(x[0]) * 9.8 + u - 0.1 * x[1]])
+
+    x = np.array([2.0, -1.5])
+    for _ in range(5000):  # midpoint steps of 1e-5 s
+        x = x + 1e-5 * f(x + 0.5e-5 * f(x))
+    got = task.step(np.array([[u]])).observation[0]
+    np.testing.assert_allclose(got, x, atol=1e-5)  # RK4: O(dt⁵) a step
+    euler = np.array([2.0, -1.5]) + 0.05 * f(np.array([2.0, -1.5]))
+    assert np.abs(euler - x).max() > 1e-3
+
+
+def test_evaluation_starts_at_rest_hanging_down_and_full_torque_cannot_lift_it() -> None:
+    """Figs. 2-18, 2-21, 2-24 evaluate "from the initial start position (pendulum in rest
+    position)"; u ≤ 5 < m g l = 9.8: constant torque never brings it above horizontal."""
+    kw = task_spec("pendulum_theta").evaluation_kwargs
+    obs = rollout("pendulum_theta", np.full(200, 5.0), [0, 1, 2], **kw)
+    np.testing.assert_array_equal(obs[0], [[-np.pi, 0.0]] * 3)
+    assert np.cos(obs[..., 0]).max() < 0.0
+    still = rollout("pendulum_theta", np.zeros(50), [0], **kw)
+    assert np.abs(np.cos(still[..., 0]) + 1).max() < 1e-12
+
+
+# -- DQN (Alg. 7, Table A-4) --------------------------------------------------------------
+def small_dqn(**kw) -> ExperimentConfig:
+    fields = dict(critic_hidden=16, batch_size=8, episode_steps=20, eval_starts=2)
+    return preset("pendulum-dqn").with_overrides(**{**fields, **kw})
+
+
+def test_dqn_target_is_a_copy_renewed_every_10_updates() -> None:
+    agent = DQNAgent(small_dqn(experiments=2))
+    L = agent.learners
+    g = torch.Generator().manual_seed(0)
+    batch = Batch(
+        torch.randn(2, 8, 2, generator=g),
+        torch.randint(0, 3, (2, 8, 1), generator=g).float(),
+        torch.randn(2, 8, generator=g),
+        torch.randn(2, 8, 2, generator=g),
+        torch.ones(2, 8),
+    )
+    first = [p.clone() for p in L.target.parameters()]
+    for _ in range(9):
+        L.update(batch)
+    for before, now in zip(first, L.target.parameters(), strict=True):
+        assert torch.equal(before, now)  # unchanged for 9 updates
+    assert not all(
+        torch.equal(a, b) for a, b in zip(L.net.parameters(), L.target.parameters(), strict=True)
+    )
+    L.update(batch)
+    for net, target in zip(L.net.parameters(), L.target.parameters(), strict=True):
+        assert torch.equal(net, target)  # the 10th copies
+
+
+def test_dqn_experiments_are_independent_and_acts_in_three_torques() -> None:
+    config = small_dqn(episodes=3, eval_interval=3)
+    together = train(config.with_overrides(experiments=2, seed=3)).agent
+    states = np.random.default_rng(1).uniform(-3, 3, (1, 30, 2))
+    for e in range(2):
+        alone = train(config.with_overrides(experiments=1, seed=3 + e)).agent
+        np.testing.assert_allclose(
+            together.values(np.repeat(states, 2, 0))[e], alone.values(states)[0], atol=1e-5
+        )
+    assert set(np.unique(together.act(np.repeat(states, 2, 0)))) <= {-5.0, 0.0, 5.0}
+
+
+def test_dqn_surfaces_over_theta_and_theta_dot() -> None:
+    """Figs. 2-16, 2-17: Q of the clockwise torque and the greedy torque over (θ, θ̇)."""
+    agent = train(small_dqn(experiments=2, episodes=2, eval_interval=2)).agent
+    pi = actor_surface(agent, 1, "pole/angle", "pole/ang_vel", "pole/torque", grid=11)
+    assert pi.z.shape == (11, 11) and set(np.unique(pi.z)) <= {-5.0, 0.0, 5.0}
+    assert pi.x_values[0] == -np.pi and pi.x_values[-1] == np.pi
+    q = critic_surface(
+        agent, 1, "pole/angle", "pole/ang_vel", "pole/torque", fixed_actions={"pole/torque": 5}
+    )
+    states = np.stack(np.meshgrid(q.x_values, q.y_values), axis=-1).reshape(1, -1, 2)
+    np.testing.assert_allclose(
+        q.z.reshape(-1), agent.values(np.repeat(states, 2, 0))[1, :, 2], rtol=1e-5
+    )
+
+
+# -- DDPG as Table A-6 sets it -------------------------------------------------------------
+def test_ddpg_a6_hard_copies_targets_every_100_updates_and_decays_its_noise() -> None:
+    config = preset("pendulum-ddpg-a6").with_overrides(
+        experiments=1, actor_hidden=8, critic_hidden=8, batch_size=8, episode_steps=60,
+        episodes=3, warmup_episodes=0,
+    )  # fmt: skip
+    trainer = Trainer(config)
+    L = trainer.agent.learners
+    start = [p.clone() for p in L.critic_target.parameters()]
+    trainer.run_episode(learn=True)  # 60 steps, 53 updates: no copy yet
+    assert L.updates == 53
+    assert all(torch.equal(a, b) for a, b in zip(start, L.critic_target.parameters(), strict=True))
+    trainer.episode = 1
+    trainer.run_episode(learn=True)  # updates 54..113: a copy at 100, then 13 more updates
+    assert trainer.noise.sigma == pytest.approx(0.3 * 0.98)
+    assert not all(
+        torch.equal(a, b) for a, b in zip(start, L.critic_target.parameters(), strict=True)
+    )
+    trainer.episode = 10
+    trainer.run_episode(learn=False)
+    assert trainer.noise.sigma == pytest.approx(0.3 * 0.98**10)
