@@ -20,11 +20,11 @@ from flexrl_core.tasks import task_names, task_spec
 from flexrl_core.tasks.base import TaskSpec
 
 Algorithm = Literal[
-    "ddpg", "decentralized", "monte_carlo", "sarsa", "sarsa_lambda", "q_learning", "dqn"
+    "ddpg", "decentralized", "monte_carlo", "sarsa", "sarsa_lambda", "q_learning", "dqn", "mlac"
 ]
 TABULAR: tuple[str, ...] = ("monte_carlo", "sarsa", "sarsa_lambda", "q_learning")
 """The tabular learners of thesis §2-4-1; they need a discrete task."""
-CHAPTER_2: tuple[str, ...] = (*TABULAR, "dqn")
+CHAPTER_2: tuple[str, ...] = (*TABULAR, "dqn", "mlac")
 """Chapter 2's learners: none of them takes a curriculum."""
 
 
@@ -62,7 +62,9 @@ class ExperimentConfig(BaseModel):
     ``decentralized``: one independent DDPG per reward component (thesis §3-3, Fig. 7).
     Chapter 2's learners, without a curriculum: on a discrete task (the maze) the tabular
     ``monte_carlo`` (Alg. 6), ``sarsa`` (eq. 2-22), ``sarsa_lambda`` (Alg. 3) and
-    ``q_learning`` (Alg. 4); on a continuous one ``dqn`` (Alg. 7)."""
+    ``q_learning`` (Alg. 4); on a continuous one ``dqn`` (Alg. 7) and ``mlac`` (Alg. 8,
+    the (θ, θ̇) pendulum only). MLAC reads ``actor_lr``, ``critic_lr``, ``model_lr``
+    as its step sizes α and ``ou_sigma`` as its Gaussian exploration's initial σ."""
     curriculum: list[StageConfig] | None = Field(None, min_length=1)
     """Stages; ``None`` is normal DDPG (one stage, everything observed and controlled)."""
     critic: Literal["single", "multi_column", "progressive"] = "single"
@@ -145,6 +147,13 @@ class ExperimentConfig(BaseModel):
     """DQN on a continuous-action task: torques evenly spaced over the action bounds. The
     thesis does not give the count; its Fig. 2-17 colours three (clockwise, none,
     counterclockwise)."""
+    rbf_per_dim: int = Field(12, ge=2, le=64)
+    """MLAC: normalised radial basis functions per dimension, Table A-5."""
+    rbf_width: float = Field(4 / 11, gt=0)
+    """MLAC: width W of the radial basis functions, Table A-5 (in the state scaled to
+    [−1, 1]; ``flexrl_core.agents.mlac``)."""
+    model_lr: float = Field(0.1, gt=0)
+    """MLAC: step size of the process model, Table A-5."""
     eval_policy: Literal["greedy", "behaviour"] = "greedy"
     """``greedy``: evaluate the deterministic policy (thesis Figs. 7, 8). ``behaviour``:
     the ε-greedy policy at the current ε, as the captions of Figs. 2-8..2-18 say ("the

@@ -287,6 +287,28 @@ _add(
 )
 
 _add(
+    "pendulum-mlac",
+    "MLAC on the (θ, θ̇) pendulum: 12 normalised RBFs per dimension, width 4/11, α actor "
+    "0.1 / critic 0.01 / model 0.1, λ 0.7, tanh actor, σ x0.999 (Example 2.5, Table A-5, "
+    "Figs. 2-19..2-21)",
+    task="pendulum_theta",
+    algorithm="mlac",
+    experiments=5,
+    episodes=episodes_to_epsilon(0.999),
+    gamma=0.99,
+    trace_lambda=0.7,
+    actor_lr=0.1,
+    critic_lr=0.01,
+    model_lr=0.1,
+    rbf_per_dim=12,
+    rbf_width=4 / 11,
+    episode_steps=200,  # 10 s
+    ou_sigma=1.0,  # σ of the Gaussian exploration, normalised (not in Table A-5: ours)
+    exploration_decay=0.999,
+    eval_policy="behaviour",
+    eval_interval=20,
+)
+_add(
     "pendulum-ddpg-a6",
     "DDPG on the (θ, θ̇) pendulum as Table A-6 sets it: 15 s episodes, lr 1e-3 / 1e-4, "
     "2x400 ReLU, hard target copies every 100 steps, noise x0.98 (Example 2.6, "

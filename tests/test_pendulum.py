@@ -143,3 +143,52 @@ def test_ddpg_a6_hard_copies_targets_every_100_updates_and_decays_its_noise() ->
     trainer.episode = 10
     trainer.run_episode(learn=False)
     assert trainer.noise.sigma == pytest.approx(0.3 * 0.98**10)
+
+
+# -- MLAC (Alg. 8, Table A-5) --------------------------------------------------------------
+def test_mlac_features_are_normalised_rbfs_with_exact_gradients() -> None:
+    from flexrl_core.agents.mlac import MLACLearners
+
+    L = MLACLearners(preset("pendulum-mlac").with_overrides(experiments=1))
+    s = np.array([[0.7, -3.0], [-2.9, 6.0]])
+    phi, dphi = L.features(s)
+    assert phi.shape == (2, 144) and dphi.shape == (2, 2, 144)
+    np.testing.assert_allclose(phi.sum(axis=1), 1.0)  # eq. 2-38
+    h = 1e-6
+    for d in range(2):
+        step = np.zeros(2)
+        step[d] = h * L.scale[d]  # the gradient is w.r.t. the scaled state
+        numeric = (L.features(s + step)[0] - L.features(s - step)[0]) / (2 * h)
+        np.testing.assert_allclose(dphi[:, d], numeric, atol=1e-6)
+    phi_sa, dphi_sa = L.model_features(phi, np.array([0.3, -1.0]))
+    assert phi_sa.shape == (2, 12**3)
+    np.testing.assert_allclose(phi_sa.sum(axis=1), 1.0)
+    up = L.model_features(phi, np.array([0.3 + h, -1.0 + h]))[0]
+    down = L.model_features(phi, np.array([0.3 - h, -1.0 - h]))[0]
+    np.testing.assert_allclose(dphi_sa, (up - down) / (2 * h), atol=1e-6)
+
+
+def test_mlac_learns_its_model_and_values_and_keeps_experiments_apart() -> None:
+    """20 episodes of Table A-5's MLAC: the process model predicts the next state better
+    than at the start, and the critic values upright above hanging down."""
+    config = preset("pendulum-mlac").with_overrides(episodes=20, eval_interval=20, eval_starts=1)
+    L = train(config.with_overrides(experiments=1, seed=5)).agent.learners
+    task = make_task("pendulum_theta", 200)
+    rng = np.random.default_rng(0)
+    s = task.reset([np.random.default_rng(i) for i in range(200)])
+    a = rng.uniform(-1, 1, 200)
+    s2 = task.step((a * 5)[:, None]).observation
+    phi, _ = L.features(s)
+    phi_sa, _ = L.model_features(phi, a)
+    for e in range(1):
+        pred = phi_sa @ L.model[e] * L.scale
+        err = np.abs(pred - s2).mean()
+        assert err < 0.8 * np.abs(s2).mean(), err  # an untrained model predicts 0 (measured: 0.68)
+    v_up = L.value(L.features(np.zeros((1, 1, 2)))[0])
+    v_down = L.value(L.features(np.full((1, 1, 2), [-np.pi, 0.0]))[0])
+    assert (v_up > v_down).all()
+    short = config.with_overrides(episodes=4, eval_interval=4, episode_steps=50)
+    both = train(short.with_overrides(experiments=2, seed=5)).agent.learners
+    alone = train(short.with_overrides(experiments=1, seed=6)).agent.learners
+    for k in ("critic", "actor", "model"):
+        np.testing.assert_allclose(getattr(alone, k)[0], getattr(both, k)[1], rtol=1e-9, atol=1e-12)

@@ -17,6 +17,7 @@ import torch
 
 from flexrl_core.agents.agent import Agent
 from flexrl_core.agents.dqn import DQNAgent
+from flexrl_core.agents.mlac import MLACAgent
 from flexrl_core.agents.tabular import TabularAgent
 from flexrl_core.config import TABULAR, ExperimentConfig
 from flexrl_core.curriculum import Curriculum
@@ -54,6 +55,10 @@ def make_trainer(config: ExperimentConfig) -> RunnableTrainer:
         from flexrl_core.trainers.dqn import DQNTrainer
 
         return DQNTrainer(config)
+    if config.algorithm == "mlac":
+        from flexrl_core.trainers.mlac import MLACTrainer
+
+        return MLACTrainer(config)
     return Trainer(config)
 
 
@@ -63,6 +68,8 @@ def make_agent(config: ExperimentConfig, device: torch.device) -> Any:
         return TabularAgent(config)
     if config.algorithm == "dqn":
         return DQNAgent(config, device=device)
+    if config.algorithm == "mlac":
+        return MLACAgent(config)
     return Agent(config, device=device)
 
 
