@@ -55,7 +55,8 @@ def test_presets_are_listed_with_descriptions():
     assert set(lines) == set(presets())
     for name in ("pendulum", "pendulum-quick", "two-cartpoles-flexible", "reacher-flexible-80"):
         assert name in lines
-    thesis = [n for n in presets() if not n.startswith("pendulum")]
+    # the pendulum's and the maze's (chapter 2) run in minutes or seconds: no quick variants
+    thesis = [n for n in presets() if not n.startswith(("pendulum", "maze"))]
     for name in thesis:
         assert f"{name}-quick" in presets() or name.endswith("-quick")
         assert any(w in lines[name] for w in ("Fig", "Table", "§")), lines[name]  # cites

@@ -91,8 +91,7 @@ export async function drawMazes() {
   }
 }
 
+// shown by tabs.js (showTab("maze") calls drawMazes)
 document.addEventListener("DOMContentLoaded", () => {
-  const tab = document.querySelector('.tabs [data-tab="maze"]');
-  if (tab) tab.addEventListener("click", drawMazes);
   $("#maze-experiment")?.addEventListener("change", drawMazes);
 });

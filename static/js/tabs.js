@@ -2,6 +2,7 @@
 
 import { refreshCheckpoints } from "./checkpoints.js";
 import { drawCurves } from "./curves.js";
+import { drawMazes } from "./maze.js";
 import { dash } from "./state.js";
 import { requestSurface } from "./surfaces.js";
 import { loadViewer } from "./viewer.js";
@@ -17,6 +18,7 @@ export function showTab(name) {
   if (name === "rollout") refreshCheckpoints();
   if (name === "surfaces") refreshCheckpoints().then(() => requestSurface());
   if (name === "viewer") loadViewer();
+  if (name === "maze") drawMazes();
   if (name === "rollout") for (const id of ["ro-states", "ro-actions", "ro-rewards"]) resizePlot(id);
   if (name === "surfaces") resizePlot("sf-plot");
 }
