@@ -92,7 +92,8 @@ class Trainer:
             theta=config.ou_theta,
         )
         self.task = make_task(config.task, E)
-        self.eval_task = make_task(config.task, E * config.eval_starts)
+        # the thesis's evaluation starts, where a task has its own (the (θ, θ̇) pendulum at rest)
+        self.eval_task = make_task(config.task, E * config.eval_starts, **spec.evaluation_kwargs)
         self.curriculum = self.agent.curriculum
         self.steps = config.episode_length()
         self.episode = 0  # next training episode

@@ -192,3 +192,12 @@ def test_mlac_learns_its_model_and_values_and_keeps_experiments_apart() -> None:
     alone = train(short.with_overrides(experiments=1, seed=6)).agent.learners
     for k in ("critic", "actor", "model"):
         np.testing.assert_allclose(getattr(alone, k)[0], getattr(both, k)[1], rtol=1e-9, atol=1e-12)
+
+
+def test_ddpg_on_the_theta_pendulum_is_evaluated_from_rest() -> None:
+    config = preset("pendulum-ddpg-a6").with_overrides(
+        experiments=1, actor_hidden=8, critic_hidden=8
+    )
+    trainer = Trainer(config)
+    obs = trainer.eval_task.reset([np.random.default_rng(s) for s in range(10)])
+    np.testing.assert_array_equal(obs, [[-np.pi, 0.0]] * 10)
