@@ -159,10 +159,27 @@ def test_first_visit_monte_carlo_averages_first_visit_returns() -> None:
     assert L.q[0, 0, 0] == pytest.approx((97.0 - 3.0) / 2)
 
 
-def test_a_maze_run_is_stored_resumed_and_loaded(tmp_path) -> None:
+def test_a_maze_run_is_stored_resumed_bit_for_bit_and_loaded(tmp_path) -> None:
+    """No replay memory to lose: a cancelled tabular run resumed from its checkpoint ends
+    with exactly the table of an uninterrupted run."""
     config = preset("maze-sarsa").with_overrides(experiments=2, episodes=40, eval_interval=20)
     whole = train(config)
-    first = train(config.with_overrides(), data_dir=tmp_path, checkpoint_every=1)
+
+    class StopAt20:
+        def __init__(self) -> None:
+            self.done = 0
+
+        def __call__(self, event) -> None:
+            self.done += type(event).__name__ == "EpisodeEnd"
+
+        def is_set(self) -> bool:
+            return self.done >= 20
+
+    stop = StopAt20()
+    first = train(config, data_dir=tmp_path, on_event=stop, stop=stop)
+    assert first.status == "cancelled" and first.episodes == 20
+    resumed = train(None, data_dir=tmp_path, run_id=first.run_id)
+    assert resumed.status == "finished" and resumed.episodes == 40
     agent = load_agent(tmp_path, first.run_id)
     np.testing.assert_array_equal(agent.learners.q, whole.agent.learners.q)
     np.testing.assert_array_equal(agent.tables().shape, (2, *maze_layout().walls.shape, 4))
