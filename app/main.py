@@ -23,6 +23,7 @@ from flexrl_app.routes import (
     compare,  # two checkpoints from one start, filmstrips (issue 13.8)
     config,
     health,
+    maze,  # chapter 2's maze heat maps (static/js/maze.js)
     metrics,
     pages,
     presets,
@@ -35,7 +36,7 @@ from flexrl_app.routes import (
 from flexrl_app.settings import Settings
 
 API_ROUTERS = (
-    health, tasks, presets, config, runs, metrics, checkpoints, compare, viewer, studies,
+    health, tasks, presets, config, runs, metrics, checkpoints, compare, viewer, studies, maze,
 )  # fmt: skip
 
 

@@ -25,6 +25,7 @@ thesis's 200-episode first stage): they are smoke tests of the protocol, and say
 from __future__ import annotations
 
 import difflib
+import math
 from typing import Any, NamedTuple
 
 from flexrl_core.config import ExperimentConfig
@@ -281,6 +282,130 @@ _add_pair(  # the Reacher's combination: no teacher (stage 0 has no outer link t
     "kickstarting together (§9, ch. 11)",
     {**_RE, "curriculum": _table_3(50), **_LOW_NOISE, **_KICK, "replay_at_switch": "mix"},
     {**_RE_QUICK, "curriculum": _table_3(10), **_QUICK_DECAY},
+)
+
+
+# -- Part II, chapter 2: the maze (Examples 2.1-2.3) ---------------------------------------
+def episodes_to_epsilon(decay: float, epsilon: float = 0.1, start: float = 1.0) -> int:
+    """Episodes until ε, starting at ``start`` and multiplied by ``decay`` after each, is
+    down to ``epsilon``: the training length of chapter 2's examples, whose figures run
+    "until ϵ is equal to 0.1" (captions of Figs. 2-8, 2-11, 2-14, 2-18)."""
+    return math.ceil(math.log(epsilon / start) / math.log(decay))
+
+
+# γ 0.95 and 100-step episodes (Tables A-1..A-3); evaluation as the figures: 10 episodes
+# from the blue square with the ε-greedy policy. 5 experiments: the thesis shows one run.
+_MAZE = {"task": "maze", "gamma": 0.95, "experiments": 5, "eval_policy": "behaviour"}
+_add(
+    "maze-monte-carlo",
+    "first-visit Monte Carlo control on the maze, ε x0.9996 per episode (Example 2.1, "
+    "Table A-1, Figs. 2-6..2-8)",
+    **_MAZE,
+    algorithm="monte_carlo",
+    exploration_decay=0.9996,
+    episodes=episodes_to_epsilon(0.9996),
+    eval_interval=50,
+)
+_add(
+    "maze-sarsa",
+    "SARSA on the maze, α 0.2, ε x0.999 (Example 2.2, Table A-2, Figs. 2-9..2-11)",
+    **_MAZE,
+    algorithm="sarsa",
+    alpha=0.2,
+    exploration_decay=0.999,
+    episodes=episodes_to_epsilon(0.999),
+    eval_interval=20,
+)
+_add(
+    "maze-sarsa-lambda",
+    "backward SARSA(λ) on the maze, λ 0.7, α 0.2, ε x0.996 (Example 2.3, Table A-3, "
+    "Figs. 2-12..2-14)",
+    **_MAZE,
+    algorithm="sarsa_lambda",
+    alpha=0.2,
+    trace_lambda=0.7,
+    exploration_decay=0.996,
+    episodes=episodes_to_epsilon(0.996),
+    eval_interval=5,
+)
+_add(
+    "maze-q-learning",
+    "Q-learning on the maze (Alg. 4; no example in the thesis: Table A-2's α 0.2, ε x0.999)",
+    **_MAZE,
+    algorithm="q_learning",
+    alpha=0.2,
+    exploration_decay=0.999,
+    episodes=episodes_to_epsilon(0.999),
+    eval_interval=20,
+)
+
+
+# -- Part II, chapter 2: the pendulum in (θ, θ̇) (Examples 2.4-2.6, Tables A-4..A-6) --------
+# Evaluation from rest hanging down (the task's evaluation start), 10 episodes, as the
+# captions of Figs. 2-18, 2-21 and 2-24. Batch size 64 (Table 4; Tables A-4, A-6 omit it).
+_add(
+    "pendulum-dqn",
+    "DQN on the (θ, θ̇) pendulum, 3 torques, 2x400 ReLU, lr 5e-4, target copied every 10 "
+    "steps, ε x0.98 (Example 2.4, Table A-4, Figs. 2-16..2-18)",
+    task="pendulum_theta",
+    algorithm="dqn",
+    experiments=5,
+    episodes=episodes_to_epsilon(0.98),
+    gamma=0.99,
+    critic_lr=5e-4,
+    buffer_size=100_000,
+    episode_steps=200,  # 10 s
+    target_update_steps=10,
+    critic_hidden=400,
+    critic_layers=2,
+    leaky_slope=0.0,  # ReLU
+    discrete_actions=3,
+    exploration_decay=0.98,
+    eval_policy="behaviour",
+)
+
+_add(
+    "pendulum-mlac",
+    "MLAC on the (θ, θ̇) pendulum: 12 normalised RBFs per dimension, width 4/11, α actor "
+    "0.1 / critic 0.01 / model 0.1, λ 0.7, tanh actor, σ x0.999 (Example 2.5, Table A-5, "
+    "Figs. 2-19..2-21)",
+    task="pendulum_theta",
+    algorithm="mlac",
+    experiments=5,
+    episodes=episodes_to_epsilon(0.999),
+    gamma=0.99,
+    trace_lambda=0.7,
+    actor_lr=0.1,
+    critic_lr=0.01,
+    model_lr=0.1,
+    rbf_per_dim=12,
+    rbf_width=4 / 11,
+    episode_steps=200,  # 10 s
+    ou_sigma=1.0,  # σ of the Gaussian exploration, normalised (not in Table A-5: ours)
+    exploration_decay=0.999,
+    eval_policy="behaviour",
+    eval_interval=20,
+)
+_add(
+    "pendulum-ddpg-a6",
+    "DDPG on the (θ, θ̇) pendulum as Table A-6 sets it: 15 s episodes, lr 1e-3 / 1e-4, "
+    "2x400 ReLU, hard target copies every 100 steps, noise x0.98 (Example 2.6, "
+    "Figs. 2-22..2-24)",
+    task="pendulum_theta",
+    experiments=5,
+    episodes=episodes_to_epsilon(0.98),
+    gamma=0.99,
+    actor_lr=1e-3,
+    critic_lr=1e-4,
+    buffer_size=100_000,
+    episode_steps=300,  # 15 s
+    target_update_steps=100,
+    actor_hidden=400,
+    actor_layers=2,
+    critic_hidden=400,
+    critic_layers=2,
+    leaky_slope=0.0,  # ReLU
+    exploration_decay=0.98,
 )
 
 

@@ -93,7 +93,8 @@ class Trainer:
             theta=config.ou_theta,
         )
         self.task = make_task(config.task, E)
-        self.eval_task = make_task(config.task, E * config.eval_starts)
+        # the thesis's evaluation starts, where a task has its own (the (θ, θ̇) pendulum at rest)
+        self.eval_task = make_task(config.task, E * config.eval_starts, **spec.evaluation_kwargs)
         self.curriculum = self.agent.curriculum
         self.steps = config.episode_length()
         self.episode = 0  # next training episode
@@ -211,6 +212,8 @@ class Trainer:
         comps = np.zeros((E, len(self.spec.reward_components)))
         loss_sum = torch.zeros(agent.P, device=dev)
         n_updates = 0
+        # exploration decayed per episode (thesis Table A-6: σ x0.98; 1 keeps Table 4's σ)
+        self.noise.sigma = cfg.ou_sigma * cfg.exploration_decay**self.episode
         self.noise.reset(self.steps)
         obs = self.task.reset(self.env_rngs)
         raw = torch.from_numpy(obs.astype(np.float32)).to(dev)  # (E, S), unmasked
