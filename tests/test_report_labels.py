@@ -1,0 +1,42 @@
+"""The report's legend names the switch of the config as it ran, not the sweep's value."""
+
+from flexrl_core.studies.report import learning_curve_figure, render_markdown
+
+
+def _summary(switch_label: str, scaled_switch: int) -> dict:
+    curve = {"mean": [1.0, 2.0], "low": [0.5, 1.5], "high": [1.5, 2.5]}
+    variant = {
+        "name": "flexible-switch=50",
+        "label": switch_label,
+        "evaluations": 2,
+        "episodes": [9, 19],
+        "curve": curve,
+        "switches": [scaled_switch],
+        "components": ["tip"],
+    }
+    normal = {**variant, "name": "normal", "label": "normal DDPG", "switches": []}
+    stages = [{"start_episode": 0}, {"start_episode": scaled_switch}]
+    return {
+        "study_id": "s",
+        "figure": "Fig. 8",
+        "title": "t",
+        "scale": "medium",
+        "claims": [],
+        "variants": [variant, normal],
+        "configs": {"flexible-switch=50": {"curriculum": stages}, "normal": {}},
+    }
+
+
+def test_the_legend_takes_the_switch_from_the_scaled_config():
+    summary = _summary("flexible DDPG, switch 50", 40)
+    names = [t.name for t in learning_curve_figure(summary).data if t.showlegend]
+    assert names == ["flexible DDPG, switch 40", "normal DDPG"]
+    md = render_markdown(summary)
+    assert "flexible DDPG, switch 40" in md and "switch 50" not in md
+    assert summary["variants"][0]["label"] == "flexible DDPG, switch 50"  # input untouched
+
+
+def test_a_label_already_right_or_without_a_switch_is_kept():
+    summary = _summary("flexible DDPG, switch 80", 80)
+    names = [t.name for t in learning_curve_figure(summary).data if t.showlegend]
+    assert names == ["flexible DDPG, switch 80", "normal DDPG"]
