@@ -134,7 +134,14 @@ _add_pair(
     {**_TC_QUICK, "curriculum": _table_2(15)},
 )
 
-_RE = {"task": "reacher", "experiments": 30, "episodes": 300}
+# γ = 0.95 on the Reacher (issue 10; γ is not in Table 4, ExperimentConfig's 0.99 is the
+# DDPG paper's). At 0.99 normal DDPG's critic, trained beside a learning actor at Table 4's
+# 1e-4, overestimated 3-7x and lost all correlation with the returns (Q 56-100 against
+# Monte-Carlo 9-17, correlation -0.4..0.2, 3 seeds, 40 episodes of 250 steps), and the
+# policy fell to the zero-action level; with the actor frozen the same critic tracked the
+# returns (correlation 0.78-0.80). At 0.95 (a 20-step, 0.4 s horizon, about one reach) it
+# kept a correlation of 0.32-0.56 and the policy scored 60-89 against the zero-action 35.
+_RE = {"task": "reacher", "experiments": 30, "episodes": 300, "gamma": 0.95}
 # Quick Reacher runs: 5 s episodes (250 steps) instead of the task's 20 s, so 30 episodes
 # fit a few minutes; a reach takes about 1 s, so most of a 20 s episode is holding.
 _RE_QUICK = {"episodes": 30, "episode_steps": 250}

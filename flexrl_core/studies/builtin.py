@@ -104,8 +104,13 @@ FIG8 = Study(
         "medium": Scale(
             seeds=5,
             episodes=120,
-            note="5 seeds (thesis 30) x 120 episodes (thesis 300); switches kept at 50 and "
-            "80. Estimated ~1 h on 2 cores, not measured.",
+            episode_steps=250,
+            eval_interval=5,
+            note="5 seeds (thesis 30) x 120 episodes (thesis 300) of 250 steps (5 s; the "
+            "task's 1000, 20 s, are a choice: the thesis gives no episode length, and a reach "
+            "takes about 1 s); switches kept at 50 and 80, so the switch-80 run gets 40 "
+            "episodes of stage 1; evaluation every 5 episodes (thesis 10) from 10 starts "
+            "(thesis). 3 x 5 x 30 000 steps: sized for <= 60 min of a quiet 2-core CPU.",
         )
     },
 )
