@@ -136,7 +136,7 @@ _add_pair(
 
 # γ = 0.95 on the Reacher (issue 10; γ is not in Table 4, ExperimentConfig's 0.99 is the
 # DDPG paper's). At 0.99 normal DDPG's critic, trained beside a learning actor at Table 4's
-# 1e-4, overestimated 3-7x and lost all correlation with the returns (Q 56-100 against
+# 1e-4, overestimated 3-9x and lost all correlation with the returns (Q 56-100 against
 # Monte-Carlo 9-17, correlation -0.4..0.2, 3 seeds, 40 episodes of 250 steps), and the
 # policy fell to the zero-action level; with the actor frozen the same critic tracked the
 # returns (correlation 0.78-0.80). At 0.95 (a 20-step, 0.4 s horizon, about one reach) it

@@ -1,17 +1,22 @@
 """It learns: normal DDPG on the flexible Reacher's two-link arm beats doing nothing (issue 10).
 
-Before issue 10 DDPG ended *below* the zero-action policy on the Reacher: Adam drove the
-actor's pre-tanh outputs to |z| ≈ 20-35 within a few thousand updates (97 % of actions
-saturated at ±1), so the arm spun at full torque. The fix is the actor's pre-tanh penalty
-(``ExperimentConfig.actor_preact_penalty``, default 0.01) plus the Reacher's offsets in
-units of the reward radius (``flexrl_core/tasks/reacher.py``).
+Before issue 10 DDPG ended *below* the zero-action policy on the Reacher, for two reasons
+found in turn. First, Adam drove the actor's pre-tanh outputs to |z| ≈ 20-35 within a few
+thousand updates (97 % of actions saturated at ±1), so the arm spun at full torque: fixed
+by the actor's pre-tanh penalty (``ExperimentConfig.actor_preact_penalty``, default 0.01)
+and the Reacher's offsets in units of the reward radius (``flexrl_core/tasks/reacher.py``).
+Second, at γ = 0.99 the critic, chasing a learning actor, overestimated 3-9x with no
+correlation left to the returns (``docs/reproduction/reacher-critic-isolation.json``):
+fixed by the Reacher presets' γ = 0.95 (``flexrl_core/presets.py``), used here.
 
 The oracle is independent of the agent: the zero-action policy's mean return, measured here
 from 300 random starts of the real task (Table 1's start distribution) with the same
 episode length. A reaching policy scores several times more; we ask that at least two of
-three seeds score at least twice the zero-action return (measured: 22 per 200 steps).
+three seeds score at least twice the zero-action return (measured: 22 per 200 steps; the
+three seeds scored 74.8, 48.9 and 62.2 with γ = 0.95, against 2 of 3 above twice it, with
+thin margins, at 0.99; 57 s of CPU outside pytest).
 
-Settings are Table 4's (networks, batch, τ, γ, OU noise) except, to fit a CI budget, the
+Settings are Table 4's (networks, batch, τ, OU noise) except γ and, to fit a CI budget, the
 learning rates (1e-3 instead of 1e-4, as in the ``-quick`` presets) and the episodes
 (20 of 200 steps, 4 s each, instead of the task's 1000): 4 000 steps per seed.
 """
@@ -49,6 +54,7 @@ def test_ddpg_beats_the_zero_action_policy_on_the_reacher():
         episode_steps=STEPS,
         actor_lr=1e-3,
         critic_lr=1e-3,
+        gamma=0.95,  # the Reacher presets' (flexrl_core/presets.py, issue 10)
         eval_interval=20,
         eval_starts=30,  # the zero-action return varies widely with the start
     )
