@@ -110,7 +110,9 @@ FIG8 = Study(
             "task's 1000, 20 s, are a choice: the thesis gives no episode length, and a reach "
             "takes about 1 s); switches kept at 50 and 80, so the switch-80 run gets 40 "
             "episodes of stage 1; evaluation every 5 episodes (thesis 10) from 10 starts "
-            "(thesis). 3 x 5 x 30 000 steps: sized for <= 60 min of a quiet 2-core CPU.",
+            "(thesis). Measured: ~4.3 s of one core per episode of 5 batched seeds, ~26 min of "
+            "CPU for the study (on a machine shared by five processes its wall time is "
+            "several times that).",
         )
     },
 )

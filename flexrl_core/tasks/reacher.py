@@ -38,14 +38,23 @@ Choices the thesis leaves open:
   lr 1e-3, ``actor_preact_penalty`` 0.01, ``benchmarks/reacher_learning.py``, the metre
   run with ``Reacher._DISTANCE_UNIT = 1``): evaluation return 86 ± 4 (mean ± std over
   seeds) against 53 ± 8 in metres; the zero-action policy scores 14 ± 32 (50 starts).
-* Why DDPG did not learn before (issue 10) was the agent, not this task: the actor's
-  tanh saturated, here (94-98 % of actions at ±1 within 1 000-5 000 updates, pre-tanh
-  |z| ≈ 15-38) as on dm_control's own reacher-easy (``dmc_reacher.py``: 99-100 %,
-  |z| ≈ 115-210), so the arm spun at full torque. ``ExperimentConfig.actor_preact_penalty``
-  (every task) keeps the actor out of saturation; with it flexible DDPG learns at Table
-  4's rates, normal DDPG at lr 1e-3 (``tests/test_reacher_learning.py``) but not yet
-  at 1e-4 over 100 episodes of 250 steps (README, known limits). Gear, damping, time step
-  and episode length stay as they were: nothing measured pointed at them.
+* Why DDPG did not learn before (issue 10) was the agent, not this task, twice over.
+  First the actor's tanh saturated, here (94-98 % of actions at ±1 within 1 000-5 000
+  updates, pre-tanh |z| ≈ 15-38) as on dm_control's own reacher-easy (``dmc_reacher.py``:
+  99-100 %, |z| ≈ 115-210), so the arm spun at full torque; ``actor_preact_penalty``
+  (every task) keeps the actor out of saturation. Then normal DDPG's critic, learning
+  beside its actor at Table 4's 1e-4, overestimated (at γ = 0.99, after 10 000 updates:
+  Q(s, π(s)) 56-64 against Monte-Carlo returns of 16-17, correlation -0.23..0.11; with the
+  actor frozen the same critic tracked the returns, correlation 0.78-0.80), and the policy
+  fell to the zero-action level. γ is not in Table 4; the Reacher presets use 0.95
+  (a 20-step, 0.4 s horizon, about one reach): correlation 0.32-0.56 and 60-89 against
+  the zero-action 35 in the same 40 episodes (``benchmarks/reacher_critic.py``,
+  ``docs/reproduction/reacher-critic-isolation.json``).
+* Gear, damping and the time step stay as they were. A 0.08 s control step (4 MuJoCo
+  steps per action) was measured and not taken: at γ = 0.99 the critic overestimated
+  more (Q 66-100 against 9-14), at 0.95 it scored higher (40-113) but one seed of three
+  lost its critic's correlation (-0.14). Episode length: 1000 steps (20 s) stay the task's
+  default; the quick presets and the medium fig8 study use 250 (5 s: a reach takes ~1 s).
 * The target is a small body on two slide joints (no forces act on them, so it stays
   put): its position is part of ``qpos``, and a recorded rollout replays with the target
   in place from ``qpos`` alone.
