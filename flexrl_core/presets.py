@@ -13,11 +13,11 @@ learning rates 1e-3 instead of Table 4's 1e-4, switch points scaled down) that r
 2-core CPU within minutes; it is a demonstration, not a reproduction. Measured (2 cores,
 shared): the TwoCartpoles and weakly observable Cartpole quick runs learn visibly (cart 1
 from ~100 to ~250-300 of 500 before the switch; the Cartpole from ~150 to ~320 after its
-velocities open, as in Fig. 6-1). The Reacher quick runs (30 episodes of 250 steps) learn
-since issue 10's fix: flexible from ~68 to ~110 per episode in stage 0, a drop to ~39 at
-the switch, ~84 after it (Fig. 8's shape; switch at 15: ~104, ~79, ~101); normal DDPG
-from 26 to 56-88, unsteadily; the zero-action policy scores 28 (two links) and 33 (one
-link) per 250 steps (1000 starts). The sparse TwoCartpoles
+velocities open, as in Fig. 6-1). The Reacher quick runs (30 episodes of 250 steps, γ = 0.95 as
+every Reacher preset) learn since issue 10's fixes: normal DDPG from 66 to 97-101 per
+episode, flexible 110 and 90 in stage 0, 54 after the switch, then 77-100 (Fig. 8's
+shape); the zero-action policy scores 24 (two links) and 37 (one link) per 250 steps
+(300 starts; ``docs/reproduction/reacher-quick.json``, 2 experiments each). The sparse TwoCartpoles
 quick runs do not improve within their episodes (the sparse reward needs most of the
 thesis's 200-episode first stage): they are smoke tests of the protocol, and say so.
 """
@@ -145,28 +145,30 @@ _RE = {"task": "reacher", "experiments": 30, "episodes": 300, "gamma": 0.95}
 # Quick Reacher runs: 5 s episodes (250 steps) instead of the task's 20 s, so 30 episodes
 # fit a few minutes; a reach takes about 1 s, so most of a 20 s episode is holding.
 _RE_QUICK = {"episodes": 30, "episode_steps": 250}
-# What the quick runs showed (benchmarks/reacher_learning.py, 2 experiments, issue 10);
-# the zero-action policy scores 28 per 250 steps with two links, 33 with one (1000 starts).
+# What the quick runs showed (benchmarks/reacher_learning.py, 2 experiments, issue 10,
+# docs/reproduction/reacher-quick.json); the zero-action policy scores 24 per 250 steps with
+# two links, 37 with one (300 starts).
 _add_pair(
     "reacher-ddpg",
     "normal DDPG on the two-link Reacher (thesis Fig. 8, Fig. 17)",
     _RE,
     _RE_QUICK,
-    measured="measured: evaluation 26 to 56-88 against the zero-action 28, unsteadily",
+    measured="measured: evaluation 66 to 97-101 against the zero-action 24",
 )
 _add_pair(
     "reacher-flexible-50",
     "flexible DDPG on the flexible Reacher, Table 3 curriculum, switch at 50 (Fig. 8, 13-14)",
     {**_RE, "curriculum": _table_3(50)},
     {**_RE_QUICK, "curriculum": _table_3(10)},
-    measured="measured: 68 to 110 in stage 0, 39 after the switch, then 84",
+    measured="measured: 110 and 90 in stage 0, 54 after the switch, then 77-100",
 )
 _add_pair(
     "reacher-flexible-80",
     "flexible DDPG on the flexible Reacher, Table 3 curriculum, switch at 80 (Figs. 15-16)",
     {**_RE, "curriculum": _table_3(80)},
     {**_RE_QUICK, "curriculum": _table_3(15)},
-    measured="measured: 68 to 104 in stage 0, 79 after the switch, then 101",
+    measured="measured at gamma 0.99 (not rerun at 0.95): 68 to 104 in stage 0, 79 after "
+    "the switch, then 101",
 )
 
 # -- chapters 6 and 7 ---------------------------------------------------------------------
