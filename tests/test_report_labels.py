@@ -40,3 +40,9 @@ def test_a_label_already_right_or_without_a_switch_is_kept():
     summary = _summary("flexible DDPG, switch 80", 80)
     names = [t.name for t in learning_curve_figure(summary).data if t.showlegend]
     assert names == ["flexible DDPG, switch 80", "normal DDPG"]
+
+
+def test_a_sweep_member_without_a_label_is_named_with_the_scaled_switch():
+    summary = _summary("flexible-switch=50", 40)
+    names = [t.name for t in learning_curve_figure(summary).data if t.showlegend]
+    assert names == ["flexible, switch 40", "normal DDPG"]

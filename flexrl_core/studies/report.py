@@ -39,6 +39,7 @@ def _rgba(hex_color: str, alpha: float) -> str:
 
 
 _SWITCH_IN_LABEL = re.compile(r"\bswitch(?:es)? \d+(?:(?:, | and )\d+)*")
+_SWEPT_NAME = re.compile(r"(.+)-switch=\d+")  # spec.Study.all_variants' member names
 
 
 def _scaled_switches(summary: dict[str, Any], name: str) -> list[int]:
@@ -51,16 +52,21 @@ def _scaled_switches(summary: dict[str, Any], name: str) -> list[int]:
 def _relabel(summary: dict[str, Any]) -> dict[str, Any]:
     """A copy whose variant labels name the switch episodes of the scaled configs.
 
-    A sweep labels its members from the swept value ("switch 50"), but a scale's
-    ``switch_factor`` moves the switch (medium fig7: 50 -> 40); the legend must say where
-    the run switched. Labels without a switch, and variants without a config, are kept."""
+    A sweep names and labels its members from the swept value ("flexible-switch=50",
+    "switch 50"), but a scale's ``switch_factor`` moves the switch (50 -> 40 at 0.8); the
+    legend must say where the run switched. Labels without a switch, and variants without
+    a config, are kept."""
     variants = []
     for v in summary.get("variants", []):
         switches = _scaled_switches(summary, v["name"])
         label = v.get("label") or v["name"]
-        if switches and _SWITCH_IN_LABEL.search(label):
-            word = "switch" if len(switches) == 1 else "switches"
-            label = _SWITCH_IN_LABEL.sub(f"{word} {', '.join(map(str, switches))}", label)
+        at = ", ".join(map(str, switches))
+        word = "switch" if len(switches) == 1 else "switches"
+        member = _SWEPT_NAME.fullmatch(label)  # a sweep member named, not labelled
+        if switches and member:
+            label = f"{member.group(1)}, {word} {at}"
+        elif switches and _SWITCH_IN_LABEL.search(label):
+            label = _SWITCH_IN_LABEL.sub(f"{word} {at}", label)
         variants.append({**v, "label": label})
     return {**summary, "variants": variants}
 
