@@ -46,3 +46,12 @@ def test_a_sweep_member_without_a_label_is_named_with_the_scaled_switch():
     summary = _summary("flexible-switch=50", 40)
     names = [t.name for t in learning_curve_figure(summary).data if t.showlegend]
     assert names == ["flexible, switch 40", "normal DDPG"]
+
+
+def test_the_summary_itself_carries_the_scaled_label():
+    # what the dashboard's Studies tab reads: summarize's own output, not only the report
+    from flexrl_core.studies.analysis import relabel
+
+    summary = relabel(_summary("flexible-switch=50", 40))
+    assert [v["label"] for v in summary["variants"]] == ["flexible, switch 40", "normal DDPG"]
+    assert relabel(summary) == summary  # applying it twice changes nothing

@@ -6,6 +6,7 @@ one JSON-ready summary (curves with CIs, the summary table, switch effects, verd
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -69,6 +70,40 @@ def _open_session_s(record: dict[str, Any]) -> float | None:
         return None
     started_at: float = sessions[-1]["started_at"]
     return time.time() - started_at
+
+
+_SWITCH_IN_LABEL = re.compile(r"\bswitch(?:es)? \d+(?:(?:, | and )\d+)*")
+_SWEPT_NAME = re.compile(r"(.+)-switch=\d+")  # spec.Study.all_variants' member names
+
+
+def _scaled_switches(summary: dict[str, Any], name: str) -> list[int]:
+    """The stage switches of a variant's config as it ran (after the scale)."""
+    cfg = (summary.get("configs") or {}).get(name) or {}
+    stages = cfg.get("curriculum") or []
+    return [int(s.get("start_episode", 0)) for s in stages[1:]]
+
+
+def relabel(summary: dict[str, Any]) -> dict[str, Any]:
+    """A copy whose variant labels name the switch episodes of the scaled configs.
+
+    A sweep names and labels its members from the swept value ("flexible-switch=50",
+    "switch 50"), but a scale's ``switch_factor`` moves the switch (50 -> 40 at 0.8); the
+    legend must say where the run switched. Labels without a switch, and variants without
+    a config, are kept. ``summarize`` applies it; the report applies it again to summaries
+    written before it did (it changes nothing twice)."""
+    variants = []
+    for v in summary.get("variants", []):
+        switches = _scaled_switches(summary, v["name"])
+        label = v.get("label") or v["name"]
+        at = ", ".join(map(str, switches))
+        word = "switch" if len(switches) == 1 else "switches"
+        member = _SWEPT_NAME.fullmatch(label)  # a sweep member named, not labelled
+        if switches and member:
+            label = f"{member.group(1)}, {word} {at}"
+        elif switches and _SWITCH_IN_LABEL.search(label):
+            label = _SWITCH_IN_LABEL.sub(f"{word} {at}", label)
+        variants.append({**v, "label": label})
+    return {**summary, "variants": variants}
 
 
 def _curve(x: np.ndarray) -> dict[str, list[float]]:
@@ -146,26 +181,28 @@ def summarize_curves(
         )
         entry.update(_against_references(name, c, curves, runs))
         variants.append(entry)
-    return {
-        "study_id": record["study_id"],
-        "name": record["name"],
-        "title": record.get("title", record["name"]),
-        "figure": record.get("figure", ""),
-        "comparison": definition.get("comparison", ""),
-        "scale": record["scale"],
-        "scale_note": record.get("scale_spec", {}).get("note", ""),
-        "status": record.get("status", ""),
-        "wall_s": record.get("wall_s", 0.0),
-        "session_running_s": _open_session_s(record),
-        "sessions": record.get("sessions", []),
-        "created_at": record.get("created_at"),
-        "summarized_at": time.time(),
-        "stats_method": STATS_METHOD,
-        "threshold_80": threshold,
-        "variants": variants,
-        "claims": claims,
-        "configs": record["configs"],
-    }
+    return relabel(
+        {
+            "study_id": record["study_id"],
+            "name": record["name"],
+            "title": record.get("title", record["name"]),
+            "figure": record.get("figure", ""),
+            "comparison": definition.get("comparison", ""),
+            "scale": record["scale"],
+            "scale_note": record.get("scale_spec", {}).get("note", ""),
+            "status": record.get("status", ""),
+            "wall_s": record.get("wall_s", 0.0),
+            "session_running_s": _open_session_s(record),
+            "sessions": record.get("sessions", []),
+            "created_at": record.get("created_at"),
+            "summarized_at": time.time(),
+            "stats_method": STATS_METHOD,
+            "threshold_80": threshold,
+            "variants": variants,
+            "claims": claims,
+            "configs": record["configs"],
+        }
+    )
 
 
 def _against_references(

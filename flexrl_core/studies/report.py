@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import html
 import json
-import re
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,6 +20,7 @@ from plotly.offline import get_plotlyjs
 from plotly.subplots import make_subplots
 
 from flexrl_core.config import ExperimentConfig
+from flexrl_core.studies.analysis import relabel
 from flexrl_core.studies.verdicts import num
 
 # ten distinct colours: the beyond-* studies (issue 15) draw nine or ten variants
@@ -40,39 +40,6 @@ VERDICT_COLORS = {
 def _rgba(hex_color: str, alpha: float) -> str:
     r, g, b = (int(hex_color[i : i + 2], 16) for i in (1, 3, 5))
     return f"rgba({r},{g},{b},{alpha})"
-
-
-_SWITCH_IN_LABEL = re.compile(r"\bswitch(?:es)? \d+(?:(?:, | and )\d+)*")
-_SWEPT_NAME = re.compile(r"(.+)-switch=\d+")  # spec.Study.all_variants' member names
-
-
-def _scaled_switches(summary: dict[str, Any], name: str) -> list[int]:
-    """The stage switches of a variant's config as it ran (after the scale)."""
-    cfg = (summary.get("configs") or {}).get(name) or {}
-    stages = cfg.get("curriculum") or []
-    return [int(s.get("start_episode", 0)) for s in stages[1:]]
-
-
-def _relabel(summary: dict[str, Any]) -> dict[str, Any]:
-    """A copy whose variant labels name the switch episodes of the scaled configs.
-
-    A sweep names and labels its members from the swept value ("flexible-switch=50",
-    "switch 50"), but a scale's ``switch_factor`` moves the switch (50 -> 40 at 0.8); the
-    legend must say where the run switched. Labels without a switch, and variants without
-    a config, are kept."""
-    variants = []
-    for v in summary.get("variants", []):
-        switches = _scaled_switches(summary, v["name"])
-        label = v.get("label") or v["name"]
-        at = ", ".join(map(str, switches))
-        word = "switch" if len(switches) == 1 else "switches"
-        member = _SWEPT_NAME.fullmatch(label)  # a sweep member named, not labelled
-        if switches and member:
-            label = f"{member.group(1)}, {word} {at}"
-        elif switches and _SWITCH_IN_LABEL.search(label):
-            label = _SWITCH_IN_LABEL.sub(f"{word} {at}", label)
-        variants.append({**v, "label": label})
-    return {**summary, "variants": variants}
 
 
 def _band(
@@ -135,7 +102,7 @@ def _switch_lines(
 
 def learning_curve_figure(summary: dict[str, Any]) -> go.Figure:
     """Thesis Fig. 7 / 8 style: mean evaluation return per variant with 95% CI bands."""
-    summary = _relabel(summary)
+    summary = relabel(summary)
     fig = go.Figure()
     variants = [v for v in summary["variants"] if v.get("evaluations")]
     for k, v in enumerate(variants):
@@ -155,7 +122,7 @@ def learning_curve_figure(summary: dict[str, Any]) -> go.Figure:
 
 def component_figure(summary: dict[str, Any]) -> go.Figure | None:
     """One panel per reward component (cart 1, cart 2), every variant in each."""
-    summary = _relabel(summary)
+    summary = relabel(summary)
     variants = [v for v in summary["variants"] if v.get("evaluations")]
     names: list[str] = []
     for v in variants:
@@ -331,7 +298,7 @@ background:#f6f8fa;padding:8px} code{font-size:12px}
 
 def render_report(summary: dict[str, Any]) -> str:
     """The report as one HTML string with plotly.js inlined."""
-    summary = _relabel(summary)
+    summary = relabel(summary)
     figs = [learning_curve_figure(summary)]
     comp = component_figure(summary)
     if comp is not None:
@@ -387,7 +354,7 @@ def _ci_text(d: dict[str, float] | None) -> str:
 
 def render_markdown(summary: dict[str, Any]) -> str:
     """The claims and the summary table as Markdown (for READMEs and notes)."""
-    summary = _relabel(summary)
+    summary = relabel(summary)
     lines = [
         f"**{summary['figure']} — {summary['title']}** (study `{summary['study_id']}`, scale "
         f"{summary['scale']}, status {summary.get('status', '')})",
