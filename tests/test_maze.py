@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from flexrl_core import preset, train
+from flexrl_core.config import ExperimentConfig
+from flexrl_core.store import RunStore
 from flexrl_core.tasks import make_task, task_spec
 from flexrl_core.tasks.maze import GOAL_REWARD, MOVES, STEP_REWARD, maze_layout
 
@@ -130,6 +132,10 @@ def test_maze_route_serves_the_q_table_and_a_greedy_policy_along_the_shortest_pa
         bad = client.get(f"/api/runs/{run_id}/checkpoints/latest/maze?experiment=5")
         assert bad.status_code == 404 and "experiment 5" in bad.json()["detail"]
         assert client.get(f"/api/runs/{run_id}/checkpoints/nope/maze").status_code == 404
+        with RunStore(data) as store:  # a run that is no maze run has no maze view: 409
+            pendulum = store.create_run(ExperimentConfig(task="pendulum"), name="p").id
+        bad = client.get(f"/api/runs/{pendulum}/checkpoints/latest/maze")
+        assert bad.status_code == 409 and "needs a tabular learner" in bad.json()["detail"]
         # a maze preset launched over HTTP trains as a job, like any run
         config = preset("maze-q-learning").with_overrides(episodes=30, eval_interval=10)
         r = client.post("/api/runs", json={"config": config.model_dump(), "name": "q"})

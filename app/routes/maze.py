@@ -47,7 +47,7 @@ class MazeOut(BaseModel):
     response_model=MazeOut,
     responses={
         404: {"description": "no such run or checkpoint"},
-        422: {"description": "not a maze run"},
+        409: {"description": "the run is not a tabular maze run: it has no maze view"},
     },
 )
 def maze(
@@ -58,8 +58,11 @@ def maze(
 ) -> MazeOut:
     config = run.experiment_config()
     if config.task != "maze" or config.algorithm not in TABULAR:
+        # the request is well formed; the run it names has no such view (409, like a
+        # checkpoint asked of a run in a state that lacks it), so a schema-valid request
+        # is never a 422
         raise HTTPException(
-            status_code=422,
+            status_code=409,
             detail=f"run {run.id} trains {config.algorithm} on {config.task!r}: the maze view "
             f"needs a tabular learner ({', '.join(TABULAR)}) on the maze",
         )
