@@ -64,6 +64,65 @@ class TrainResult:
         return self.evaluations[-1] if self.evaluations else None
 
 
+class EpisodeDriver(Protocol):
+    """What :func:`drive_episodes` needs of a trainer: this one and chapter 2's
+    ``flexrl_core.trainers.loop.EpisodeLoop``."""
+
+    episode: int
+    config: ExperimentConfig
+
+    def eval_due(self, episode: int) -> bool: ...
+
+    def evaluate_now(self, episode: int) -> Evaluation: ...
+
+
+def drive_episodes(
+    trainer: EpisodeDriver,
+    agent: Any,
+    started: RunStarted,
+    play: Callable[[int], EpisodeEnd],
+    emit: Callable[[Event], None],
+    stop: StopSignal | None,
+    after_episode: Callable[[Any, Evaluation | None], None] | None,
+) -> TrainResult:
+    """The one episode loop every learner runs through: ``play(episode)`` trains one
+    episode and returns its :class:`EpisodeEnd`; this emits it, evaluates when due, counts,
+    calls ``after_episode`` (the run store's checkpoint hook), honours ``stop`` between
+    episodes, and ends the run with a :class:`RunEnded` (``diverged`` on a NaN, ``failed``
+    and re-raised on any other error)."""
+    result = TrainResult(status="finished", episodes=trainer.episode, agent=agent)
+    emit(started)
+    try:
+        while trainer.episode < trainer.config.episodes:
+            if stop is not None and stop.is_set():
+                result.status = "cancelled"
+                break
+            ep = trainer.episode
+            end = play(ep)
+            emit(end)
+            result.episode_returns.append(list(end.returns))
+            evaluation = None
+            if trainer.eval_due(ep):
+                evaluation = trainer.evaluate_now(ep)
+                result.evaluations.append(evaluation)
+                emit(evaluation)
+            trainer.episode = ep + 1
+            result.episodes = trainer.episode
+            if after_episode is not None:
+                after_episode(trainer, evaluation)
+    except DivergedError as exc:
+        result.status, result.error = "diverged", str(exc)
+        emit(RunEnded("diverged", trainer.episode, str(exc), exc.experiment))
+        return result
+    except Exception as exc:
+        result.status = "failed"
+        result.error = f"{type(exc).__name__}: {exc}"
+        emit(RunEnded("failed", trainer.episode, result.error + "\n" + traceback.format_exc()))
+        raise
+    emit(RunEnded(result.status, trainer.episode))  # type: ignore[arg-type]
+    return result
+
+
 class Trainer:
     """The state of one run: agent, replay, noise, tasks and generators."""
 
@@ -307,63 +366,36 @@ class Trainer:
         after_episode: Callable[[Trainer, Evaluation | None], None] | None = None,
     ) -> TrainResult:
         cfg = self.config
-        result = TrainResult(status="finished", episodes=self.episode, agent=self.agent)
-        emit(
-            RunStarted(
-                experiments=self.agent.E,
-                episodes=cfg.episodes,
-                stages=[s.start_episode for s in self.curriculum.stages],
-                start_episode=self.episode,
-            )
+        started = RunStarted(
+            experiments=self.agent.E,
+            episodes=cfg.episodes,
+            stages=[s.start_episode for s in self.curriculum.stages],
+            start_episode=self.episode,
         )
         fresh_stage = True  # a (re)started run needs its stage entered and warmed up
-        try:
-            while self.episode < cfg.episodes:
-                if stop is not None and stop.is_set():
-                    result.status = "cancelled"
-                    break
-                ep = self.episode
-                stage = self.curriculum.stage(ep)
-                if fresh_stage or self.curriculum.is_switch(ep):
-                    self.enter_stage(stage)
-                    if self.curriculum.is_switch(ep):  # not on a resume mid-stage
-                        emit(StageSwitch(episode=ep, stage=stage))
-                    for _ in range(cfg.warmup_episodes):  # thesis Alg. 3: warm-up
-                        self.run_episode(learn=False)
-                    fresh_stage = False
-                self.schedule(ep)
-                returns, comps, loss = self.run_episode(learn=True)
-                self.check_finite(ep, loss, returns)
-                preact_abs, saturated = self.saturation()
-                emit(
-                    EpisodeEnd(
-                        episode=ep,
-                        stage=stage,
-                        returns=returns.tolist(),
-                        components=comps.tolist(),
-                        critic_loss=loss.reshape(self.agent.E, -1).sum(axis=1).tolist(),
-                        preact_abs=preact_abs.tolist(),
-                        saturated=saturated.tolist(),
-                    )
-                )
-                result.episode_returns.append(returns.tolist())
-                evaluation = None
-                if self.eval_due(ep):
-                    evaluation = self.evaluate_now(ep)
-                    result.evaluations.append(evaluation)
-                    emit(evaluation)
-                self.episode = ep + 1
-                result.episodes = self.episode
-                if after_episode is not None:
-                    after_episode(self, evaluation)
-        except DivergedError as exc:
-            result.status, result.error = "diverged", str(exc)
-            emit(RunEnded("diverged", self.episode, str(exc), exc.experiment))
-            return result
-        except Exception as exc:
-            result.status = "failed"
-            result.error = f"{type(exc).__name__}: {exc}"
-            emit(RunEnded("failed", self.episode, result.error + "\n" + traceback.format_exc()))
-            raise
-        emit(RunEnded(result.status, self.episode))  # type: ignore[arg-type]
-        return result
+
+        def play(ep: int) -> EpisodeEnd:
+            nonlocal fresh_stage
+            stage = self.curriculum.stage(ep)
+            if fresh_stage or self.curriculum.is_switch(ep):
+                self.enter_stage(stage)
+                if self.curriculum.is_switch(ep):  # not on a resume mid-stage
+                    emit(StageSwitch(episode=ep, stage=stage))
+                for _ in range(cfg.warmup_episodes):  # thesis Alg. 3: warm-up
+                    self.run_episode(learn=False)
+                fresh_stage = False
+            self.schedule(ep)
+            returns, comps, loss = self.run_episode(learn=True)
+            self.check_finite(ep, loss, returns)
+            preact_abs, saturated = self.saturation()
+            return EpisodeEnd(
+                episode=ep,
+                stage=stage,
+                returns=returns.tolist(),
+                components=comps.tolist(),
+                critic_loss=loss.reshape(self.agent.E, -1).sum(axis=1).tolist(),
+                preact_abs=preact_abs.tolist(),
+                saturated=saturated.tolist(),
+            )
+
+        return drive_episodes(self, self.agent, started, play, emit, stop, after_episode)

@@ -78,7 +78,8 @@ _SWEPT_NAME = re.compile(r"(.+)-switch=\d+")  # spec.Study.all_variants' member 
 
 def _scaled_switches(summary: dict[str, Any], name: str) -> list[int]:
     """The stage switches of a variant's config as it ran (after the scale)."""
-    cfg = (summary.get("configs") or {}).get(name) or {}
+    configs = summary.get("configs")
+    cfg = (configs.get(name) if isinstance(configs, dict) else None) or {}
     stages = cfg.get("curriculum") or []
     return [int(s.get("start_episode", 0)) for s in stages[1:]]
 

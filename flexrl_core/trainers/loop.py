@@ -10,7 +10,6 @@ runs of these learners are recorded, checkpointed, resumed and shown like any ot
 from __future__ import annotations
 
 import abc
-import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -18,8 +17,8 @@ import numpy as np
 
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.curriculum import Curriculum
-from flexrl_core.events import EpisodeEnd, Evaluation, Event, RunEnded, RunStarted
-from flexrl_core.training import DivergedError, StopSignal, TrainResult
+from flexrl_core.events import EpisodeEnd, Evaluation, Event, RunStarted
+from flexrl_core.training import DivergedError, StopSignal, TrainResult, drive_episodes
 
 # Stream names for the per-experiment generators, as flexrl_core.training's.
 ENV, EVAL, EXPLORE = 1, 2, 3
@@ -122,52 +121,24 @@ class EpisodeLoop(abc.ABC):
         after_episode: Callable[[Any, Evaluation | None], None] | None = None,
     ) -> TrainResult:
         cfg = self.config
-        result = TrainResult(status="finished", episodes=self.episode, agent=self.agent)
-        emit(
-            RunStarted(
-                experiments=cfg.experiments,
-                episodes=cfg.episodes,
-                stages=[0],
-                start_episode=self.episode,
-            )
+        started = RunStarted(
+            experiments=cfg.experiments,
+            episodes=cfg.episodes,
+            stages=[0],
+            start_episode=self.episode,
         )
-        try:
-            while self.episode < cfg.episodes:
-                if stop is not None and stop.is_set():
-                    result.status = "cancelled"
-                    break
-                ep = self.episode
-                returns, comps, loss = self.run_episode()
-                bad = ~np.isfinite(returns) | ~np.isfinite(loss)
-                if bad.any():
-                    raise DivergedError(ep, int(np.argmax(bad)), "episode return or loss")
-                emit(
-                    EpisodeEnd(
-                        episode=ep,
-                        stage=0,
-                        returns=returns.tolist(),
-                        components=comps.tolist(),
-                        critic_loss=loss.tolist(),
-                    )
-                )
-                result.episode_returns.append(returns.tolist())
-                evaluation = None
-                if self.eval_due(ep):
-                    evaluation = self.evaluate_now(ep)
-                    result.evaluations.append(evaluation)
-                    emit(evaluation)
-                self.episode = ep + 1
-                result.episodes = self.episode
-                if after_episode is not None:
-                    after_episode(self, evaluation)
-        except DivergedError as exc:
-            result.status, result.error = "diverged", str(exc)
-            emit(RunEnded("diverged", self.episode, str(exc), exc.experiment))
-            return result
-        except Exception as exc:
-            result.status = "failed"
-            result.error = f"{type(exc).__name__}: {exc}"
-            emit(RunEnded("failed", self.episode, result.error + "\n" + traceback.format_exc()))
-            raise
-        emit(RunEnded(result.status, self.episode))  # type: ignore[arg-type]
-        return result
+
+        def play(ep: int) -> EpisodeEnd:
+            returns, comps, loss = self.run_episode()
+            bad = ~np.isfinite(returns) | ~np.isfinite(loss)
+            if bad.any():
+                raise DivergedError(ep, int(np.argmax(bad)), "episode return or loss")
+            return EpisodeEnd(
+                episode=ep,
+                stage=0,
+                returns=returns.tolist(),
+                components=comps.tolist(),
+                critic_loss=loss.tolist(),
+            )
+
+        return drive_episodes(self, self.agent, started, play, emit, stop, after_episode)
