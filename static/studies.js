@@ -58,8 +58,13 @@
     const select = document.getElementById("study-select");
     if (!select) return;
     select.addEventListener("change", () => refresh(false));
-    const button = document.querySelector('.tabs [data-tab="studies"]');
-    if (button) button.addEventListener("click", () => setTimeout(() => refresh(false), 0));
+    // Refresh whenever the tab becomes visible, however it was shown: a click, or the
+    // address (`?tab=studies`) on a reload or a shared link.
+    const section = document.getElementById("tab-studies");
+    new MutationObserver(() => {
+      if (!section.hidden) refresh(false);
+    }).observe(section, { attributes: true, attributeFilter: ["hidden"] });
+    if (!section.hidden) refresh(false);
     setInterval(() => refresh(true), REFRESH_MS);
   });
 })();
