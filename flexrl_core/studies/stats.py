@@ -16,7 +16,7 @@ draws what it returns, and the tests check it against direct computations.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy import stats as sps
@@ -68,6 +68,31 @@ def _rng(seed: int) -> np.random.Generator:
     return np.random.default_rng(seed)
 
 
+def _percentile_bootstrap(
+    data: tuple[np.ndarray, ...],
+    statistic: Callable[..., Any],
+    *,
+    confidence: float,
+    n_resamples: int,
+    seed: int,
+    **options: Any,
+) -> tuple[Any, Any]:
+    """(low, high) of ``statistic``'s percentile-bootstrap CI over ``data`` (each sample
+    resampled on its own; the statistic takes every resample at once). NaN bounds mean
+    every resample gave the same value."""
+    res = sps.bootstrap(
+        data,
+        statistic,
+        vectorized=True,
+        confidence_level=confidence,
+        n_resamples=n_resamples,
+        method="percentile",
+        rng=_rng(seed),
+        **options,
+    )
+    return res.confidence_interval.low, res.confidence_interval.high
+
+
 def interval_estimate(
     scores: np.ndarray,
     aggregate: Callable[[np.ndarray], float],
@@ -92,17 +117,15 @@ def interval_estimate(
         flat = stacked.reshape(*stacked.shape[:-2], -1)
         return _along_last_axis(aggregate, flat)
 
-    res = sps.bootstrap(
+    lo, hi = _percentile_bootstrap(
         tuple(x.T),
         statistic,
-        vectorized=True,
-        paired=False,
-        confidence_level=confidence,
+        confidence=confidence,
         n_resamples=n_resamples,
-        method="percentile",
-        rng=_rng(seed),
+        seed=seed,
+        paired=False,
     )
-    return Interval(point, float(res.confidence_interval.low), float(res.confidence_interval.high))
+    return Interval(point, float(lo), float(hi))
 
 
 def curve_ci(
@@ -118,18 +141,11 @@ def curve_ci(
     m = x.mean(axis=0)
     if x.shape[0] < 2:
         return m, m.copy(), m.copy()
-    res = sps.bootstrap(
-        (x,),
-        np.mean,
-        axis=0,
-        vectorized=True,
-        confidence_level=confidence,
-        n_resamples=n_resamples,
-        method="percentile",
-        rng=_rng(seed),
+    lo, hi = _percentile_bootstrap(
+        (x,), np.mean, confidence=confidence, n_resamples=n_resamples, seed=seed, axis=0
     )
-    low = np.where(np.isnan(res.confidence_interval.low), m, res.confidence_interval.low)
-    high = np.where(np.isnan(res.confidence_interval.high), m, res.confidence_interval.high)
+    low = np.where(np.isnan(lo), m, lo)
+    high = np.where(np.isnan(hi), m, hi)
     return m, low, high
 
 
@@ -153,16 +169,9 @@ def difference_ci(
         diff: np.ndarray = _along_last_axis(aggregate, x) - _along_last_axis(aggregate, y)
         return diff
 
-    res = sps.bootstrap(
-        (a, b),
-        statistic,
-        vectorized=True,
-        confidence_level=confidence,
-        n_resamples=n_resamples,
-        method="percentile",
-        rng=_rng(seed),
+    lo, hi = _percentile_bootstrap(
+        (a, b), statistic, confidence=confidence, n_resamples=n_resamples, seed=seed
     )
-    lo, hi = res.confidence_interval.low, res.confidence_interval.high
     if np.isnan(lo) or np.isnan(hi):  # every resample identical
         return Interval(point, point, point)
     return Interval(point, float(lo), float(hi))
@@ -264,17 +273,14 @@ def episodes_to_threshold_ratio(
             r = ratios(a.reshape(-1, a.shape[-1]), b.reshape(-1, b.shape[-1]))[0]
             return r.reshape(shape)
 
-        res = sps.bootstrap(
+        lo, hi = _percentile_bootstrap(
             (np.arange(x.shape[0]), np.arange(ref.shape[0])),
             statistic,
-            vectorized=True,
-            paired=False,
-            confidence_level=confidence,
+            confidence=confidence,
             n_resamples=n_resamples,
-            method="percentile",
-            rng=_rng(seed),
+            seed=seed,
+            paired=False,
         )
-        lo, hi = res.confidence_interval.low, res.confidence_interval.high
         if not (np.isnan(lo) or np.isnan(hi)):  # NaN: every resample identical
             interval = Interval(point, float(lo), float(hi))
     return ThresholdRatio(interval, thr0, float(n_x0[0]), float(n_ref0[0]), not reached)

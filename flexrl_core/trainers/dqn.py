@@ -17,7 +17,6 @@ from flexrl_core.agents.agent import resolve_device
 from flexrl_core.agents.dqn import DQNAgent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.replay import ReplayMemory
-from flexrl_core.tasks import make_task
 from flexrl_core.trainers.loop import EpisodeLoop
 
 _REPLAY = 4  # generator stream, as flexrl_core.training's
@@ -25,26 +24,13 @@ _REPLAY = 4  # generator stream, as flexrl_core.training's
 
 class DQNTrainer(EpisodeLoop):
     def __init__(self, config: ExperimentConfig, agent: DQNAgent | None = None) -> None:
-        super().__init__(config)
         if config.torch_threads:
             torch.set_num_threads(config.torch_threads)
-        self.agent = agent or DQNAgent(config, resolve_device(config.device))
-        self.learners = self.agent.learners
+        super().__init__(config, agent or DQNAgent(config, resolve_device(config.device)))
         E, dev = config.experiments, self.agent.device
         self.replay_rngs = [np.random.default_rng([config.seed + e, _REPLAY]) for e in range(E)]
         S = self.spec.n_observations
         self.replay = ReplayMemory(E, config.buffer_size, S, 1, self.replay_rngs, dev)
-        self.task = make_task(config.task, E)
-        self.eval_task = make_task(
-            config.task, E * config.eval_starts, **self.spec.evaluation_kwargs
-        )
-
-    def learner_state(self) -> dict[str, Any]:
-        state: dict[str, Any] = self.learners.state_dict()
-        return state
-
-    def load_learner_state(self, state: dict[str, Any]) -> None:
-        self.learners.load_state_dict(state)
 
     def extra_state(self) -> dict[str, list[Any]]:
         return {"replay": self.replay_rngs}

@@ -18,6 +18,7 @@ import numpy as np
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.events import EpisodeEnd, Evaluation, Event, RunStarted
+from flexrl_core.tasks import make_task
 from flexrl_core.training import DivergedError, StopSignal, TrainResult, drive_episodes
 
 # Stream names for the per-experiment generators, as flexrl_core.training's.
@@ -29,9 +30,16 @@ class EpisodeLoop(abc.ABC):
 
     agent: Any  # the experiment-level agent (act / q_value on (E, N, dim))
 
-    def __init__(self, config: ExperimentConfig) -> None:
+    def __init__(self, config: ExperimentConfig, agent: Any) -> None:
         self.config = config
         self.spec = config.task_spec()
+        self.agent = agent
+        self.learners = agent.learners  # the batched learners; their state is checkpointed
+        E = config.experiments
+        self.task = make_task(config.task, E)
+        self.eval_task = make_task(
+            config.task, E * config.eval_starts, **self.spec.evaluation_kwargs
+        )
         self.curriculum: Curriculum = config.build_curriculum()  # one stage: everything
         self.steps = config.episode_length()
         self.episode = 0  # next training episode
@@ -51,11 +59,12 @@ class EpisodeLoop(abc.ABC):
         """Evaluation episodes from ``rngs`` (E x n, experiment-major): returns (E, n) and
         component returns (E, n, C)."""
 
-    @abc.abstractmethod
-    def learner_state(self) -> dict[str, Any]: ...
+    def learner_state(self) -> dict[str, Any]:
+        state: dict[str, Any] = self.learners.state_dict()
+        return state
 
-    @abc.abstractmethod
-    def load_learner_state(self, state: dict[str, Any]) -> None: ...
+    def load_learner_state(self, state: dict[str, Any]) -> None:
+        self.learners.load_state_dict(state)
 
     def exploration(self, episode: int) -> float:
         """ε (or σ) of ``episode``: the initial value times the decay per episode."""

@@ -8,36 +8,20 @@ evaluation start (the pendulum at rest), with the exploration of the moment when
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
 from flexrl_core.agents.mlac import MLACAgent
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.tasks import make_task
 from flexrl_core.trainers.loop import EpisodeLoop
 
 
 class MLACTrainer(EpisodeLoop):
     def __init__(self, config: ExperimentConfig, agent: MLACAgent | None = None) -> None:
-        super().__init__(config)
-        self.agent = agent or MLACAgent(config)
-        self.learners = self.agent.learners
-        E = config.experiments
-        self.task = make_task(config.task, E)
-        self.eval_task = make_task(
-            config.task, E * config.eval_starts, **self.spec.evaluation_kwargs
-        )
+        super().__init__(config, agent or MLACAgent(config))
 
     def initial_exploration(self) -> float:
         return self.config.ou_sigma
-
-    def learner_state(self) -> dict[str, Any]:
-        state: dict[str, Any] = self.learners.state_dict()
-        return state
-
-    def load_learner_state(self, state: dict[str, Any]) -> None:
-        self.learners.load_state_dict(state)
 
     def _actions(self, obs: np.ndarray, sigma: float, noise: np.ndarray, n: int) -> np.ndarray:
         E = self.config.experiments

@@ -17,7 +17,6 @@ import numpy as np
 
 from flexrl_core.agents.tabular import TabularAgent
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.tasks import make_task
 from flexrl_core.trainers.loop import EpisodeLoop
 
 
@@ -29,21 +28,7 @@ def _terminal(task: Any, n: int) -> np.ndarray:
 
 class TabularTrainer(EpisodeLoop):
     def __init__(self, config: ExperimentConfig, agent: TabularAgent | None = None) -> None:
-        super().__init__(config)
-        self.agent = agent or TabularAgent(config)
-        self.learners = self.agent.learners
-        E = config.experiments
-        self.task = make_task(config.task, E)
-        self.eval_task = make_task(
-            config.task, E * config.eval_starts, **self.spec.evaluation_kwargs
-        )
-
-    def learner_state(self) -> dict[str, Any]:
-        state: dict[str, Any] = self.learners.state_dict()
-        return state
-
-    def load_learner_state(self, state: dict[str, Any]) -> None:
-        self.learners.load_state_dict(state)
+        super().__init__(config, agent or TabularAgent(config))
 
     def _draws(self, rngs: Sequence[np.random.Generator], n: int) -> np.ndarray:
         """(steps + 1, n, 2 + nA) uniforms for ε-greedy choices, each row block from its
