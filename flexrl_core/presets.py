@@ -354,8 +354,9 @@ _add(
 # captions of Figs. 2-18, 2-21 and 2-24. Batch size 64 (Table 4; Tables A-4, A-6 omit it).
 _add(
     "pendulum-dqn",
-    "DQN on the (θ, θ̇) pendulum, 3 torques, 2x400 ReLU, lr 5e-4, target copied every 10 "
-    "steps, ε x0.98 (Example 2.4, Table A-4, Figs. 2-16..2-18)",
+    "DQN on the (θ, θ̇) pendulum, 3 torques, 2x400 ReLU, lr 5e-4, target copied every 100 "
+    "steps (Table A-4: 10, which diverges here), ε x0.98 (Example 2.4, Table A-4, "
+    "Figs. 2-16..2-18)",
     task="pendulum_theta",
     algorithm="dqn",
     experiments=5,
@@ -364,7 +365,11 @@ _add(
     critic_lr=5e-4,
     buffer_size=100_000,
     episode_steps=200,  # 10 s
-    target_update_steps=10,
+    # Departure from Table A-4 (10): with a copy every 10 updates the TD targets chase the
+    # network; Q at rest grows past 1e5 (rewards <= 1, so |Q| <= 100) and the TD loss to 1e8
+    # within 30 episodes on 3 of 3 seeds. Every 100 (Table A-6's DDPG setting) or 500 stays
+    # bounded and balances; 100 learns faster. Measured in docs/reproduction/fig2.md.
+    target_update_steps=100,
     critic_hidden=400,
     critic_layers=2,
     leaky_slope=0.0,  # ReLU

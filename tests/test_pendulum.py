@@ -72,7 +72,7 @@ def small_dqn(**kw) -> ExperimentConfig:
 
 
 def test_dqn_target_is_a_copy_renewed_every_10_updates() -> None:
-    agent = DQNAgent(small_dqn(experiments=2))
+    agent = DQNAgent(small_dqn(experiments=2, target_update_steps=10))  # Table A-4's 10
     L = agent.learners
     g = torch.Generator().manual_seed(0)
     batch = Batch(
@@ -120,6 +120,35 @@ def test_dqn_surfaces_over_theta_and_theta_dot() -> None:
     np.testing.assert_allclose(
         q.z.reshape(-1), agent.values(np.repeat(states, 2, 0))[1, :, 2], rtol=1e-5
     )
+
+
+def upright_share_from_rest(agent, steps: int) -> np.ndarray:
+    """The greedy policy from rest hanging down (the thesis's evaluation start): per
+    experiment, the share of the last half of ``steps`` spent upright (cos θ > 0.9, within
+    26° of the top)."""
+    E = agent.E
+    task = make_task("pendulum_theta", E, start="rest")
+    obs = task.reset([np.random.default_rng(0)] * E)
+    upright = np.zeros((E, steps), dtype=bool)
+    for t in range(steps):
+        obs = task.step(agent.act(obs[:, None, :])[:, 0]).observation
+        upright[:, t] = np.cos(obs[:, 0]) > 0.9
+    share: np.ndarray = upright[:, steps // 2 :].mean(axis=1)
+    return share
+
+
+@pytest.mark.slow
+def test_dqn_swings_up_and_balances_from_rest_within_30_episodes() -> None:
+    """Example 2.4: "after about 100 episodes the agent has found a policy that swings the
+    pendulum up and keeps it balanced". With the preset's copy every 100 updates every seed
+    balances from rest by episode 20 (measured: all three at 20, 30 and 100); this asserts it
+    at 30. Before training no seed is ever upright."""
+    config = preset("pendulum-dqn").with_overrides(
+        experiments=3, episodes=30, eval_interval=30, eval_starts=2, torch_threads=1
+    )
+    assert (upright_share_from_rest(DQNAgent(config), 200) == 0).all()
+    share = upright_share_from_rest(train(config).agent, 200)
+    assert (share >= 0.9).all(), share
 
 
 # -- DDPG as Table A-6 sets it -------------------------------------------------------------

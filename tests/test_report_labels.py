@@ -55,3 +55,19 @@ def test_the_summary_itself_carries_the_scaled_label():
     summary = relabel(_summary("flexible-switch=50", 40))
     assert [v["label"] for v in summary["variants"]] == ["flexible, switch 40", "normal DDPG"]
     assert relabel(summary) == summary  # applying it twice changes nothing
+
+
+def test_the_method_says_how_each_variant_was_evaluated() -> None:
+    """Chapter 2's figures evaluate the ε-greedy policy from rest; the thesis's Figs. 7 and 8
+    the deterministic policy from randomised starts. The report says which, per variant."""
+    from flexrl_core import preset
+    from flexrl_core.studies.report import _evaluation_text
+
+    dqn = preset("pendulum-dqn").model_dump(mode="json")
+    reacher = preset("reacher-ddpg").with_overrides(eval_interval=5).model_dump(mode="json")
+    text = _evaluation_text({"configs": {"dqn": dqn, "normal": reacher}})
+    assert "dqn: the behaviour policy" in text and "from the task's rest start" in text
+    assert "normal: the deterministic policy, 10 randomised starts, every 5 episodes" in text
+    assert _evaluation_text({"configs": {"normal": reacher}}).startswith(
+        "Evaluation: the deterministic policy"
+    )

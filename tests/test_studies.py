@@ -79,6 +79,8 @@ def test_builtin_studies_expand_at_every_scale():
         "fig5-3",
         "fig6-1",
         "fig7-1",
+        "fig2-maze",
+        "fig2-pendulum",
         "beyond-twocartpoles",
         "beyond-reacher",
     }

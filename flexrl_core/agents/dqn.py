@@ -7,7 +7,8 @@ counterclockwise, none, full clockwise, the colours of Fig. 2-17). Its layers ar
 batched ``ColumnMLP`` of the DDPG critic with one column (weights (E, in, out), each
 experiment from its own seed), ReLU for ``leaky_slope = 0`` as Table A-4 has it. The
 target network is a copy renewed every ``target_update_steps`` updates (Table A-4: 10;
-0 would track softly with ``tau``). Loss: mean squared TD error with
+the preset copies every 100, which stays bounded where 10 diverges, see presets.py; 0 would
+track softly with ``tau``). Loss: mean squared TD error with
 y = r + γ max_a Q'(s', a) (Alg. 7), summed over experiments (Adam is elementwise, so each
 experiment's update is its own).
 """
@@ -71,7 +72,7 @@ class DQNLearners:
         self.updates += 1
         with torch.no_grad():
             if self.copy_every:
-                if self.updates % self.copy_every == 0:  # Table A-4: a copy every 10 steps
+                if self.updates % self.copy_every == 0:  # a hard copy (Alg. 7's C' = C)
                     for t, p in zip(self.target.parameters(), self.net.parameters(), strict=True):
                         t.copy_(p)
             else:

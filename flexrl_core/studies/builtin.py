@@ -1,5 +1,6 @@
 """The thesis's figures with learning curves as studies: fig7, fig8, fig5-3, fig6-1, fig7-1;
-and beyond-twocartpoles, beyond-reacher: the thesis's recommendations measured (issue 15).
+chapter 2's preliminary study, fig2-maze and fig2-pendulum; and beyond-twocartpoles,
+beyond-reacher: the thesis's recommendations measured (issue 15).
 
 ``medium`` scales are sized for a 2-core CPU from the speed measured on this machine
 (TwoCartpoles, 5 experiments batched, 1000 steps, shared by five processes: 11-29 s per
@@ -300,8 +301,104 @@ BEYOND_REACHER = Study(
     },
 )
 
+# -- chapter 2, the preliminary study (§2-4): the maze and the pendulum ------------------
+FIG2_MAZE = Study(
+    name="fig2-maze",
+    title="Maze: Monte Carlo, SARSA, SARSA(λ) and Q-learning",
+    figure="Figs. 2-8, 2-11, 2-14",
+    comparison="first-visit Monte Carlo control, SARSA, backward SARSA(λ) (Examples "
+    "2.1-2.3, Tables A-1..A-3) and Q-learning (Table A-2's settings) on the maze, each with "
+    "its own ε decay, evaluated with the ε-greedy policy of the moment as the figures are",
+    variants=(
+        Variant("monte-carlo", "maze-monte-carlo", label="Monte Carlo"),
+        Variant("sarsa", "maze-sarsa", label="SARSA"),
+        Variant("sarsa-lambda", "maze-sarsa-lambda", label="SARSA(λ)"),
+        Variant("q-learning", "maze-q-learning", label="Q-learning"),
+    ),
+    claims=(
+        Claim(
+            "sarsa-lambda-faster-sarsa",
+            "SARSA(λ) converges to the optimal policy faster than SARSA (§2-4-7)",
+            "faster",
+            a="sarsa-lambda",
+            b="sarsa",
+        ),
+        Claim(
+            "sarsa-lambda-faster-monte-carlo",
+            "SARSA(λ) converges to the optimal policy faster than Monte Carlo control (§2-4-7)",
+            "faster",
+            a="sarsa-lambda",
+            b="monte-carlo",
+        ),
+    ),
+    scales={
+        "medium": Scale(
+            seeds=10,
+            episodes=600,
+            eval_interval=10,
+            note="10 seeds x 600 episodes for every learner (SARSA(λ)'s own budget, ε to "
+            "0.1, is 575; SARSA's and Q-learning's 2301, Monte Carlo's 5755), evaluated "
+            "every 10 episodes from 10 starts: the claims compare learning speed over the "
+            "first 600 episodes, where the thesis's figures show SARSA(λ) converged. A few "
+            "minutes of one core.",
+        )
+    },
+)
+
+FIG2_PENDULUM = Study(
+    name="fig2-pendulum",
+    title="Pendulum swing-up: DQN against DDPG",
+    figure="Figs. 2-18, 2-24",
+    comparison="DQN (Example 2.4, Table A-4; target copied every 100 steps, not 10) and "
+    "DDPG as Table A-6 sets it (Example 2.6) on the (θ, θ̇) pendulum, evaluated from rest "
+    "hanging down; both over 10 s episodes so their returns compare",
+    variants=(
+        Variant("dqn", "pendulum-dqn", label="DQN"),
+        # Table A-6 has 15 s episodes; 10 s here, as DQN's, so that both returns count the
+        # same 200 steps (the thesis plots each against its own scale)
+        Variant("ddpg", "pendulum-ddpg-a6", {"episode_steps": 200}, label="DDPG (A-6)"),
+    ),
+    claims=(
+        Claim(
+            "ddpg-faster-dqn",
+            "DDPG balances after about 60 episodes, DQN after about 100 (Examples 2.4, "
+            "2.6): DDPG learns faster",
+            "faster",
+            a="ddpg",
+            b="dqn",
+        ),
+        Claim(
+            "ddpg-similar-dqn",
+            "both end balancing the pendulum (Figs. 2-18, 2-24): final returns alike",
+            "similar",
+            a="ddpg",
+            b="dqn",
+        ),
+    ),
+    scales={
+        "medium": Scale(
+            seeds=5,
+            eval_interval=5,
+            note="5 seeds x the thesis's 114 episodes (ε or σ x0.98 down to 0.1), evaluated "
+            "every 5 episodes (10 starts at rest). DDPG's episodes are 10 s (Table A-6: "
+            "15 s) so that both learners' returns count the same steps.",
+        )
+    },
+)
+
 _BUILTIN: dict[str, Study] = {
-    s.name: s for s in (FIG7, FIG8, FIG5_3, FIG6_1, FIG7_1, BEYOND_TWOCARTPOLES, BEYOND_REACHER)
+    s.name: s
+    for s in (
+        FIG7,
+        FIG8,
+        FIG5_3,
+        FIG6_1,
+        FIG7_1,
+        FIG2_MAZE,
+        FIG2_PENDULUM,
+        BEYOND_TWOCARTPOLES,
+        BEYOND_REACHER,
+    )
 }
 
 

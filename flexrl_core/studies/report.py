@@ -248,6 +248,38 @@ def _claims_table(summary: dict[str, Any]) -> str:
     )
 
 
+def _evaluation_text(summary: dict[str, Any]) -> str:
+    """How the variants were evaluated, from their configs: which policy (the deterministic
+    one, or the behaviour policy with its exploration of the moment, as chapter 2's figures
+    evaluate), from where (the task's own evaluation start, or randomised starts) and how
+    often."""
+    ways: dict[str, list[str]] = {}
+    for name, data in summary.get("configs", {}).items():
+        try:
+            config = ExperimentConfig.model_validate(data)
+        except ValueError:
+            continue
+        policy = (
+            "the behaviour policy with the exploration of the moment (ε or σ)"
+            if config.eval_policy == "behaviour"
+            else "the deterministic policy"
+        )
+        start = config.task_spec().evaluation_kwargs.get("start")
+        where = (
+            f"{config.eval_starts} episodes from the task's {start} start"
+            if start
+            else f"{config.eval_starts} randomised starts"
+        )
+        ways.setdefault(f"{policy}, {where}, every {config.eval_interval} episodes", []).append(
+            name
+        )
+    if not ways:
+        return ""
+    if len(ways) == 1:
+        return f"Evaluation: {next(iter(ways))}."
+    return "Evaluation: " + "; ".join(f"{', '.join(v)}: {k}" for k, v in ways.items()) + "."
+
+
 def _config_section(summary: dict[str, Any]) -> str:
     defaults = ExperimentConfig().model_dump(mode="json")
     parts = []
@@ -337,9 +369,7 @@ written {when}</div>
 <h2>Method</h2>
 <p class="note">{html.escape(summary.get("stats_method", ""))} Verdicts are decided by where
 the 95% CIs lie (flexrl_core/studies/verdicts.py states each rule); "pending" while a run
-the claim needs has not finished. Evaluation: the deterministic policy from
-<i>eval_starts</i> randomised starts every <i>eval_interval</i> episodes (thesis Fig. 7 and 8
-captions).</p>
+the claim needs has not finished. {html.escape(_evaluation_text(summary))}</p>
 <h2>Config</h2>
 {_config_section(summary)}
 <h2>Versions</h2>
