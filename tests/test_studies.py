@@ -92,6 +92,25 @@ def test_builtin_studies_expand_at_every_scale():
                 assert c.experiments >= (5 if scale != "smoke" else 2)
 
 
+def test_beyond_studies_run_at_their_figures_medium_scale():
+    """beyond-twocartpoles and beyond-reacher compare against fig7's and fig8's baselines:
+    at medium scale their normal and flexible variants are those figures' configs (the
+    Reacher's once ran 1000-step episodes, four times fig8's, evaluated half as often)."""
+    fields = ("experiments", "episodes", "episode_steps", "eval_interval", "eval_starts")
+    for beyond, figure, flexible in (
+        ("beyond-twocartpoles", "fig7", "flexible"),
+        ("beyond-reacher", "fig8", "flexible-switch=50"),
+    ):
+        ours, theirs = (
+            expand(builtin_study(beyond), "medium"),
+            expand(builtin_study(figure), "medium"),
+        )
+        for a, b in (("normal", "normal"), ("flexible", flexible)):
+            got = {f: getattr(ours[a], f) for f in fields}
+            assert got == {f: getattr(theirs[b], f) for f in fields}, (beyond, a)
+            assert ours[a].curriculum == theirs[b].curriculum
+
+
 def test_fig8_sweeps_the_switch_episode():
     configs = expand(builtin_study("fig8"), "thesis")
     assert list(configs) == ["normal", "flexible-switch=50", "flexible-switch=80"]

@@ -294,9 +294,11 @@ BEYOND_REACHER = Study(
         "medium": Scale(
             seeds=5,
             episodes=120,
+            episode_steps=250,
+            eval_interval=5,
             note="fig8's medium scale for every variant: 5 seeds (thesis 30) x 120 episodes "
-            "(thesis 300), switch kept at 50. Nine variants: several hours on a shared "
-            "2-core CPU, not run here.",
+            "(thesis 300) of 250 steps (5 s), switch kept at 50, evaluation every 5 "
+            "episodes from 10 starts. Nine variants: about 13 min of one core each.",
         )
     },
 )
