@@ -391,6 +391,39 @@ class Problem(NamedTuple):
 
 
 _FIELDS = frozenset(ExperimentConfig.model_fields)
+
+# Fields added after runs were first stored whose defaults do exactly what those runs did:
+# chapter 2's learners (issue 14; used only by their own algorithms, or 1.0 / 0 / "greedy",
+# which leave DDPG as it was) and issue 15's methods (all off by default). A stored config
+# that lacks only these describes the same experiment as today's with their defaults:
+# ``flexrl_core.studies.runner.finished_twin`` reuses such runs. Checked: fig8's flexible
+# config trained by the code before issue 15 and by today's gives bit-identical actions
+# across a switch. ``actor_preact_penalty`` (0.01) and ``precision`` are not here: runs
+# stored before they existed trained without the penalty.
+NEUTRAL_WHEN_ABSENT = frozenset(
+    {
+        "alpha",
+        "critic_freeze_earlier",
+        "discrete_actions",
+        "distill_decay_episodes",
+        "distill_weight",
+        "epsilon",
+        "eval_policy",
+        "exploration_decay",
+        "model_lr",
+        "noise_decay_episodes",
+        "noise_schedule",
+        "noise_sigmas",
+        "rbf_per_dim",
+        "rbf_width",
+        "replay_at_switch",
+        "replay_old_fraction",
+        "target_update_steps",
+        "teacher",
+        "trace_lambda",
+    }
+)
+assert NEUTRAL_WHEN_ABSENT <= _FIELDS
 _STAGE = re.compile(r"^curriculum stage (\d+)")
 
 

@@ -402,15 +402,20 @@ _add(
 )
 _add(
     "pendulum-ddpg-a6",
-    "DDPG on the (θ, θ̇) pendulum as Table A-6 sets it: 15 s episodes, lr 1e-3 / 1e-4, "
-    "2x400 ReLU, hard target copies every 100 steps, noise x0.98 (Example 2.6, "
-    "Figs. 2-22..2-24)",
+    "DDPG on the (θ, θ̇) pendulum as Table A-6 sets it: 15 s episodes, lr actor 1e-4 / "
+    "critic 1e-3 (the table prints them the other way round), 2x400 ReLU, hard target "
+    "copies every 100 steps, noise x0.98 (Example 2.6, Figs. 2-22..2-24)",
     task="pendulum_theta",
     experiments=5,
     episodes=episodes_to_epsilon(0.98),
     gamma=0.99,
-    actor_lr=1e-3,
-    critic_lr=1e-4,
+    # Table A-6 prints α_actor 0.001 and α_critic 0.0001, the reverse of the DDPG paper's
+    # (Lillicrap et al.: actor 1e-4, critic 1e-3). As printed, 2 of 3 seeds balance from rest
+    # by episode 90 and one never swings up; the other way round, 3 of 3 balance by episode
+    # 30, as Example 2.6's "after about 60 episodes". We read the table as swapped; the
+    # fig2-pendulum study runs both (docs/reproduction/README.md, chapter 2).
+    actor_lr=1e-4,
+    critic_lr=1e-3,
     buffer_size=100_000,
     episode_steps=300,  # 15 s
     target_update_steps=100,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -607,3 +608,60 @@ def test_rerun_skips_finished_runs_and_retrains_a_deleted_one(tmp_path):
         assert store.get_run(second.runs["base-critic_lr=0.001"]).status == "finished"
     record = json.loads((second.folder / "study.json").read_text())
     assert len(record["sessions"]) == 2 and record["status"] == "finished"
+
+
+def _renamed(tmp_path: Path, name: str, values: str) -> Path:
+    """The tiny study under another name, sweeping the critic learning rate over ``values``."""
+    path = tmp_path / f"{name}.toml"
+    text = TINY.format(episodes=2, steps=10).replace('name = "tiny"', f'name = "{name}"')
+    text = text[: text.index("[[claims]]")] + text[text.index("[scales.medium]") :]
+    path.write_text(text.replace("values = [1e-3, 3e-4]", f"values = {values}"))
+    return path
+
+
+def test_a_study_reuses_a_finished_run_of_the_same_config_and_only_that(tmp_path):
+    first = run_study(load_study(tiny_study(tmp_path, episodes=2, steps=10)), "medium", tmp_path)
+    shared = first.runs["base-critic_lr=0.001"]
+    with RunStore(tmp_path) as store:
+        before = {r.id: r.updated_at for r in store.list_runs()}
+    second = run_study(load_study(_renamed(tmp_path, "other", "[1e-3, 1e-4]")), "medium", tmp_path)
+    assert second.status == "finished"
+    assert second.runs["base-critic_lr=0.001"] == shared  # the same config: not trained again
+    record = json.loads((second.folder / "study.json").read_text())
+    assert record["reused"] == {
+        "base-critic_lr=0.001": {
+            "run": shared,
+            "name": f"{first.study_id}/base-critic_lr=0.001",
+            "study": first.study_id,
+        }
+    }
+    with RunStore(tmp_path) as store:
+        assert store.get_run(shared).updated_at == before[shared]
+        new = second.runs["base-critic_lr=0.0001"]
+        assert new not in before and store.get_run(new).status == "finished"
+    assert second.summary["variants"][0]["final_mean"] == first.summary["variants"][0]["final_mean"]
+    # --no-reuse trains its own
+    fresh = run_study(
+        load_study(_renamed(tmp_path, "fresh", "[1e-3]")), "medium", tmp_path, reuse=False
+    )
+    assert fresh.runs["base-critic_lr=0.001"] not in (shared, new)
+
+
+def test_a_run_stored_without_a_field_that_changes_training_is_not_reused(tmp_path):
+    """A config stored by a version that lacked a field is the same experiment only if the
+    field's default does what that version did (config.NEUTRAL_WHEN_ABSENT): issue 15's
+    teacher is; the actor's pre-activation penalty, added with a nonzero default, is not."""
+    first = run_study(load_study(tiny_study(tmp_path, episodes=2, steps=10)), "medium", tmp_path)
+    old, older = first.runs["base-critic_lr=0.001"], first.runs["base-critic_lr=0.0003"]
+    db = sqlite3.connect(tmp_path / "flexrl.db")
+    for run_id, field in ((old, "teacher"), (older, "actor_preact_penalty")):
+        config = json.loads(
+            db.execute("SELECT config FROM runs WHERE id = ?", (run_id,)).fetchone()[0]
+        )
+        del config[field]
+        db.execute("UPDATE runs SET config = ? WHERE id = ?", (json.dumps(config), run_id))
+    db.commit()
+    db.close()
+    second = run_study(load_study(_renamed(tmp_path, "later", "[1e-3, 3e-4]")), "medium", tmp_path)
+    assert second.runs["base-critic_lr=0.001"] == old
+    assert second.runs["base-critic_lr=0.0003"] != older

@@ -352,13 +352,20 @@ FIG2_PENDULUM = Study(
     title="Pendulum swing-up: DQN against DDPG",
     figure="Figs. 2-18, 2-24",
     comparison="DQN (Example 2.4, Table A-4; target copied every 100 steps, not 10) and "
-    "DDPG as Table A-6 sets it (Example 2.6) on the (θ, θ̇) pendulum, evaluated from rest "
-    "hanging down; both over 10 s episodes so their returns compare",
+    "DDPG as Table A-6 sets it (Example 2.6; actor 1e-4, critic 1e-3, and as printed, "
+    "1e-3 and 1e-4) on the (θ, θ̇) pendulum, evaluated from rest hanging down; all over "
+    "10 s episodes so their returns compare",
     variants=(
         Variant("dqn", "pendulum-dqn", label="DQN"),
         # Table A-6 has 15 s episodes; 10 s here, as DQN's, so that both returns count the
         # same 200 steps (the thesis plots each against its own scale)
         Variant("ddpg", "pendulum-ddpg-a6", {"episode_steps": 200}, label="DDPG (A-6)"),
+        Variant(
+            "ddpg-as-printed",
+            "pendulum-ddpg-a6",
+            {"episode_steps": 200, "actor_lr": 1e-3, "critic_lr": 1e-4},
+            label="DDPG, Table A-6's rates as printed",
+        ),
     ),
     claims=(
         Claim(

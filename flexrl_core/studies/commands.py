@@ -99,6 +99,7 @@ def cmd_study(args: argparse.Namespace) -> int:
             device=args.device,
             torch_threads=args.torch_threads,
             log=log,
+            reuse=not args.no_reuse,
         )
     except StudyError as exc:
         _err("study", str(exc))
@@ -137,6 +138,12 @@ def add_study(sub: Any) -> None:
         help="run each variant as a Ray Tune trial (needs `pip install flexrl[ray]`)",
     )
     p.add_argument("--device", help="auto, cpu or cuda (how runs execute; not in the id)")
+    p.add_argument(
+        "--no-reuse",
+        action="store_true",
+        help="train every variant, even where a finished run in the data folder has the "
+        "same config (by default that run is reused)",
+    )
     p.add_argument("--torch-threads", type=int, metavar="N", help="torch threads per run")
     p.add_argument("--json", action="store_true", help="print one final JSON line to stdout")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines on stderr")

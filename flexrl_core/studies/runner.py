@@ -6,6 +6,13 @@ status, wall time; written atomically), ``summary.json`` (statistics and verdict
 ``report.html``. Its runs are ordinary runs, named ``<study_id>/<variant>``. Running the
 same study again (same definition and scale, hence the same id) skips finished runs,
 resumes interrupted or cancelled ones from their newest checkpoint, and starts the rest.
+
+A variant whose config (all but its name, device and torch threads) equals a finished run's
+in the same data folder reuses that run instead of training it again: a config and its
+seeds fix the numbers (runs are deterministic on one device; fig8's normal DDPG and
+beyond-reacher's, trained a session apart, agree to the last bit). ``study.json`` records
+each reused run under ``reused``; ``reuse=False`` (``flexrl study --no-reuse``) trains
+every variant itself.
 """
 
 from __future__ import annotations
@@ -19,8 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flexrl_core.config import ExperimentConfig
-from flexrl_core.store import STARTABLE, RunStore, UnknownRunError
+from flexrl_core.config import NEUTRAL_WHEN_ABSENT, ExperimentConfig
+from flexrl_core.store import STARTABLE, RunRecord, RunStore, UnknownRunError
 from flexrl_core.studies.spec import Study, StudyError, expand, study_id
 
 STUDY_FILE, SUMMARY_FILE, REPORT_FILE = "study.json", "summary.json", "report.html"
@@ -109,6 +116,28 @@ def create_tagged_run(store: RunStore, config: ExperimentConfig, name: str, sid:
     return store.create_run(config, name=name, study=sid).id
 
 
+# How a run executes or is labelled, not what it computes (left out of a reuse match).
+_EXECUTION_FIELDS = {"name", "device", "torch_threads"}
+
+
+def finished_twin(store: RunStore, config: ExperimentConfig) -> RunRecord | None:
+    """A finished run in ``store`` whose config equals ``config`` in every field that
+    shapes its numbers, the newest first; ``None`` if there is none. A config stored
+    before some fields existed matches only if every field it lacks is one whose default
+    does what runs did before it (``config.NEUTRAL_WHEN_ABSENT``)."""
+    want = config.model_dump(mode="json", exclude=_EXECUTION_FIELDS)
+    for run in store.list_runs(status=DONE):
+        if set(want) - set(run.config) - NEUTRAL_WHEN_ABSENT:
+            continue  # trained by a version without a field that changes what a run does
+        try:
+            stored = ExperimentConfig.model_validate(run.config)
+        except ValueError:
+            continue
+        if stored.model_dump(mode="json", exclude=_EXECUTION_FIELDS) == want:
+            return run
+    return None
+
+
 def refresh_definition(record: dict[str, Any], study: Study) -> dict[str, Any]:
     """The same id means the same configs: the texts and claims of ``study`` (today's
     definition) replace the stored ones, so a report judges today's claims."""
@@ -150,8 +179,10 @@ class StudyRunner:
         device: str | None = None,
         torch_threads: int | None = None,
         log: Callable[[str], None] | None = None,
+        reuse: bool = True,
     ) -> None:
         self.study, self.scale = study, scale
+        self.reuse = reuse
         self.data_dir = Path(data_dir)
         self.configs = expand(study, scale)
         self.study_id = study_id(study, scale, self.configs)
@@ -217,9 +248,23 @@ class StudyRunner:
         return out
 
     def ensure_runs(self, store: RunStore) -> dict[str, str]:
-        """Create (queued, in study.json before any training) every run not yet made."""
+        """Create (queued, in study.json before any training) every run not yet made, or
+        take a finished run of the same config (see the module docstring)."""
         for variant, config in self.configs.items():
             if variant not in self.record["runs"]:
+                twin = finished_twin(store, config) if self.reuse else None
+                if twin is not None:
+                    self.record["runs"][variant] = twin.id
+                    self.record.setdefault("reused", {})[variant] = {
+                        "run": twin.id,
+                        "name": twin.name,
+                        "study": twin.study,
+                    }
+                    self.log(
+                        f"{self.study_id}: {variant} reuses finished run {twin.id} ({twin.name})"
+                    )
+                    self.save()
+                    continue
                 cfg = runtime_config(config, self.device, self.threads)
                 name = f"{self.study_id}/{variant}"
                 self.record["runs"][variant] = create_tagged_run(store, cfg, name, self.study_id)
@@ -244,6 +289,7 @@ class StudyRunner:
                     "process; wait for it or stop it first"
                 )
             self.ensure_runs(store)
+            plan = self.plan(store)  # reused runs are finished: skipped
         todo = [v for v, p in plan.items() if p in ("start", "resume")]
         for v, p in plan.items():
             self.log(f"{self.study_id}: {v} ({self.record['runs'][v]}): {p}")
@@ -312,11 +358,12 @@ def run_study(
     device: str | None = None,
     torch_threads: int | None = None,
     log: Callable[[str], None] | None = None,
+    reuse: bool = True,
 ) -> StudyOutcome:
     """Run (or resume) ``study`` at ``scale`` in ``data_dir``; ``ray`` is ``None`` (in
     process), ``"auto"`` (a local Ray, or the cluster ``RAY_ADDRESS`` names) or an address."""
     runner = StudyRunner(
-        study, scale, data_dir, device=device, torch_threads=torch_threads, log=log
+        study, scale, data_dir, device=device, torch_threads=torch_threads, log=log, reuse=reuse
     )
     backend = None
     if ray is not None:
