@@ -174,6 +174,21 @@ def test_ddpg_a6_hard_copies_targets_every_100_updates_and_decays_its_noise() ->
     assert trainer.noise.sigma == pytest.approx(0.3 * 0.98**10)
 
 
+@pytest.mark.slow
+def test_ddpg_a6_swings_up_and_balances_from_rest_within_40_episodes() -> None:
+    """Example 2.6: "after about 60 episodes the agent has found a policy that swings the
+    pendulum up and keeps it balanced". With Table A-6's learning rates read as swapped
+    (actor 1e-4, critic 1e-3; see presets.py) every seed balances from rest by episode 30
+    (measured, 10 s episodes); as printed, one seed of three never swings up. 10 s episodes
+    here (the preset's are 15 s) to halve the test's cost."""
+    config = preset("pendulum-ddpg-a6").with_overrides(
+        experiments=3, episodes=40, episode_steps=200, eval_interval=40, eval_starts=2,
+        torch_threads=1,
+    )  # fmt: skip
+    share = upright_share_from_rest(train(config).agent, 200)
+    assert (share >= 0.9).all(), share
+
+
 # -- MLAC (Alg. 8, Table A-5) --------------------------------------------------------------
 def test_mlac_features_are_normalised_rbfs_with_exact_gradients() -> None:
     from flexrl_core.agents.mlac import MLACLearners
