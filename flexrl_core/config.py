@@ -157,8 +157,9 @@ class ExperimentConfig(BaseModel):
     """MLAC: step size of the process model, Table A-5."""
     eval_policy: Literal["greedy", "behaviour"] = "greedy"
     """``greedy``: evaluate the deterministic policy (thesis Figs. 7, 8). ``behaviour``:
-    the ε-greedy policy at the current ε, as the captions of Figs. 2-8..2-18 say ("the
-    stochastic policy is evaluated")."""
+    the ε-greedy policy at the current ε (MLAC: its Gaussian σ), as the captions of
+    Figs. 2-8..2-21 say ("the stochastic policy is evaluated"); chapter 2's learners only
+    (DDPG evaluates its deterministic policy)."""
 
     eval_interval: int = Field(10, ge=1, le=1_000_000)
     """Evaluate every this many episodes (thesis Fig. 7 and 8 captions)."""
@@ -237,6 +238,11 @@ class ExperimentConfig(BaseModel):
             )
         if self.algorithm in CHAPTER_2 and self.curriculum is not None:
             raise ValueError(f"algorithm {self.algorithm!r} takes no curriculum")
+        if self.eval_policy == "behaviour" and self.algorithm not in CHAPTER_2:
+            raise ValueError(
+                f"eval_policy 'behaviour' is for chapter 2's learners ({', '.join(CHAPTER_2)}); "
+                f"algorithm {self.algorithm!r} evaluates its deterministic policy (greedy)"
+            )
         if self.algorithm == "decentralized":
             if not spec.subtasks:
                 raise ValueError(
@@ -398,8 +404,9 @@ _FIELDS = frozenset(ExperimentConfig.model_fields)
 # that lacks only these describes the same experiment as today's with their defaults:
 # ``flexrl_core.studies.runner.finished_twin`` reuses such runs. Checked: fig8's flexible
 # config trained by the code before issue 15 and by today's gives bit-identical actions
-# across a switch. ``actor_preact_penalty`` (0.01) and ``precision`` are not here: runs
-# stored before they existed trained without the penalty.
+# across a switch. ``actor_preact_penalty`` (0.01) is not here: runs stored before it
+# existed trained without the penalty. Reuse trusts that the training code did not change
+# what a config means; after such a change, ``flexrl study --no-reuse``.
 NEUTRAL_WHEN_ABSENT = frozenset(
     {
         "alpha",
@@ -421,6 +428,7 @@ NEUTRAL_WHEN_ABSENT = frozenset(
         "target_update_steps",
         "teacher",
         "trace_lambda",
+        "precision",  # fp32, what every run did before bf16 was an option
     }
 )
 assert NEUTRAL_WHEN_ABSENT <= _FIELDS

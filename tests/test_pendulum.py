@@ -245,3 +245,11 @@ def test_ddpg_on_the_theta_pendulum_is_evaluated_from_rest() -> None:
     trainer = Trainer(config)
     obs = trainer.eval_task.reset([np.random.default_rng(s) for s in range(10)])
     np.testing.assert_array_equal(obs, [[-np.pi, 0.0]] * 10)
+
+
+def test_behaviour_evaluation_is_refused_for_ddpg_with_the_field_named() -> None:
+    """Only chapter 2's learners evaluate their exploring policy; a DDPG config asking for
+    it would be evaluated greedily while its report said otherwise."""
+    with pytest.raises(ValueError, match="eval_policy 'behaviour' is for chapter 2's learners"):
+        preset("pendulum-ddpg-a6").with_overrides(eval_policy="behaviour")
+    assert preset("pendulum-dqn").with_overrides(eval_policy="greedy").eval_policy == "greedy"

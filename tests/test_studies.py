@@ -97,7 +97,6 @@ def test_beyond_studies_run_at_their_figures_medium_scale():
     """beyond-twocartpoles and beyond-reacher compare against fig7's and fig8's baselines:
     at medium scale their normal and flexible variants are those figures' configs (the
     Reacher's once ran 1000-step episodes, four times fig8's, evaluated half as often)."""
-    fields = ("experiments", "episodes", "episode_steps", "eval_interval", "eval_starts")
     for beyond, figure, flexible in (
         ("beyond-twocartpoles", "fig7", "flexible"),
         ("beyond-reacher", "fig8", "flexible-switch=50"),
@@ -107,9 +106,8 @@ def test_beyond_studies_run_at_their_figures_medium_scale():
             expand(builtin_study(figure), "medium"),
         )
         for a, b in (("normal", "normal"), ("flexible", flexible)):
-            got = {f: getattr(ours[a], f) for f in fields}
-            assert got == {f: getattr(theirs[b], f) for f in fields}, (beyond, a)
-            assert ours[a].curriculum == theirs[b].curriculum
+            got = ours[a].model_dump(mode="json", exclude={"name"})
+            assert got == theirs[b].model_dump(mode="json", exclude={"name"}), (beyond, a)
 
 
 def test_fig8_sweeps_the_switch_episode():
@@ -628,23 +626,34 @@ def test_a_study_reuses_a_finished_run_of_the_same_config_and_only_that(tmp_path
     assert second.status == "finished"
     assert second.runs["base-critic_lr=0.001"] == shared  # the same config: not trained again
     record = json.loads((second.folder / "study.json").read_text())
-    assert record["reused"] == {
-        "base-critic_lr=0.001": {
-            "run": shared,
-            "name": f"{first.study_id}/base-critic_lr=0.001",
-            "study": first.study_id,
-        }
-    }
+    assert list(record["reused"]) == ["base-critic_lr=0.001"]
+    entry = record["reused"]["base-critic_lr=0.001"]
+    assert entry["run"] == shared and entry["study"] == first.study_id
+    assert entry["name"] == f"{first.study_id}/base-critic_lr=0.001"
+    assert f"base-critic_lr=0.001: run {shared} of {first.study_id}" in (second.report.read_text())
     with RunStore(tmp_path) as store:
         assert store.get_run(shared).updated_at == before[shared]
         new = second.runs["base-critic_lr=0.0001"]
         assert new not in before and store.get_run(new).status == "finished"
-    assert second.summary["variants"][0]["final_mean"] == first.summary["variants"][0]["final_mean"]
-    # --no-reuse trains its own
-    fresh = run_study(
-        load_study(_renamed(tmp_path, "fresh", "[1e-3]")), "medium", tmp_path, reuse=False
+    # --no-reuse trains its own, also where an earlier session of the study reused
+    again = _cli("study", str(tmp_path / "other.toml"), "--scale", "medium", "--no-reuse",
+                 "--quiet", "--json", "--data", str(tmp_path))  # fmt: skip
+    assert again.returncode == 0, again.stderr
+    assert json.loads(again.stdout.splitlines()[-1])["study_id"] == second.study_id
+    record = json.loads((second.folder / "study.json").read_text())
+    own = record["runs"]["base-critic_lr=0.001"]
+    assert "reused" not in record and own not in (shared, new)
+    # a reused run deleted later: the study trains the variant and forgets the reuse
+    third = run_study(load_study(_renamed(tmp_path, "third", "[1e-3]")), "medium", tmp_path)
+    assert third.runs["base-critic_lr=0.001"] in (shared, own)
+    with RunStore(tmp_path) as store:
+        store.delete_run(third.runs["base-critic_lr=0.001"])
+    third_again = run_study(
+        load_study(_renamed(tmp_path, "third", "[1e-3]")), "medium", tmp_path, reuse=False
     )
-    assert fresh.runs["base-critic_lr=0.001"] not in (shared, new)
+    record = json.loads((third_again.folder / "study.json").read_text())
+    assert "reused" not in record
+    assert third_again.runs["base-critic_lr=0.001"] not in (shared, own)
 
 
 def test_a_run_stored_without_a_field_that_changes_training_is_not_reused(tmp_path):

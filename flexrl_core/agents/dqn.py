@@ -72,7 +72,9 @@ class DQNLearners:
         self.updates += 1
         with torch.no_grad():
             if self.copy_every:
-                if self.updates % self.copy_every == 0:  # a hard copy (Alg. 7's C' = C)
+                if (
+                    self.updates % self.copy_every == 0
+                ):  # a hard copy every C updates (Mnih et al.; Alg. 7 as printed omits it)
                     for t, p in zip(self.target.parameters(), self.net.parameters(), strict=True):
                         t.copy_(p)
             else:

@@ -195,6 +195,7 @@ def summarize_curves(
             "wall_s": record.get("wall_s", 0.0),
             "session_running_s": _open_session_s(record),
             "sessions": record.get("sessions", []),
+            "reused": record.get("reused", {}),
             "created_at": record.get("created_at"),
             "summarized_at": time.time(),
             "stats_method": STATS_METHOD,

@@ -298,7 +298,8 @@ BEYOND_REACHER = Study(
             eval_interval=5,
             note="fig8's medium scale for every variant: 5 seeds (thesis 30) x 120 episodes "
             "(thesis 300) of 250 steps (5 s), switch kept at 50, evaluation every 5 "
-            "episodes from 10 starts. Nine variants: about 13 min of one core each.",
+            "episodes from 10 starts. Nine variants, about 9 min of one core each; run in fig8's "
+            "data folder, normal and flexible reuse fig8's runs.",
         )
     },
 )
@@ -310,27 +311,40 @@ FIG2_MAZE = Study(
     figure="Figs. 2-8, 2-11, 2-14",
     comparison="first-visit Monte Carlo control, SARSA, backward SARSA(λ) (Examples "
     "2.1-2.3, Tables A-1..A-3) and Q-learning (Table A-2's settings) on the maze, each with "
-    "its own ε decay, evaluated with the ε-greedy policy of the moment as the figures are",
+    "its own ε decay, evaluated with the ε-greedy policy of the moment as the figures are "
+    "and, for the claims, greedily",
     variants=(
         Variant("monte-carlo", "maze-monte-carlo", label="Monte Carlo"),
         Variant("sarsa", "maze-sarsa", label="SARSA"),
         Variant("sarsa-lambda", "maze-sarsa-lambda", label="SARSA(λ)"),
         Variant("q-learning", "maze-q-learning", label="Q-learning"),
+        # the same runs' greedy policies: the ε-greedy curves above are partly each
+        # example's own ε decay (ε at episode 600: 0.79, 0.55, 0.09, 0.55); the claims
+        # are about the policy learned, so they are judged on these
+        *(
+            Variant(f"{v}-greedy", f"maze-{v}", {"eval_policy": "greedy"}, label=f"{k}, greedy")
+            for v, k in (
+                ("monte-carlo", "Monte Carlo"),
+                ("sarsa", "SARSA"),
+                ("sarsa-lambda", "SARSA(λ)"),
+                ("q-learning", "Q-learning"),
+            )
+        ),
     ),
     claims=(
         Claim(
             "sarsa-lambda-faster-sarsa",
             "SARSA(λ) converges to the optimal policy faster than SARSA (§2-4-7)",
             "faster",
-            a="sarsa-lambda",
-            b="sarsa",
+            a="sarsa-lambda-greedy",
+            b="sarsa-greedy",
         ),
         Claim(
             "sarsa-lambda-faster-monte-carlo",
             "SARSA(λ) converges to the optimal policy faster than Monte Carlo control (§2-4-7)",
             "faster",
-            a="sarsa-lambda",
-            b="monte-carlo",
+            a="sarsa-lambda-greedy",
+            b="monte-carlo-greedy",
         ),
     ),
     scales={
@@ -340,9 +354,9 @@ FIG2_MAZE = Study(
             eval_interval=10,
             note="10 seeds x 600 episodes for every learner (SARSA(λ)'s own budget, ε to "
             "0.1, is 575; SARSA's and Q-learning's 2301, Monte Carlo's 5755), evaluated "
-            "every 10 episodes from 10 starts: the claims compare learning speed over the "
-            "first 600 episodes, where the thesis's figures show SARSA(λ) converged. A few "
-            "minutes of one core.",
+            "every 10 episodes by 10 episodes from the blue square: the claims compare the "
+            "greedy policies' learning over the first 600 episodes, where the thesis's "
+            "figures show SARSA(λ) converged. A few minutes of one core.",
         )
     },
 )
@@ -356,7 +370,11 @@ FIG2_PENDULUM = Study(
     "1e-3 and 1e-4) on the (θ, θ̇) pendulum, evaluated from rest hanging down; all over "
     "10 s episodes so their returns compare",
     variants=(
-        Variant("dqn", "pendulum-dqn", label="DQN"),
+        # DDPG evaluates its deterministic policy; DQN's greedy one is the like for like.
+        # The thesis evaluates both "stochastic ... until ε is 0.1" (Figs. 2-18, 2-24):
+        # dqn-behaviour is DQN's so.
+        Variant("dqn", "pendulum-dqn", {"eval_policy": "greedy"}, label="DQN, greedy"),
+        Variant("dqn-behaviour", "pendulum-dqn", label="DQN, ε-greedy (Fig. 2-18)"),
         # Table A-6 has 15 s episodes; 10 s here, as DQN's, so that both returns count the
         # same 200 steps (the thesis plots each against its own scale)
         Variant("ddpg", "pendulum-ddpg-a6", {"episode_steps": 200}, label="DDPG (A-6)"),
@@ -389,8 +407,8 @@ FIG2_PENDULUM = Study(
             seeds=5,
             eval_interval=5,
             note="5 seeds x the thesis's 114 episodes (ε or σ x0.98 down to 0.1), evaluated "
-            "every 5 episodes (10 starts at rest). DDPG's episodes are 10 s (Table A-6: "
-            "15 s) so that both learners' returns count the same steps.",
+            "every 5 episodes by 10 episodes from rest. DDPG's episodes are 10 s (Table "
+            "A-6: 15 s) so that both learners' returns count the same steps.",
         )
     },
 )

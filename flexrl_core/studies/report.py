@@ -280,6 +280,23 @@ def _evaluation_text(summary: dict[str, Any]) -> str:
     return "Evaluation: " + "; ".join(f"{', '.join(v)}: {k}" for k, v in ways.items()) + "."
 
 
+def _reuse_text(summary: dict[str, Any]) -> str:
+    """Which variants took a finished run of the same config from another study (the run
+    store's reuse, ``runner.finished_twin``), so a reader knows their numbers were trained
+    then, by the flexrl of that day."""
+    reused = summary.get("reused") or {}
+    if not reused:
+        return ""
+    parts = []
+    for variant, r in reused.items():
+        when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(r.get("created_at") or 0))
+        parts.append(f"{variant}: run {r.get('run')} of {r.get('study') or '—'}, made {when}")
+    return (
+        "Reused, not trained for this study (the same config, finished earlier in this data "
+        "folder): " + "; ".join(parts) + "."
+    )
+
+
 def _config_section(summary: dict[str, Any]) -> str:
     defaults = ExperimentConfig().model_dump(mode="json")
     parts = []
@@ -369,7 +386,8 @@ written {when}</div>
 <h2>Method</h2>
 <p class="note">{html.escape(summary.get("stats_method", ""))} Verdicts are decided by where
 the 95% CIs lie (flexrl_core/studies/verdicts.py states each rule); "pending" while a run
-the claim needs has not finished. {html.escape(_evaluation_text(summary))}</p>
+the claim needs has not finished. {html.escape(_evaluation_text(summary))}
+{html.escape(_reuse_text(summary))}</p>
 <h2>Config</h2>
 {_config_section(summary)}
 <h2>Versions</h2>
@@ -412,6 +430,8 @@ def render_markdown(summary: dict[str, Any]) -> str:
             f"{v.get('verdict', '')} |"
         )
     lines += _against_normal_markdown(summary)
+    if _reuse_text(summary):
+        lines += ["", _reuse_text(summary)]
     return "\n".join(lines) + "\n"
 
 

@@ -235,6 +235,7 @@ class StudyRunner:
                 status = store.get_run(run_id).status
             except UnknownRunError:  # deleted (e.g. in the dashboard): train it anew
                 del self.record["runs"][variant]
+                self.record.get("reused", {}).pop(variant, None)
                 out[variant] = "start"
                 continue
             if status == DONE:
@@ -249,7 +250,11 @@ class StudyRunner:
 
     def ensure_runs(self, store: RunStore) -> dict[str, str]:
         """Create (queued, in study.json before any training) every run not yet made, or
-        take a finished run of the same config (see the module docstring)."""
+        take a finished run of the same config (see the module docstring). Without
+        reuse, variants an earlier session reused get runs of their own."""
+        if not self.reuse:
+            for variant in self.record.pop("reused", {}):
+                self.record["runs"].pop(variant, None)
         for variant, config in self.configs.items():
             if variant not in self.record["runs"]:
                 twin = finished_twin(store, config) if self.reuse else None
@@ -259,6 +264,9 @@ class StudyRunner:
                         "run": twin.id,
                         "name": twin.name,
                         "study": twin.study,
+                        "created_at": twin.created_at,
+                        "device": twin.config.get("device"),
+                        "torch_threads": twin.config.get("torch_threads"),
                     }
                     self.log(
                         f"{self.study_id}: {variant} reuses finished run {twin.id} ({twin.name})"
