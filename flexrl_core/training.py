@@ -176,6 +176,7 @@ class Trainer:
         # setting (zero teacher, cleared memory) both choices train identically.
         self.store_unmasked = self.keep_replay or self.teacher is not None
         self._stage_start = 0  # first episode of the stage being trained
+        self._sigma: float | np.ndarray = config.ou_sigma  # σ before the per-episode decay
 
     # -- checkpoints ----------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -235,17 +236,16 @@ class Trainer:
         t = episode - self._stage_start
         stage = self.agent.stage
         if cfg.noise_sigmas is not None:
-            self.noise.set_sigma(
-                scheduled_sigma(
-                    cfg.noise_sigmas,
-                    self.curriculum.action_groups(),
-                    stage,
-                    t,
-                    start_sigma=cfg.ou_sigma,
-                    schedule=cfg.noise_schedule,
-                    decay_episodes=cfg.noise_decay_episodes,
-                )
+            self._sigma = scheduled_sigma(
+                cfg.noise_sigmas,
+                self.curriculum.action_groups(),
+                stage,
+                t,
+                start_sigma=cfg.ou_sigma,
+                schedule=cfg.noise_schedule,
+                decay_episodes=cfg.noise_decay_episodes,
             )
+            self.noise.set_sigma(self._sigma * cfg.exploration_decay**episode)
         if cfg.distill_weight > 0:
             self.agent.learners.distill_coef = (
                 cfg.distill_weight * float(np.exp(-t / cfg.distill_decay_episodes))
@@ -271,8 +271,11 @@ class Trainer:
         comps = np.zeros((E, len(self.spec.reward_components)))
         loss_sum = torch.zeros(agent.P, device=dev)
         n_updates = 0
-        # exploration decayed per episode (thesis Table A-6: σ x0.98; 1 keeps Table 4's σ)
-        self.noise.sigma = cfg.ou_sigma * cfg.exploration_decay**self.episode
+        # σ of this episode: issue 15's per-action schedule (``schedule``) or ``ou_sigma``,
+        # decayed per episode (thesis Table A-6: x0.98; 1 keeps Table 4's σ). The two
+        # compose: setting ``ou_sigma`` here once overrode the schedule, so that low-noise
+        # presets trained exactly as the thesis's flexible DDPG.
+        self.noise.set_sigma(self._sigma * cfg.exploration_decay**self.episode)
         self.noise.reset(self.steps)
         obs = self.task.reset(self.env_rngs)
         raw = torch.from_numpy(obs.astype(np.float32)).to(dev)  # (E, S), unmasked

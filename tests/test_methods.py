@@ -92,10 +92,31 @@ def test_low_noise_lowers_the_learned_actions_sigma_after_the_switch(twin_curric
     trainer.enter_stage(1)  # switch at episode 2
     np.testing.assert_allclose(trainer.noise.sigma, [0.3, 0.3])
     trainer.schedule(3)
+    trainer.episode = 3
+    trainer.run_episode(learn=False)  # the σ the episode explored with, not only scheduled
     np.testing.assert_allclose(trainer.noise.sigma, [0.175, 0.3])
     trainer.noise.reset(2000)
     x = np.array([trainer.noise.sample()[0] for _ in range(2000)])  # (T, A), experiment 0
     assert x[:, 0].std() < 0.75 * x[:, 1].std()  # OU std ∝ σ: 0.175 / 0.3 = 0.58
+
+
+def test_the_schedule_and_the_per_episode_decay_compose(twin_curriculum):
+    """Table A-6's per-episode decay (``exploration_decay``) multiplies issue 15's per-action
+    σ; once the decay's σ replaced the schedule's in every episode, and the low-noise presets
+    trained exactly as flexible DDPG (measured: bit-identical Reacher curves)."""
+    cfg = twin(
+        twin_curriculum,
+        noise_sigmas=[[0.3, 0.3], [0.1, 0.3]],
+        exploration_decay=0.5,
+    )
+    trainer = Trainer(cfg)
+    trainer.enter_stage(1)
+    trainer.schedule(3)
+    trainer.episode = 3
+    trainer.run_episode(learn=False)
+    np.testing.assert_allclose(trainer.noise.sigma, np.array([0.1, 0.3]) * 0.5**3)
+    low = train(twin(twin_curriculum, noise_sigmas=[[0.3, 0.3], [0.05, 0.3]]))
+    assert low.episode_returns != train(twin(twin_curriculum)).episode_returns
 
 
 # -- 2. a teacher for the actions not yet controlled ------------------------------------------

@@ -289,8 +289,10 @@ def _reuse_text(summary: dict[str, Any]) -> str:
         return ""
     parts = []
     for variant, r in reused.items():
-        when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(r.get("created_at") or 0))
-        parts.append(f"{variant}: run {r.get('run')} of {r.get('study') or '—'}, made {when}")
+        made = ""
+        if r.get("created_at"):
+            made = ", made " + time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(r["created_at"]))
+        parts.append(f"{variant}: run {r.get('run')} of {r.get('study') or '—'}{made}")
     return (
         "Reused, not trained for this study (the same config, finished earlier in this data "
         "folder): " + "; ".join(parts) + "."
