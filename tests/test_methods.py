@@ -357,3 +357,33 @@ def test_summaries_record_the_ratio_per_variant():
     assert by["fast"]["final_difference"]["normal"]["point"] == pytest.approx(
         VARIANT[:, -1].mean() - REFERENCE[:, -1].mean()
     )
+
+
+def test_a_curriculum_reaches_the_threshold_only_in_its_last_stage():
+    """Before the switch a flexible run is evaluated on its stage-0 task (the Reacher's
+    inner link alone outscores two links' threshold): that is not reaching the whole
+    task's return. The summary counts evaluations from the last switch on, and the
+    episodes from the run's start."""
+    early = np.array([[90, 95, 50, 85], [90, 95, 50, 85]], float)  # high in stage 0
+    anywhere = stats.episodes_to_threshold_ratio(early, EPISODES, REFERENCE, EPISODES)
+    assert anywhere.episodes == EPISODES[0] + 1
+    r = stats.episodes_to_threshold_ratio(
+        early, EPISODES, REFERENCE, EPISODES, from_episode=EPISODES[2]
+    )
+    assert r.episodes == EPISODES[3] + 1 and r.ratio.point == (EPISODES[3] + 1) / 20
+    data = {
+        "normal": CurveData(EPISODES, REFERENCE, REFERENCE[:, :, None], ["total"], [], True),
+        "flexible": CurveData(
+            EPISODES, early, early[:, :, None], ["total"], [int(EPISODES[2])], True
+        ),
+    }
+    record = {
+        "study_id": "s",
+        "name": "s",
+        "scale": "smoke",
+        "definition": {"variants": [{"name": "normal"}, {"name": "flexible"}], "claims": []},
+        "configs": ["normal", "flexible"],
+        "runs": {},
+    }
+    by = {v["name"]: v for v in summarize_curves(record, data, {})["variants"]}
+    assert by["flexible"]["episodes_to_threshold_ratio"]["episodes"] == EPISODES[3] + 1

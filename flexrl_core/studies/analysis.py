@@ -29,10 +29,11 @@ STATS_METHOD = (
     "differences between variants resample each variant's seeds independently. Final "
     "return: the last evaluation (mean over the evaluation starts) of each seed. "
     "episodes_to_threshold_ratio (issue 15): training episodes the variant's mean curve "
-    "needs to reach 80% of normal DDPG's final mean return, divided by normal DDPG's own; "
-    "its CI resamples both variants' seeds independently and recomputes the threshold; a "
-    "curve that never reaches it counts the run's episodes (the ratio is then a lower "
-    "bound, marked censored)."
+    "needs to reach 80% of normal DDPG's final mean return, divided by normal DDPG's own, "
+    "counting only evaluations in the variant's last stage (the whole task; the episodes "
+    "count from the run's start); its CI resamples both variants' seeds independently "
+    "and recomputes the threshold; a curve that never reaches it counts the run's "
+    "episodes (the ratio is then a lower bound, marked censored)."
 )
 
 
@@ -224,6 +225,7 @@ def _against_references(
             fraction=THRESHOLD,
             censor=runs.get(name, {}).get("episodes_total"),
             reference_censor=runs.get(REFERENCE, {}).get("episodes_total"),
+            from_episode=int(c.switches[-1]) if len(c.switches) else 0,  # the whole task
         )
         out["episodes_to_threshold_ratio"] = {
             **r.ratio.to_dict(),

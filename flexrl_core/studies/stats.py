@@ -198,11 +198,17 @@ def episodes_to_threshold(
 
 
 def _episodes_to_reach(
-    mean_curves: np.ndarray, episodes: np.ndarray, threshold: np.ndarray, censor: int
+    mean_curves: np.ndarray,
+    episodes: np.ndarray,
+    threshold: np.ndarray,
+    censor: int,
+    from_episode: int = 0,
 ) -> np.ndarray:
     """Training episodes done (evaluated episode + 1) when each ``(R, points)`` mean curve
-    first reaches its ``threshold`` (R,); ``censor`` where it never does."""
-    hit = mean_curves >= threshold[:, None]  # (R, points)
+    first reaches its ``threshold`` (R,) at an evaluation from ``from_episode`` on;
+    ``censor`` where it never does."""
+    counts = np.asarray(episodes) >= from_episode  # (points,)
+    hit = (mean_curves >= threshold[:, None]) & counts  # (R, points)
     first = hit.argmax(axis=1)
     done = np.asarray(episodes, dtype=float)[first] + 1.0
     return np.where(hit.any(axis=1), done, float(censor))
@@ -227,6 +233,7 @@ def episodes_to_threshold_ratio(
     fraction: float = 0.8,
     censor: int | None = None,
     reference_censor: int | None = None,
+    from_episode: int = 0,
     confidence: float = CONFIDENCE,
     n_resamples: int = N_RESAMPLES,
     seed: int = SEED,
@@ -242,7 +249,12 @@ def episodes_to_threshold_ratio(
     seeds independently (stratified by group, as :func:`difference_ci`): each resample
     recomputes the threshold from the resampled reference, both mean curves and both
     crossing episodes. ``curves is reference`` (the reference against itself) gives 1 with
-    no spread: both sides are the same seeds, not independent groups."""
+    no spread: both sides are the same seeds, not independent groups.
+
+    ``from_episode``: the variant's evaluations before it count only from there (its last
+    stage's start): before, a curriculum evaluates a smaller task on its own reward (the
+    Reacher's inner link alone scores above two links' threshold), which is not reaching
+    the whole task's return. The episodes are still counted from the run's start."""
     x = np.asarray(curves, dtype=float)
     ref = np.asarray(reference, dtype=float)
     ep, ref_ep = np.asarray(episodes), np.asarray(reference_episodes)
@@ -254,7 +266,7 @@ def episodes_to_threshold_ratio(
         m_x = x[ia].mean(axis=1)  # (R, points)
         m_ref = ref[ib].mean(axis=1)
         thr = fraction * m_ref[:, -1]  # (R,)
-        n_x = _episodes_to_reach(m_x, ep, thr, c_x)
+        n_x = _episodes_to_reach(m_x, ep, thr, c_x, from_episode)
         n_ref = _episodes_to_reach(m_ref, ref_ep, thr, c_ref)
         return n_x / n_ref, n_x, n_ref
 
@@ -262,7 +274,7 @@ def episodes_to_threshold_ratio(
     r0, n_x0, n_ref0 = ratios(ia0, ib0)
     point = float(r0[0])
     thr0 = float(fraction * ref.mean(axis=0)[-1])
-    reached = bool((x.mean(axis=0) >= thr0).any())
+    reached = bool(((x.mean(axis=0) >= thr0) & (ep >= from_episode)).any())
     interval = Interval(point, point, point)
     same = curves is reference  # a variant against itself: the same seeds, exactly 1
     if min(x.shape[0], ref.shape[0]) >= 2 and not same:
