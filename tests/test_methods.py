@@ -387,3 +387,32 @@ def test_a_curriculum_reaches_the_threshold_only_in_its_last_stage():
     }
     by = {v["name"]: v for v in summarize_curves(record, data, {})["variants"]}
     assert by["flexible"]["episodes_to_threshold_ratio"]["episodes"] == EPISODES[3] + 1
+
+
+def test_a_reference_that_did_not_learn_is_flagged_in_the_summary_and_report():
+    """TwoCartpoles at medium scale: normal DDPG's curve is flat, at 80% of its final return
+    from its first evaluation, so every ratio against it is one evaluation interval."""
+    from flexrl_core.studies.report import _ratio_caveat
+
+    flat = np.full((3, 4), 75.0) + np.arange(3)[:, None]
+
+    def summary(reference):
+        data = {
+            "normal": CurveData(EPISODES, reference, reference[:, :, None], ["total"], [], True),
+            "fast": CurveData(EPISODES, VARIANT, VARIANT[:, :, None], ["total"], [], True),
+        }
+        record = {
+            "study_id": "s",
+            "name": "s",
+            "scale": "smoke",
+            "definition": {"variants": [{"name": "normal"}, {"name": "fast"}], "claims": []},
+            "configs": ["normal", "fast"],
+            "runs": {},
+        }
+        return summarize_curves(record, data, {})
+
+    learned, flat_summary = summary(REFERENCE), summary(flat)
+    assert learned["variants"][0]["episodes_to_threshold_ratio"]["reference_learned"] is True
+    assert _ratio_caveat(learned) == ""
+    assert flat_summary["variants"][0]["episodes_to_threshold_ratio"]["reference_learned"] is False
+    assert "did not learn in this run" in _ratio_caveat(flat_summary)

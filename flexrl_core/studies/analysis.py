@@ -234,6 +234,9 @@ def _against_references(
             "episodes": r.episodes,
             "reference_episodes": r.reference_episodes,
             "censored": r.censored,
+            # False: normal DDPG was at 80% of its final return at its first evaluation
+            # (it did not learn), so the ratio says nothing about learning speed
+            "reference_learned": bool(r.reference_episodes > float(ref.episodes[0]) + 1.0),
         }
     out["final_difference"] = {
         other: stats.difference_ci(c.final, curves[other].final).to_dict()

@@ -169,6 +169,22 @@ def _ratio(d: dict[str, Any] | None) -> str:
     return ("≥ " if d.get("censored") else "") + _ci(d)
 
 
+def _ratio_caveat(summary: dict[str, Any]) -> str:
+    """A warning where normal DDPG itself did not learn: its mean curve was at 80% of its
+    final return at its first evaluation, so every variant's ratio against it is a ratio
+    to one evaluation interval, not a measure of learning speed."""
+    for v in summary.get("variants", []):
+        r = v.get("episodes_to_threshold_ratio") or {}
+        if v.get("name") == r.get("reference") and r.get("reference_learned") is False:
+            return (
+                f"Normal DDPG's mean curve was at 80% of its final return ({num(r['threshold'])}) "
+                f"at its first evaluation, after {r['reference_episodes']:g} episodes: it did "
+                "not learn in this run, so episodes_to_threshold_ratio measures no learning "
+                "speed here; compare the final returns."
+            )
+    return ""
+
+
 def _badge(verdict: str) -> str:
     color = VERDICT_COLORS.get(verdict, "#57606a")
     return f'<span class="badge" style="background:{color}">{html.escape(verdict)}</span>'
@@ -218,7 +234,8 @@ def _summary_table(summary: dict[str, Any]) -> str:
     note = (
         f"<p class='note'>80% threshold: {num(thr)} (80% of the best variant's final mean). "
         "AUC: area under the mean-per-seed curve divided by the episode span (the mean "
-        "return over training). Episodes are 0-based, as stored.</p>"
+        f"return over training). Episodes are 0-based, as stored. "
+        f"{html.escape(_ratio_caveat(summary))}</p>"
         if thr is not None
         else ""
     )
@@ -432,6 +449,8 @@ def render_markdown(summary: dict[str, Any]) -> str:
             f"{v.get('verdict', '')} |"
         )
     lines += _against_normal_markdown(summary)
+    if _ratio_caveat(summary):
+        lines += ["", _ratio_caveat(summary)]
     if _reuse_text(summary):
         lines += ["", _reuse_text(summary)]
     return "\n".join(lines) + "\n"
