@@ -359,6 +359,18 @@ def test_summaries_record_the_ratio_per_variant():
     )
 
 
+def _record(data: dict) -> dict:
+    """A study record naming the variants of ``data``, for ``summarize_curves``."""
+    return {
+        "study_id": "s",
+        "name": "s",
+        "scale": "smoke",
+        "definition": {"variants": [{"name": n} for n in data], "claims": []},
+        "configs": list(data),
+        "runs": {},
+    }
+
+
 def test_a_curriculum_reaches_the_threshold_only_in_its_last_stage():
     """Before the switch a flexible run is evaluated on its stage-0 task (the Reacher's
     inner link alone outscores two links' threshold): that is not reaching the whole
@@ -377,15 +389,7 @@ def test_a_curriculum_reaches_the_threshold_only_in_its_last_stage():
             EPISODES, early, early[:, :, None], ["total"], [int(EPISODES[2])], True
         ),
     }
-    record = {
-        "study_id": "s",
-        "name": "s",
-        "scale": "smoke",
-        "definition": {"variants": [{"name": "normal"}, {"name": "flexible"}], "claims": []},
-        "configs": ["normal", "flexible"],
-        "runs": {},
-    }
-    by = {v["name"]: v for v in summarize_curves(record, data, {})["variants"]}
+    by = {v["name"]: v for v in summarize_curves(_record(data), data, {})["variants"]}
     assert by["flexible"]["episodes_to_threshold_ratio"]["episodes"] == EPISODES[3] + 1
 
 
@@ -401,15 +405,7 @@ def test_a_reference_that_did_not_learn_is_flagged_in_the_summary_and_report():
             "normal": CurveData(EPISODES, reference, reference[:, :, None], ["total"], [], True),
             "fast": CurveData(EPISODES, VARIANT, VARIANT[:, :, None], ["total"], [], True),
         }
-        record = {
-            "study_id": "s",
-            "name": "s",
-            "scale": "smoke",
-            "definition": {"variants": [{"name": "normal"}, {"name": "fast"}], "claims": []},
-            "configs": ["normal", "fast"],
-            "runs": {},
-        }
-        return summarize_curves(record, data, {})
+        return summarize_curves(_record(data), data, {})
 
     learned, flat_summary = summary(REFERENCE), summary(flat)
     assert learned["variants"][0]["episodes_to_threshold_ratio"]["reference_learned"] is True

@@ -155,15 +155,18 @@ def get_event_kinds() -> EventKindsOut:
     return EventKindsOut(kinds=event_kinds(), end=STREAM_END)
 
 
+MetricKind = Annotated[
+    Literal["eval", "train"],
+    Query(description="eval: the thesis's evaluations; train: every training episode"),
+]
+
+
 @router.get("/{run_id}/metrics", response_model=MetricsOut, responses={404: {}})
 def get_metrics(
     run: RunDep,
     store: StoreDep,
     jobs: JobsDep,
-    kind: Annotated[
-        Literal["eval", "train"],
-        Query(description="eval: the thesis's evaluations; train: every training episode"),
-    ] = "eval",
+    kind: MetricKind = "eval",
 ) -> MetricsOut:
     """A run's learning curve, aggregated across experiments at every point."""
     last_seq = jobs.progress.last_seq(run.id)  # before the metrics: a stream from here
@@ -190,10 +193,7 @@ def get_metrics(
 def get_metrics_csv(
     run: RunDep,
     store: StoreDep,
-    kind: Annotated[
-        Literal["eval", "train"],
-        Query(description="eval: the thesis's evaluations; train: every training episode"),
-    ] = "eval",
+    kind: MetricKind = "eval",
 ) -> PlainTextResponse:
     """A run's learning curve as CSV (issue 13 item 9): one row per point, the same numbers
     as ``/metrics``. ``episode`` is the 0-based index, ``episodes_trained`` the number

@@ -449,10 +449,9 @@ def render_markdown(summary: dict[str, Any]) -> str:
             f"{v.get('verdict', '')} |"
         )
     lines += _against_normal_markdown(summary)
-    if _ratio_caveat(summary):
-        lines += ["", _ratio_caveat(summary)]
-    if _reuse_text(summary):
-        lines += ["", _reuse_text(summary)]
+    lines += [
+        p for text in (_ratio_caveat(summary), _reuse_text(summary)) if text for p in ("", text)
+    ]
     return "\n".join(lines) + "\n"
 
 
