@@ -485,7 +485,10 @@ def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path
     ray = pytest.importorskip("ray")
     import threading
 
-    study = load_study(tiny_study(tmp_path, episodes=6, steps=60))
+    # 10 episodes, killed while no run has 5 recorded: the store lags the trials by an
+    # episode or two, so the victim still has several left (with 6 episodes a kill could
+    # land as a trial reported its last one, and it was not retried: seen under load)
+    study = load_study(tiny_study(tmp_path, episodes=10, steps=60))
     local = run_study(study, "medium", tmp_path / "local", torch_threads=1)
     killed: list[int] = []
 
@@ -527,7 +530,7 @@ def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path
             assert [x[:3] for x in ma] == [x[:3] for x in mb]  # every episode recorded
             if len(starts) > 1:  # the killed trial: retried from a checkpoint, not from 0
                 resumed += 1
-                assert starts[0] == 0 and 0 < starts[-1] <= 6
+                assert starts[0] == 0 and 0 < starts[-1] <= 10
             else:
                 assert ma == mb  # same seeds, same numbers, recorded by the driver
             tags = {c.tag for c in b.checkpoints(rb)}
