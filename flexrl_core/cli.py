@@ -48,9 +48,9 @@ from flexrl_core.store import RunRecord, RunStore, StoreError, default_data_dir
 from flexrl_core.studies.commands import add_report, add_studies, add_study
 
 REPLAY_NOTE = (
-    "The replay memory is not checkpointed: a resumed run re-enters its stage with an "
-    "empty memory and warm-up episodes, as at a stage switch (thesis §4-2), so it does not "
-    "continue bit-for-bit as an uninterrupted run would."
+    "The latest checkpoint holds everything the next episode depends on (replay memory, "
+    "optimiser moments, every generator), so a resumed run continues bit for bit as if it "
+    "had never stopped, whether it was stopped by Ctrl-C, a kill or a full disk."
 )
 
 
@@ -181,7 +181,12 @@ def _run_training(args: argparse.Namespace, run: RunRecord, config: ExperimentCo
     try:
         with _stop_on_signals(stop, view.say):
             result = train(
-                config, data_dir=args.data_dir, on_event=view.on_event, stop=stop, run_id=run.id
+                config,
+                data_dir=args.data_dir,
+                on_event=view.on_event,
+                stop=stop,
+                run_id=run.id,
+                keep_resume=getattr(args, "keep_resume", 1),
             )
         status = result.status
     except KeyboardInterrupt:
@@ -205,7 +210,10 @@ def _run_training(args: argparse.Namespace, run: RunRecord, config: ExperimentCo
         n = summary.episode + 1
         line += f"; evaluation at episode {n}: {summary.mean:.1f} ± {summary.std:.1f}"
     if final.status in ("cancelled", "interrupted"):
-        line += f". `flexrl resume {final.id}` continues it."
+        if final.error and "flexrl resume" in final.error:
+            line += f": {final.error}"
+        else:
+            line += f". `flexrl resume {final.id}` continues it."
     elif final.error:
         line += f": {final.error.splitlines()[0]}"
     print(line, file=sys.stderr)
@@ -451,6 +459,7 @@ def _add_train(sub: Any) -> None:
     p.add_argument(
         "--dry-run", action="store_true", help="print the validated config as TOML and exit"
     )
+    _add_keep_resume(p)
     add_data_option(p)
     p.set_defaults(func=cmd_train)
 
@@ -482,8 +491,27 @@ def _add_resume(sub: Any) -> None:
     p.add_argument("run", help="run id (or a unique prefix)")
     p.add_argument("--device", help="train on another device (auto, cpu, cuda)")
     p.add_argument("--json", action="store_true", help="print one final JSON line to stdout")
+    _add_keep_resume(p)
     add_data_option(p)
     p.set_defaults(func=cmd_resume)
+
+
+def _add_keep_resume(p: Any) -> None:
+    p.add_argument(
+        "--keep-resume",
+        type=_positive_int,
+        default=1,
+        metavar="K",
+        help="resume points kept (with their replay memory): the latest (default 1) and "
+        "K-1 older ones as resume-<episode>",
+    )
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
 
 
 def _add_export(sub: Any) -> None:

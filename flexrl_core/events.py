@@ -115,6 +115,7 @@ class RunResumed(Event):
     kind: ClassVar[str] = "resumed"
     from_episode: int
     previous_status: str
+    exact: bool = True  # False: from a checkpoint without the replay memory (warm-up again)
 
 
 EVENT_TYPES: tuple[type[Event], ...] = (

@@ -11,7 +11,7 @@ All learners step in lockstep, so one write index serves all of them.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -84,6 +84,39 @@ class ReplayMemory:
         self._next = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
         self.new = min(self.new + 1, self.capacity)
+
+    # -- checkpoints (exact resume, issue 24) --------------------------------------------
+    _FIELDS = ("states", "actions", "rewards", "next_states", "not_done")
+
+    def state_dict(self) -> dict[str, Any]:
+        """The stored transitions (only the filled part: a memory of 100 000 that holds 3 000
+        costs 3 000 on disk) and the ring's counters. The sampling generators are the
+        trainer's to checkpoint, with its other generators."""
+        n = self.size
+        return {
+            "size": n,
+            "next": self._next,
+            "new": self.new,
+            **{name: getattr(self, name)[:, :n].clone() for name in self._FIELDS},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        n = int(state["size"])
+        if n > self.capacity:
+            raise ValueError(
+                f"the checkpoint's replay memory holds {n} transitions, more than this "
+                f"run's capacity {self.capacity}"
+            )
+        for name in self._FIELDS:
+            saved = state[name]
+            ours = getattr(self, name)
+            if saved.shape[0] != self.P or saved.shape[2:] != ours.shape[2:]:
+                raise ValueError(
+                    f"the checkpoint's replay {name} has shape {tuple(saved.shape)}, this "
+                    f"run's is ({self.P}, {self.capacity}, ...{tuple(ours.shape[2:])})"
+                )
+            ours[:, :n] = saved.to(ours.device)
+        self.size, self._next, self.new = n, int(state["next"]), int(state["new"])
 
     def sample(self, batch_size: int, old_fraction: float | None = None) -> Batch:
         """A uniform minibatch for every learner, each from its own generator.

@@ -10,6 +10,7 @@ without a data folder.
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import suppress
 from pathlib import Path
 
 import torch
@@ -17,6 +18,7 @@ import torch
 from flexrl_core.agents.agent import Agent, resolve_device
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.events import CheckpointSaved, Evaluation, Event, RunEnded, RunStarted
+from flexrl_core.faults import EnvironmentFaultError
 from flexrl_core.resources import check_fits
 from flexrl_core.store import CheckpointError, CheckpointRecord, RunRecord, RunStore
 from flexrl_core.trainers import RunnableTrainer, make_agent, make_trainer
@@ -33,6 +35,7 @@ def train(
     name: str | None = None,
     study: str | None = None,
     checkpoint_every: int = 1,
+    keep_resume: int = 1,
     memory_budget: int | None = None,
 ) -> TrainResult:
     """Train ``config`` to the end (or until ``stop`` is set) and return the result.
@@ -46,9 +49,15 @@ def train(
     ``device`` and ``torch_threads``). Events and metrics are committed as they come,
     before ``on_event`` sees them; checkpoints are written at every evaluation, at the end
     of every stage and every ``checkpoint_every`` episodes (``latest``; 0: only those).
-    The replay memory is not checkpointed: a resumed run re-enters its stage with an empty
-    memory and warm-up episodes, as at a stage switch (thesis §4-2). The result carries
-    ``run_id``. ``study`` tags a new run as part of a study (:mod:`flexrl_core.studies`).
+    ``latest``, the resume point, holds everything the next episode depends on (replay
+    memory included), so a resumed run continues bit for bit as if it had never stopped
+    (issue 24); ``keep_resume`` > 1 keeps that many older resume points as
+    ``resume-<episode>``. The result carries ``run_id``. ``study`` tags a new run as part
+    of a study (:mod:`flexrl_core.studies`).
+
+    A fault of the machine (a full disk, an I/O error) raises
+    :class:`~flexrl_core.faults.EnvironmentFaultError` and leaves the run ``interrupted``, with
+    an error that says from which episode ``flexrl resume`` continues.
 
     A run whose estimated memory exceeds ``memory_budget`` bytes (default: half the memory
     available) is refused with :class:`~flexrl_core.resources.TooLargeError` before
@@ -69,10 +78,14 @@ def train(
             check_fits(config, memory_budget)
         trainer = make_trainer(config)
         found = store.latest_good_checkpoint(run.id, map_location=trainer.agent.device)
-        store.start_run(run.id, resume_after=found[0].episode if found else None)
         if found:
             trainer.load_state_dict(found[1])
-        recorder = RunRecorder(store, run.id, on_event, checkpoint_every)
+        store.start_run(
+            run.id,
+            resume_after=found[0].episode if found else None,
+            exact=getattr(trainer, "resumes_exactly", True),
+        )
+        recorder = RunRecorder(store, run.id, on_event, checkpoint_every, keep_resume)
         error: BaseException | None = None
         try:
             result = trainer.run(recorder.emit, stop, recorder.after_episode)
@@ -124,12 +137,16 @@ class RunRecorder:
         run_id: str,
         on_event: Callable[[Event], None] | None = None,
         checkpoint_every: int = 1,
+        keep_resume: int = 1,
     ) -> None:
         if checkpoint_every < 0:
             raise ValueError("checkpoint_every must be >= 0")
+        if keep_resume < 1:
+            raise ValueError("keep_resume must be >= 1")
         self.store, self.run_id = store, run_id
         self.on_event = on_event
         self.checkpoint_every = checkpoint_every
+        self.keep_resume = keep_resume
         self.ended: RunEnded | None = None
         self.last_checkpoint_episode: int | None = None
 
@@ -160,7 +177,7 @@ class RunRecorder:
         episode = trainer.episode - 1
         stage = trainer.curriculum.stage(episode)
         records = self.store.save_checkpoint(
-            self.run_id, trainer.state_dict(), episode, stage, tags
+            self.run_id, trainer.state_dict(), episode, stage, tags, self.keep_resume
         )
         self.last_checkpoint_episode = episode
         for r in records:
@@ -180,6 +197,20 @@ class RunRecorder:
                 and self.last_checkpoint_episode != trainer.episode - 1
             ):
                 self.checkpoint(trainer, ["latest"])
+            return
+        if isinstance(error, EnvironmentFaultError):
+            last = self.last_checkpoint_episode
+            where = "from the start" if last is None else f"from episode {last + 2}"
+            message = (
+                f"{error.what} after {error.episode} episodes; the run was not at fault and "
+                "keeps its last good checkpoint. Fix that (free space), then "
+                f"`flexrl resume {self.run_id}` continues {where}, exactly as if it had "
+                "never stopped"
+            )
+            # the database itself may be what is full: then, once this process is gone, the
+            # next store to open marks the run interrupted
+            with suppress(Exception):
+                self.store.set_status(self.run_id, "interrupted", message)
             return
         why = "interrupted" if error is None else f"{type(error).__name__}: {error}".rstrip(": ")
         self.store.set_status(

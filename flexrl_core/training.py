@@ -31,6 +31,7 @@ from flexrl_core.events import (
     RunStarted,
     StageSwitch,
 )
+from flexrl_core.faults import EnvironmentFaultError, environment_fault
 from flexrl_core.noise import OUNoise, scheduled_sigma
 from flexrl_core.replay import ReplayMemory
 from flexrl_core.tasks import make_task
@@ -89,7 +90,9 @@ def drive_episodes(
     episode and returns its :class:`EpisodeEnd`; this emits it, evaluates when due, counts,
     calls ``after_episode`` (the run store's checkpoint hook), honours ``stop`` between
     episodes, and ends the run with a :class:`RunEnded` (``diverged`` on a NaN, ``failed``
-    and re-raised on any other error)."""
+    and re-raised on any other error). A fault of the machine (a full disk, an I/O error:
+    :mod:`flexrl_core.faults`) ends nothing: it is raised as :class:`EnvironmentFaultError`,
+    and the caller leaves the run resumable."""
     result = TrainResult(status="finished", episodes=trainer.episode, agent=agent)
     emit(started)
     try:
@@ -115,6 +118,9 @@ def drive_episodes(
         emit(RunEnded("diverged", trainer.episode, str(exc), exc.experiment))
         return result
     except Exception as exc:
+        what = environment_fault(exc)
+        if what is not None:  # the machine's fault, not the run's: it stays resumable
+            raise EnvironmentFaultError(what, trainer.episode) from exc
         result.status = "failed"
         result.error = f"{type(exc).__name__}: {exc}"
         emit(RunEnded("failed", trainer.episode, result.error + "\n" + traceback.format_exc()))
@@ -177,56 +183,80 @@ class Trainer:
         self.store_unmasked = self.keep_replay or self.teacher is not None
         self._stage_start = 0  # first episode of the stage being trained
         self._sigma: float | np.ndarray = config.ou_sigma  # σ before the per-episode decay
+        self._resume: dict[str, Any] | None = None  # a checkpoint's continuation state
 
     # -- checkpoints ----------------------------------------------------------------------
-    def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue at ``self.episode``: networks, targets, optimiser
-        moments and every generator's state. The replay memory is *not* included (it can
-        hold 100 000 transitions per experiment): a resumed run re-enters its stage with an
-        empty memory and warm-up episodes, exactly as at a stage switch (thesis §4-2)."""
-        gens = {
+    def _generators(self) -> dict[str, list[np.random.Generator]]:
+        return {
             "env": self.env_rngs,
             "eval": self.eval_rngs,
             "noise": self.noise.rngs,
             "replay": self.replay.rngs,
         }
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything the next episode depends on, so that a run continued from it trains
+        exactly as if it had never stopped (issue 24): networks, targets, optimiser moments,
+        update counters, every generator, and under ``resume`` what only a continuation
+        needs: the replay memory and the kickstarting teacher. The OU processes restart at
+        μ every episode and σ follows from the episode number (``schedule``), so between
+        episodes there is no noise state to keep. The store writes ``resume`` only into the
+        ``latest`` checkpoint (:meth:`flexrl_core.store.RunStore.save_checkpoint`)."""
+        learners = self.agent.learners
+        resume: dict[str, Any] = {"replay": self.replay.state_dict()}
+        if learners.distill_actor is not None:
+            resume["distill_actor"] = learners.distill_actor.state_dict()
+            resume["distill_mask"] = learners.distill_mask.clone()
         return {
             "episode": self.episode,
             "stage": self.curriculum.stage(min(self.episode, self.config.episodes - 1)),
-            "learners": self.agent.learners.state_dict(),
-            "rngs": {k: [g.bit_generator.state for g in v] for k, v in gens.items()},
+            "learners": learners.state_dict(),
+            "rngs": {k: [g.bit_generator.state for g in v] for k, v in self._generators().items()},
+            "resume": resume,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from ``state``. With its ``resume`` part (a ``latest`` checkpoint) the
+        run goes on bit for bit; without it (an evaluation or stage-end checkpoint, or one
+        written before issue 24) the run re-enters its stage with an empty memory and
+        warm-up episodes, as at a stage switch (thesis §4-2)."""
         self.agent.learners.load_state_dict(state["learners"])
-        gens = {
-            "env": self.env_rngs,
-            "eval": self.eval_rngs,
-            "noise": self.noise.rngs,
-            "replay": self.replay.rngs,
-        }
-        for key, rngs in gens.items():
+        for key, rngs in self._generators().items():
             for g, st in zip(rngs, state["rngs"][key], strict=True):
                 g.bit_generator.state = st
         self.episode = int(state["episode"])
         self.agent.set_stage(int(state["stage"]))
+        self._resume = state.get("resume")
+
+    @property
+    def resumes_exactly(self) -> bool:
+        """Whether the loaded state continues the run bit for bit (see ``load_state_dict``)."""
+        return self._resume is not None or self.episode == 0
 
     # -- stages ---------------------------------------------------------------------------
-    def enter_stage(self, stage: int) -> None:
-        """Masks of ``stage`` everywhere; replay emptied (thesis §4-2)."""
+    def enter_stage(self, stage: int, resume: dict[str, Any] | None = None) -> None:
+        """Masks of ``stage`` everywhere; replay emptied (thesis §4-2). With ``resume`` (a
+        checkpoint's continuation state, whose replay memory is loaded) the stage is
+        re-entered mid-way instead: memory and kickstarting teacher go on, not begin anew."""
         self.agent.set_stage(stage)
         s_mask, a_mask = self.agent.stage_masks(stage)
         self.task.set_stage(stage, s_mask, a_mask)
         self.eval_task.set_stage(stage, s_mask, a_mask)
+        learners = self.agent.learners
+        self._stage_start = self.curriculum.stages[stage].start_episode
+        if resume is not None:  # the replay memory is already loaded (``run``)
+            if "distill_actor" in resume:
+                learners.restore_distillation(resume["distill_actor"], resume["distill_mask"])
+            self.schedule(self._stage_start)
+            return
         if self.keep_replay and stage > 0:
             self.replay.mark_stage()  # issue 15: kept; masks applied at sampling
         else:
             self.replay.clear()
-        self._stage_start = self.curriculum.stages[stage].start_episode
         cfg = self.config
         if cfg.distill_weight > 0 and stage > 0:  # kickstarting from the switch's actor
             prev = np.tile(self.agent.stage_masks(stage - 1)[1], (self.agent.P, 1))
-            self.agent.learners.start_distillation(prev)
+            learners.start_distillation(prev)
         self.schedule(self._stage_start)
 
     def schedule(self, episode: int) -> None:
@@ -380,6 +410,12 @@ class Trainer:
         def play(ep: int) -> EpisodeEnd:
             nonlocal fresh_stage
             stage = self.curriculum.stage(ep)
+            resume, self._resume = self._resume, None
+            if resume is not None:  # exact resume (issue 24)
+                self.replay.load_state_dict(resume["replay"])
+                if not self.curriculum.is_switch(ep):  # mid-stage: no warm-up either
+                    self.enter_stage(stage, resume)
+                    fresh_stage = False
             if fresh_stage or self.curriculum.is_switch(ep):
                 self.enter_stage(stage)
                 if self.curriculum.is_switch(ep):  # not on a resume mid-stage

@@ -216,7 +216,7 @@ def test_kill_9_keeps_metrics_and_resume_finishes_from_the_checkpoint(tmp_path):
     assert listed[0]["status"] == "interrupted"
 
     resumed = flexrl("resume", run_id[:4], "--json", data=tmp_path, check=0, timeout=300)
-    assert "replay memory is not checkpointed" in resumed.stderr
+    assert "bit for bit" in resumed.stderr
     out = json.loads(resumed.stdout.strip().splitlines()[-1])
     assert out["run_id"] == run_id and out["status"] == "finished" and out["episodes"] == 60
     with RunStore(tmp_path) as store:

@@ -151,6 +151,12 @@ class DDPGLearners:
             previous_action_mask, dtype=torch.float32, device=self.device
         )[:, None]
 
+    def restore_distillation(self, actor_state: dict[str, Tensor], mask: Tensor) -> None:
+        """The kickstarting teacher of a checkpoint (exact resume after a switch)."""
+        self.distill_actor = _clone(self.actor)
+        self.distill_actor.load_state_dict(actor_state)
+        self.distill_mask = mask.to(self.device)
+
     def set_masks(self, state_mask: np.ndarray, action_mask: np.ndarray) -> None:
         """Per-learner masks, (P, S) and (P, A)."""
         self.state_mask = torch.as_tensor(state_mask, dtype=torch.float32, device=self.device)[

@@ -19,15 +19,19 @@ What is kept, and why:
   every episode it finished.
 - **events**: every training event in order, with a per-run sequence number; a stream
   resumes with :meth:`RunStore.events_after` from the last number it saw.
-- **checkpoints**: ``latest`` (rolling, every episode by default), ``eval-<episode>`` (the
-  newest :data:`EVAL_CHECKPOINTS_KEPT`) and ``stage-<k>-end`` (all kept). One file may carry
+- **checkpoints**: ``latest`` (rolling, every episode by default: the resume point),
+  ``eval-<episode>`` (the newest :data:`EVAL_CHECKPOINTS_KEPT`), ``stage-<k>-end`` (all
+  kept) and, when asked for, older resume points ``resume-<episode>``. One file may carry
   several tags. Files are written to a temporary name, fsync'ed and renamed; the row (with
   size and SHA-256) is recorded only after the rename and verified on every load, so a
   crash never leaves a half-written checkpoint that reads as good.
 
-The replay memory is **not** checkpointed (it can hold 100 000 transitions per experiment):
-a resumed run re-enters its stage with an empty memory and warm-up episodes, as at a stage
-switch (thesis §4-2), so it does not continue bit-for-bit as an uninterrupted run would.
+A resume point holds everything the next episode depends on, the replay memory (its
+filled part) included, so a resumed run continues bit for bit (issue 24). Evaluation and
+stage-end checkpoints are kept for inspection and are written without the memory; a run
+resumed from one of them (its resume point damaged) re-enters its stage with an empty
+memory and warm-up episodes, as at a stage switch (thesis §4-2), and its ``resumed`` event
+says ``exact: false``.
 
 
 Modules: :mod:`~flexrl_core.store.schema` (tables, version, migrations),
@@ -38,6 +42,7 @@ process alive). The store knows records and files, not training: a run *in* a st
 (create, resume, record events, checkpoint, load an agent) is :mod:`flexrl_core.runs`.
 """
 
+from flexrl_core.store.checkpoints import EVAL_CHECKPOINTS_KEPT
 from flexrl_core.store.records import (
     CheckpointError,
     CheckpointRecord,
@@ -48,12 +53,7 @@ from flexrl_core.store.records import (
     StoreError,
     UnknownRunError,
 )
-from flexrl_core.store.runstore import (
-    DB_NAME,
-    EVAL_CHECKPOINTS_KEPT,
-    RunStore,
-    default_data_dir,
-)
+from flexrl_core.store.runstore import DB_NAME, RunStore, default_data_dir
 from flexrl_core.store.schema import RUN_STATUSES, SCHEMA_VERSION, STARTABLE, RunStatus
 
 __all__ = [

@@ -11,11 +11,12 @@ import hashlib
 import io
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import torch
 
 TEMP_SUFFIX = ".partial"
+_CHUNK = 16 << 20
 
 
 def encode_state(state: dict[str, Any]) -> bytes:
@@ -37,14 +38,27 @@ def sha256(data: bytes) -> str:
 
 
 def write_atomic(final: Path, data: bytes) -> None:
-    """``final`` holds ``data`` completely, or does not exist."""
+    """``final`` holds ``data`` completely, or does not exist. A write that fails (a full
+    disk, an I/O error) removes its temporary file before the error goes on."""
     temp = final.parent / f".{final.name}{TEMP_SUFFIX}"
-    with open(temp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(temp, final)
+    try:
+        with open(temp, "wb") as f:
+            write_all(f, data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(temp, final)
+    except BaseException:
+        temp.unlink(missing_ok=True)
+        raise
     _fsync_dir(final.parent)
+
+
+def write_all(f: BinaryIO, data: bytes) -> None:
+    """Write ``data`` in 16 MiB pieces (a failure part-way is a failure, never a short
+    file taken as whole)."""
+    view = memoryview(data)
+    for i in range(0, len(view), _CHUNK):
+        f.write(view[i : i + _CHUNK])
 
 
 def read_verified(path: Path, size: int, digest: str) -> bytes | None:

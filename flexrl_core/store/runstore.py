@@ -30,12 +30,10 @@ from flexrl_core.events import (
     RunResumed,
     StatusChanged,
 )
-from flexrl_core.store import files
+from flexrl_core.store.checkpoints import CheckpointsMixin
 from flexrl_core.store.liveness import current_boot_id, process_alive, process_token
 from flexrl_core.store.records import (
     RUN_COLUMNS,
-    CheckpointError,
-    CheckpointRecord,
     EvalSummary,
     EventRecord,
     MetricRow,
@@ -55,11 +53,8 @@ from flexrl_core.store.schema import (
 
 DB_NAME = "flexrl.db"
 DEFAULT_DATA_DIR = "./flexrl-data"
-EVAL_CHECKPOINTS_KEPT = 3
-"""Evaluation checkpoints kept per run (the newest); stage-end checkpoints are all kept."""
 
 _RUN_SELECT = ", ".join(RUN_COLUMNS)
-_GC_MIN_AGE_S = 60.0  # leave a temp file younger than this alone: a writer may be renaming it
 
 
 def default_data_dir() -> Path:
@@ -71,7 +66,7 @@ def _finite_or_none(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-class RunStore:
+class RunStore(CheckpointsMixin):
     """Runs, metrics, events and checkpoints in one data folder.
 
     Opening a store validates the database (a newer schema or a file that is not a flexrl
@@ -271,12 +266,15 @@ class RunStore:
         r = dict(zip(RUN_COLUMNS, row, strict=True))  # columns are RunRecord's fields
         return RunRecord(**{**r, "config": json.loads(r["config"])})
 
-    def start_run(self, run_id: str, resume_after: int | None = None) -> RunRecord:
+    def start_run(
+        self, run_id: str, resume_after: int | None = None, exact: bool = True
+    ) -> RunRecord:
         """Claim a run for this process (status ``running``, with its pid) before training.
 
         ``resume_after`` is the episode of the checkpoint the run continues from (``None``:
         from scratch); metrics of later episodes are deleted, because the resumed run trains
-        those episodes again (the event log keeps them, after a ``resumed`` event)."""
+        those episodes again (the event log keeps them, after a ``resumed`` event, which says
+        whether the run continues ``exact``-ly or re-enters its stage with warm-up)."""
         run = self.get_run(run_id)
         now = time.time()
         with self._write() as conn:
@@ -308,7 +306,7 @@ class RunStore:
                 ),
             )
             if resume_after is not None:  # from a checkpoint (a re-queued run included)
-                self._insert_event(conn, run.id, RunResumed(first, status))
+                self._insert_event(conn, run.id, RunResumed(first, status, exact))
             self._insert_event(conn, run.id, StatusChanged("running"))
         return self.get_run(run.id)
 
@@ -477,135 +475,3 @@ class RunStore:
             m for m in self.metrics(run_id, "eval") if m.episode == episode
         ]  # small: E rows of one episode among the run's evaluations
         return summarise_evaluation(rows)
-
-    # -- checkpoints ------------------------------------------------------------------
-    def checkpoint_dir(self, run_id: str) -> Path:
-        return self.data_dir / "checkpoints" / run_id
-
-    def save_checkpoint(
-        self, run_id: str, state: dict[str, Any], episode: int, stage: int, tags: list[str]
-    ) -> list[CheckpointRecord]:
-        """Write ``state`` atomically as one file carrying ``tags``; keep the newest
-        :data:`EVAL_CHECKPOINTS_KEPT` ``eval-*`` tags; delete files no tag points to."""
-        if not tags:
-            raise ValueError("a checkpoint needs at least one tag")
-        folder = self.checkpoint_dir(run_id)
-        folder.mkdir(parents=True, exist_ok=True)
-        data = files.encode_state(state)
-        digest = files.sha256(data)
-        final = folder / f"ep{episode:06d}-{secrets.token_hex(3)}.pt"
-        files.write_atomic(final, data)
-        rel = final.relative_to(self.data_dir).as_posix()
-        now = time.time()
-        with self._write() as conn:
-            before = {
-                r[0]
-                for r in conn.execute("SELECT file FROM checkpoints WHERE run_id = ?", (run_id,))
-            }
-            conn.executemany(
-                "INSERT OR REPLACE INTO checkpoints VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                [(run_id, tag, episode, stage, rel, len(data), digest, now) for tag in tags],
-            )
-            evals = conn.execute(
-                "SELECT tag FROM checkpoints WHERE run_id = ? AND tag LIKE 'eval-%'"
-                " ORDER BY episode DESC",
-                (run_id,),
-            ).fetchall()
-            for (tag,) in evals[EVAL_CHECKPOINTS_KEPT:]:
-                conn.execute("DELETE FROM checkpoints WHERE run_id = ? AND tag = ?", (run_id, tag))
-            after = {
-                r[0]
-                for r in conn.execute("SELECT file FROM checkpoints WHERE run_id = ?", (run_id,))
-            }
-        for gone in before - after:  # only after the commit: a row never points to nothing
-            (self.data_dir / gone).unlink(missing_ok=True)
-        return [r for r in self.checkpoints(run_id) if r.tag in tags]
-
-    def checkpoints(self, run_id: str) -> list[CheckpointRecord]:
-        """Recorded checkpoints, oldest first (temp files and unrecorded files never
-        appear here)."""
-        rows = (
-            self._conn()
-            .execute("SELECT * FROM checkpoints WHERE run_id = ? ORDER BY episode, tag", (run_id,))
-            .fetchall()
-        )
-        return [
-            CheckpointRecord(r[0], r[1], r[2], r[3], self.data_dir / r[4], r[5], r[6], r[7])
-            for r in rows
-        ]
-
-    def checkpoint(self, run_id: str, which: str | int | None = None) -> CheckpointRecord:
-        """A checkpoint by tag (``latest``, ``stage-0-end``, ``eval-49``), by episode, or
-        (``None``) the newest."""
-        records = self.checkpoints(run_id)
-        if not records:
-            raise CheckpointError(f"run {run_id} has no checkpoint yet")
-        if which is None:
-            return max(records, key=lambda r: (r.episode, r.created_at))
-        if isinstance(which, int) or (isinstance(which, str) and which.isdigit()):
-            hits = [r for r in records if r.episode == int(which)]
-        else:
-            hits = [r for r in records if r.tag == which]
-        if not hits:
-            tags = ", ".join(r.tag for r in records)
-            raise CheckpointError(f"run {run_id} has no checkpoint {which!r}; it has: {tags}")
-        return hits[0]
-
-    def load_checkpoint(
-        self, record: CheckpointRecord, map_location: Any = "cpu"
-    ) -> dict[str, Any]:
-        """The state saved in ``record``, after checking its size and SHA-256."""
-        what = f"checkpoint {record.tag} of run {record.run_id}"
-        try:
-            data = files.read_verified(record.path, record.size, record.sha256)
-        except OSError as exc:
-            raise CheckpointError(f"{what}: {exc}") from None
-        if data is None:
-            raise CheckpointError(
-                f"{what} ({record.path}) is damaged: expected {record.size} bytes with "
-                f"SHA-256 {record.sha256[:12]}…"
-            )
-        try:
-            return files.decode_state(data, map_location)
-        except Exception as exc:  # torch raises several types for unreadable files
-            raise CheckpointError(f"{what} cannot be read: {exc}") from None
-
-    def latest_good_checkpoint(
-        self, run_id: str, map_location: Any = "cpu"
-    ) -> tuple[CheckpointRecord, dict[str, Any]] | None:
-        """The newest checkpoint that verifies, with its state; damaged ones are skipped."""
-        seen: set[Path] = set()
-        for record in sorted(self.checkpoints(run_id), key=lambda r: -r.episode):
-            if record.path in seen:
-                continue
-            seen.add(record.path)
-            try:
-                return record, self.load_checkpoint(record, map_location)
-            except CheckpointError:
-                continue
-        return None
-
-    def _collect_garbage(self) -> None:
-        """Delete leftovers of crashed writers: temp files and files no row points to, of
-        runs that are not running (a live writer may be between rename and record)."""
-        root = self.data_dir / "checkpoints"
-        if not root.is_dir():
-            return
-        conn = self._conn()
-        status = dict(conn.execute("SELECT id, status FROM runs").fetchall())
-        referenced = {r[0] for r in conn.execute("SELECT file FROM checkpoints")}
-        now = time.time()
-        for folder in root.iterdir():
-            if not folder.is_dir() or status.get(folder.name) == "running":
-                continue
-            if folder.name not in status and not any(folder.iterdir()):
-                folder.rmdir()
-                continue
-            for f in folder.iterdir():
-                rel = f.relative_to(self.data_dir).as_posix()
-                try:
-                    old = now - f.stat().st_mtime > _GC_MIN_AGE_S
-                except FileNotFoundError:
-                    continue
-                if rel not in referenced and old:
-                    f.unlink(missing_ok=True)

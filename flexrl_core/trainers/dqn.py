@@ -35,6 +35,12 @@ class DQNTrainer(EpisodeLoop):
     def extra_state(self) -> dict[str, list[Any]]:
         return {"replay": self.replay_rngs}
 
+    def resume_state(self) -> dict[str, Any]:
+        return {"replay": self.replay.state_dict()}
+
+    def load_resume_state(self, resume: dict[str, Any]) -> None:
+        self.replay.load_state_dict(resume["replay"])
+
     def _choose(self, obs: np.ndarray, eps: float, u: np.ndarray, n: int) -> np.ndarray:
         """ε-greedy action indices (E * n,) for observations (E * n, S); ``u`` (E * n, 2)."""
         E, K = self.config.experiments, self.learners.K

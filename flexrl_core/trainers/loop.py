@@ -77,6 +77,14 @@ class EpisodeLoop(abc.ABC):
         """More generators to checkpoint, by name."""
         return {}
 
+    def resume_state(self) -> dict[str, Any]:
+        """What only a continuation needs (a replay memory), written into the ``latest``
+        checkpoint alone (issue 24: exact resume)."""
+        return {}
+
+    def load_resume_state(self, resume: dict[str, Any]) -> None:  # noqa: B027 (optional)
+        """The inverse of :meth:`resume_state`."""
+
     # -- checkpoints ----------------------------------------------------------------------
     def _generators(self) -> dict[str, list[np.random.Generator]]:
         return {
@@ -87,12 +95,14 @@ class EpisodeLoop(abc.ABC):
         }
 
     def state_dict(self) -> dict[str, Any]:
-        return {
+        state = {
             "episode": self.episode,
             "stage": 0,
             "learners": self.learner_state(),
             "rngs": {k: [g.bit_generator.state for g in v] for k, v in self._generators().items()},
         }
+        resume = self.resume_state()
+        return {**state, "resume": resume} if resume else state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.load_learner_state(state["learners"])
@@ -100,6 +110,8 @@ class EpisodeLoop(abc.ABC):
             for g, st in zip(rngs, state["rngs"][key], strict=True):
                 g.bit_generator.state = st
         self.episode = int(state["episode"])
+        if "resume" in state:
+            self.load_resume_state(state["resume"])
 
     # -- evaluation -----------------------------------------------------------------------
     def evaluate_now(self, episode: int) -> Evaluation:
