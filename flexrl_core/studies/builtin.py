@@ -66,7 +66,14 @@ FIG7 = Study(
             "evaluation every 5 episodes (thesis 10) from 10 starts (thesis). Cut so the "
             "figure finishes in ~80 min on a 2-core CPU shared by five processes (idle: "
             "about half that).",
-        )
+        ),
+        "horizon": Scale(
+            seeds=5,
+            note="the thesis's horizon (Fig. 7 caption, Table 4): 500 episodes of 1000 steps, "
+            "switch at episode 50, evaluation every 10 episodes from 10 starts; 5 seeds "
+            "(thesis 15). Hours of one core: it runs across sessions and resumes exactly "
+            "(issue 24).",
+        ),
     },
 )
 

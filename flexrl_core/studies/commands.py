@@ -40,7 +40,10 @@ def cmd_studies(args: argparse.Namespace) -> int:
     for s in builtin_studies().values():
         scales = {}
         for scale in SCALES:
-            configs = expand(s, scale)
+            try:
+                configs = expand(s, scale)
+            except StudyError:  # a scale this study does not define
+                continue
             first = next(iter(configs.values()))
             scales[scale] = {
                 "seeds": first.experiments,

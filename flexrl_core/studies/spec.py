@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 _D = TypeVar("_D", bound="DataclassInstance")
 
 ScaleName = Literal["smoke", "medium", "thesis"]
-SCALES: tuple[str, ...] = ("smoke", "medium", "thesis")
+SCALES: tuple[str, ...] = ("smoke", "medium", "horizon", "thesis")
 
 ClaimKind = Literal[
     "greater",  # variant a ends higher than b (final IQM; CI of the difference of means)
