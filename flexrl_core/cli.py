@@ -43,7 +43,7 @@ from flexrl_core.commands import (
 from flexrl_core.config import ExperimentConfig, config_to_toml, parse_config, validation_problems
 from flexrl_core.presets import preset, presets
 from flexrl_core.progress import ProgressView
-from flexrl_core.resources import TooLargeError, check_fits
+from flexrl_core.resources import PrecisionError, TooLargeError, check_fits, check_precision
 from flexrl_core.store import RunRecord, RunStore, StoreError, default_data_dir
 from flexrl_core.studies.commands import add_report, add_studies, add_study
 
@@ -255,9 +255,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.dry_run:
         print(config_to_toml(config), end="")
         return EXIT_OK
-    try:
-        check_fits(config)  # refused before the run exists (exit 2)
-    except TooLargeError as exc:
+    try:  # refused before the run exists (exit 2)
+        check_precision(config)
+        check_fits(config)
+    except (TooLargeError, PrecisionError) as exc:
         raise UsageError(str(exc)) from None
     with _open_store(args) as store:
         run = store.create_run(config, name=args.name or config.name or args.preset)

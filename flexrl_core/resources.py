@@ -7,8 +7,12 @@ names the fields making it large and gives the estimate against the budget; the 
 API and :func:`flexrl_core.train` call it before they start a run.
 
 The estimate is an upper bound of the big allocations, not of every byte: the replay
-memory, the networks with their gradients, Adam moments and targets, the activations of
-one update, the task instances for training and evaluation, and the noise of one episode.
+memory (and the copy a resume checkpoint makes of it), the networks with their gradients,
+Adam moments and targets, the activations of one update, the task instances for training
+and evaluation, and the noise of one episode.
+
+:func:`check_precision` refuses ``precision = "bf16"`` where the hardware has no native
+bfloat16 (issue 24: on an AVX2 CPU a bf16 update ran 10x slower than fp32).
 """
 
 from __future__ import annotations
@@ -92,6 +96,8 @@ def estimate_memory(config: ExperimentConfig) -> MemoryEstimate:
 
     parts = {
         "replay": replay,
+        # a resume checkpoint copies the filled replay and encodes it (issue 24): twice it
+        "checkpoint": 2 * replay,
         "networks": networks,
         "activations": activations,
         "tasks": tasks,
@@ -101,6 +107,7 @@ def estimate_memory(config: ExperimentConfig) -> MemoryEstimate:
     }
     fields = {
         "replay": ("experiments", "buffer_size"),
+        "checkpoint": ("experiments", "buffer_size"),
         "networks": ("experiments", "actor_hidden", "critic_hidden", "critic_column_hidden"),
         "activations": ("experiments", "batch_size", "actor_hidden", "critic_hidden"),
         "tasks": ("experiments",),
@@ -136,6 +143,74 @@ def check_fits(config: ExperimentConfig, budget: int | None = None) -> MemoryEst
     if estimate.total > budget:
         raise TooLargeError(estimate, budget)
     return estimate
+
+
+# -- precision ----------------------------------------------------------------------------
+BF16_OVERRIDE = "FLEXRL_ALLOW_EMULATED_BF16"
+"""Set to 1 to train in bf16 where the hardware only emulates it (tests of bf16's numerics)."""
+
+_CPU_BF16_FLAGS = ("avx512_bf16", "amx_bf16")  # /proc/cpuinfo flags of native bf16 matmuls
+
+
+class PrecisionError(ValueError):
+    """A precision this machine cannot run at speed; the message says what to use."""
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), or the platform's word for it."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def cpu_flags() -> set[str]:
+    """The CPU's feature flags (Linux); empty where they cannot be read."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def native_bf16(device: str) -> tuple[bool, str]:
+    """Whether bf16 matmuls run natively on ``device`` (``cpu``, ``cuda``, ``auto``), and
+    what was found, in words."""
+    import torch
+
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda"):
+        if torch.cuda.is_available() and torch.cuda.is_bf16_supported():
+            return True, f"{torch.cuda.get_device_name()} supports bf16"
+        return False, "this GPU does not support bf16"
+    found = [f for f in _CPU_BF16_FLAGS if f in cpu_flags()]
+    if found:
+        return True, f"{cpu_model()} has {' and '.join(found)}"
+    return False, f"{cpu_model()} has neither AVX-512 BF16 nor AMX"
+
+
+def check_precision(config: ExperimentConfig) -> None:
+    """:class:`PrecisionError` for ``precision = "bf16"`` on a device that only emulates
+    bf16, unless ``$FLEXRL_ALLOW_EMULATED_BF16`` is 1."""
+    if config.precision != "bf16" or os.environ.get(BF16_OVERRIDE) == "1":
+        return
+    native, found = native_bf16(config.device)
+    if not native:
+        raise PrecisionError(
+            f"precision: 'bf16' needs native bfloat16 matmuls, and {found}: emulated, a "
+            "bf16 update runs several times slower than fp32 (10x measured on an AVX2 CPU). "
+            f"Use precision = 'fp32' here (or set {BF16_OVERRIDE}=1 to run it anyway)."
+        )
 
 
 def _fmt(n: int) -> str:

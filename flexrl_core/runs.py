@@ -19,7 +19,7 @@ from flexrl_core.agents.agent import Agent, resolve_device
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.events import CheckpointSaved, Evaluation, Event, RunEnded, RunStarted
 from flexrl_core.faults import EnvironmentFaultError
-from flexrl_core.resources import check_fits
+from flexrl_core.resources import check_fits, check_precision
 from flexrl_core.store import CheckpointError, CheckpointRecord, RunRecord, RunStore
 from flexrl_core.trainers import RunnableTrainer, make_agent, make_trainer
 from flexrl_core.training import StopSignal, TrainResult
@@ -61,8 +61,10 @@ def train(
 
     A run whose estimated memory exceeds ``memory_budget`` bytes (default: half the memory
     available) is refused with :class:`~flexrl_core.resources.TooLargeError` before
-    anything is allocated or stored."""
+    anything is allocated or stored; ``precision = "bf16"`` where the hardware only
+    emulates bf16 with :class:`~flexrl_core.resources.PrecisionError`."""
     if config is not None:
+        check_precision(config)
         check_fits(config, memory_budget)
     if data_dir is None:
         if run_id is not None:
@@ -75,6 +77,7 @@ def train(
         checked = config is not None
         run, config = open_run(store, config, run_id=run_id, name=name, study=study)
         if not checked:  # a stored run's config, resumed without one given
+            check_precision(config)
             check_fits(config, memory_budget)
         trainer = make_trainer(config)
         found = store.latest_good_checkpoint(run.id, map_location=trainer.agent.device)

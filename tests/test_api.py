@@ -975,6 +975,20 @@ def test_tasks_resolve_their_subtasks_to_curriculum_rows(client):
     assert client.get("/api/tasks/pendulum").json()["subtask_masks"] == {}
 
 
+def test_bf16_on_a_cpu_without_native_bf16_is_refused_at_the_field(client, monkeypatch):
+    from flexrl_core import resources
+
+    monkeypatch.delenv(resources.BF16_OVERRIDE, raising=False)
+    monkeypatch.setattr(resources, "cpu_flags", lambda: {"avx2"})
+    body = {"config": {"task": "pendulum", "device": "cpu", "precision": "bf16"}}
+    r = client.post("/api/runs", json=body)
+    assert r.status_code == 422, r.text
+    (problem,) = r.json()["detail"]
+    assert problem["loc"] == ["body", "config", "precision"]
+    assert "native bfloat16" in problem["msg"] and "fp32" in problem["msg"]
+    assert client.get("/api/runs").json() == []
+
+
 def test_a_run_too_large_for_the_server_is_refused_with_the_fields_named(client):
     """The fuzzer's config (issue 12): 256 experiments x 10^5 evaluation starts of a MuJoCo
     task. Refused with a 422 naming the fields, and no run is stored."""

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 
+from flexrl_core import resources
 from flexrl_core.agents.agent import Agent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.runs import train
@@ -22,8 +23,37 @@ from flexrl_core.training import Trainer
 SMALL = dict(
     actor_hidden=16, critic_hidden=24, critic_column_hidden=12, batch_size=16, warmup_episodes=1
 )
+
+
+@pytest.fixture(autouse=True)
+def allow_emulated_bf16(monkeypatch):
+    """These tests check bf16's numerics, which hold on emulated bf16 too: let them train
+    on a CPU without native bf16 (where flexrl refuses it otherwise, tested below)."""
+    monkeypatch.setenv(resources.BF16_OVERRIDE, "1")
+
+
 MASKED_STATES = [2, 3, 5]  # twin pendulums: pole 2's states, closed in stage 0
 MASKED_CRITIC_INPUTS = [2, 3, 5, 7]
+
+
+@pytest.mark.parametrize(
+    "flags, native", [(set(), False), ({"avx512f", "avx512_bf16"}, True), ({"amx_bf16"}, True)]
+)
+def test_bf16_is_refused_where_the_cpu_only_emulates_it(monkeypatch, flags, native):
+    monkeypatch.delenv(resources.BF16_OVERRIDE)
+    monkeypatch.setattr(resources, "cpu_flags", lambda: flags)
+    config = ExperimentConfig(task="pendulum", precision="bf16", device="cpu", episodes=1)
+    assert resources.native_bf16("cpu")[0] is native
+    resources.check_precision(config.with_overrides(precision="fp32"))  # fp32 always runs
+    if native:
+        resources.check_precision(config)
+        return
+    with pytest.raises(resources.PrecisionError, match=r"precision: 'bf16'.*neither AVX-512"):
+        resources.check_precision(config)
+    with pytest.raises(resources.PrecisionError):  # before anything is trained or stored
+        train(config)
+    monkeypatch.setenv(resources.BF16_OVERRIDE, "1")
+    resources.check_precision(config)
 
 
 def test_precision_is_validated():

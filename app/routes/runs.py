@@ -27,7 +27,7 @@ from flexrl_app.schemas import EvaluationOut, JobAction, Progress, RunCreate, Ru
 from flexrl_core.agents.agent import resolve_device
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.presets import preset
-from flexrl_core.resources import TooLargeError
+from flexrl_core.resources import PrecisionError, TooLargeError, check_precision
 from flexrl_core.store import STARTABLE, RunRecord, RunStatus, RunStore, StoreError
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
@@ -78,13 +78,18 @@ def _finite(x: float | None) -> float | None:
 
 
 def _check_runnable(config: ExperimentConfig, loc: list[str | int], jobs: JobManager) -> None:
-    """422 for a run this server cannot train: CUDA asked for and absent, or more memory
-    than the server's budget (naming the fields that make it large)."""
+    """422 for a run this server cannot train: CUDA asked for and absent, bf16 where the
+    hardware only emulates it, or more memory than the server's budget (naming the fields
+    that make it large)."""
     if config.device == "cuda":
         try:
             resolve_device("cuda")
         except ValueError as exc:
             raise field_error([*loc, "device"], str(exc)) from None
+    try:
+        check_precision(config)
+    except PrecisionError as exc:
+        raise field_error([*loc, "precision"], str(exc)) from None
     try:
         jobs.check_fits(config)
     except TooLargeError as exc:
