@@ -103,6 +103,7 @@ def cmd_study(args: argparse.Namespace) -> int:
             torch_threads=args.torch_threads,
             log=log,
             reuse=not args.no_reuse,
+            chunk=args.chunk,
         )
     except StudyError as exc:
         _err("study", str(exc))
@@ -148,6 +149,13 @@ def add_study(sub: Any) -> None:
         "same config (by default that run is reused)",
     )
     p.add_argument("--torch-threads", type=int, metavar="N", help="torch threads per run")
+    p.add_argument(
+        "--chunk",
+        type=int,
+        metavar="N",
+        help="train the variants in turns of N episodes, so a study stopped early has them "
+        "all at about the same episode (exact resume: the numbers are those of one go)",
+    )
     p.add_argument("--json", action="store_true", help="print one final JSON line to stdout")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines on stderr")
     add_data_option(p)

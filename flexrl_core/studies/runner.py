@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from flexrl_core.config import NEUTRAL_WHEN_ABSENT, ExperimentConfig
+from flexrl_core.events import EpisodeEnd, Event, RunStarted
 from flexrl_core.store import STARTABLE, RunRecord, RunStore, UnknownRunError
 from flexrl_core.studies.spec import Study, StudyError, expand, study_id
 
@@ -180,9 +181,13 @@ class StudyRunner:
         torch_threads: int | None = None,
         log: Callable[[str], None] | None = None,
         reuse: bool = True,
+        chunk: int | None = None,
     ) -> None:
+        if chunk is not None and chunk < 1:
+            raise StudyError(f"chunk must be >= 1 episode, got {chunk}")
         self.study, self.scale = study, scale
         self.reuse = reuse
+        self.chunk = chunk
         self.data_dir = Path(data_dir)
         self.configs = expand(study, scale)
         self.study_id = study_id(study, scale, self.configs)
@@ -332,12 +337,47 @@ class StudyRunner:
     def _run_in_process(self, todo: list[str]) -> None:
         from flexrl_core import train
 
+        if self.chunk is not None:
+            self._round_robin(todo)
+            return
         for variant in todo:
             config = runtime_config(self.configs[variant], self.device, self.threads)
             run_id = self.record["runs"][variant]
             self.log(f"{self.study_id}: training {variant} ({run_id})")
             result = train(config, data_dir=self.data_dir, run_id=run_id)
             self.log(f"{self.study_id}: {variant} {result.status} after {result.episodes} ep.")
+
+    def _round_robin(self, todo: list[str]) -> None:
+        """Train the variants ``chunk`` episodes at a time, in turn, so that a study stopped
+        early (a long one, across sessions) has every variant at about the same episode.
+        Exact resume (issue 24) makes a run trained in chunks equal, to the last bit, to
+        one trained in one go. Between its turns a run is ``interrupted``, resumable."""
+        from flexrl_core import train
+
+        assert self.chunk is not None
+        pending = list(todo)
+        while pending:
+            for variant in list(pending):
+                config = runtime_config(self.configs[variant], self.device, self.threads)
+                run_id = self.record["runs"][variant]
+                with RunStore(self.data_dir) as store:
+                    done = store.get_run(run_id).episodes_done
+                stop = StopAfter(min(done + self.chunk, config.episodes))
+                self.log(f"{self.study_id}: training {variant} ({run_id}) to {stop.target}")
+                result = train(
+                    config, data_dir=self.data_dir, run_id=run_id, stop=stop, on_event=stop.seen
+                )
+                if result.status != "cancelled" or result.episodes >= config.episodes:
+                    pending.remove(variant)
+                    self.log(f"{self.study_id}: {variant} {result.status} after {result.episodes}")
+                    continue
+                with RunStore(self.data_dir) as store:
+                    store.set_status(
+                        run_id,
+                        "interrupted",
+                        f"paused after {result.episodes} episodes by study {self.study_id}'s "
+                        f"turns of {self.chunk}; `flexrl study` continues it",
+                    )
 
     def finish(self) -> StudyOutcome:
         """Summary and report from what the store holds now (any time, also mid-study)."""
@@ -357,6 +397,23 @@ class StudyRunner:
         )
 
 
+class StopAfter:
+    """A stop signal for :func:`flexrl_core.train`: set once ``target`` episodes are done
+    (``seen`` is its ``on_event``)."""
+
+    def __init__(self, target: int) -> None:
+        self.target, self.done = target, 0
+
+    def seen(self, event: Event) -> None:
+        if isinstance(event, RunStarted):
+            self.done = event.start_episode
+        elif isinstance(event, EpisodeEnd):
+            self.done = event.episode + 1
+
+    def is_set(self) -> bool:
+        return self.done >= self.target
+
+
 def run_study(
     study: Study,
     scale: str,
@@ -367,11 +424,22 @@ def run_study(
     torch_threads: int | None = None,
     log: Callable[[str], None] | None = None,
     reuse: bool = True,
+    chunk: int | None = None,
 ) -> StudyOutcome:
     """Run (or resume) ``study`` at ``scale`` in ``data_dir``; ``ray`` is ``None`` (in
-    process), ``"auto"`` (a local Ray, or the cluster ``RAY_ADDRESS`` names) or an address."""
+    process), ``"auto"`` (a local Ray, or the cluster ``RAY_ADDRESS`` names) or an address.
+    ``chunk``: in process, train the variants in turns of that many episodes."""
+    if chunk is not None and ray is not None:
+        raise StudyError("chunk applies to in-process studies; Ray runs its trials at once")
     runner = StudyRunner(
-        study, scale, data_dir, device=device, torch_threads=torch_threads, log=log, reuse=reuse
+        study,
+        scale,
+        data_dir,
+        device=device,
+        torch_threads=torch_threads,
+        log=log,
+        reuse=reuse,
+        chunk=chunk,
     )
     backend = None
     if ray is not None:

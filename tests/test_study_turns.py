@@ -1,0 +1,44 @@
+"""A study trained in turns (``flexrl study --chunk N``) equals one trained variant after
+variant, to the last bit: the turns are exact resumes (issue 24)."""
+
+from test_studies import tiny_study
+
+from flexrl_core.store import RunStore
+from flexrl_core.studies import load_study, run_study
+from flexrl_core.studies.runner import StopAfter
+
+
+def stored(data, run_id):
+    with RunStore(data) as store:
+        return [
+            (m.kind, m.episode, m.experiment, m.value, m.std, m.components, m.critic_loss)
+            for m in store.metrics(run_id)
+        ]
+
+
+def test_a_study_in_turns_equals_one_trained_in_one_go(tmp_path):
+    study = load_study(tiny_study(tmp_path, episodes=5, steps=20))
+    whole = run_study(study, "medium", tmp_path / "whole", torch_threads=1)
+    lines: list[str] = []
+    turns = run_study(
+        study, "medium", tmp_path / "turns", torch_threads=1, chunk=2, log=lines.append
+    )
+    assert whole.status == turns.status == "finished"
+    # in turns: 2 + 2 + 1 episodes per variant, alternating between the variants
+    order = [line.split("training ")[1].split(" ")[0] for line in lines if "training" in line]
+    assert order == ["base-critic_lr=0.001", "base-critic_lr=0.0003"] * 3
+    for variant, run_id in whole.runs.items():
+        assert stored(tmp_path / "turns", turns.runs[variant]) == stored(tmp_path / "whole", run_id)
+        with RunStore(tmp_path / "turns") as store:
+            resumed = [e for e in store.events_after(turns.runs[variant]) if e.kind == "resumed"]
+        assert len(resumed) == 2 and all(e.data["exact"] for e in resumed)
+
+
+def test_stop_after_counts_from_the_resumed_episode():
+    from flexrl_core.events import EpisodeEnd, RunStarted
+
+    stop = StopAfter(5)
+    stop.seen(RunStarted(experiments=1, episodes=9, stages=[0], start_episode=3))
+    assert not stop.is_set()
+    stop.seen(EpisodeEnd(episode=4, stage=0, returns=[0.0], components=[[0.0]], critic_loss=[0.0]))
+    assert stop.is_set()
