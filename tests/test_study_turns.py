@@ -3,6 +3,7 @@ variant, to the last bit: the turns are exact resumes (issue 24)."""
 
 from test_studies import tiny_study
 
+from flexrl_core.config import ExperimentConfig
 from flexrl_core.store import RunStore
 from flexrl_core.studies import load_study, run_study
 from flexrl_core.studies.runner import StopAfter
@@ -42,3 +43,35 @@ def test_stop_after_counts_from_the_resumed_episode():
     assert not stop.is_set()
     stop.seen(EpisodeEnd(episode=4, stage=0, returns=[0.0], components=[[0.0]], critic_loss=[0.0]))
     assert stop.is_set()
+
+
+def test_a_summary_states_what_the_study_cost(tmp_path):
+    from flexrl_core.cost import experiment_steps
+
+    study = load_study(tiny_study(tmp_path, episodes=3, steps=20))
+    outcome = run_study(study, "medium", tmp_path, torch_threads=1)
+    cost = outcome.summary["cost"]
+    # 2 variants x 2 seeds x (3 episodes + 1 warm-up) x 20 steps
+    configs = [ExperimentConfig.model_validate(c) for c in _record(outcome)["configs"].values()]
+    assert cost["experiment_steps"] == sum(experiment_steps(c) for c in configs) == 2 * 2 * 4 * 20
+    assert cost["flops"] > 0 and cost["cpu_s"] > 0 and cost["wall_s"] > 0
+    assert 0 < cost["share_of_sgemm"] < 1.5 and cost["sgemm_gflops"] > 1
+    assert cost["cpu"]
+
+
+def _record(outcome):
+    import json
+
+    return json.loads((outcome.folder / "study.json").read_text())
+
+
+def test_matmul_flops_are_counted_exactly_on_a_known_network():
+    import torch
+
+    from flexrl_core.cost import count_matmul_flops
+
+    x, w = torch.randn(4, 8, 16, requires_grad=True), torch.randn(4, 16, 32, requires_grad=True)
+    forward = 2 * 4 * 8 * 16 * 32
+    assert count_matmul_flops(lambda: torch.bmm(x, w)) == forward
+    # the backward of a bmm is two bmms of the same size
+    assert count_matmul_flops(lambda: torch.bmm(x, w).sum().backward()) == 3 * forward

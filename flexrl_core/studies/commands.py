@@ -36,8 +36,15 @@ def _err(command: str, msg: str) -> None:
 
 # -- flexrl studies -----------------------------------------------------------------------
 def cmd_studies(args: argparse.Namespace) -> int:
+    from flexrl_core.cost import calibrate, estimate_seconds, experiment_steps, shape_key
+
     rows: list[dict[str, Any]] = []
+    calibrations: dict[str, Any] = {}
+    if args.estimate:
+        torch_threads(args.torch_threads)
     for s in builtin_studies().values():
+        if args.study and s.name not in args.study:
+            continue
         scales = {}
         for scale in SCALES:
             try:
@@ -48,8 +55,18 @@ def cmd_studies(args: argparse.Namespace) -> int:
             scales[scale] = {
                 "seeds": first.experiments,
                 "episodes": first.episodes,
+                "episode_steps": first.episode_length(),
+                "experiment_steps": sum(experiment_steps(c) for c in configs.values()),
                 "note": s.scale(scale).note,
             }
+            if args.estimate:
+                total = 0.0
+                for c in configs.values():
+                    key = shape_key(c)
+                    if key not in calibrations:
+                        calibrations[key] = calibrate(c)
+                    total += estimate_seconds(c, calibrations[key])
+                scales[scale]["estimated_s"] = total
         rows.append(
             {
                 "name": s.name,
@@ -67,13 +84,48 @@ def cmd_studies(args: argparse.Namespace) -> int:
         print(f"{r['name']:<8} {r['figure']:<9} {r['title']}")
         print(f"{'':<18} variants: {', '.join(r['variants'])}")
         for scale, info in r["scales"].items():
-            print(f"{'':<18} {scale:<7} {info['seeds']} seeds x {info['episodes']} episodes")
-    print("\nRun one: flexrl study NAME|FILE.toml --scale smoke|medium|thesis", file=sys.stderr)
+            line = (
+                f"{'':<18} {scale:<7} {info['seeds']} seeds x {info['episodes']} episodes of "
+                f"{info['episode_steps']} steps"
+            )
+            if "estimated_s" in info:
+                line += f": ~{_hours(info['estimated_s'])} of one process here"
+            print(line)
+    if args.estimate:
+        import torch
+
+        from flexrl_core.resources import cpu_model
+
+        print(
+            f"\nestimates: a short episode of each variant's networks timed now on {cpu_model()} "
+            f"with {torch.get_num_threads()} torch thread(s): as loaded as the machine is now",
+            file=sys.stderr,
+        )
+    print(f"\nRun one: flexrl study NAME|FILE.toml --scale {'|'.join(SCALES)}", file=sys.stderr)
     return EXIT_OK
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
+
+
+def torch_threads(n: int | None) -> None:
+    import torch
+
+    if n:
+        torch.set_num_threads(n)
 
 
 def add_studies(sub: Any) -> None:
     p = sub.add_parser("studies", help="list the built-in studies (the thesis's figures)")
+    p.add_argument("study", nargs="*", help="only these studies")
+    p.add_argument(
+        "--estimate",
+        action="store_true",
+        help="time a short episode of every variant's networks here and print each scale's "
+        "estimated time (seconds per distinct network; minutes for all studies)",
+    )
+    p.add_argument("--torch-threads", type=int, default=1, metavar="N", help="for --estimate")
     p.add_argument("--json", action="store_true", help="print JSON to stdout")
     p.set_defaults(func=cmd_studies)
 

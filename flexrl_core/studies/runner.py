@@ -289,6 +289,7 @@ class StudyRunner:
         """Train every variant that needs it (in-process, or through ``backend``, e.g. the
         Ray one), then write the summary and the report."""
         started = time.time()
+        self._cpu_started = time.process_time()
         session = {"started_at": started, "backend": "in-process", "pid": os.getpid()}
         if backend is not None:
             session["backend"] = getattr(backend, "name", "custom")
@@ -330,6 +331,10 @@ class StudyRunner:
 
     def _close_session(self, started: float, status: str) -> None:
         self.record["wall_s"] = self.record.get("wall_s", 0.0) + (time.time() - started)
+        if self.record["sessions"][-1].get("backend") == "in-process":
+            cpu = time.process_time() - self._cpu_started  # this process trained every run
+            self.record["cpu_s"] = self.record.get("cpu_s", 0.0) + cpu
+            self.record["sessions"][-1]["cpu_s"] = cpu
         self.record["sessions"][-1]["ended_at"] = time.time()
         self.record["status"] = status
         self.save()
@@ -385,6 +390,7 @@ class StudyRunner:
         from flexrl_core.studies.report import write_report
 
         summary = summarize(self.data_dir, self.record)
+        summary["cost"] = study_cost(self.data_dir, self.record)
         write_json_atomic(self.folder / SUMMARY_FILE, summary)
         report = write_report(summary, self.folder / REPORT_FILE)
         return StudyOutcome(
@@ -395,6 +401,50 @@ class StudyRunner:
             report,
             summary,
         )
+
+
+def study_cost(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
+    """What the study has cost so far (issue 24 §5): experiment-steps trained, their matmul
+    FLOPs (counted on one update of each variant's networks), wall and CPU time, and the
+    share of this machine's large-SGEMM rate (measured now) that the CPU time ran at."""
+    from flexrl_core.cost import experiment_steps, sgemm_gflops, shape_key, step_flops
+    from flexrl_core.resources import cpu_flags, cpu_model
+
+    steps = flops = 0
+    per_step: dict[str, int] = {}
+    with RunStore(data_dir) as store:
+        for variant, run_id in record.get("runs", {}).items():
+            if variant in record.get("reused", {}):
+                continue  # trained (and paid for) by another study
+            try:
+                done = store.get_run(run_id).episodes_done
+            except UnknownRunError:
+                continue
+            config = ExperimentConfig.model_validate(record["configs"][variant])
+            steps += experiment_steps(config, done) if done else 0
+            key = shape_key(config)
+            if key not in per_step:
+                per_step[key] = step_flops(config)
+            flops += done * config.episode_length() * per_step[key]
+    cpu_s = record.get("cpu_s")
+    ceiling = sgemm_gflops()
+    share = flops / cpu_s / (ceiling * 1e9) if cpu_s else None
+    return {
+        "experiment_steps": steps,
+        "flops": flops,
+        "wall_s": record.get("wall_s", 0.0),
+        "cpu_s": cpu_s,
+        "sgemm_gflops": ceiling,
+        "share_of_sgemm": share,
+        "cpu": cpu_model(),
+        "cpu_features": sorted(f for f in cpu_flags() if f.startswith(("avx512", "amx"))),
+        "note": "FLOPs: the matmuls of one update and one acting step of each variant's "
+        "networks, counted by a dispatch recorder, times its training steps (warm-ups "
+        "and evaluations not: they act only). Experiment-steps count warm-ups. The share: "
+        "FLOPs / CPU time of the training process (in-process studies; Ray workers' CPU "
+        "time is not collected) against a 1024² float32 GEMM timed now with the same "
+        "threads. Estimates of other scales: `flexrl studies NAME --estimate`.",
+    }
 
 
 class StopAfter:
