@@ -19,6 +19,25 @@ _RETAINED = (
     "Fig. 7 discussion)"
 )
 
+# TwoCartpoles at medium scale (issue 25): normal DDPG must learn in it. Measured here, it
+# (Table 4, 3 seeds x 200 episodes of 1000 steps) stayed flat at 131-183 through episode 160
+# and reached 239-245 by episodes 170-200; at the old medium scale (80 episodes of 500
+# steps) it never started, so every claim against it was inconclusive.
+_MEDIUM_TC_EPISODES = 250
+_MEDIUM_TC_NOTE = (
+    "5 seeds (thesis 15) x 250 episodes (thesis 500) of 1000 steps (the thesis's), switch "
+    "at episode 50 (the thesis's), evaluation every 10 episodes from 10 starts (the "
+    "thesis's): the shortest run in which normal DDPG learns (it rose only after episode "
+    "160 in a 200-episode test). Several hours of one core (`flexrl studies --estimate`)."
+)
+
+_HORIZON_NOTE = (
+    "the thesis's horizon: {episodes} episodes of 1000 steps, switch at episode {switch}, "
+    "evaluation every 10 episodes from 10 starts, with 5 seeds (thesis 15). Many hours of "
+    "one core (`flexrl studies --estimate`): it runs across sessions, in turns "
+    "(`--chunk`), and resumes exactly (issue 24)."
+)
+
 FIG7 = Study(
     name="fig7",
     title="TwoCartpoles: normal vs flexible vs decentralized DDPG",
@@ -57,23 +76,11 @@ FIG7 = Study(
     scales={
         "medium": Scale(
             seeds=5,
-            episodes=80,
-            episode_steps=500,
-            eval_interval=5,
-            switch_factor=0.8,
-            note="5 seeds (thesis 15) x 80 episodes (thesis 500) of 500 steps (thesis "
-            "1000); switch at episode 40 (thesis 50), so both stages get 40 episodes; "
-            "evaluation every 5 episodes (thesis 10) from 10 starts (thesis). Cut so the "
-            "figure finishes in ~80 min on a 2-core CPU shared by five processes (idle: "
-            "about half that).",
+            episodes=_MEDIUM_TC_EPISODES,
+            eval_interval=10,
+            note=_MEDIUM_TC_NOTE,
         ),
-        "horizon": Scale(
-            seeds=5,
-            note="the thesis's horizon (Fig. 7 caption, Table 4): 500 episodes of 1000 steps, "
-            "switch at episode 50, evaluation every 10 episodes from 10 starts; 5 seeds "
-            "(thesis 15). Hours of one core: it runs across sessions and resumes exactly "
-            "(issue 24).",
-        ),
+        "horizon": Scale(seeds=5, note=_HORIZON_NOTE.format(episodes=500, switch=50)),
     },
 )
 
@@ -151,10 +158,11 @@ FIG5_3 = Study(
     scales={
         "medium": Scale(
             seeds=5,
-            episodes=100,
-            note="5 seeds (thesis 15) x 100 episodes (thesis 500); switch kept at 50. "
-            "Estimated ~45 min on 2 cores, not measured.",
-        )
+            episodes=_MEDIUM_TC_EPISODES,
+            eval_interval=10,
+            note=_MEDIUM_TC_NOTE,
+        ),
+        "horizon": Scale(seeds=5, note=_HORIZON_NOTE.format(episodes=500, switch=50)),
     },
 )
 
@@ -180,7 +188,8 @@ FIG6_1 = Study(
             switch_factor=0.5,
             note="5 seeds (thesis 15) x 150 episodes (thesis 300); switch at 50 (thesis "
             "100). Estimated ~40 min on 2 cores, not measured.",
-        )
+        ),
+        "horizon": Scale(seeds=5, note=_HORIZON_NOTE.format(episodes=300, switch=100)),
     },
 )
 
@@ -217,7 +226,8 @@ FIG7_1 = Study(
             switch_factor=0.4,
             note="5 seeds (thesis 15) x 120 episodes (thesis 500); switch at 80 (thesis "
             "200). Estimated ~50 min on 2 cores, not measured.",
-        )
+        ),
+        "horizon": Scale(seeds=5, note=_HORIZON_NOTE.format(episodes=500, switch=200)),
     },
 )
 
@@ -263,14 +273,9 @@ BEYOND_TWOCARTPOLES = Study(
     scales={
         "medium": Scale(
             seeds=5,
-            episodes=80,
-            episode_steps=500,
-            eval_interval=5,
-            switch_factor=0.8,
-            note="fig7's medium scale for every variant: 5 seeds (thesis 15) x 80 episodes "
-            "(thesis 500) of 500 steps (thesis 1000), switch at 40 (thesis 50), evaluation "
-            "every 5 episodes from 10 starts. Ten variants: ~4-5 h on a shared 2-core CPU "
-            "(fig7's three took ~80 min), not run here.",
+            episodes=_MEDIUM_TC_EPISODES,
+            eval_interval=10,
+            note="fig7's medium scale for every variant: " + _MEDIUM_TC_NOTE,
         )
     },
 )
