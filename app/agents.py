@@ -13,7 +13,7 @@ import threading
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
-from flexrl_core.agents.agent import Agent
+from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.inspection import Views
 from flexrl_core.runs import load_agent
 from flexrl_core.store import CheckpointError, CheckpointRecord, RunStore
@@ -27,7 +27,7 @@ class LoadedAgent:
     """An agent as the inspectors use it: one evaluation at a time (``lock``), and its
     one-experiment views (``flexrl_core.inspection.experiment_view``) kept beside it."""
 
-    agent: Agent
+    agent: DDPGAgent
     checkpoint: CheckpointRecord | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
     views: Views = field(default_factory=dict)

@@ -6,7 +6,7 @@ full (it is full from episode 100 on: 1000 steps an episode). Measured for flexi
 
 - bytes on disk of the ``latest`` checkpoint (with the replay memory) and of an evaluation
   checkpoint (without it), as the run store writes them;
-- seconds to write one (``Trainer.state_dict`` + encode + SHA-256 + write + fsync +
+- seconds to write one (``DDPGTrainer.state_dict`` + encode + SHA-256 + write + fsync +
   rename + SQLite row) and to load one back (read + verify + decode + load), wall and CPU;
 - the same against 1000 DDPG updates (an episode's training) timed in the same run, as a
   ratio: a checkpoint every episode (the default) costs this share of an episode.
@@ -31,7 +31,7 @@ import torch
 from flexrl_core import preset
 from flexrl_core.resources import cpu_flags, cpu_model
 from flexrl_core.store import RunStore
-from flexrl_core.training import Trainer
+from flexrl_core.trainers.ddpg import DDPGTrainer
 
 
 def _timed(fn):  # type: ignore[no-untyped-def]
@@ -42,7 +42,7 @@ def _timed(fn):  # type: ignore[no-untyped-def]
 
 def measure(name: str, experiments: int, updates: int, folder: Path) -> dict[str, object]:
     config = preset(name).with_overrides(experiments=experiments, torch_threads=1)
-    trainer = Trainer(config)
+    trainer = DDPGTrainer(config)
     replay = trainer.replay
     g = torch.Generator().manual_seed(0)
     for t in (replay.states, replay.next_states, replay.actions, replay.rewards):
@@ -72,7 +72,7 @@ def measure(name: str, experiments: int, updates: int, folder: Path) -> dict[str
         _, only_latest_wall, only_latest_cpu = _timed(
             lambda: store.save_checkpoint(run.id, trainer.state_dict(), 120, 1, ["latest"])
         )
-        fresh = Trainer(config)
+        fresh = DDPGTrainer(config)
         (_record, state), load_wall, load_cpu = _timed(lambda: store.latest_good_checkpoint(run.id))
         _, restore_wall, restore_cpu = _timed(lambda: fresh.load_state_dict(state))
         _, fill_wall, fill_cpu = _timed(

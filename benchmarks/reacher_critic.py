@@ -51,7 +51,7 @@ MujocoBatch.__init__ = _init  # type: ignore[method-assign]
 
 from flexrl_core.config import ExperimentConfig  # noqa: E402
 from flexrl_core.tasks import make_task  # noqa: E402
-from flexrl_core.training import Trainer  # noqa: E402
+from flexrl_core.trainers.ddpg import DDPGTrainer  # noqa: E402
 
 
 def main() -> None:
@@ -74,7 +74,7 @@ def main() -> None:
         **over,
     )
     t0 = time.time()
-    tr = Trainer(cfg)
+    tr = DDPGTrainer(cfg)
     evals: list[tuple[int, float, float, list[float]]] = []
 
     def on_event(e: object) -> None:

@@ -34,12 +34,12 @@ from flexrl_core.config import ExperimentConfig
 from flexrl_core.events import Evaluation
 from flexrl_core.presets import preset
 from flexrl_core.tasks import make_task
-from flexrl_core.training import Trainer
+from flexrl_core.trainers.ddpg import DDPGTrainer
 
 SATURATED = 0.99  # |tanh z| above this counts as a saturated action (|z| > 2.65)
 
 
-def pre_tanh(trainer: Trainer, states: torch.Tensor) -> torch.Tensor:
+def pre_tanh(trainer: DDPGTrainer, states: torch.Tensor) -> torch.Tensor:
     """The actor's output before its tanh: states (P, N, S), masked -> (P, N, A)."""
     learners = trainer.agent.learners
     actor = learners.actor
@@ -50,7 +50,7 @@ def pre_tanh(trainer: Trainer, states: torch.Tensor) -> torch.Tensor:
         return out.index_select(2, actor.flat_index)
 
 
-def episode_diagnostics(trainer: Trainer) -> dict[str, list[float]]:
+def episode_diagnostics(trainer: DDPGTrainer) -> dict[str, list[float]]:
     """Pre-tanh statistics of the current actor on the last episode's states (replay)."""
     replay, steps = trainer.replay, trainer.steps
     end = replay._next if replay._next > 0 else replay.size
@@ -90,7 +90,7 @@ def train_with_diagnostics(
     config: ExperimentConfig, label: str, save: Callable[[dict[str, Any]], None]
 ) -> dict[str, Any]:
     """Train ``config``; ``save`` gets the run's record (so far) after every evaluation."""
-    trainer = Trainer(config)
+    trainer = DDPGTrainer(config)
     episodes: list[dict[str, Any]] = []
     evaluations: list[dict[str, Any]] = []
     run: dict[str, Any] = {
@@ -129,7 +129,7 @@ def train_with_diagnostics(
         elif kind == "ended" and event.error:
             print(f"{label}: {event.status}: {event.error.splitlines()[0]}", flush=True)
 
-    def after_episode(tr: Trainer, evaluation) -> None:
+    def after_episode(tr: DDPGTrainer, evaluation) -> None:
         episodes[-1].update(episode_diagnostics(tr))
 
     # the saturation numbers of an episode are attached before its evaluation prints

@@ -6,7 +6,7 @@ TwoCartpoles with the Table 2 curriculum in its second stage, E = 15 experiments
 
 - ``compute``: ``actor_surface`` / ``critic_surface`` (Q(s, π(s))) alone;
 - ``act, all E``: what the actor surface would cost without ``experiment_view``, the
-  grid evaluated for all E experiments by ``Agent.act``;
+  grid evaluated for all E experiments by ``DDPGAgent.act``;
 - ``draw``: ``SurfacePlot.draw`` alone (height-field GLB, grid lines, labels, messages);
 - ``redraw``: ``FlexViewer.show_surface`` end to end — posted to the viewer's worker,
   computed, drawn, answered — for one checkpoint and for two side by side (compare).
@@ -34,7 +34,7 @@ import torch
 from flexrl_app.agents import LoadedAgent
 from flexrl_app.viewer import CheckpointChoice, FlexViewer, RunChoice
 from flexrl_app.viewer.scene import SurfacePlot
-from flexrl_core.agents.agent import Agent
+from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import actor_surface, critic_surface, rollout_for
 
@@ -47,7 +47,7 @@ TABLE_2 = [  # thesis Table 2: cart 1 first, then both
 X, Y = "cart1/pole_cos", "cart1/pole_sin"
 
 
-def thesis_agent(experiments: int, seed: int) -> Agent:
+def thesis_agent(experiments: int, seed: int) -> DDPGAgent:
     config = ExperimentConfig(
         task="two_cartpoles",
         curriculum=TABLE_2,
@@ -56,7 +56,7 @@ def thesis_agent(experiments: int, seed: int) -> Agent:
         seed=seed,
         device="cpu",
     )  # Table 4's network sizes are the config's defaults
-    agent = Agent(config)
+    agent = DDPGAgent(config)
     with torch.no_grad():  # weights as after some training: every input matters
         gen = torch.Generator().manual_seed(seed)
         for module in (agent.learners.actor, agent.learners.critic):

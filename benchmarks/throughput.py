@@ -68,7 +68,7 @@ import numpy as np
 import torch
 
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.training import Trainer
+from flexrl_core.trainers.ddpg import DDPGTrainer
 
 RESULTS = Path(__file__).resolve().parent / "results" / "throughput.json"
 TASK = "two_cartpoles"
@@ -82,7 +82,7 @@ def flexrl_config(E: int, steps: int, seed: int = 0, **kw: Any) -> ExperimentCon
     return ExperimentConfig(task=TASK, experiments=E, episode_steps=steps, seed=seed, **kw)
 
 
-def _warm(trainer: Trainer) -> None:
+def _warm(trainer: DDPGTrainer) -> None:
     """Fill the replay memory past one batch without training (untimed)."""
     trainer.enter_stage(0)
     trainer.run_episode(learn=False)
@@ -104,7 +104,7 @@ def _rss_bytes() -> int:
         return int(f.read().split()[1]) * 4096
 
 
-def state_bytes(trainer: Trainer) -> dict[str, int]:
+def state_bytes(trainer: DDPGTrainer) -> dict[str, int]:
     """Bytes held in tensors: networks + targets + gradients + Adam moments, and replay."""
     learners = trainer.agent.learners
     modules = (learners.actor, learners.critic, learners.actor_target, learners.critic_target)
@@ -126,7 +126,7 @@ def state_bytes(trainer: Trainer) -> dict[str, int]:
 
 def measure_flexrl(E: int, steps: int, precision: str = "fp32") -> dict[str, Any]:
     rss0 = _rss_bytes()
-    trainer = Trainer(flexrl_config(E, steps, precision=precision))
+    trainer = DDPGTrainer(flexrl_config(E, steps, precision=precision))
     _warm(trainer)
     with _Clock() as c:
         trainer.run_episode(learn=True)
@@ -145,7 +145,7 @@ def measure_sequential(E: int, steps: int) -> dict[str, Any]:
     """E one-experiment runs, one after another (seeds 0..E-1); set-up is not timed."""
     wall = cpu = 0.0
     for e in range(E):
-        trainer = Trainer(flexrl_config(1, steps, seed=e))
+        trainer = DDPGTrainer(flexrl_config(1, steps, seed=e))
         _warm(trainer)
         with _Clock() as c:
             trainer.run_episode(learn=True)
@@ -270,7 +270,7 @@ def _matmul_flops(calls: list[tuple[Any, list[Any], dict[str, Any]]]) -> int:
 
 def measure_ceiling(E: int, precision: str, n: int = 20, rounds: int = 5) -> dict[str, Any]:
     """One update's matmuls alone vs the whole update, interleaved, best of ``rounds``."""
-    trainer = Trainer(flexrl_config(E, 200, precision=precision))
+    trainer = DDPGTrainer(flexrl_config(E, 200, precision=precision))
     _warm(trainer)
     learners = trainer.agent.learners
     batch = trainer.replay.sample(trainer.config.batch_size)
@@ -315,7 +315,7 @@ def measure_ceiling(E: int, precision: str, n: int = 20, rounds: int = 5) -> dic
 def whole_run(E: int, episodes: int, steps: int, eval_interval: int) -> dict[str, Any]:
     """``two-cartpoles-flexible`` shrunk to ``episodes`` x ``steps`` (switch halfway), with a
     run store: evaluations, checkpoints (every episode and every evaluation) and SQLite
-    writes included. Evaluation and the episodes are timed by wrapping the Trainer's
+    writes included. Evaluation and the episodes are timed by wrapping the DDPGTrainer's
     methods; the rest (store, checkpoints, set-up of the tasks) is the remainder."""
     from flexrl_core.presets import preset
     from flexrl_core.runs import train
@@ -334,7 +334,7 @@ def whole_run(E: int, episodes: int, steps: int, eval_interval: int) -> dict[str
         torch_threads=torch.get_num_threads(),
     )
     spent = {"evaluate_now": 0.0, "run_episode": 0.0}
-    originals = {name: getattr(Trainer, name) for name in spent}
+    originals = {name: getattr(DDPGTrainer, name) for name in spent}
 
     def timed(name: str) -> Callable[..., Any]:
         original = originals[name]
@@ -349,13 +349,13 @@ def whole_run(E: int, episodes: int, steps: int, eval_interval: int) -> dict[str
         return wrapper
 
     for name in spent:
-        setattr(Trainer, name, timed(name))
+        setattr(DDPGTrainer, name, timed(name))
     try:
         with tempfile.TemporaryDirectory() as data, _Clock() as c:
             result = train(config, data_dir=data)
     finally:
         for name, original in originals.items():
-            setattr(Trainer, name, original)
+            setattr(DDPGTrainer, name, original)
     n_evals = len(result.evaluations)
     return {
         "preset": "two-cartpoles-flexible",
@@ -450,7 +450,7 @@ def measure_cuda(E: int, steps: int) -> dict[str, Any]:
         return {"skipped": "no CUDA"}
     dev = torch.device("cuda")
     out: dict[str, Any] = {"device": torch.cuda.get_device_name(dev)}
-    trainer = Trainer(flexrl_config(E, steps).with_overrides(device="cuda"))
+    trainer = DDPGTrainer(flexrl_config(E, steps).with_overrides(device="cuda"))
     _warm(trainer)
     torch.cuda.synchronize()
     with _Clock() as c:
@@ -490,7 +490,7 @@ def measure_cuda(E: int, steps: int) -> dict[str, Any]:
 
 def profile_step(E: int, steps: int, precision: str) -> tuple[str, str]:
     """Where one E-experiment training step spends its time: (cProfile, torch.profiler)."""
-    trainer = Trainer(flexrl_config(E, steps, precision=precision))
+    trainer = DDPGTrainer(flexrl_config(E, steps, precision=precision))
     _warm(trainer)
     trainer.run_episode(learn=True)  # warm caches and allocator first
     prof = cProfile.Profile()

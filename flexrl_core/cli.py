@@ -32,7 +32,7 @@ from typing import Any, TextIO
 
 from pydantic import ValidationError
 
-from flexrl_core.agents.agent import resolve_device
+from flexrl_core.agents.base import resolve_device
 from flexrl_core.commands import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,

@@ -67,9 +67,9 @@ def step_flops(config: ExperimentConfig) -> int:
     updates are not matmuls worth counting)."""
     if config.algorithm not in ("ddpg", "decentralized"):
         return 0
-    from flexrl_core.training import Trainer
+    from flexrl_core.trainers.ddpg import DDPGTrainer
 
-    trainer = Trainer(config.with_overrides(device="cpu", buffer_size=config.batch_size))
+    trainer = DDPGTrainer(config.with_overrides(device="cpu", buffer_size=config.batch_size))
     trainer.enter_stage(trainer.curriculum.num_stages - 1)  # every input open
     replay = trainer.replay
     replay.size, replay._next = replay.capacity, 0  # zeros are as good as data for counting
@@ -147,9 +147,9 @@ def calibrate(config: ExperimentConfig, steps: int = 40) -> Calibration:
         t = time.perf_counter()
         trainer.evaluate_now(0)
         return Calibration(per, per, (time.perf_counter() - t) / steps, threads)
-    from flexrl_core.training import Trainer
+    from flexrl_core.trainers.ddpg import DDPGTrainer
 
-    tr = Trainer(short)
+    tr = DDPGTrainer(short)
     tr.enter_stage(tr.curriculum.num_stages - 1)
     t = time.perf_counter()
     while len(tr.replay) < config.batch_size:

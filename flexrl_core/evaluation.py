@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from flexrl_core.agents.agent import Agent
+from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.tasks.base import Task
 
 
@@ -24,7 +24,9 @@ class EvalResult(NamedTuple):
     components: np.ndarray  # (E, n, C)
 
 
-def evaluate(agent: Agent, task: Task, rngs: list[np.random.Generator], steps: int) -> EvalResult:
+def evaluate(
+    agent: DDPGAgent, task: Task, rngs: list[np.random.Generator], steps: int
+) -> EvalResult:
     """Run the deterministic policy on ``task``, which holds E x n instances (experiment-
     major: instances e*n .. e*n+n-1 belong to experiment e)."""
     E = agent.E
@@ -61,7 +63,7 @@ class Rollout:
 
 
 def record_rollout(
-    agent: Agent, task: Task, experiment: int, seed: int, steps: int | None = None
+    agent: DDPGAgent, task: Task, experiment: int, seed: int, steps: int | None = None
 ) -> Rollout:
     """Roll out experiment ``experiment``'s deterministic policy on a one-instance ``task``
     (already set to the agent's stage) from the start drawn with ``seed``."""

@@ -9,7 +9,7 @@ policy depends on cart 1's states. This module computes those surfaces; the 3D v
 
 Entries are named as the task names them (``cart1/x``, ``cart2/force``). A surface is one
 experiment's function over an ``nx x ny`` grid, evaluated in one batched call with the grid
-as the batch axis N. ``Agent.act`` evaluates all E experiments, so a surface of one
+as the batch axis N. ``DDPGAgent.act`` evaluates all E experiments, so a surface of one
 experiment at E = 15 would do 15 times the work; :func:`experiment_view` gives the agent of
 that one experiment (same weights, same stage) and is what the surfaces evaluate.
 """
@@ -23,7 +23,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 import torch
 
-from flexrl_core.agents.agent import Agent
+from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.evaluation import Rollout, record_rollout
 from flexrl_core.tasks import make_task
 from flexrl_core.tasks import task_spec as task_spec_of
@@ -159,21 +159,21 @@ def action_scales(task_name: str) -> dict[str, tuple[float, str]]:
 
 
 # -- one experiment's agent ---------------------------------------------------------------
-Views = MutableMapping[int, Agent]
+Views = MutableMapping[int, DDPGAgent]
 """Where a caller keeps one agent's one-experiment views between calls (experiment ->
 view), e.g. next to the agent in the dashboard's agent cache. Owned by the caller, never
 module state: a view lives exactly as long as the holder of the agent keeps it."""
 
 
-def experiment_view(agent: Agent, experiment: int, views: Views | None = None) -> Agent:
+def experiment_view(agent: DDPGAgent, experiment: int, views: Views | None = None) -> DDPGAgent:
     """An agent with one experiment: ``agent``'s learners of ``experiment``, at its stage.
 
-    Experiment e of a run is learners e*G .. e*G+G-1 (``Agent``), built from seed
+    Experiment e of a run is learners e*G .. e*G+G-1 (``DDPGAgent``), built from seed
     ``seed + e``; a one-experiment agent of seed ``seed + e`` has exactly those learners'
     shapes, so their actor and critic weights are copied across. The copy is made on every
     call (it is small next to a surface evaluation), so a view never goes stale while the
     agent trains. With ``views`` the view is built once and reused (building one costs more
-    than a surface); without, a fresh one is built. (A natural method of ``Agent``; it
+    than a surface); without, a fresh one is built. (A natural method of ``DDPGAgent``; it
     lives here so that the engine stays as it is.)
     """
     _check_experiment(agent, experiment)
@@ -186,7 +186,7 @@ def experiment_view(agent: Agent, experiment: int, views: Views | None = None) -
     if view is None:
         seed = agent.config.seed + experiment
         config = agent.config.with_overrides(experiments=1, seed=seed)
-        view = Agent(config, device=agent.device)
+        view = DDPGAgent(config, device=agent.device)
         if views is not None:
             views[experiment] = view
     G = agent.G
@@ -212,7 +212,7 @@ def experiment_view(agent: Agent, experiment: int, views: Views | None = None) -
 
 # -- surfaces -----------------------------------------------------------------------------
 def actor_surface(
-    agent: Agent,
+    agent: DDPGAgent,
     experiment: int,
     x: str,
     y: str,
@@ -253,7 +253,7 @@ def actor_surface(
 
 
 def critic_surface(
-    agent: Agent,
+    agent: DDPGAgent,
     experiment: int,
     x: str,
     y: str,
@@ -337,7 +337,7 @@ def critic_surface(
     )
 
 
-def q_bounds(agent: Agent) -> tuple[float, float]:
+def q_bounds(agent: DDPGAgent) -> tuple[float, float]:
     """The range a stable critic stays in: the per-step reward range summed over an
     infinite discounted horizon, r / (1 − γ) (thesis §9-1: "within the range of the
     theoretical maximum action-value"). Infinite for γ = 1."""
@@ -349,7 +349,7 @@ def q_bounds(agent: Agent) -> tuple[float, float]:
 
 
 # -- rollouts -----------------------------------------------------------------------------
-def rollout_for(agent: Agent, experiment: int, seed: int, steps: int | None = None) -> Rollout:
+def rollout_for(agent: DDPGAgent, experiment: int, seed: int, steps: int | None = None) -> Rollout:
     """A recorded deterministic episode of ``experiment`` at the agent's stage, on a fresh
     one-instance task set to that stage (the Reacher rebuilds itself with the stage's
     links), from the start drawn with ``seed``."""
@@ -361,7 +361,7 @@ def rollout_for(agent: Agent, experiment: int, seed: int, steps: int | None = No
 
 
 # -- helpers ------------------------------------------------------------------------------
-def _check_experiment(agent: Agent, experiment: int) -> None:
+def _check_experiment(agent: DDPGAgent, experiment: int) -> None:
     if isinstance(experiment, bool) or not isinstance(experiment, (int, np.integer)):
         raise ValueError(f"experiment must be an integer, got {experiment!r}")
     if not 0 <= experiment < agent.E:
@@ -462,7 +462,7 @@ def _others(names: Sequence[str], base: np.ndarray, skip: set[int]) -> dict[str,
     return {n: float(base[i]) for i, n in enumerate(names) if i not in skip}
 
 
-def _unobserved(agent: Agent, entries: list[str]) -> tuple[str, ...]:
+def _unobserved(agent: DDPGAgent, entries: list[str]) -> tuple[str, ...]:
     spec = agent.spec
     s_mask, a_mask = agent.stage_masks(agent.stage)
     out = []

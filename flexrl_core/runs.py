@@ -15,7 +15,8 @@ from pathlib import Path
 
 import torch
 
-from flexrl_core.agents.agent import Agent, resolve_device
+from flexrl_core.agents.base import resolve_device
+from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.events import CheckpointSaved, Evaluation, Event, RunEnded, RunStarted
 from flexrl_core.faults import EnvironmentFaultError
@@ -229,7 +230,7 @@ def load_agent(
     run_id: str,
     checkpoint: str | int | None = None,
     device: str | torch.device | None = None,
-) -> Agent:
+) -> DDPGAgent:
     """The agent of a stored run at a checkpoint (a tag such as ``stage-0-end``,
     ``eval-49`` or ``latest``, an episode number, or ``None`` for the newest), with the
     checkpoint's weights and its stage's masks set. ``act(states)`` and
@@ -240,7 +241,7 @@ def load_agent(
         config = run.experiment_config()
         dev = torch.device(device) if device is not None else resolve_device(config.device)
         state = store.load_checkpoint(record, map_location=dev)
-    agent: Agent = make_agent(config, dev)  # or a chapter-2 agent, with the same interface
+    agent: DDPGAgent = make_agent(config, dev)  # or a chapter-2 agent, with the same interface
     try:
         agent.learners.load_state_dict(state["learners"])
     except (KeyError, RuntimeError) as exc:

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from flexrl_core.agents.agent import Agent
+from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.runs import train
-from flexrl_core.training import Trainer
+from flexrl_core.trainers.ddpg import DDPGTrainer
 
 # small networks keep these tests fast; the invariants do not depend on sizes
 SMALL = dict(
@@ -36,7 +36,7 @@ MASKED_CRITIC_INPUTS = [2, 3, 5, 7]  # ... and p2/torque
 @pytest.mark.parametrize("critic", ["single", "multi_column", "progressive"])
 def test_outputs_ignore_masked_inputs_within_a_stage(twin_curriculum, critic):
     """Invariant 1: within a stage, changing masked inputs changes no output."""
-    agent = Agent(twin_config(twin_curriculum, critic=critic))
+    agent = DDPGAgent(twin_config(twin_curriculum, critic=critic))
     rng = np.random.default_rng(0)
     s = random_states(rng, 2, 32)
     a = rng.uniform(-5, 5, size=(2, 32, 2))
@@ -59,7 +59,7 @@ def first_layers(agent):
 def test_weights_from_masked_inputs_stay_exactly_zero_under_adam(twin_curriculum, critic):
     """Invariant 2: hundreds of Adam updates leave weights from closed inputs at 0."""
     cfg = twin_config(twin_curriculum, critic=critic, episodes=6, actor_lr=1e-2, critic_lr=1e-2)
-    trainer = Trainer(cfg)
+    trainer = DDPGTrainer(cfg)
     trainer.enter_stage(0)
     trainer.run_episode(learn=False)
     w_actor0 = first_layers(trainer.agent)[0].detach().clone()
@@ -80,7 +80,7 @@ def test_weights_from_masked_inputs_stay_exactly_zero_under_adam(twin_curriculum
 
 def test_multi_column_actor_starts_without_cross_group_weights(twin_curriculum):
     """Thesis Fig. 3: weights between inputs and columns of different groups start at 0."""
-    agent = Agent(twin_config(twin_curriculum))
+    agent = DDPGAgent(twin_config(twin_curriculum))
     w = agent.learners.actor.net.weights[0].detach()  # (E, C, S, H)
     group0_states = [0, 1, 4]
     assert torch.count_nonzero(w[:, 1, group0_states]) == 0  # pole 1 states -> column 2
@@ -93,7 +93,7 @@ def test_stage_switch_starts_from_the_old_functions(twin_curriculum, critic):
     """Invariant 3: right after a switch, actor and critic outputs for the old entries are
     the stage-0 outputs whatever values the newly observable inputs take."""
     cfg = twin_config(twin_curriculum, critic=critic, actor_lr=1e-2, critic_lr=1e-2)
-    trainer = Trainer(cfg)
+    trainer = DDPGTrainer(cfg)
     trainer.enter_stage(0)
     trainer.run_episode(learn=False)
     trainer.run_episode(learn=True)
@@ -121,7 +121,7 @@ def test_stage_switch_starts_from_the_old_functions(twin_curriculum, critic):
 def test_masked_actions_sent_to_the_task_are_zero(twin_curriculum):
     """Invariant 4: the uncontrolled torque reaching the task is exactly zero, in training,
     warm-up and evaluation; the replay stores masked transitions."""
-    trainer = Trainer(twin_config(twin_curriculum, episodes=3))
+    trainer = DDPGTrainer(twin_config(twin_curriculum, episodes=3))
     trainer.run(lambda e: None)
     sent = np.concatenate(trainer.task.sent_actions)
     steps0 = 40 * 3  # warm-up + 2 episodes of stage 0
@@ -135,7 +135,7 @@ def test_masked_actions_sent_to_the_task_are_zero(twin_curriculum):
 
 
 def test_replay_holds_masked_transitions_and_is_cleared_at_a_switch(twin_curriculum):
-    trainer = Trainer(twin_config(twin_curriculum))
+    trainer = DDPGTrainer(twin_config(twin_curriculum))
     trainer.enter_stage(0)
     trainer.run_episode(learn=False)
     n = len(trainer.replay)
@@ -188,7 +188,7 @@ def test_decentralized_agents_see_only_their_subtask():
     cfg = ExperimentConfig(
         task="twin_pendulums", algorithm="decentralized", episodes=2, experiments=2, **SMALL
     )
-    trainer = Trainer(cfg)
+    trainer = DDPGTrainer(cfg)
     result = trainer.run(lambda e: None)
     assert result.status == "finished"
     agent = trainer.agent
@@ -219,7 +219,7 @@ def test_decentralized_agents_see_only_their_subtask():
 def test_multi_column_critic_keeps_groups_apart(twin_curriculum):
     """Thesis Fig. 5-2: a group's inputs connect to its own column only, even in stage 1."""
     cfg = twin_config(twin_curriculum, critic="multi_column", episodes=4, critic_lr=1e-2)
-    trainer = Trainer(cfg)
+    trainer = DDPGTrainer(cfg)
     trainer.run(lambda e: None)
     w = trainer.agent.learners.critic.net.weights[0].detach()  # (E, C=2, in, H)
     group0 = [0, 1, 4, 6]
@@ -231,7 +231,7 @@ def test_multi_column_critic_keeps_groups_apart(twin_curriculum):
 
 def test_progressive_critic_laterals_start_at_zero_and_learn(twin_curriculum):
     cfg = twin_config(twin_curriculum, critic="progressive", episodes=4, critic_lr=1e-2)
-    trainer = Trainer(cfg)
+    trainer = DDPGTrainer(cfg)
     laterals = trainer.agent.learners.critic.net.laterals
     assert all(torch.count_nonzero(lat) == 0 for lat in laterals)
     trainer.run(lambda e: None)
@@ -273,7 +273,7 @@ def test_stop_ends_the_run_at_an_episode_boundary(twin_curriculum):
 def test_nan_marks_the_run_diverged_with_episode_and_experiment(twin_curriculum):
     """A NaN in training is reported, not trained on silently."""
     events = []
-    trainer = Trainer(twin_config(twin_curriculum, episodes=4, experiments=3))
+    trainer = DDPGTrainer(twin_config(twin_curriculum, episodes=4, experiments=3))
     real_step = trainer.task.step
 
     def step_with_nan(actions):
@@ -291,7 +291,7 @@ def test_nan_marks_the_run_diverged_with_episode_and_experiment(twin_curriculum)
 
 
 def test_agent_rejects_bad_arrays(twin_curriculum):
-    agent = Agent(twin_config(twin_curriculum))
+    agent = DDPGAgent(twin_config(twin_curriculum))
     with pytest.raises(ValueError, match="states must be shaped"):
         agent.act(np.zeros((2, 4, 5)))
     bad = np.zeros((2, 4, 6))
@@ -304,7 +304,7 @@ def test_learner_seeds_are_distinct_for_many_subtasks_and_stable_in_experiments(
     """(seed + e, g) -> seed is injective in practice, also with ≥ 16 sub-tasks (a stride
     of 16 made learners (e, 16) and (e + 1, 0) share their weights), and a learner's seed
     does not depend on how many experiments or sub-tasks there are."""
-    from flexrl_core.agents.agent import learner_seed
+    from flexrl_core.agents.base import learner_seed
 
     seeds = {learner_seed(s, g) for s in range(40) for g in range(40)}
     assert len(seeds) == 1600

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from flexrl_core.agents.agent import Agent
+from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import (
     DEFAULT_SPAN,
@@ -31,7 +31,7 @@ def twin_agent(curriculum, stage=1, E=3, **kw):
     config = ExperimentConfig(
         task="twin_pendulums", curriculum=curriculum, episodes=4, experiments=E, **SMALL, **kw
     )
-    agent = Agent(config, device=torch.device("cpu"))
+    agent = DDPGAgent(config, device=torch.device("cpu"))
     gen = torch.Generator().manual_seed(7)
     with torch.no_grad():
         for module in (agent.learners.actor, agent.learners.critic):
@@ -134,7 +134,7 @@ def test_decentralized_agent_surfaces(twin_curriculum):
     config = ExperimentConfig(
         task="twin_pendulums", algorithm="decentralized", episodes=2, experiments=2, **SMALL
     )
-    agent = Agent(config, device=torch.device("cpu"))
+    agent = DDPGAgent(config, device=torch.device("cpu"))
     with torch.no_grad():
         for p in agent.learners.actor.parameters():
             p.add_(torch.randn_like(p) * 0.3)
@@ -152,12 +152,12 @@ def test_one_batched_call_per_surface(twin_curriculum, monkeypatch):
     """The grid is the batch axis: one ``act`` for the actor, act + q_value for Q(s, π(s))."""
     agent = twin_agent(twin_curriculum)
     calls = []
-    act, q_value = Agent.act, Agent.q_value
+    act, q_value = DDPGAgent.act, DDPGAgent.q_value
     monkeypatch.setattr(
-        Agent, "act", lambda self, s: calls.append(("act", s.shape)) or act(self, s)
+        DDPGAgent, "act", lambda self, s: calls.append(("act", s.shape)) or act(self, s)
     )
     monkeypatch.setattr(
-        Agent, "q_value", lambda self, s, a: calls.append(("q", s.shape)) or q_value(self, s, a)
+        DDPGAgent, "q_value", lambda self, s, a: calls.append(("q", s.shape)) or q_value(self, s, a)
     )
     actor_surface(agent, 0, "p1/cos", "p1/sin", "p1/torque", grid=41)
     assert calls == [("act", (1, 41 * 41, 6))]  # one experiment, the whole grid
@@ -216,14 +216,16 @@ def test_default_ranges():
     assert lo == pytest.approx(-11.0) and hi == pytest.approx(13.0)  # span + 10 %
     assert entry_range(spec, "cart1/x", states) == (-DEFAULT_SPAN, DEFAULT_SPAN)
     # the default surface axes use them
-    agent = Agent(ExperimentConfig(task="two_cartpoles", episodes=1, **SMALL), torch.device("cpu"))
+    agent = DDPGAgent(
+        ExperimentConfig(task="two_cartpoles", episodes=1, **SMALL), torch.device("cpu")
+    )
     s = actor_surface(agent, 0, "cart1/x", "cart1/pole_sin", "cart1/force", grid=3)
     assert list(s.x_values) == [-2.0, 0.0, 2.0] and list(s.y_values) == [-1.0, 0.0, 1.0]
 
 
 def pendulum_agent(E=2):
     config = ExperimentConfig(task="pendulum", episodes=1, experiments=E, **SMALL)
-    agent = Agent(config, device=torch.device("cpu"))
+    agent = DDPGAgent(config, device=torch.device("cpu"))
     gen = torch.Generator().manual_seed(3)
     with torch.no_grad():
         for module in (agent.learners.actor, agent.learners.critic):
@@ -342,7 +344,7 @@ def test_rollout_for_uses_the_stage_model():
             {"start_episode": 2},
         ],
     )
-    agent = Agent(config, device=torch.device("cpu"))
+    agent = DDPGAgent(config, device=torch.device("cpu"))
     r0 = rollout_for(agent, 1, seed=5)
     m0 = mujoco.MjModel.from_xml_string(r0.model_xml)
     assert r0.stage == 0 and r0.experiment == 1 and m0.nq == 3  # shoulder + target x, y

@@ -20,7 +20,7 @@ from flexrl_core.studies import stats
 from flexrl_core.studies.analysis import summarize_curves
 from flexrl_core.studies.verdicts import CurveData
 from flexrl_core.tasks.teachers import make_teacher, register_teacher
-from flexrl_core.training import Trainer
+from flexrl_core.trainers.ddpg import DDPGTrainer
 
 SMALL = dict(
     actor_hidden=16, critic_hidden=24, critic_column_hidden=12, batch_size=16, warmup_episodes=1
@@ -86,7 +86,7 @@ def test_low_noise_lowers_the_learned_actions_sigma_after_the_switch(twin_curric
         noise_schedule="linear",
         noise_decay_episodes=2,
     )
-    trainer = Trainer(cfg)
+    trainer = DDPGTrainer(cfg)
     trainer.enter_stage(0)
     assert trainer.noise.sigma.tolist() == [0.3, 0.3]
     trainer.enter_stage(1)  # switch at episode 2
@@ -109,7 +109,7 @@ def test_the_schedule_and_the_per_episode_decay_compose(twin_curriculum):
         noise_sigmas=[[0.3, 0.3], [0.1, 0.3]],
         exploration_decay=0.5,
     )
-    trainer = Trainer(cfg)
+    trainer = DDPGTrainer(cfg)
     trainer.enter_stage(1)
     trainer.schedule(3)
     trainer.episode = 3
@@ -123,7 +123,7 @@ def test_the_schedule_and_the_per_episode_decay_compose(twin_curriculum):
 def test_teacher_drives_masked_actions_and_the_replay_stores_what_was_executed(
     twin_curriculum,
 ):
-    trainer = Trainer(twin(twin_curriculum, teacher="scripted"))
+    trainer = DDPGTrainer(twin(twin_curriculum, teacher="scripted"))
     trainer.enter_stage(0)
     trainer.task.sent_actions.clear()
     trainer.run_episode(learn=True)
@@ -175,7 +175,7 @@ def test_mixed_sampling_takes_the_asked_share_from_earlier_stages():
 
 @pytest.mark.parametrize("mode", ["keep", "mix"])
 def test_kept_replay_survives_the_switch_and_batches_get_the_new_masks(twin_curriculum, mode):
-    trainer = Trainer(twin(twin_curriculum, replay_at_switch=mode))
+    trainer = DDPGTrainer(twin(twin_curriculum, replay_at_switch=mode))
     trainer.enter_stage(0)
     trainer.run_episode(learn=False)
     n = len(trainer.replay)
@@ -189,7 +189,7 @@ def test_kept_replay_survives_the_switch_and_batches_get_the_new_masks(twin_curr
 @pytest.mark.parametrize("frozen", [True, False])
 def test_frozen_progressive_critic_keeps_stage_0_column_exactly(twin_curriculum, frozen):
     cfg = twin(twin_curriculum, critic="progressive", critic_freeze_earlier=frozen)
-    trainer = Trainer(cfg)
+    trainer = DDPGTrainer(cfg)
     trainer.enter_stage(0)
     trainer.run_episode(learn=True)
     net = trainer.agent.learners.critic.net
@@ -210,7 +210,7 @@ def test_frozen_progressive_critic_keeps_stage_0_column_exactly(twin_curriculum,
 def test_kickstarting_pulls_learned_actions_back_to_the_switch_policy(twin_curriculum):
     def drift(weight: float) -> float:
         cfg = twin(twin_curriculum, distill_weight=weight, actor_lr=1e-2, distill_decay_episodes=50)
-        trainer = Trainer(cfg)
+        trainer = DDPGTrainer(cfg)
         trainer.enter_stage(0)
         trainer.run_episode(learn=True)
         trainer.enter_stage(1)
@@ -225,7 +225,7 @@ def test_kickstarting_pulls_learned_actions_back_to_the_switch_policy(twin_curri
 
 
 def test_kickstarting_weight_decays_from_the_switch(twin_curriculum):
-    trainer = Trainer(twin(twin_curriculum, distill_weight=2.0, distill_decay_episodes=4))
+    trainer = DDPGTrainer(twin(twin_curriculum, distill_weight=2.0, distill_decay_episodes=4))
     trainer.enter_stage(0)
     assert trainer.agent.learners.distill_coef == 0.0
     trainer.enter_stage(1)  # stage 1 starts at episode 2

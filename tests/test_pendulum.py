@@ -13,7 +13,7 @@ from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import actor_surface, critic_surface
 from flexrl_core.replay import Batch
 from flexrl_core.tasks import make_task, task_spec
-from flexrl_core.training import Trainer
+from flexrl_core.trainers.ddpg import DDPGTrainer
 
 
 def rollout(name: str, torques: np.ndarray, seeds: list[int], **kw) -> np.ndarray:
@@ -157,7 +157,7 @@ def test_ddpg_a6_hard_copies_targets_every_100_updates_and_decays_its_noise() ->
         experiments=1, actor_hidden=8, critic_hidden=8, batch_size=8, episode_steps=60,
         episodes=3, warmup_episodes=0,
     )  # fmt: skip
-    trainer = Trainer(config)
+    trainer = DDPGTrainer(config)
     L = trainer.agent.learners
     start = [p.clone() for p in L.critic_target.parameters()]
     trainer.run_episode(learn=True)  # 60 steps, 53 updates: no copy yet
@@ -242,7 +242,7 @@ def test_ddpg_on_the_theta_pendulum_is_evaluated_from_rest() -> None:
     config = preset("pendulum-ddpg-a6").with_overrides(
         experiments=1, actor_hidden=8, critic_hidden=8
     )
-    trainer = Trainer(config)
+    trainer = DDPGTrainer(config)
     obs = trainer.eval_task.reset([np.random.default_rng(s) for s in range(10)])
     np.testing.assert_array_equal(obs, [[-np.pi, 0.0]] * 10)
 

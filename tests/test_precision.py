@@ -15,10 +15,10 @@ import pytest
 import torch
 
 from flexrl_core import resources
-from flexrl_core.agents.agent import Agent
+from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.runs import train
-from flexrl_core.training import Trainer
+from flexrl_core.trainers.ddpg import DDPGTrainer
 
 SMALL = dict(
     actor_hidden=16, critic_hidden=24, critic_column_hidden=12, batch_size=16, warmup_episodes=1
@@ -74,7 +74,7 @@ def test_bf16_masked_weights_stay_exactly_zero_under_adam(twin_curriculum, criti
         precision="bf16",
         **SMALL,
     )
-    trainer = Trainer(cfg)
+    trainer = DDPGTrainer(cfg)
     trainer.enter_stage(0)
     trainer.run_episode(learn=False)
     w_actor0 = trainer.agent.learners.actor.net.weights[0].detach().clone()
@@ -95,7 +95,7 @@ def test_bf16_masked_weights_stay_exactly_zero_under_adam(twin_curriculum, criti
 
 def _learners(precision: str):
     cfg = ExperimentConfig(task="two_cartpoles", experiments=3, precision=precision)
-    return Agent(cfg).learners  # Table 4 sizes, same seeds: same initial weights
+    return DDPGAgent(cfg).learners  # Table 4 sizes, same seeds: same initial weights
 
 
 def test_bf16_forward_and_gradients_agree_with_fp32():

@@ -27,7 +27,7 @@ import pytest
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.runs import train
 from flexrl_core.tasks import make_task
-from flexrl_core.training import Trainer
+from flexrl_core.trainers.ddpg import DDPGTrainer
 
 STEPS = 200
 
@@ -66,7 +66,7 @@ def test_ddpg_beats_the_zero_action_policy_on_the_reacher():
     assert beats.sum() >= 2, f"final returns {final.round(1)} against zero-action {zero:.1f}"
 
 
-def saturated_fraction(trainer: Trainer, steps: int) -> float:
+def saturated_fraction(trainer: DDPGTrainer, steps: int) -> float:
     """Fraction of the actor's open actions with |tanh z| > 0.99 on the last ``steps``
     states of the replay, computed here from the actor's pre-tanh outputs."""
     learners = trainer.agent.learners
@@ -93,7 +93,7 @@ def test_the_preact_penalty_keeps_the_actor_out_of_saturation(penalty: float):
         eval_starts=1,
         actor_preact_penalty=penalty,
     )
-    trainer = Trainer(config)
+    trainer = DDPGTrainer(config)
     episodes = []
     trainer.run(lambda e: episodes.append(e) if e.kind == "episode" else None)
     assert len(episodes) == 5

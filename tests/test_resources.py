@@ -57,17 +57,17 @@ def test_cli_exits_2_and_creates_no_run(tmp_path, capsys):
 MEASURE = """
 import json, sys, numpy as np
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.training import Trainer
+from flexrl_core.trainers.ddpg import DDPGTrainer
 def rss(): return int(open('/proc/self/statm').read().split()[1]) * 4096
 config = ExperimentConfig.model_validate_json(sys.argv[1])
 # first use of torch, MuJoCo and dm_control costs ~200 MB once per process (a server pays
 # it once; the budget is taken from the memory available at check time): pay it first
-small = Trainer(config.with_overrides(experiments=1, buffer_size=64, eval_starts=1))
+small = DDPGTrainer(config.with_overrides(experiments=1, buffer_size=64, eval_starts=1))
 small.enter_stage(0)
 small.run_episode(learn=True)
 small.evaluate_now(0)
 before = rss()
-trainer = Trainer(config)
+trainer = DDPGTrainer(config)
 trainer.replay.states.fill_(1.0); trainer.replay.next_states.fill_(1.0)  # touch every page
 trainer.replay.actions.fill_(1.0); trainer.replay.rewards.fill_(1.0)
 trainer.enter_stage(0)
@@ -87,7 +87,7 @@ print(json.dumps(rss() - before))
     ],
 )  # fmt: skip
 def test_the_estimate_bounds_what_a_run_really_allocates(config):
-    """Oracle: the resident memory a real Trainer adds, in a process that has trained a
+    """Oracle: the resident memory a real DDPGTrainer adds, in a process that has trained a
     tiny run already, once its replay is filled, an episode is trained and an evaluation
     is run. The estimate must cover it, and not by
     more than 4x plus the fixed per-run allowance."""

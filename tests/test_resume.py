@@ -287,13 +287,14 @@ def test_a_full_database_leaves_the_run_resumable(tmp_path, monkeypatch):
 
 def test_a_diverged_run_stays_final(tmp_path, monkeypatch):
     from flexrl_core.store import StoreError
-    from flexrl_core.training import DivergedError, Trainer
+    from flexrl_core.trainers.ddpg import DDPGTrainer
+    from flexrl_core.training import DivergedError
 
     def nan_in_episode_1(self, episode, critic_loss, returns):
         if episode == 1:
             raise DivergedError(episode, 0, "critic loss")
 
-    monkeypatch.setattr(Trainer, "check_finite", nan_in_episode_1)
+    monkeypatch.setattr(DDPGTrainer, "check_finite", nan_in_episode_1)
     result = train(twin(episodes=3), data_dir=tmp_path)
     assert result.status == "diverged"
     with pytest.raises(StoreError, match="diverged"):

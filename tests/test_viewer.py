@@ -29,7 +29,7 @@ from flexrl_app.viewer import (
 from flexrl_app.viewer.clock import PlaybackClock
 from flexrl_app.viewer.mailbox import LatestWins
 from flexrl_app.viewer.scene import GHOST_EVERY
-from flexrl_core.agents.agent import Agent
+from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import rollout_for
 from flexrl_core.runs import train
@@ -282,7 +282,7 @@ def test_playback_plays_pauses_and_stops_without_loop(viewer, runs):
 
 
 # -- surfaces -----------------------------------------------------------------------------
-def grid_reference(agent: Agent, e: int, s, fixed: dict[str, float]) -> np.ndarray:
+def grid_reference(agent: DDPGAgent, e: int, s, fixed: dict[str, float]) -> np.ndarray:
     spec = agent.spec
     states = np.zeros((agent.E, s.z.size, spec.n_observations), np.float32)
     for name, value in fixed.items():
@@ -448,7 +448,7 @@ def test_injected_callables_without_a_store():
                 {"start_episode": 2},
             ],
         )
-        agents[tag] = Agent(config, device=torch.device("cpu"))
+        agents[tag] = DDPGAgent(config, device=torch.device("cpu"))
         agents[tag].set_stage(stage)
     recorded = []
 

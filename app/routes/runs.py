@@ -24,7 +24,7 @@ from flexrl_app.deps import (
 from flexrl_app.jobs import JobConflictError, JobManager
 from flexrl_app.routes.presets import stage_rows
 from flexrl_app.schemas import EvaluationOut, JobAction, Progress, RunCreate, RunOut
-from flexrl_core.agents.agent import resolve_device
+from flexrl_core.agents.base import resolve_device
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.presets import preset
 from flexrl_core.resources import PrecisionError, TooLargeError, check_precision

@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 from flexrl_app.agents import LoadedAgent
 from flexrl_app.labels import checkpoint_label
-from flexrl_core.agents.agent import Agent
+from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.evaluation import Rollout
 from flexrl_core.store import RunStore
 
@@ -41,14 +41,14 @@ class Replay(NamedTuple):
     rollout: Rollout
 
     @property
-    def agent(self) -> Agent:
+    def agent(self) -> DDPGAgent:
         return self.loaded.agent
 
 
 ListRuns = Callable[[], Sequence[RunChoice]]
 ListCheckpoints = Callable[[str], Sequence[CheckpointChoice]]
 LoadAgent = Callable[[str, str], LoadedAgent]
-RolloutFn = Callable[[Agent, int, int], Rollout]
+RolloutFn = Callable[[DDPGAgent, int, int], Rollout]
 
 
 def store_sources(store: RunStore) -> tuple[ListRuns, ListCheckpoints]:
@@ -91,7 +91,7 @@ class Sources:
         self._lock = threading.Lock()
 
     def recorded(
-        self, run_id: str, ck: CheckpointChoice, agent: Agent, e: int, seed: int
+        self, run_id: str, ck: CheckpointChoice, agent: DDPGAgent, e: int, seed: int
     ) -> Rollout:
         """The rollout of ``agent`` (experiment ``e``, start ``seed``), recorded once.
         The caller holds the agent's lock."""

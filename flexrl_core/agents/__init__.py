@@ -1,6 +1,14 @@
-"""Agents: batched DDPG learners and the experiment-level agent over them."""
+"""Agents, one file per algorithm (see :mod:`.base`): batched learners and the
+experiment-level agent over them."""
 
-from flexrl_core.agents.agent import Agent, resolve_device
-from flexrl_core.agents.ddpg import DDPGLearners, LearnerLayout, UpdateMetrics
+from flexrl_core.agents.base import learner_seed, resolve_device
+from flexrl_core.agents.ddpg import DDPGAgent, DDPGLearners, LearnerLayout, UpdateMetrics
 
-__all__ = ["Agent", "DDPGLearners", "LearnerLayout", "UpdateMetrics", "resolve_device"]
+__all__ = [
+    "DDPGAgent",
+    "DDPGLearners",
+    "LearnerLayout",
+    "UpdateMetrics",
+    "learner_seed",
+    "resolve_device",
+]

@@ -70,11 +70,11 @@ def _trial(
 ) -> None:
     from ray import tune
 
-    from flexrl_core.training import Trainer
+    from flexrl_core.trainers.ddpg import DDPGTrainer
 
     variant = params["variant"]
     config = parse_config(configs[variant])
-    trainer = Trainer(config)
+    trainer = DDPGTrainer(config)
     state = None
     ckpt = tune.get_checkpoint()  # set when Tune retries this trial after a failure
     if ckpt is not None:
@@ -89,7 +89,7 @@ def _trial(
     def emit(event: Event) -> None:
         pending.append(event.to_dict())
 
-    def after_episode(tr: Trainer, evaluation: Evaluation | None) -> None:
+    def after_episode(tr: DDPGTrainer, evaluation: Evaluation | None) -> None:
         done = tr.episode
         tags = checkpoint_tags(done, evaluation is not None, tr.config.episodes, tr.curriculum)
         with tempfile.TemporaryDirectory() as folder:

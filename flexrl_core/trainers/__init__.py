@@ -1,11 +1,15 @@
-"""Which loop trains which algorithm: the one dispatch from ``config.algorithm`` to a
-trainer and to the agent a checkpoint loads into.
+"""Every algorithm's trainer, one file each, and the one dispatch from
+``config.algorithm`` to a trainer and to the agent a checkpoint loads into (the registry,
+:mod:`.registry`).
 
-DDPG (normal, flexible, decentralized) trains in :class:`flexrl_core.training.Trainer`;
-chapter 2's learners in the loops of this package (:mod:`.loop`). Every trainer offers the
-run store the same hooks (``run``, ``episode``, ``curriculum``, ``config``, ``state_dict``,
-``load_state_dict``), and every agent ``act`` / ``q_value`` on (E, N, dim) arrays and
-``learners.load_state_dict``.
+- :mod:`.ddpg`: normal, flexible and decentralized DDPG (thesis Algorithm 3);
+- :mod:`.dqn`, :mod:`.mlac`, :mod:`.tabular`: chapter 2's learners, over the shared
+  episode loop of :mod:`.loop`.
+
+All of them run their episodes through :func:`flexrl_core.training.drive_episodes` and offer
+the run store the same hooks (``run``, ``episode``, ``curriculum``, ``config``,
+``state_dict``, ``load_state_dict``); every agent offers ``act`` / ``q_value`` on (E, N,
+dim) arrays and ``learners.load_state_dict``.
 """
 
 from __future__ import annotations
@@ -15,14 +19,11 @@ from typing import Any, Protocol
 
 import torch
 
-from flexrl_core.agents.agent import Agent
-from flexrl_core.agents.dqn import DQNAgent
-from flexrl_core.agents.mlac import MLACAgent
-from flexrl_core.agents.tabular import TabularAgent
-from flexrl_core.config import TABULAR, ExperimentConfig
+from flexrl_core.config import ExperimentConfig
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.events import Evaluation, Event
-from flexrl_core.training import StopSignal, Trainer, TrainResult
+from flexrl_core.trainers.registry import algorithm, algorithm_names, register_algorithm
+from flexrl_core.training import StopSignal, TrainResult
 
 
 class RunnableTrainer(Protocol):
@@ -47,30 +48,24 @@ class RunnableTrainer(Protocol):
 
 def make_trainer(config: ExperimentConfig) -> RunnableTrainer:
     """A fresh trainer of ``config.algorithm``."""
-    if config.algorithm in TABULAR:
-        from flexrl_core.trainers.tabular import TabularTrainer
-
-        return TabularTrainer(config)
-    if config.algorithm == "dqn":
-        from flexrl_core.trainers.dqn import DQNTrainer
-
-        return DQNTrainer(config)
-    if config.algorithm == "mlac":
-        from flexrl_core.trainers.mlac import MLACTrainer
-
-        return MLACTrainer(config)
-    return Trainer(config)
+    trainer: RunnableTrainer = algorithm(config.algorithm).trainer(config)
+    return trainer
 
 
 def make_agent(config: ExperimentConfig, device: torch.device) -> Any:
     """A fresh agent of ``config.algorithm`` (a checkpoint's ``learners`` load into it)."""
-    if config.algorithm in TABULAR:
-        return TabularAgent(config)
-    if config.algorithm == "dqn":
-        return DQNAgent(config, device=device)
-    if config.algorithm == "mlac":
-        return MLACAgent(config)
-    return Agent(config, device=device)
+    return algorithm(config.algorithm).agent(config, device)
 
 
-__all__ = ["RunnableTrainer", "make_agent", "make_trainer"]
+# Each learner's module registers itself when imported (``registry.register_algorithm``).
+from flexrl_core.trainers import ddpg as ddpg  # noqa: E402
+from flexrl_core.trainers import dqn, mlac, tabular  # noqa: E402, F401
+
+__all__ = [
+    "RunnableTrainer",
+    "algorithm",
+    "algorithm_names",
+    "make_agent",
+    "make_trainer",
+    "register_algorithm",
+]

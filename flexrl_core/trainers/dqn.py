@@ -13,11 +13,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from flexrl_core.agents.agent import resolve_device
+from flexrl_core.agents.base import resolve_device
 from flexrl_core.agents.dqn import DQNAgent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.replay import ReplayMemory
 from flexrl_core.trainers.loop import EpisodeLoop
+from flexrl_core.trainers.registry import register_algorithm
 
 _REPLAY = 4  # generator stream, as flexrl_core.training's
 
@@ -88,3 +89,8 @@ class DQNTrainer(EpisodeLoop):
             returns += reward
             comps += components
         return returns.reshape(E, n), comps.reshape(E, n, -1)
+
+
+register_algorithm(
+    "dqn", trainer=DQNTrainer, agent=lambda config, device: DQNAgent(config, device=device)
+)

@@ -3,7 +3,7 @@ training episode, an :class:`~flexrl_core.events.EpisodeEnd`, an evaluation ever
 ``eval_interval`` episodes, and exploration decayed once per episode (Tables A-1..A-6).
 
 It emits the same events and offers the run store the same hooks (``episode``,
-``curriculum``, ``config``, ``state_dict``) as :class:`flexrl_core.training.Trainer`, so
+``curriculum``, ``config``, ``state_dict``) as :class:`flexrl_core.trainers.ddpg.DDPGTrainer`, so
 runs of these learners are recorded, checkpointed, resumed and shown like any other.
 """
 

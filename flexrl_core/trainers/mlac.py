@@ -14,6 +14,7 @@ import numpy as np
 from flexrl_core.agents.mlac import MLACAgent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.trainers.loop import EpisodeLoop
+from flexrl_core.trainers.registry import register_algorithm
 
 
 class MLACTrainer(EpisodeLoop):
@@ -62,3 +63,6 @@ class MLACTrainer(EpisodeLoop):
             returns += reward
             comps += components
         return returns.reshape(E, n), comps.reshape(E, n, -1)
+
+
+register_algorithm("mlac", trainer=MLACTrainer, agent=lambda config, device: MLACAgent(config))

@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 
 from flexrl_core.agents.tabular import TabularAgent
-from flexrl_core.config import ExperimentConfig
+from flexrl_core.config import TABULAR, ExperimentConfig
 from flexrl_core.trainers.loop import EpisodeLoop
+from flexrl_core.trainers.registry import register_algorithm
 
 
 def _terminal(task: Any, n: int) -> np.ndarray:
@@ -90,3 +91,8 @@ class TabularTrainer(EpisodeLoop):
             if _terminal(task, N).all():
                 break
         return returns.reshape(E, n), comps.reshape(E, n, -1)
+
+
+register_algorithm(
+    *TABULAR, trainer=TabularTrainer, agent=lambda config, device: TabularAgent(config)
+)
