@@ -71,3 +71,30 @@ def test_the_method_says_how_each_variant_was_evaluated() -> None:
     assert _evaluation_text({"configs": {"normal": reacher}}).startswith(
         "Evaluation: the deterministic policy"
     )
+
+
+def test_the_plots_count_episodes_from_1_and_the_switch_line_sits_at_the_switch():
+    """Episode N is the policy after N training episodes, as on the dashboard: evaluations
+    stored at 0-based 9 and 19 are drawn at 10 and 20, and a stage starting after 10
+    episodes has its line at 10, labelled so (it sat at 9.5, on an axis of 9 and 19)."""
+    from flexrl_core.studies.report import component_figure
+
+    summary = _summary("flexible DDPG, switch 10", 10)
+    summary["variants"][0].update(final_episode=19, episodes_to_80=9)
+    fig = learning_curve_figure(summary)
+    curves = [t for t in fig.data if t.showlegend]
+    assert [list(t.x) for t in curves] == [[10, 20], [10, 20]]
+    (line,) = fig.layout.shapes  # normal DDPG has no switch
+    assert line.x0 == line.x1 == 10
+    (note,) = fig.layout.annotations
+    assert note.text == "flexible DDPG, switch 10: stage switch after episode 10"
+    assert fig.layout.xaxis.title.text == "training episodes completed"
+    two = {"mean": [1.0, 2.0], "low": [0.5, 1.5], "high": [1.5, 2.5]}
+    for v in summary["variants"]:
+        v.update(components=["cart1", "cart2"], component_curves={"cart1": two, "cart2": two})
+    panels = component_figure(summary)
+    assert panels is not None
+    assert {tuple(t.x) for t in panels.data if t.mode == "lines+markers"} == {(10, 20)}
+    assert {s.x0 for s in panels.layout.shapes} == {10}
+    row = next(r for r in render_markdown(summary).splitlines() if r.startswith("| flexible"))
+    assert "| 20 |" in row and "| 10 |" in row  # last evaluation, episodes to 80%

@@ -125,9 +125,15 @@ def test_scales_cut_what_they_say():
     thesis, medium, smoke = (expand(fig7, s) for s in ("thesis", "medium", "smoke"))
     assert thesis["flexible"].experiments == 15 and thesis["flexible"].episodes == 500
     assert thesis["flexible"].curriculum[1].start_episode == 50
-    assert medium["flexible"].experiments == 5 and medium["flexible"].episodes == 80
-    assert medium["flexible"].episode_steps == 500
-    assert medium["flexible"].curriculum[1].start_episode == 40
+    # medium: long enough that normal DDPG learns (issue 25), at the thesis's switch and length
+    assert medium["flexible"].experiments == 5 and medium["flexible"].episodes == 250
+    assert medium["flexible"].episode_length() == 1000
+    assert medium["flexible"].curriculum[1].start_episode == 50
+    horizon = expand(fig7, "horizon")
+    assert {(c.experiments, c.episodes, c.episode_length()) for c in horizon.values()} == {
+        (5, 500, 1000)
+    }
+    assert horizon["flexible"].curriculum[1].start_episode == 50
     # smoke: the switch is clamped into the 4-episode run, both stages are visited
     assert 0 < smoke["flexible"].curriculum[1].start_episode < smoke["flexible"].episodes
     assert medium["decentralized"].algorithm == "decentralized"
@@ -211,14 +217,37 @@ def test_iqm_is_the_mean_of_the_middle_half():
     assert stats.iqm(np.array([0, 0, 0, 100.0])) == pytest.approx(0.0)  # robust to outliers
 
 
-def test_mean_ci_matches_a_direct_bootstrap_and_normal_theory():
-    x = np.random.default_rng(1).normal(10.0, 2.0, size=30)
+def test_mean_ci_is_students_t_interval():
+    # scipy's one-sample t-test interval is the oracle (stats.py: t-intervals at every n)
+    from scipy import stats as sps
+
+    x = np.random.default_rng(1).normal(10.0, 2.0, size=5)
     got = stats.interval_estimate(x, stats.mean)
-    lo, hi = _oracle_bootstrap([x], np.mean)
+    oracle = sps.ttest_1samp(x, 0.0).confidence_interval(0.95)
     assert got.point == pytest.approx(x.mean())
-    assert got.low == pytest.approx(lo, abs=0.05) and got.high == pytest.approx(hi, abs=0.05)
-    half = 1.96 * x.std(ddof=1) / np.sqrt(len(x))  # ~0.7; the bootstrap is a bit narrower
-    assert (got.high - got.low) / 2 == pytest.approx(half, rel=0.15)
+    assert (got.low, got.high) == pytest.approx((oracle.low, oracle.high), rel=1e-12)
+    half = sps.t.ppf(0.975, 4) * x.std(ddof=1) / np.sqrt(5)  # written out
+    assert (got.high - got.low) / 2 == pytest.approx(half, rel=1e-12)
+
+
+def test_iqm_ci_of_one_sample_is_the_trimmed_mean_t_interval():
+    # Tukey-McLaughlin (Wilcox's trimci) written out for 5 seeds: one trimmed from each end
+    from scipy import stats as sps
+
+    x = np.array([3.0, 9.0, 4.0, 1.0, 7.0])
+    got = stats.interval_estimate(x, stats.iqm)
+    assert got.point == pytest.approx((3 + 4 + 7) / 3)
+    winsorized = np.array([3.0, 7.0, 4.0, 3.0, 7.0])  # 1 -> 3, 9 -> 7
+    half = sps.t.ppf(0.975, 5 - 2 - 1) * winsorized.std(ddof=1) / (0.5 * np.sqrt(5))
+    assert (got.low, got.high) == pytest.approx((got.point - half, got.point + half))
+
+
+def test_the_bootstrap_is_refused_where_too_few_runs_keep_its_promise():
+    few = np.random.default_rng(4).normal(size=(5, 2))  # (runs, tasks)
+    with pytest.raises(ValueError, match="under-covers"):
+        stats.interval_estimate(few, stats.iqm)
+    with pytest.raises(ValueError, match="under-covers"):
+        stats.difference_ci(few[:, 0], few[:, 1], stats.iqm)
 
 
 def test_stratified_iqm_ci_resamples_within_each_task():
@@ -233,19 +262,23 @@ def test_stratified_iqm_ci_resamples_within_each_task():
 
 
 def test_curve_ci_per_point_and_difference_ci():
+    from scipy import stats as sps
+
     rng = np.random.default_rng(3)
-    curves = rng.normal(size=(8, 5)) + np.arange(5)
+    curves = rng.normal(size=(5, 4)) + np.arange(4)
+    curves[:, 0] = 2.0  # every seed equal at the first evaluation: no spread
     m, lo, hi = stats.curve_ci(curves)
     assert np.allclose(m, curves.mean(axis=0))
-    for p in (0, 4):
-        o_lo, o_hi = _oracle_bootstrap([curves[:, p]], np.mean)
-        assert lo[p] == pytest.approx(o_lo, abs=0.06) and hi[p] == pytest.approx(o_hi, abs=0.06)
-    a, b = rng.normal(3, 1, 10), rng.normal(0, 1, 7)
+    assert lo[0] == hi[0] == 2.0
+    for p in (1, 3):
+        oracle = sps.ttest_1samp(curves[:, p], 0.0).confidence_interval(0.95)
+        assert (lo[p], hi[p]) == pytest.approx((oracle.low, oracle.high), rel=1e-12)
+    a, b = rng.normal(3, 1, 5), rng.normal(0, 3, 7)
     d = stats.difference_ci(a, b)
-    o_lo, o_hi = _oracle_bootstrap([a, b], lambda x, y: x.mean() - y.mean())
+    welch = sps.ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
     assert d.point == pytest.approx(a.mean() - b.mean())
-    assert d.low == pytest.approx(o_lo, abs=0.06) and d.high == pytest.approx(o_hi, abs=0.06)
-    assert d.low > 0  # 3 standard deviations apart
+    assert (d.low, d.high) == pytest.approx((welch.low, welch.high), rel=1e-12)
+    assert stats.difference_ci(np.full(5, 1.0), np.full(5, 1.0)) == (0.0, 0.0, 0.0)
 
 
 def test_one_seed_gives_a_point_interval():
@@ -303,6 +336,7 @@ def test_retained_and_drop_and_recover_verdicts():
     out = judge(retained, {"f": data})
     assert out["verdict"] == REPRODUCED
     assert out["numbers"]["fraction_kept"] == pytest.approx(59 / 98, rel=0.02)
+    assert "(episode 10 to 30); after the switch (episode 40)" in out["evidence"]
     drop = {"id": "d", "text": "", "kind": "drop_and_recover", "a": "f"}
     assert judge(drop, {"f": data})["verdict"] == REPRODUCED
     lost = comp.copy()
@@ -339,6 +373,7 @@ def test_pairwise_claims_compare_at_the_common_horizon():
     claim = {"id": "g", "text": "", "kind": "greater", "a": "a", "b": "b"}
     out = judge(claim, {"a": a, "b": b})
     assert out["numbers"]["horizon"] == 19
+    assert "return at episode 20:" in out["evidence"]  # counted from 1, as the reports do
     assert out["numbers"]["difference"]["point"] == pytest.approx(0.0)
     assert out["verdict"] == "pending" and out["provisional"] == INCONCLUSIVE
 
@@ -570,12 +605,18 @@ def test_studies_command_lists_every_figure(capsys):
     assert main(["studies", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     by_name = {r["name"]: r for r in rows}
-    assert by_name["fig7"]["scales"]["thesis"] == {
+    thesis = by_name["fig7"]["scales"]["thesis"]
+    assert thesis == {
         "seeds": 15,
         "episodes": 500,
-        "note": by_name["fig7"]["scales"]["thesis"]["note"],
+        "episode_steps": 1000,
+        # 3 variants x 15 seeds x (500 episodes + 1 warm-up, + 1 more at flexible's switch)
+        "experiment_steps": 15 * 1000 * (501 + 502 + 501),
+        "note": thesis["note"],
     }
     assert "5 seeds" in by_name["fig7"]["scales"]["medium"]["note"]  # says what was cut
+    assert set(by_name["fig7"]["scales"]) == {"smoke", "medium", "horizon", "thesis"}
+    assert "horizon" not in by_name["fig8"]["scales"]  # only where a study defines it
 
 
 def test_report_uses_todays_claims_while_the_configs_are_unchanged():

@@ -2,6 +2,9 @@
 one JSON-ready summary (curves with CIs, the summary table, switch effects, verdicts).
 
 ``summarize`` reads the store and nothing else; ``summarize_curves`` is the pure part.
+Each summary carries the ``stats_version`` that made it and every seed's evaluations
+(``per_seed``), so ``resummarize`` can rebuild it by a later version's rules without the
+store (``resummarize.py`` rewrites committed summaries with it).
 """
 
 from __future__ import annotations
@@ -23,17 +26,24 @@ REFERENCE = "normal"  # issue 15: ratios and differences against normal DDPG's v
 COMPARED = ("normal", "flexible")  # final-return differences against these variants
 
 STATS_METHOD = (
-    "95% percentile-bootstrap CIs (scipy.stats.bootstrap, 5000 resamples, seeded) over "
-    "seeds: per evaluation for the curves; for the final return's mean and IQM "
-    "(interquartile mean) a stratified bootstrap as in rliable (Agarwal et al. 2021); "
-    "differences between variants resample each variant's seeds independently. Final "
-    "return: the last evaluation (mean over the evaluation starts) of each seed. "
-    "episodes_to_threshold_ratio (issue 15): training episodes the variant's mean curve "
-    "needs to reach 80% of normal DDPG's final mean return, divided by normal DDPG's own, "
-    "counting only evaluations in the variant's last stage (the whole task; the episodes "
-    "count from the run's start); its CI resamples both variants' seeds independently "
-    "and recomputes the threshold; a curve that never reaches it counts the run's "
-    "episodes (the ratio is then a lower bound, marked censored)."
+    f"Stats version {stats.STATS_VERSION}. 95% t-intervals over seeds, which keep their "
+    "coverage at 5 seeds (a percentile bootstrap covered 83% there): Student's t for a "
+    "variant's mean (final return, AUC, a reward component, the drop at a switch as a "
+    "paired difference, and each evaluation of the curve bands, pointwise); Welch's t, "
+    "with Welch-Satterthwaite degrees of freedom, for the difference between two variants' "
+    "means (final_difference, and the greater / similar / faster verdicts); the "
+    "Tukey-McLaughlin trimmed-mean t-interval for the IQM (interquartile mean). Final "
+    "return: the last evaluation (mean over the evaluation starts) of each seed. AUC: the "
+    "area under each seed's curve over the episode span. episodes_to_threshold_ratio "
+    "(issue 15): training episodes the variant's mean curve needs to reach 80% of normal "
+    "DDPG's final mean return, divided by normal DDPG's own, counting only evaluations in "
+    "the variant's last stage (the whole task; the episodes count from the run's start); "
+    "having no t-form it keeps a 95% percentile bootstrap (scipy.stats.bootstrap, 5000 "
+    "resamples, seeded) that resamples both variants' seeds independently and recomputes "
+    "the threshold, whose coverage at 5 seeds is not established (a rough range; no verdict "
+    "uses it); a curve that never reaches it counts the run's episodes (the ratio is then a "
+    "lower bound, marked censored). Episodes count from 1: episode N is the policy after N "
+    "training episodes."
 )
 
 
@@ -157,6 +167,15 @@ def summarize_curves(
             },
             final_episode=int(c.episodes[-1]),
             final_per_seed=c.final.tolist(),
+            # every seed's evaluations: what ``resummarize`` recomputes today's statistics
+            # from when a rule changes (STATS_VERSION), without the run store
+            per_seed={
+                "finished": c.finished,
+                "returns": c.returns.tolist(),  # (seeds, points)
+                "components": {  # name -> (seeds, points)
+                    n: c.components[:, :, k].tolist() for k, n in enumerate(c.component_names)
+                },
+            },
             final_mean=stats.interval_estimate(c.final, stats.mean).to_dict(),
             final_iqm=stats.interval_estimate(c.final, stats.iqm).to_dict(),
             final_components={
@@ -199,6 +218,7 @@ def summarize_curves(
             "reused": record.get("reused", {}),
             "created_at": record.get("created_at"),
             "summarized_at": time.time(),
+            "stats_version": stats.STATS_VERSION,
             "stats_method": STATS_METHOD,
             "threshold_80": threshold,
             "variants": variants,
@@ -244,6 +264,88 @@ def _against_references(
         if other != name and other in curves and curves[other].returns.size
     }
     return out
+
+
+class NotRegenerableError(ValueError):
+    """A summary without the per-seed data today's statistics need (``resummarize``)."""
+
+
+_JUDGED = ("verdict", "provisional", "evidence", "numbers")  # what ``judge`` adds to a claim
+
+
+def resummarize(summary: dict[str, Any]) -> dict[str, Any]:
+    """The summary ``summarize`` would write today from the same evaluations, rebuilt from
+    the summary's own per-seed data (each variant's ``per_seed``), without the run store:
+    every interval and verdict by today's rules (``stats.STATS_VERSION``).
+
+    What came from the store and the study record (labels, claims' definitions, configs,
+    runs and their status, sessions, ``summarized_at``, and any key ``summarize_curves``
+    does not write, as ``versions`` and the runner's ``cost``) is kept as written;
+    ``resummarized`` says when the statistics were recomputed and from which version. A
+    summary written before ``per_seed`` was stored (stats version 1) raises
+    :class:`NotRegenerableError`: its curve bands, AUC, component and switch-drop intervals
+    need every seed's curve, and it holds only their means."""
+    missing = [
+        v["name"] for v in summary["variants"] if v.get("evaluations") and "per_seed" not in v
+    ]
+    if missing:
+        raise NotRegenerableError(
+            f"{summary.get('study_id')}: no per-seed curves for {', '.join(missing)} (stats "
+            f"version {summary.get('stats_version', 1)}); re-summarize it from its run store "
+            "with `flexrl report`"
+        )
+    record = {
+        "study_id": summary["study_id"],
+        "name": summary["name"],
+        "title": summary["title"],
+        "figure": summary["figure"],
+        "scale": summary["scale"],
+        "scale_spec": {"note": summary.get("scale_note", "")},
+        "status": summary.get("status", ""),
+        "wall_s": summary.get("wall_s", 0.0),
+        "sessions": summary.get("sessions", []),
+        "reused": summary.get("reused", {}),
+        "created_at": summary.get("created_at"),
+        "definition": {
+            "comparison": summary.get("comparison", ""),
+            "variants": [{"name": v["name"], "label": v["label"]} for v in summary["variants"]],
+            "claims": [{k: x for k, x in c.items() if k not in _JUDGED} for c in summary["claims"]],
+        },
+        "configs": summary["configs"],
+        "runs": {v["name"]: v["run_id"] for v in summary["variants"] if v.get("run_id")},
+    }
+    run_keys = ("run_status", "episodes_done", "episodes_total")
+    runs = {v["name"]: {k: v[k] for k in run_keys if k in v} for v in summary["variants"]}
+    curves = {v["name"]: _stored_curves(v) for v in summary["variants"]}
+    out = summarize_curves(record, curves, runs)
+    for key, value in summary.items():  # what the store gave: versions, the runner's cost
+        if key not in out or key in ("summarized_at", "session_running_s"):
+            out[key] = value
+    out["resummarized"] = {
+        "at": time.time(),
+        "from_stats_version": summary.get("stats_version", 1),
+    }
+    return out
+
+
+def _stored_curves(variant: dict[str, Any]) -> CurveData:
+    """A variant's ``CurveData`` from what its summary entry stores."""
+    names = list(variant.get("components", []))
+    switches = list(variant.get("switches", []))
+    per_seed = variant.get("per_seed")
+    if not variant.get("evaluations") or per_seed is None:  # no evaluations: nothing to judge
+        none, comps0 = np.zeros((0, 0)), np.zeros((0, 0, len(names)))
+        return CurveData(np.zeros(0, dtype=int), none, comps0, names, switches, False)
+    returns = np.asarray(per_seed["returns"], dtype=float)  # (seeds, points)
+    comps = [np.asarray(per_seed["components"][n], dtype=float) for n in names]
+    return CurveData(
+        np.asarray(variant["episodes"]),
+        returns,
+        np.stack(comps, axis=2) if comps else np.zeros((*returns.shape, 0)),
+        names,
+        switches,
+        bool(per_seed["finished"]),
+    )
 
 
 def summarize(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:

@@ -4,6 +4,11 @@ It draws what ``analysis.summarize`` computed and computes nothing itself: the f
 the thesis draws it (mean return per evaluation with 95% CI bands, one panel per reward
 component, dashed lines at stage switches), the summary table, each claim beside its
 verdict, and the config, scale, versions and wall time.
+
+Episodes count from 1, as on the dashboard: episode N is the policy after N training
+episodes, so a stored 0-based evaluation index e is drawn and written as e + 1
+(``verdicts.episode_number``), and a stage that starts at ``start_episode`` s (s episodes
+trained before it) has its line at x = s, "after episode s".
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from plotly.subplots import make_subplots
 
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.studies.analysis import relabel
-from flexrl_core.studies.verdicts import num
+from flexrl_core.studies.verdicts import episode_number, num
 
 # ten distinct colours: the beyond-* studies (issue 15) draw nine or ten variants
 COLORS = [
@@ -75,7 +80,7 @@ def _band(
             showlegend=show,
             line={"color": color, "width": 2},
             marker={"size": 4},
-            hovertemplate=f"{html.escape(name)}<br>episode %{{x}}<br>return %{{y:.1f}}"
+            hovertemplate=f"{html.escape(name)}<br>after episode %{{x}}<br>return %{{y:.1f}}"
             "<extra></extra>",
         ),
         **pos,
@@ -93,11 +98,17 @@ def _switch_lines(
                 kw: dict[str, Any] = {} if rc is None else {"row": rc[0], "col": rc[1]}
                 if rc in (None, (1, 1)):  # label the line once
                     kw.update(
-                        annotation_text=f"{v['label']}: stage switch at episode {sw}",
+                        annotation_text=f"{v['label']}: stage switch after episode {sw}",
                         annotation_position="top left",
                         annotation_font={"size": 10, "color": color},
                     )
-                fig.add_vline(x=sw - 0.5, line={"color": color, "dash": "dash", "width": 1.5}, **kw)
+                # sw episodes trained before the new stage: the policy "after episode sw"
+                fig.add_vline(x=sw, line={"color": color, "dash": "dash", "width": 1.5}, **kw)
+
+
+def _episode_axis(v: dict[str, Any]) -> list[int]:
+    """A variant's evaluations as the x-axis counts them: after e + 1 training episodes."""
+    return [episode_number(e) for e in v["episodes"]]
 
 
 def learning_curve_figure(summary: dict[str, Any]) -> go.Figure:
@@ -106,11 +117,11 @@ def learning_curve_figure(summary: dict[str, Any]) -> go.Figure:
     fig = go.Figure()
     variants = [v for v in summary["variants"] if v.get("evaluations")]
     for k, v in enumerate(variants):
-        _band(fig, v["episodes"], v["curve"], v["label"], COLORS[k % len(COLORS)], True)
+        _band(fig, _episode_axis(v), v["curve"], v["label"], COLORS[k % len(COLORS)], True)
     _switch_lines(fig, variants, None)
     fig.update_layout(
-        title=f"{summary['figure']}: {summary['title']} (mean over seeds, 95% bootstrap CI)",
-        xaxis_title="episode",
+        title=f"{summary['figure']}: {summary['title']} (mean over seeds, 95% CI)",
+        xaxis_title="training episodes completed",
         yaxis_title="evaluation return",
         template="plotly_white",
         height=460,
@@ -135,7 +146,7 @@ def component_figure(summary: dict[str, Any]) -> go.Figure | None:
             if comp in v["component_curves"]:
                 _band(
                     fig,
-                    v["episodes"],
+                    _episode_axis(v),
                     v["component_curves"][comp],
                     v["label"],
                     COLORS[k % len(COLORS)],
@@ -145,15 +156,27 @@ def component_figure(summary: dict[str, Any]) -> go.Figure | None:
                 )
     _switch_lines(fig, variants, [(1, c + 1) for c in range(len(names))])
     fig.update_layout(
-        title="return per reward component (mean, 95% bootstrap CI)",
+        title="return per reward component (mean, 95% CI)",
         template="plotly_white",
         height=380,
         legend={"orientation": "h", "y": -0.22},
         margin={"t": 70, "l": 60, "r": 20, "b": 40},
     )
-    fig.update_xaxes(title_text="episode")
+    fig.update_xaxes(title_text="training episodes completed")
     fig.update_yaxes(title_text="evaluation return", col=1)
     return fig
+
+
+def _last_eval(v: dict[str, Any]) -> str:
+    """The variant's last evaluation, counted from 1."""
+    e = v.get("final_episode")
+    return "—" if e is None else str(episode_number(e))
+
+
+def _to_80(v: dict[str, Any]) -> str:
+    """Training episodes done when the mean curve first reached the 80% threshold."""
+    e = v.get("episodes_to_80")
+    return "not reached" if e is None else str(episode_number(e))
 
 
 def _ci(d: dict[str, float] | None) -> str:
@@ -209,7 +232,6 @@ def _summary_table(summary: dict[str, Any]) -> str:
             )
             or "—"
         )
-        e80 = v.get("episodes_to_80")
         status = (
             f"{v.get('run_status', '?')} ({v.get('episodes_done', 0)}/"
             f"{v.get('episodes_total', '?')})"
@@ -218,10 +240,10 @@ def _summary_table(summary: dict[str, Any]) -> str:
             "<tr>"
             f"<td>{html.escape(v['label'])}</td><td><code>{v.get('run_id') or '—'}</code></td>"
             f"<td>{html.escape(status)}</td><td>{v.get('seeds', '—')}</td>"
-            f"<td>{v.get('final_episode', '—')}</td>"
+            f"<td>{_last_eval(v)}</td>"
             f"<td>{_ci(v.get('final_mean'))}</td><td>{_ci(v.get('final_iqm'))}</td>"
             f"<td>{_ci(v.get('auc'))}</td>"
-            f"<td>{e80 if e80 is not None else 'not reached'}</td>"
+            f"<td>{_to_80(v)}</td>"
             f"<td>{_ratio(v.get('episodes_to_threshold_ratio'))}</td>"
             f"<td>{drop}</td><td>{rec}</td><td>{_badge(v.get('verdict', ''))}</td>"
             "</tr>"
@@ -234,7 +256,8 @@ def _summary_table(summary: dict[str, Any]) -> str:
     note = (
         f"<p class='note'>80% threshold: {num(thr)} (80% of the best variant's final mean). "
         "AUC: area under the mean-per-seed curve divided by the episode span (the mean "
-        f"return over training). Episodes are 0-based, as stored. "
+        "return over training). Episodes count from 1: episode N is the policy after N "
+        "training episodes, as on the dashboard. "
         f"{html.escape(_ratio_caveat(summary))}</p>"
         if thr is not None
         else ""
@@ -378,6 +401,9 @@ def render_report(summary: dict[str, Any]) -> str:
     versions = ", ".join(f"{k} {v}" for k, v in summary.get("versions", {}).items())
     backends = sorted({s.get("backend", "?") for s in summary.get("sessions", [])})
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(summary.get("summarized_at", 0)))
+    if summary.get("resummarized"):  # analysis.resummarize: today's rules, the same seeds
+        again = time.gmtime(summary["resummarized"].get("at", 0))
+        when += time.strftime(", statistics recomputed %Y-%m-%d %H:%M UTC", again)
     title = html.escape(f"{summary['figure']} — {summary['title']}")
     status = html.escape(summary.get("status", ""))
     wall = _fmt_wall(summary.get("wall_s", 0.0))
@@ -440,12 +466,11 @@ def render_markdown(summary: dict[str, Any]) -> str:
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for v in summary["variants"]:
-        e80 = v.get("episodes_to_80")
         lines.append(
             f"| {v['label']} | `{v.get('run_id')}` | {v.get('episodes_done', 0)}/"
-            f"{v.get('episodes_total', '?')} | {v.get('final_episode', '—')} | "
+            f"{v.get('episodes_total', '?')} | {_last_eval(v)} | "
             f"{_ci_text(v.get('final_mean'))} | {_ci_text(v.get('final_iqm'))} | "
-            f"{_ci_text(v.get('auc'))} | {e80 if e80 is not None else 'not reached'} | "
+            f"{_ci_text(v.get('auc'))} | {_to_80(v)} | "
             f"{v.get('verdict', '')} |"
         )
     lines += _against_normal_markdown(summary)

@@ -2,7 +2,12 @@
 ``inconclusive`` (``pending`` while a run it needs has not finished).
 
 Each rule is a plain function of per-seed arrays (see ``stats.py``); a verdict is decided
-only by where a 95% CI lies, never by a point estimate alone:
+only by where a 95% CI lies, never by a point estimate alone. The CIs are t-intervals
+(``stats.py`` says why: they keep their 95% at 5 seeds, a percentile bootstrap does not):
+Welch's for a difference between two variants, Student's (paired, for a gain or a drop of
+the same seeds) for one variant's mean. Episodes in the evidence count from 1, as the
+dashboard and the report's plots do: "episode N" is the policy after N training episodes
+(a stored 0-based evaluation index e reads e + 1).
 
 Pairwise claims compare the two variants at the last evaluation both have reached (their
 common horizon: the end of the run once both finished).
@@ -96,6 +101,12 @@ def common_horizon(a: CurveData, b: CurveData) -> int:
     return int(min(a.episodes[-1], b.episodes[-1]))
 
 
+def episode_number(index: int) -> int:
+    """A stored 0-based episode index as the reports count it: the policy after index + 1
+    training episodes (``static/js/format.js: episodeNumber``)."""
+    return int(index) + 1
+
+
 def num(x: float) -> str:
     """A return for reading: one decimal from 10 on, three significant digits below."""
     return f"{x:.1f}" if abs(x) >= 10 else f"{x:.3g}"
@@ -143,10 +154,13 @@ def _judge(
         a, b = a.until(horizon), b.until(horizon)
         if kind == "faster":
             xa, xb = auc(a.returns, a.episodes), auc(b.returns, b.episodes)
-            what = f"area under the curve to episode {horizon} (mean return over training)"
+            what = (
+                f"area under the curve to episode {episode_number(horizon)} (mean return "
+                "over training)"
+            )
         else:
             xa, xb = a.final, b.final
-            what = f"return at episode {horizon}"
+            what = f"return at episode {episode_number(horizon)}"
         d = difference_ci(xa, xb)
         ia, ib = interval_estimate(xa, mean), interval_estimate(xb, mean)
         numbers = {
@@ -184,8 +198,9 @@ def _judge(
         gain1 = interval_estimate(a.returns[:, -1] - a.returns[:, i_end0], mean)
         m = margin * abs(a.final.mean())
         text = (
-            f"gain within stage 0 (episode {ep[0]} to {ep[i_end0]}) {_fmt(gain0)}; gain after "
-            f"the switch (to episode {ep[-1]}) {_fmt(gain1)}; margin {num(m)}"
+            f"gain within stage 0 (episode {episode_number(ep[0])} to "
+            f"{episode_number(ep[i_end0])}) {_fmt(gain0)}; gain after the switch (to episode "
+            f"{episode_number(ep[-1])}) {_fmt(gain1)}; margin {num(m)}"
         )
         if gain0.low > m or gain1.high < m:
             verdict = NOT_REPRODUCED
@@ -232,10 +247,11 @@ def _judge(
         learned = interval_estimate(comp[:, i] - comp[:, 0], mean)
         kept = interval_estimate(comp[:, j] - comp[:, 0], mean)
         frac = kept.point / learned.point if learned.point else float("nan")
+        first = episode_number(episodes[0])
         text = (
-            f"{claim['component']}: stage 0 gained {_fmt(learned)} (episode {episodes[0]} to "
-            f"{eff.before_episode}); after the switch (episode {eff.after_episode}) it is "
-            f"{_fmt(kept)} above episode {episodes[0]}, "
+            f"{claim['component']}: stage 0 gained {_fmt(learned)} (episode {first} to "
+            f"{episode_number(eff.before_episode)}); after the switch (episode "
+            f"{episode_number(eff.after_episode)}) it is {_fmt(kept)} above episode {first}, "
             + (f"{frac:.0%} of the gain kept" if np.isfinite(frac) else "no gain to keep")
             + "; drop "
             f"{_fmt(eff.drop)}"
@@ -271,7 +287,8 @@ def _judge(
             }
         rec = eff.recovery_episodes
         text = (
-            f"drop at the switch (episode {eff.before_episode} -> {eff.after_episode}) "
+            f"drop at the switch (episode {episode_number(eff.before_episode)} -> "
+            f"{episode_number(eff.after_episode)}) "
             f"{_fmt(eff.drop)}; recovered to the pre-switch level "
             + (f"{rec} episodes after the switch" if rec is not None else "never, within the run")
         )
