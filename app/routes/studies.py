@@ -15,8 +15,8 @@ from fastapi.responses import HTMLResponse
 
 from flexrl_app.deps import SettingsDep
 from flexrl_core.studies.analysis import summarize
+from flexrl_core.studies.records import list_study_records, read_study_record
 from flexrl_core.studies.report import render_report
-from flexrl_core.studies.runner import list_study_records, read_study_record
 from flexrl_core.studies.spec import StudyError
 
 router = APIRouter(prefix="/api/studies", tags=["studies"])

@@ -19,6 +19,7 @@ import numpy as np
 from flexrl_core.config import parse_config
 from flexrl_core.store import RunStore, UnknownRunError
 from flexrl_core.studies import stats
+from flexrl_core.studies.records import versions
 from flexrl_core.studies.verdicts import CurveData, judge, variant_verdict
 
 THRESHOLD = 0.8  # episodes to reach 80% of the best variant's final return (issue 9)
@@ -350,7 +351,6 @@ def _stored_curves(variant: dict[str, Any]) -> CurveData:
 
 def summarize(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
     """Read the study's runs from the store in ``data_dir`` and summarize them."""
-    from flexrl_core.studies.runner import versions
 
     curves: dict[str, CurveData] = {}
     runs: dict[str, dict[str, Any]] = {}

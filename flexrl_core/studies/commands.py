@@ -217,8 +217,9 @@ def add_study(sub: Any) -> None:
 # -- flexrl report ------------------------------------------------------------------------
 def cmd_report(args: argparse.Namespace) -> int:
     from flexrl_core.studies.analysis import summarize
+    from flexrl_core.studies.records import read_study_record
     from flexrl_core.studies.report import write_report
-    from flexrl_core.studies.runner import current_definition, read_study_record
+    from flexrl_core.studies.runner import current_definition
 
     try:
         record = current_definition(read_study_record(args.data_dir, args.study_id))

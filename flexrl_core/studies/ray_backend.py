@@ -18,7 +18,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 
@@ -33,9 +33,7 @@ from flexrl_core.events import (
     StageSwitch,
 )
 from flexrl_core.store import RunStore
-
-if TYPE_CHECKING:
-    from flexrl_core.studies.runner import StudyRunner
+from flexrl_core.studies.records import BackendContext, runtime_config
 
 MAX_FAILURES = 2
 _EVENT_TYPES: dict[str, type[Event]] = {
@@ -168,7 +166,7 @@ def resources(config: Any) -> dict[str, float]:
 
 
 class RayBackend:
-    """``backend(runner, variants)`` for :meth:`StudyRunner.run`."""
+    """``backend(runner, variants)`` for :meth:`flexrl_core.studies.runner.StudyRunner.run`."""
 
     name = "ray"
 
@@ -196,12 +194,10 @@ class RayBackend:
         else:
             ray.init(address=self.address, log_to_driver=False)
 
-    def __call__(self, runner: StudyRunner, variants: list[str]) -> None:
+    def __call__(self, runner: BackendContext, variants: list[str]) -> None:
         if not variants:
             return
         from ray import tune
-
-        from flexrl_core.studies.runner import runtime_config
 
         self._connect()
         configs = {

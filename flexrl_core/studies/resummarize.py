@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 
 from flexrl_core.studies.analysis import NotRegenerableError, resummarize
+from flexrl_core.studies.records import versions, write_json_atomic
 from flexrl_core.studies.report import render_markdown, write_report
-from flexrl_core.studies.runner import versions, write_json_atomic
 from flexrl_core.studies.stats import difference_ci
 from flexrl_core.studies.verdicts import CurveData, judge, num
 

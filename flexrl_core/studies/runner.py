@@ -17,23 +17,33 @@ every variant itself.
 
 from __future__ import annotations
 
-import json
 import os
-import platform
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flexrl_core.config import NEUTRAL_WHEN_ABSENT, ExperimentConfig
+from flexrl_core.config import ExperimentConfig
 from flexrl_core.events import EpisodeEnd, Event, RunStarted
-from flexrl_core.store import STARTABLE, RunRecord, RunStore, UnknownRunError
+from flexrl_core.store import STARTABLE, RunStore, UnknownRunError
+from flexrl_core.studies.analysis import summarize
+from flexrl_core.studies.builtin import builtin_studies
+from flexrl_core.studies.records import (
+    BROKEN,
+    DONE,
+    REPORT_FILE,
+    STUDY_FILE,
+    SUMMARY_FILE,
+    create_tagged_run,
+    finished_twin,
+    read_study_record,
+    runtime_config,
+    studies_dir,
+    write_json_atomic,
+)
+from flexrl_core.studies.report import write_report
 from flexrl_core.studies.spec import Study, StudyError, expand, study_id
-
-STUDY_FILE, SUMMARY_FILE, REPORT_FILE = "study.json", "summary.json", "report.html"
-DONE = "finished"
-BROKEN = ("failed", "diverged")
 
 
 @dataclass
@@ -44,99 +54,6 @@ class StudyOutcome:
     folder: Path
     report: Path | None = None
     summary: dict[str, Any] = field(default_factory=dict)
-
-
-def studies_dir(data_dir: str | Path) -> Path:
-    return Path(data_dir) / "studies"
-
-
-def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    """Write to a temporary name, fsync, rename: a kill never leaves half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temp = path.with_name(f".{path.name}.partial")
-    with open(temp, "w") as f:
-        json.dump(data, f, indent=1, sort_keys=False)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(temp, path)
-
-
-def read_study_record(data_dir: str | Path, sid: str) -> dict[str, Any]:
-    path = studies_dir(data_dir) / sid / STUDY_FILE
-    try:
-        record: dict[str, Any] = json.loads(path.read_text())
-        return record
-    except FileNotFoundError:
-        known = sorted(p.name for p in studies_dir(data_dir).glob("*") if p.is_dir())
-        raise StudyError(
-            f"no study {sid!r} in {data_dir} (studies there: {', '.join(known) or 'none'})"
-        ) from None
-    except json.JSONDecodeError as exc:
-        raise StudyError(f"{path} is damaged: {exc}") from None
-
-
-def list_study_records(data_dir: str | Path) -> list[dict[str, Any]]:
-    out = []
-    for path in sorted(studies_dir(data_dir).glob(f"*/{STUDY_FILE}")):
-        try:
-            out.append(json.loads(path.read_text()))
-        except (OSError, json.JSONDecodeError):
-            continue
-    return out
-
-
-def versions() -> dict[str, str]:
-    """Versions that shaped the numbers (and Ray's, when it is installed)."""
-    from importlib import metadata
-
-    out = {"python": platform.python_version(), "platform": platform.platform()}
-    for dist in ("flexrl", "torch", "numpy", "scipy", "mujoco", "dm_control", "plotly", "ray"):
-        try:
-            out[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            continue
-    return out
-
-
-def runtime_config(
-    config: ExperimentConfig, device: str | None, threads: int | None
-) -> ExperimentConfig:
-    """Device and torch threads are how a run is executed, not what it is: they may differ
-    between sessions of one study (and are left out of the study id)."""
-    updates: dict[str, Any] = {}
-    if device is not None:
-        updates["device"] = device
-    if threads is not None:
-        updates["torch_threads"] = threads
-    return config.with_overrides(**updates) if updates else config
-
-
-def create_tagged_run(store: RunStore, config: ExperimentConfig, name: str, sid: str) -> str:
-    """A queued run for one variant, tagged with the study (``RunRecord.study``)."""
-    return store.create_run(config, name=name, study=sid).id
-
-
-# How a run executes or is labelled, not what it computes (left out of a reuse match).
-_EXECUTION_FIELDS = {"name", "device", "torch_threads"}
-
-
-def finished_twin(store: RunStore, config: ExperimentConfig) -> RunRecord | None:
-    """A finished run in ``store`` whose config equals ``config`` in every field that
-    shapes its numbers, the newest first; ``None`` if there is none. A config stored
-    before some fields existed matches only if every field it lacks is one whose default
-    does what runs did before it (``config.NEUTRAL_WHEN_ABSENT``)."""
-    want = config.model_dump(mode="json", exclude=_EXECUTION_FIELDS)
-    for run in store.list_runs(status=DONE):
-        if set(want) - set(run.config) - NEUTRAL_WHEN_ABSENT:
-            continue  # trained by a version without a field that changes what a run does
-        try:
-            stored = ExperimentConfig.model_validate(run.config)
-        except ValueError:
-            continue
-        if stored.model_dump(mode="json", exclude=_EXECUTION_FIELDS) == want:
-            return run
-    return None
 
 
 def refresh_definition(record: dict[str, Any], study: Study) -> dict[str, Any]:
@@ -154,8 +71,6 @@ def refresh_definition(record: dict[str, Any], study: Study) -> dict[str, Any]:
 def current_definition(record: dict[str, Any]) -> dict[str, Any]:
     """``record`` with a built-in study's current texts and claims where its configs are
     unchanged (the id still matches); otherwise as stored."""
-    from flexrl_core.studies.builtin import builtin_studies
-
     study = builtin_studies().get(record.get("name", ""))
     if study is None:
         return record
@@ -386,9 +301,6 @@ class StudyRunner:
 
     def finish(self) -> StudyOutcome:
         """Summary and report from what the store holds now (any time, also mid-study)."""
-        from flexrl_core.studies.analysis import summarize
-        from flexrl_core.studies.report import write_report
-
         summary = summarize(self.data_dir, self.record)
         summary["cost"] = study_cost(self.data_dir, self.record)
         write_json_atomic(self.folder / SUMMARY_FILE, summary)
