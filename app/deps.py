@@ -63,11 +63,18 @@ def require_token(request: Request) -> None:
     if auth.lower().startswith("bearer "):
         given = auth[7:].strip()
     if not secrets.compare_digest(given.encode(), expected.encode()):
-        raise HTTPException(
-            status_code=401,
-            detail="this server needs its access token (printed when it started)",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
+        raise token_refused(given)
+
+
+def token_refused(given: str) -> HTTPException:
+    """The 401 for a call without the token, or with another one (the page tells a
+    rejected token from a missing one). It never repeats what was given."""
+    detail = (
+        "token rejected: this is not the server's access token"
+        if given
+        else "this server needs its access token (printed when it started, or $FLEXRL_TOKEN)"
+    )
+    return HTTPException(status_code=401, detail=detail, headers={"WWW-Authenticate": "Bearer"})
 
 
 # -- path parameters ----------------------------------------------------------------------

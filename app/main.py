@@ -18,6 +18,7 @@ from flexrl_app import openapi
 from flexrl_app.agents import AgentCache
 from flexrl_app.deps import open_viewer, require_token, validation_error_handler
 from flexrl_app.jobs import JobManager
+from flexrl_app.redact import redacting
 from flexrl_app.routes import (
     checkpoints,
     compare,  # two checkpoints from one start, filmstrips (issue 13.8)
@@ -46,20 +47,21 @@ def create_app(settings: Settings) -> FastAPI:
         # One process-wide cap for the API, the viewer and every job (DESIGN pitfalls:
         # CPU-heavy training threads starve the web server of the GIL and the cores).
         torch.set_num_threads(settings.torch_threads)
-        app.state.closing = threading.Event()
-        app.state.jobs = JobManager(
-            settings.data_dir, settings.max_jobs, settings.torch_threads, settings.memory_budget
-        )
-        app.state.jobs.adopt_queued()  # runs a crashed server left queued (issue 12.5)
-        app.state.agents = AgentCache(app.state.jobs.store)
-        app.state.viewer = await to_thread.run_sync(open_viewer, settings, app.state.agents)
-        try:
-            yield
-        finally:
-            app.state.closing.set()
-            if app.state.viewer is not None:
-                await to_thread.run_sync(app.state.viewer.close)
-            await to_thread.run_sync(app.state.jobs.shutdown, settings.shutdown_timeout_s)
+        with redacting(settings.token):  # uvicorn logs each path, ?token= and all (issue 21.6)
+            app.state.closing = threading.Event()
+            app.state.jobs = JobManager(
+                settings.data_dir, settings.max_jobs, settings.torch_threads, settings.memory_budget
+            )
+            app.state.jobs.adopt_queued()  # runs a crashed server left queued (issue 12.5)
+            app.state.agents = AgentCache(app.state.jobs.store)
+            app.state.viewer = await to_thread.run_sync(open_viewer, settings, app.state.agents)
+            try:
+                yield
+            finally:
+                app.state.closing.set()
+                if app.state.viewer is not None:
+                    await to_thread.run_sync(app.state.viewer.close)
+                await to_thread.run_sync(app.state.jobs.shutdown, settings.shutdown_timeout_s)
 
     app = FastAPI(
         title="flexrl dashboard",

@@ -14,10 +14,10 @@ from typing import Any
 
 EPILOG = (
     "Bound to a loopback address (the default) the API is open to this machine only. "
-    "Bound to any other address every API call needs a token: $FLEXRL_TOKEN, or a fresh "
-    "one printed at start (open the printed URL). The 3D viewer has no login of its own "
-    "and stays on 127.0.0.1 unless --viewer-host says otherwise; the dashboard serves it "
-    "under /viewer on its own address, with its token."
+    "Bound to any other address every API call needs a token: $FLEXRL_TOKEN (never "
+    "echoed), or a fresh one printed at start (open a printed URL). The 3D viewer has no "
+    "login of its own and stays on 127.0.0.1 unless --viewer-host says otherwise; the "
+    "dashboard serves it under /viewer on its own address, with its token."
 )
 
 
@@ -106,7 +106,9 @@ def run_serve(args: argparse.Namespace) -> int:
     from flexrl_app.main import create_app
     from flexrl_app.settings import make_settings
 
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    # --log-level debug: every logger at DEBUG (the relay's httpx and websockets too)
+    level = logging.DEBUG if args.log_level == "debug" else logging.INFO
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
         settings = make_settings(
             _data_dir(args),
@@ -152,19 +154,85 @@ def run_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+WILDCARDS = ("0.0.0.0", "::", "")
+"""Binds on every interface: the dashboard is printed at 127.0.0.1 and at each remote name."""
+
+
+def reachable_hosts() -> list[str]:
+    """Names a browser on another machine may use for a server bound to every interface:
+    this machine's host name and each non-loopback address of its interfaces (found
+    without sending a packet)."""
+    import ipaddress
+    import socket
+
+    found = [socket.gethostname()]
+    with contextlib.suppress(OSError):
+        found += [info[4][0] for info in socket.getaddrinfo(found[0], None, socket.AF_INET)]
+    found += _interface_addresses()
+    hosts: list[str] = []
+    for host in found:
+        with contextlib.suppress(ValueError):
+            if ipaddress.ip_address(host).is_loopback:  # 127.0.1.1: the host name, locally
+                continue
+        if host and host not in hosts:
+            hosts.append(host)
+    return hosts
+
+
+def _interface_addresses() -> list[str]:
+    """The IPv4 address of each network interface (Linux; elsewhere none)."""
+    import socket
+    import struct
+
+    try:
+        import fcntl
+    except ImportError:  # not on Windows
+        return []
+    siocgifaddr = 0x8915  # ioctl: an interface's address, in a struct ifreq (bytes 20..24)
+    found = []
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for _, name in socket.if_nameindex():
+            with contextlib.suppress(OSError):  # an interface without an address
+                packed = struct.pack("256s", name.encode()[:15])
+                found.append(socket.inet_ntoa(fcntl.ioctl(s.fileno(), siocgifaddr, packed)[20:24]))
+    return found
+
+
 def _announce(settings: Any, app: Any, port: int | None) -> None:
+    """Where to open the dashboard: here, and from elsewhere when the bind allows; and the
+    token rule. A token from ``$FLEXRL_TOKEN`` is never echoed (its owner has it); a fresh
+    one is printed here, the only place it can be learnt."""
+    import os
     from dataclasses import replace
 
-    url = replace(settings, port=port or settings.port).dashboard_url()
-    print(f"flexrl dashboard at {url}", flush=True)
+    from flexrl_app.settings import TOKEN_ENV
+
+    settings = replace(settings, port=port or settings.port)
+    from_env = settings.token is not None and os.environ.get(TOKEN_ENV) == settings.token
+    query = f"?token={settings.token}" if settings.token and not from_env else ""
+    url = replace(settings, token=None).dashboard_url()  # 127.0.0.1 for a wildcard bind
+    if settings.host in WILDCARDS:
+        print(f"flexrl dashboard at {url}{query} (this machine)", flush=True)
+        for host in reachable_hosts():
+            name = f"[{host}]" if ":" in host else host
+            print(f"  from elsewhere: http://{name}:{settings.port}/{query}", flush=True)
+    else:
+        print(f"flexrl dashboard at {url}{query}", flush=True)
     viewer = getattr(app.state, "viewer", None)
     if viewer is not None:
         print(
             f"3D viewer at {viewer.url} (and under /viewer/ on the dashboard's address)", flush=True
         )
-    if settings.token:
+    if from_env:
         print(
-            "the API needs this access token (the URL above carries it): " + settings.token,
+            f"every API call needs the access token in ${TOKEN_ENV}: open a URL above and "
+            "enter it, or add ?token=<it> to the URL once",
+            flush=True,
+        )
+    elif settings.token:
+        print(
+            "every API call needs the access token (the URLs above carry it; set "
+            f"${TOKEN_ENV} to choose your own): {settings.token}",
             flush=True,
         )
     print(

@@ -25,7 +25,9 @@
       return;
     }
     if (!res.ok) {
-      note.textContent = `the server answered ${res.status}`;
+      const refused = res.status === 401 || res.status === 403;
+      const token = sessionStorage.getItem("flexrl-token");
+      note.textContent = refused ? (token ? "token rejected" : "access token needed") : `the server answered ${res.status}`;
       return;
     }
     studies = await res.json();

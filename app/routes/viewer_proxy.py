@@ -5,7 +5,7 @@ bound to loopback; a browser elsewhere (``flexrl serve --host 0.0.0.0``) reaches
 instead (issue 13.5b): one address and one token for the dashboard and the viewer.
 
 - ``GET /viewer/…``: viser's page (one self-contained HTML file) and anything else it
-  serves, fetched from the loopback viewer.
+  serves, fetched from the loopback viewer by path alone (no query, so no token).
 - ``WS /viewer/ws``: the websocket, relayed message by message both ways, with viser's
   version subprotocol passed through. The query (minus the token) goes on to viser, where
   ``flexrl_app.viewer.follow`` reads the run and checkpoint the dashboard asks for.
@@ -31,6 +31,8 @@ from fastapi.responses import RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
+
+from flexrl_app.deps import token_refused
 
 COOKIE = "flexrl_viewer_token"
 PREFIX = "/viewer"
@@ -69,17 +71,15 @@ async def viewer_http(path: str, request: Request) -> Response:
     settings = request.app.state.settings
     given = _given_token(request.headers, request.query_params, request.cookies)
     if not _authorised(settings.token, given):
-        raise HTTPException(
-            status_code=401,
-            detail="this server needs its access token (printed when it started)",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
+        raise token_refused(given)
     viewer = request.app.state.viewer
     if viewer is None:
         raise HTTPException(status_code=404, detail="the 3D viewer is not running")
     host, port = _upstream(viewer)
-    query = [(k, v) for k, v in request.query_params.multi_items() if k != "token"]
-    url = f"http://{host}:{port}/{path}" + (f"?{urlencode(query)}" if query else "")
+    # No query: viser serves files by path and ignores it (its page reads ?websocket= in
+    # the browser), and the one the iframe sends holds the token twice, once inside the
+    # websocket URL, where dropping ``token`` missed it (issue 21.6: httpx logged it).
+    url = f"http://{host}:{port}/{path}"
     try:
         async with httpx.AsyncClient(timeout=30) as client:
             upstream = await client.get(url)

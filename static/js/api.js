@@ -1,6 +1,6 @@
 // The API client: every request goes to /api (DESIGN), with the token when one is set.
 
-import { $ } from "./dom.js";
+import { $, el } from "./dom.js";
 import { locLabel } from "./format.js";
 import { session } from "./state.js";
 
@@ -18,6 +18,29 @@ export function describeDetail(detail) {
   return String(detail);
 }
 
+// A 401 or 403: the server wants a token (none given) or refused the one given, told
+// apart in the banner; a server that cannot be reached makes fetch throw instead.
+function checkAuth(res) {
+  if (res.status !== 401 && res.status !== 403) return;
+  const banner = $("#auth-banner");
+  banner.classList.toggle("rejected", Boolean(session.token));
+  if (session.token) {
+    $("#auth-message").replaceChildren(
+      el("strong", { text: "Token rejected" }), ` (HTTP ${res.status}): not this server's access token. Enter the one printed by `,
+      el("code", { text: "flexrl serve" }), ", or the one in ", el("code", { text: "$FLEXRL_TOKEN" }), ".",
+    );
+  }
+  banner.hidden = false;
+}
+
+// What a failed call says in the status line: a refused token, an error the server
+// answered with, or no answer at all.
+export function failureText(err) {
+  if (err.status === 401 || err.status === 403) return session.token ? "token rejected" : "access token needed";
+  if (err.status) return `server error ${err.status}: ${err.message}`;
+  return `server unreachable: ${err.message}`;
+}
+
 export function withToken(path) {
   if (!session.token) return path;
   return path + (path.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(session.token);
@@ -27,7 +50,7 @@ export function withToken(path) {
 export async function apiText(path) {
   const headers = session.token ? { Authorization: `Bearer ${session.token}` } : {};
   const res = await fetch(path, { headers });
-  if (res.status === 401) $("#auth-banner").hidden = false;
+  checkAuth(res);
   const text = await res.text();
   if (!res.ok) {
     let detail = text;
@@ -55,7 +78,7 @@ export async function api(path, { method = "GET", body, signal } = {}) {
   const res = await fetch(path, {
     method, headers, signal, body: body === undefined ? undefined : JSON.stringify(body),
   });
-  if (res.status === 401) $("#auth-banner").hidden = false;
+  checkAuth(res);
   let data = null;
   if (res.status !== 204) {
     try { data = await res.json(); } catch { data = null; }

@@ -1,6 +1,6 @@
 // The runs list: cards updated in place, polling, cancel, resume, delete, selection.
 
-import { api } from "./api.js";
+import { api, failureText } from "./api.js";
 import { checkpoints, refreshCheckpoints } from "./checkpoints.js";
 import { closeStream, drawCurves, forgetCurves, syncStreams } from "./curves.js";
 import { $, el } from "./dom.js";
@@ -130,7 +130,7 @@ export async function pollRuns() {
     if (first && fromUrl.tab && fromUrl.tab !== "launch") showTab(fromUrl.tab);
     pollHealth(); // the job counts change with the runs
   } catch (err) {
-    $("#health").textContent = `server unreachable: ${err.message}`;
+    $("#health").textContent = failureText(err);
   }
 }
 
@@ -149,7 +149,7 @@ async function pollHealth() {
     health.textContent = `${h.running} training · ${h.queued} queued · up to ${h.max_jobs} at once · data ${h.data_dir.split("/").pop()}`;
     health.title = `data folder ${h.data_dir}`;
   } catch (err) {
-    $("#health").textContent = `server unreachable: ${err.message}`;
+    $("#health").textContent = failureText(err);
   }
 }
 
