@@ -33,7 +33,7 @@ import torch
 
 from flexrl_app.agents import LoadedAgent
 from flexrl_app.viewer import CheckpointChoice, FlexViewer, RunChoice
-from flexrl_app.viewer.scene import SurfacePlot
+from flexrl_app.viewer.surface_plot import SurfacePlot
 from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import actor_surface, critic_surface, rollout_for

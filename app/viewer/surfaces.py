@@ -16,7 +16,8 @@ from flexrl_app.labels import short_label
 from flexrl_app.viewer.choices import Replay
 from flexrl_app.viewer.gui import Gui
 from flexrl_app.viewer.readout import surface_info_markdown
-from flexrl_app.viewer.scene import SurfacePlot, Target
+from flexrl_app.viewer.scene import Target
+from flexrl_app.viewer.surface_plot import SurfacePlot
 from flexrl_core.inspection import (
     POLICY,
     Surface,
