@@ -1,10 +1,10 @@
 // The current run's checkpoints, shared by the rollout and surface views.
 
 import { api } from "./api.js";
+import { emit, on } from "./bus.js";
 import { $, el } from "./dom.js";
 import { runById } from "./format.js";
 import { dash } from "./state.js";
-import { setupSurfaceControls, surface } from "./surfaces.js";
 
 // list: CheckpointOut[] of the current run; stale: a `checkpoint` event arrived since.
 export const checkpoints = { list: [], stale: false };
@@ -42,9 +42,13 @@ export async function refreshCheckpoints() {
   $("#sf-experiment").max = run.experiments - 1;
   // new checkpoints arrive while a run trains: rebuild the controls only for another run,
   // never under a slider being dragged
-  if (surface.run !== run.id) setupSurfaceControls();
+  emit("checkpoints-loaded", run);
 }
 
 export function checkpointOf(tag) {
   return checkpoints.list.find((c) => c.tag === tag);
 }
+
+on("tab-shown", (name) => {
+  if (name === "rollout") refreshCheckpoints();
+});

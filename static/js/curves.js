@@ -2,12 +2,12 @@
 // that extend them, and the plots (thesis Figs. 7, 5-3).
 
 import { api, apiText, saveBlob, withToken } from "./api.js";
+import { emit, on } from "./bus.js";
 import { checkpoints } from "./checkpoints.js";
 import { $ } from "./dom.js";
 import { colorOf, COMPONENT_DASH, episodeNumber, plotConfig, rgba, runById, runLabel } from "./format.js";
 
 const MARKER_DASH = ["dash", "dot", "dashdot", "longdash"];
-import { pollRuns, renderRuns } from "./runs.js";
 import { catalog, dash } from "./state.js";
 
 const curveStore = {}; // run id -> {eval: Curve, train: Curve}
@@ -85,14 +85,14 @@ async function openStream(id) {
     source.addEventListener(kind, (ev) => {
       remember(ev);
       if (kind === kinds.CheckpointSaved && id === dash.current) checkpoints.stale = true;
-      if (kind === kinds.StatusChanged || kind === kinds.RunEnded) pollRuns();
+      if (kind === kinds.StatusChanged || kind === kinds.RunEnded) emit("runs-stale");
     });
   }
   source.addEventListener(catalog.streamEnd, () => {
     closeStream(id);
     loadCurve(id, "eval");
     loadCurve(id, "train");
-    pollRuns();
+    emit("runs-stale");
   });
 }
 
@@ -126,7 +126,7 @@ let drawPending = false;
 function scheduleDraw() {
   if (drawPending) return;
   drawPending = true;
-  requestAnimationFrame(() => { drawPending = false; drawCurves(); renderRuns(); });
+  requestAnimationFrame(() => { drawPending = false; drawCurves(); emit("curves-drawn"); });
 }
 
 function bandOf(stats, band) {
@@ -265,3 +265,7 @@ async function downloadCsv() {
     status.textContent = `no CSV: ${err.message}`;
   }
 }
+
+on("tab-shown", (name) => {
+  if (name === "curves") drawCurves();
+});

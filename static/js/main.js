@@ -6,15 +6,18 @@
 import { api } from "./api.js";
 import { checkpoints, refreshCheckpoints } from "./checkpoints.js";
 import { wireCompare } from "./compare.js";
+import { wireCoupling } from "./coupling.js";
 import { wireCurves } from "./curves.js";
 import { $ } from "./dom.js";
 import { buildForm } from "./launch.js";
+import "./maze.js"; // draws when its tab is shown ("tab-shown" on bus.js)
 import { wireRollout } from "./rollouts.js";
 import { pollRuns } from "./runs.js";
 import { catalog, dash, session } from "./state.js";
 import { wireSurfaces } from "./surfaces.js";
 import { showTab } from "./tabs.js";
 import { fromUrl, readUrlState } from "./url.js";
+import "./viewer.js"; // loads when its tab is shown
 
 async function init() {
   const params = new URLSearchParams(location.search);
@@ -35,6 +38,7 @@ async function init() {
   wireCurves();
   wireRollout();
   wireSurfaces();
+  wireCoupling(); // coupling index and critic calibration, in the surfaces tab (issue 21)
   wireCompare(); // rollout comparison, in the Rollout tab (issue 13.8)
   showTab(fromUrl.tab || "launch");
   try {

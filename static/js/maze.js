@@ -4,6 +4,7 @@
 // checkpoint of the run, oldest first. Reads /api/runs/{id}/checkpoints/{tag}/maze only.
 
 import { api } from "./api.js";
+import { on } from "./bus.js";
 import { $, el } from "./dom.js";
 import { runById } from "./format.js";
 import { dash } from "./state.js";
@@ -91,7 +92,11 @@ export async function drawMazes() {
   }
 }
 
-// shown by tabs.js (showTab("maze") calls drawMazes)
+// drawn when its tab is shown (tabs.js emits "tab-shown")
 document.addEventListener("DOMContentLoaded", () => {
   $("#maze-experiment")?.addEventListener("change", drawMazes);
+});
+
+on("tab-shown", (name) => {
+  if (name === "maze") drawMazes();
 });

@@ -1,6 +1,7 @@
 // The runs list: cards updated in place, polling, cancel, resume, delete, selection.
 
 import { api, failureText } from "./api.js";
+import { on } from "./bus.js";
 import { checkpoints, refreshCheckpoints } from "./checkpoints.js";
 import { closeStream, drawCurves, forgetCurves, syncStreams } from "./curves.js";
 import { $, el } from "./dom.js";
@@ -189,3 +190,6 @@ function selectRun(id) {
   checkpoints.list = [];
   if (dash.tab === "rollout" || dash.tab === "surfaces") refreshCheckpoints();
 }
+
+on("runs-stale", () => pollRuns());
+on("curves-drawn", () => renderRuns());

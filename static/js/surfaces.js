@@ -8,7 +8,8 @@
 // Item 7: "Minus" subtracts a second checkpoint's surface (the API's `reference`).
 
 import { api, describeDetail } from "./api.js";
-import { checkpointOf } from "./checkpoints.js";
+import { on } from "./bus.js";
+import { checkpointOf, refreshCheckpoints } from "./checkpoints.js";
 import { $, debounce, el } from "./dom.js";
 import { entryLabel, fmt, plotConfig, runById } from "./format.js";
 import { catalog, dash } from "./state.js";
@@ -343,3 +344,10 @@ export function wireSurfaces() {
     requestSurface();
   });
 }
+
+on("checkpoints-loaded", (run) => {
+  if (surface.run !== run.id) setupSurfaceControls();
+});
+on("tab-shown", (name) => {
+  if (name === "surfaces") refreshCheckpoints().then(() => requestSurface());
+});

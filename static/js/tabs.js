@@ -1,12 +1,8 @@
 // Tabs: plotly sizes a plot from its container, so each view draws when shown.
 
-import { refreshCheckpoints } from "./checkpoints.js";
-import { drawCurves } from "./curves.js";
-import { drawMazes } from "./maze.js";
+import { emit } from "./bus.js";
 import { dash } from "./state.js";
-import { requestSurface } from "./surfaces.js";
 import { writeUrlState } from "./url.js";
-import { loadViewer } from "./viewer.js";
 
 export function showTab(name) {
   dash.tab = name;
@@ -15,12 +11,8 @@ export function showTab(name) {
     b.setAttribute("aria-selected", String(b.dataset.tab === name));
   }
   for (const s of document.querySelectorAll(".tab")) s.hidden = s.id !== `tab-${name}`;
-  // plotly sizes a plot from its container: draw when visible
-  if (name === "curves") drawCurves();
-  if (name === "rollout") refreshCheckpoints();
-  if (name === "surfaces") refreshCheckpoints().then(() => requestSurface());
-  if (name === "viewer") loadViewer();
-  if (name === "maze") drawMazes();
+  // plotly sizes a plot from its container: each view draws when shown ("tab-shown")
+  emit("tab-shown", name);
   if (name === "rollout") for (const id of ["ro-states", "ro-actions", "ro-rewards"]) resizePlot(id);
   if (name === "surfaces") resizePlot("sf-plot");
 }

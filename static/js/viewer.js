@@ -6,6 +6,7 @@
 // (app/viewer/follow.py). Each tab is its own viewer client with its own state.
 
 import { api } from "./api.js";
+import { on } from "./bus.js";
 import { $, el } from "./dom.js";
 import { dash, session } from "./state.js";
 
@@ -66,3 +67,7 @@ function showSelection() {
     el("a", { href: src, target: "_blank", rel: "noopener", text: "Open it in its own tab" }), ".",
   );
 }
+
+on("tab-shown", (name) => {
+  if (name === "viewer") loadViewer();
+});
