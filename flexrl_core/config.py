@@ -15,6 +15,7 @@ from typing import Any, Literal, NamedTuple, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from flexrl_core.config_sections import SECTION_OF, unread_fields
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.tasks import task_names, task_spec
 from flexrl_core.tasks.base import TaskSpec
@@ -255,6 +256,15 @@ class ExperimentConfig(BaseModel):
                 raise ValueError("algorithm 'decentralized' uses its own single critics")
         self.build_action_columns()
         self._check_methods(curriculum)
+        defaults = type(self).model_fields
+        changed = {
+            f
+            for f in SECTION_OF
+            if getattr(self, f) != defaults[f].get_default(call_default_factory=True)
+        }
+        problems = unread_fields(self.algorithm, changed)
+        if problems:
+            raise ValueError("; ".join(problems))
         return self
 
     def _check_methods(self, curriculum: Curriculum) -> None:
