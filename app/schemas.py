@@ -401,3 +401,60 @@ class ViewerOut(BaseModel):
 
 class ErrorOut(BaseModel):
     detail: str | list[dict[str, Any]]
+
+
+class CouplingOut(BaseModel):
+    """A checkpoint's coupling index (issue 21 §1; thesis Figs. 5-1, 5-4, ch. 7)."""
+
+    run_id: str
+    checkpoint: str
+    experiment: int
+    stage: int
+    network: Literal["actor", "critic"]
+    group_by: Literal["curriculum", "subtasks", "entries"]
+    weighting: Literal["raw", "spread"]
+    groups: list[str] = Field(description="column names: a curriculum stage, sub-task or entry")
+    members: list[list[str]] = Field(description="the state entries of each column")
+    action_names: list[str]
+    index: list[list[float]] = Field(
+        description="(A, G) mean |derivative| of each action over each group's states, each "
+        "open action's row divided by its sum (a closed action's row is 0)"
+    )
+    raw: list[list[float]] = Field(description="(A, G) before the row normalisation")
+    open_actions: list[bool] = Field(description="the checkpoint's stage controls the action")
+    states: int = Field(description="visited states averaged over")
+    seeds: list[int] = Field(description="start seeds of the rollouts the states come from")
+    method: str = Field(description="the derivative used")
+    ms: float = Field(description="server time to compute, milliseconds")
+
+
+class CalibrationOut(BaseModel):
+    """Q(s, π(s)) against the discounted Monte-Carlo return (issue 21 §2)."""
+
+    run_id: str
+    checkpoint: str
+    experiment: int
+    stage: int
+    gamma: float
+    tail: Literal["drop", "bootstrap"] = Field(
+        description="drop: only states with at least `horizon` steps left (γ^horizon ≤ "
+        "tail_tol); bootstrap: every state, the truncated tail filled with γ^(T−t) Q(s_T, π(s_T))"
+    )
+    horizon: int
+    tail_tol: float
+    states: int = Field(description="states compared")
+    pearson: float | None = Field(
+        description="correlation of Q and G; null where either is constant"
+    )
+    mean_q: float | None
+    mean_return: float | None
+    ratio: float | None = Field(description="mean Q / mean G (null where mean G is 0)")
+    bias: float | None = Field(description="mean(Q − G): > 0 overestimates")
+    rmse: float | None
+    seeds: list[int] = Field(description="start seeds of the rollouts")
+    steps: int = Field(description="steps per rollout (the time limit T)")
+    points: list[tuple[int, int, float, float]] = Field(
+        description="a fixed sample of [start index, t, Q, G] for a scatter plot"
+    )
+    note: str | None = Field(None, description="why there is nothing to compare, if so")
+    ms: float = Field(description="server time to compute, milliseconds")

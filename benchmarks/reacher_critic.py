@@ -6,7 +6,9 @@ starts per experiment and compares the critic with the truth:
 
 * ``q_mean`` / ``mc_mean``: Q(s_t, π(s_t)) against the discounted Monte-Carlo return from
   s_t (t = 0, 5, ..., 45 of each rollout, so at least 200 steps follow: the truncation
-  error is under γ^200 of the value), and their correlation per experiment;
+  error is under γ^200 of the value), and their correlation per experiment — the returns
+  and the statistics are ``flexrl_core.diagnostics``'s, which the dashboard's calibration
+  view (``/api/runs/{id}/checkpoints/{tag}/calibration``) also uses;
 * ``gap_actions``: the spread of Q over 16 uniform random actions at fixed states, against
   ``spread_states``, the spread of Q(s, π(s)) over states;
 * the policy's mean |a|, its fraction of |a| > 0.99 and the joints' mean |velocity|;
@@ -50,6 +52,7 @@ def _init(self: MujocoBatch, xml: str, n: int, n_substeps: int = 1) -> None:
 MujocoBatch.__init__ = _init  # type: ignore[method-assign]
 
 from flexrl_core.config import ExperimentConfig  # noqa: E402
+from flexrl_core.diagnostics import calibration_stats, discounted_returns  # noqa: E402
 from flexrl_core.tasks import make_task  # noqa: E402
 from flexrl_core.trainers.ddpg import DDPGTrainer  # noqa: E402
 
@@ -101,11 +104,7 @@ def main() -> None:
         obs = res.observation
         R.append(res.reward.reshape(E, N))
     St, At, Rt = np.array(S), np.array(A), np.array(R)  # (T, E, N, .)
-    G = np.zeros_like(Rt)
-    acc = np.zeros((E, N))
-    for t in reversed(range(T)):
-        acc = Rt[t] + g * acc
-        G[t] = acc
+    G = np.moveaxis(discounted_returns(np.moveaxis(Rt, 0, -1), g), -1, 0)  # (T, E, N)
     ts = list(range(0, 50, 5))
     q = np.array([tr.agent.q_value(St[t], At[t]) for t in ts])  # (10, E, N)
     mc = G[ts]
@@ -125,9 +124,7 @@ def main() -> None:
         "zero": float(zero.mean()),
         "q_mean": q.mean(axis=(0, 2)).round(2).tolist(),
         "mc_mean": mc.mean(axis=(0, 2)).round(2).tolist(),
-        "q_mc_corr": [
-            float(np.corrcoef(q[:, e].ravel(), mc[:, e].ravel())[0, 1]) for e in range(E)
-        ],
+        "q_mc_corr": [calibration_stats(q[:, e], mc[:, e])[0] for e in range(E)],
         "gap_actions": float(q_rand.std(0).mean()),
         "spread_states": float(q_pi.std(1).mean()),
         "q_pi_minus_rand": float((q_pi - q_rand.mean(0)).mean()),

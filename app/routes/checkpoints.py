@@ -1,6 +1,8 @@
 """``/api/runs/{id}/checkpoints``: a run's checkpoints, and what a checkpoint's policy
 does: a rollout (thesis Figs. 4-1 to 4-8) and actor / critic surfaces over two chosen
-entries (thesis §9-1, Figs. 5-1, 5-4), computed by ``flexrl_core.inspection``.
+entries (thesis §9-1, Figs. 5-1, 5-4), computed by ``flexrl_core.inspection``; the
+coupling index and the critic's calibration over its own rollouts (issue 21), computed by
+``flexrl_core.diagnostics``.
 
 These are plain ``def`` routes: FastAPI runs them in its thread pool, so a surface being
 computed never blocks the event loop (and the live streams with it).
@@ -20,7 +22,27 @@ from fastapi import APIRouter, HTTPException, Query
 from flexrl_app.agents import LoadedAgent
 from flexrl_app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error, loaded_agent
 from flexrl_app.labels import checkpoint_label
-from flexrl_app.schemas import CheckpointOut, RangesOut, RolloutOut, SurfaceOut, SurfaceRequest
+from flexrl_app.schemas import (
+    CalibrationOut,
+    CheckpointOut,
+    CouplingOut,
+    RangesOut,
+    RolloutOut,
+    SurfaceOut,
+    SurfaceRequest,
+)
+from flexrl_core.diagnostics import (
+    GroupBy,
+    Network,
+    NoActorCriticError,
+    Tail,
+    Visits,
+    Weighting,
+    coupling_index,
+    critic_calibration,
+    require_actor_critic,
+    visit,
+)
 from flexrl_core.inspection import (
     Surface,
     action_scales,
@@ -265,4 +287,142 @@ def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> S
         z_unit=unit,
         reference=reference.checkpoint.tag if reference is not None else None,
         reference_stage=reference.agent.stage if reference is not None else None,
+    )
+
+
+# -- coupling index and critic calibration (issue 21) ------------------------------------
+MAX_STARTS = 20
+NO_ACTOR_CRITIC = {
+    **NOT_FOUND,
+    409: {"description": "the run's algorithm has no DDPG actor and critic (chapter 2)"},
+}
+_visits_cache: OrderedDict[tuple, Visits] = OrderedDict()
+_visits_lock = threading.Lock()
+Starts = Annotated[
+    int,
+    Query(ge=1, le=MAX_STARTS, description="rollouts from start seeds 0 .. starts-1"),
+]
+
+
+def _ddpg(loaded: LoadedAgent) -> None:
+    """409 for an agent without DDPG's actor and critic, naming its algorithm."""
+    try:
+        require_actor_critic(loaded.agent)
+    except NoActorCriticError as exc:
+        raise HTTPException(status_code=409, detail=str(exc)) from None
+
+
+def _visits(run: RunRecord, loaded: LoadedAgent, experiment: int, starts: int) -> Visits:
+    """The checkpoint's deterministic rollouts from seeds 0 .. starts-1, once per
+    checkpoint file (both views read the same states). Call with ``loaded.lock`` held."""
+    assert loaded.checkpoint is not None
+    key = (run.id, loaded.checkpoint.sha256, experiment, starts)
+    with _visits_lock:
+        hit = _visits_cache.get(key)
+    if hit is None:
+        hit = visit(loaded.agent, experiment, range(starts), views=loaded.views)
+        with _visits_lock:
+            _visits_cache[key] = hit
+            while len(_visits_cache) > 16:
+                _visits_cache.popitem(last=False)
+    return hit
+
+
+@router.get(
+    "/{run_id}/checkpoints/{tag}/coupling", response_model=CouplingOut, responses=NO_ACTOR_CRITIC
+)
+def coupling(
+    run: RunDep,
+    tag: Tag,
+    agents: AgentsDep,
+    experiment: Annotated[int, Query(ge=0, description="which experiment's networks")] = 0,
+    groups: Annotated[GroupBy, Query(description="state groups: the columns")] = "curriculum",
+    network: Annotated[Network, Query(description="actor: ∂π/∂s; critic: ∂²Q/∂a∂s")] = "actor",
+    weighting: Annotated[
+        Weighting, Query(description="raw derivatives, or times each entry's spread")
+    ] = "raw",
+    starts: Starts = 3,
+) -> CouplingOut:
+    """How much each action depends on each group of states, averaged over the states
+    the checkpoint's own deterministic rollouts visit (thesis Figs. 5-1, 5-4 as a number):
+    see ``flexrl_core.diagnostics`` for the derivatives and the masks."""
+    _check_experiment(run, experiment, ["query", "experiment"])
+    loaded = loaded_agent(agents, run, tag)
+    _ddpg(loaded)
+    with loaded.lock:  # ms: this request's own computing, not its wait for the lock
+        t0 = time.perf_counter()
+        v = _visits(run, loaded, experiment, starts)
+        try:
+            c = coupling_index(
+                loaded.agent, experiment, v.states.reshape(-1, v.states.shape[-1]), groups,
+                network, weighting, views=loaded.views,
+            )  # fmt: skip
+        except ValueError as exc:  # sub-tasks asked of a task without
+            raise field_error(["query", "groups"], str(exc)) from None
+    assert loaded.checkpoint is not None
+    return CouplingOut(
+        run_id=run.id,
+        checkpoint=loaded.checkpoint.tag,
+        experiment=experiment,
+        stage=c.stage,
+        network=c.network,
+        group_by=groups,
+        weighting=c.weighting,
+        groups=c.groups,
+        members=c.members,
+        action_names=c.action_names,
+        index=c.matrix.tolist(),
+        raw=c.raw.tolist(),
+        open_actions=c.open_actions,
+        states=c.states,
+        seeds=list(v.seeds),
+        method=c.method,
+        ms=(time.perf_counter() - t0) * 1e3,
+    )
+
+
+@router.get(
+    "/{run_id}/checkpoints/{tag}/calibration",
+    response_model=CalibrationOut,
+    responses=NO_ACTOR_CRITIC,
+)
+def calibration(
+    run: RunDep,
+    tag: Tag,
+    agents: AgentsDep,
+    experiment: Annotated[int, Query(ge=0, description="which experiment's critic")] = 0,
+    tail: Annotated[Tail, Query(description="the truncated return's tail")] = "drop",
+    tail_tol: Annotated[float, Query(gt=0, lt=1, description="drop: γ^horizon ≤ this")] = 0.05,
+    max_points: Annotated[int, Query(ge=0, le=5000, description="scatter points")] = 500,
+    starts: Starts = 3,
+) -> CalibrationOut:
+    """The critic's Q(s, π(s)) against the discounted Monte-Carlo return of the
+    deterministic policy from the same states, over the checkpoint's own rollouts."""
+    _check_experiment(run, experiment, ["query", "experiment"])
+    loaded = loaded_agent(agents, run, tag)
+    _ddpg(loaded)
+    with loaded.lock:  # ms: this request's own computing, not its wait for the lock
+        t0 = time.perf_counter()
+        v = _visits(run, loaded, experiment, starts)
+        try:
+            c = critic_calibration(loaded.agent, v, tail, tail_tol, max_points, views=loaded.views)
+        except ValueError as exc:  # γ = 1 with tail=drop
+            raise field_error(["query", "tail"], str(exc)) from None
+    T = v.rewards.shape[1]
+    note = None
+    if c.states == 0:
+        note = (
+            f"no state has {c.horizon} steps left in a {T}-step episode (γ^{c.horizon} ≤ "
+            f"{tail_tol} at γ = {c.gamma}): use tail=bootstrap, or a larger tail_tol"
+        )
+    assert loaded.checkpoint is not None
+    return CalibrationOut(
+        run_id=run.id,
+        checkpoint=loaded.checkpoint.tag,
+        **{k: val for k, val in c._asdict().items() if k != "points"},
+        seeds=list(v.seeds),
+        steps=T,
+        points=[(int(i), int(t), float(q), float(g)) for i, t, q, g in c.points],
+        note=note,
+        ms=(time.perf_counter() - t0) * 1e3,
     )
