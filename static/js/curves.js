@@ -1,10 +1,11 @@
 // Learning curves, live over Server-Sent Events: points per run and kind, the streams
 // that extend them, and the plots (thesis Figs. 7, 5-3).
 
+import { evalText, hasActor, trainText } from "./algorithms.js";
 import { api, apiText, saveBlob, withToken } from "./api.js";
 import { emit, on } from "./bus.js";
 import { checkpoints } from "./checkpoints.js";
-import { $ } from "./dom.js";
+import { $, el } from "./dom.js";
 import { colorOf, COMPONENT_DASH, episodeNumber, plotConfig, rgba, runById, runLabel } from "./format.js";
 
 const MARKER_DASH = ["dash", "dot", "dashdot", "longdash"];
@@ -157,7 +158,7 @@ export function drawCurves() {
   const w = Number($("#curve-smooth").value);
   $("#curve-smooth-out").textContent = w <= 1 ? "off" : `${w} points`;
   const traces = [], compTraces = [], shapes = [], annotations = [], satTraces = [];
-  let total = 0, multiComponent = false, satTotal = 0;
+  let total = 0, multiComponent = false, satTotal = 0, xmax = 0, actorRuns = 0;
   const ids = dash.runs.map((r) => r.id).filter((id) => dash.plotted.has(id)).reverse(); // oldest first
   ids.forEach((id, r) => {
     const run = runById(id);
@@ -188,11 +189,16 @@ export function drawCurves() {
         showarrow: false, font: { size: 11, color }, bgcolor: "rgba(255,255,255,0.8)",
       });
     });
-    // the actor's saturation per training episode (issue 10)
+    if (x.length) xmax = Math.max(xmax, x[x.length - 1]); // sorted by episode
+    // the actor's saturation per training episode (issue 10); a run without a tanh
+    // actor (tabular, DQN, MLAC) has none (issue 21 §4)
+    if (!hasActor(run.config.algorithm)) return;
+    actorRuns++;
     const train = curveOf(id, "train");
     if (!train.loaded && !train.loading) loadCurve(id, "train");
     const tpts = [...train.points.values()].filter((p) => p.saturated).sort((a, b) => a.episode - b.episode);
     const tx = tpts.map((p) => episodeNumber(p.episode));
+    if (tx.length) xmax = Math.max(xmax, tx[tx.length - 1]);
     satTraces.push(...curveTraces(tx, tpts.map((p) => p.saturated), { name: `${runLabel(run)} · saturated fraction`, color, band: "none", w, group: `${id}/sat`, hover: "saturated" }));
     satTraces.push(...curveTraces(tx, tpts.map((p) => p.preact_abs), { name: `${runLabel(run)} · mean |pre-tanh|`, color, band: "none", w, dash: "dot", group: `${id}/z`, hover: "mean |z|" }).map((t) => ({ ...t, yaxis: "y2" })));
     satTotal += tpts.length;
@@ -202,18 +208,38 @@ export function drawCurves() {
   node.dataset.points = String(total);
   const what = kind === "eval" ? "evaluation return" : "training return";
   const bandText = band === "std" ? ", band ± std" : band === "minmax" ? ", band min–max" : "";
-  // the legend right of the plot, clear of the axis titles (issue 13 item 6)
+  // the plots one above the other share their x range and their left and right margins,
+  // so episode N sits at the same pixel in each (issue 21 §5); the legends go in the right
+  // margin, which is as wide as the longest legend entry needs (not pushed per plot)
+  const names = [...traces, ...satTraces, ...compTraces].filter((t) => t.showlegend !== false).map((t) => t.name || "");
+  const longest = Math.max(0, ...names.map((n) => n.length));
+  const width = node.clientWidth || 900;
+  // a narrow window (under 900 px) puts the legends below the plots instead
+  const narrow = width < 900;
+  const right = narrow ? 70 : Math.round(Math.min(Math.max(70 + 6.4 * longest + 40, 200), 0.45 * width));
+  const margin = (t, b) => ({ l: 70, r: right, t, b, autoexpand: narrow });
+  const xaxis = (title) => ({
+    ...(title ? { title: { text: title } } : {}), zeroline: false,
+    ...(xmax > 0 ? { range: [0, xmax * 1.02], autorange: false } : { rangemode: "tozero" }),
+  });
+  const legend = narrow
+    ? { orientation: "h", x: 0, xanchor: "left", y: -0.2, yanchor: "top", font: { size: 11 } }
+    : { orientation: "v", xref: "container", x: 1, xanchor: "right", y: 1, yanchor: "top", font: { size: 11 } };
   const layout = (title, yTitle, notes = annotations) => ({
     title: { text: title, font: { size: 14 } },
-    margin: { l: 70, r: 20, t: 50, b: 50 },
-    xaxis: { title: { text: "training episodes completed" }, rangemode: "tozero", zeroline: false },
+    margin: margin(50, 50),
+    xaxis: xaxis("training episodes completed"),
     yaxis: { title: { text: yTitle }, zeroline: false },
-    legend: { orientation: "v", x: 1.02, xanchor: "left", y: 1, yanchor: "top", font: { size: 11 } },
+    legend,
     shapes, annotations: notes, hovermode: "closest",
   });
   // an empty chart says what it waits for (issue 13 item 1)
   const waiting = (text) => [...annotations, { x: 0.5, y: 0.5, xref: "paper", yref: "paper", text, showarrow: false, font: { size: 15, color: "#5f6b7a" } }];
-  const evalNote = kind === "eval" ? " (deterministic policy, mean over randomised starts)" : " (with exploration noise)";
+  // what the return is, from each run's algorithm, eval_policy and task (issue 21 §4)
+  const runs = ids.map(runById);
+  const kinds = [...new Set(runs.map(kind === "eval" ? evalText : trainText))];
+  const evalNote = kinds.length ? ` (${kinds.join("; ")})` : "";
+  $("#curve-kind").options[0].textContent = `evaluation return${kinds.length && kind === "eval" ? evalNote : ""}`;
   const empty = ids.length > 0 && total === 0;
   node.dataset.waiting = String(empty);
   const notes = empty ? waiting(kind === "eval" ? "waiting for the first evaluation" : "waiting for the first training episode") : annotations;
@@ -225,17 +251,22 @@ export function drawCurves() {
     Plotly.react(compNode, compTraces, layout(`${what} per reward component (line style = component)`, `${what} of the component [Σ reward]`), plotConfig(`components-${kind}`));
   }
   const satNode = $("#curve-saturation");
-  satNode.hidden = !ids.length;
+  satNode.hidden = !actorRuns;
   satNode.dataset.points = String(satTotal);
-  if (ids.length) {
+  satNode.dataset.actorRuns = String(actorRuns);
+  const none = runs.filter((run) => !hasActor(run.config.algorithm)).map((run) => run.config.algorithm);
+  $("#curve-saturation-note").textContent = none.length
+    ? `Actor saturation: not applicable to ${[...new Set(none)].join(", ")} (no tanh actor network).`
+    : "";
+  if (actorRuns) {
     const satLayout = {
       ...layout("", "saturated fraction", satTotal ? annotations : waiting("waiting for the first training episode")),
       yaxis: { title: { text: "saturated fraction" }, range: [0, 1.02], zeroline: false },
       yaxis2: { title: { text: "mean |pre-tanh z|" }, overlaying: "y", side: "right", rangemode: "tozero", zeroline: false, showgrid: false },
       title: { text: "actor saturation per training episode: share of actions with |tanh z| > 0.99 (solid, left), mean |z| before the tanh (dotted, right)", font: { size: 13 } },
-      margin: { l: 70, r: 70, t: 40, b: 40 },
-      xaxis: { rangemode: "tozero", zeroline: false },
-      legend: { orientation: "v", x: 1.08, xanchor: "left", y: 1, yanchor: "top", font: { size: 11 } },
+      margin: margin(40, 40),
+      xaxis: xaxis(""),
+      legend, // right-aligned: clear of the right axis's ticks and title
     };
     Plotly.react(satNode, satTraces, satLayout, plotConfig("saturation"));
   }
@@ -247,6 +278,8 @@ export function forgetCurves(id) {
 }
 
 export function wireCurves() {
+  // says so when a ticked run has no actor to saturate (issue 21 §4)
+  $("#curve-saturation").after(el("p", { id: "curve-saturation-note", class: "hint" }));
   for (const id of ["#curve-kind", "#curve-band", "#curve-smooth", "#curve-components"]) $(id).addEventListener("input", drawCurves);
   $("#curve-csv").addEventListener("click", downloadCsv);
 }

@@ -1,7 +1,6 @@
 // How numbers, durations, entries, fields and runs read on the page.
 
 import { catalog, dash } from "./state.js";
-import { writeUrlState } from "./url.js";
 
 export const PALETTE = ["#2563eb", "#dc2626", "#16a34a", "#9333ea", "#ea580c", "#0891b2", "#be185d", "#4d7c0f", "#7c3aed", "#b45309"];
 export const COMPONENT_DASH = ["solid", "dot", "dash", "longdash", "dashdot"];
@@ -65,20 +64,42 @@ export function locLabel(loc) {
   return [fieldTitle(parts[0]), ...parts.slice(1)].join(" › ");
 }
 
-// A run keeps its colour: from the address (url.js) when it names one, else the palette
-// entry its id hashes to, moved on past colours other runs hold. Either way the same run
-// gets the same colour on every load.
-export function colorOf(id) {
-  if (!(id in dash.colors)) {
-    let h = 0;
-    for (const ch of id) h = (h * 31 + ch.charCodeAt(0)) >>> 0;
-    const taken = new Set(Object.values(dash.colors));
-    let k = h % PALETTE.length;
-    for (let i = 0; i < PALETTE.length && taken.has(PALETTE[k]); i++) k = (k + 1) % PALETTE.length;
-    dash.colors[id] = PALETTE[k];
-    writeUrlState();
+// A run keeps its colour: from the address (url.js) when it names one, else its default,
+// derived from the runs alone (issue 21 §5): oldest first, each run takes the palette entry
+// its id hashes to, moved on past the entries older runs took. The same runs give the same
+// colours in every session, whatever was ticked first or which link opened the page; a
+// new run leaves the older runs' colours as they are.
+let defaults = { key: null, colors: {} };
+
+function idHash(id) {
+  let h = 0;
+  for (const ch of id) h = (h * 31 + ch.charCodeAt(0)) >>> 0;
+  return h;
+}
+
+function defaultColors() {
+  const ids = dash.runs.map((r) => r.id).reverse(); // the API lists the newest first
+  const key = ids.join(",");
+  if (defaults.key !== key) {
+    const colors = {}, count = new Map();
+    for (const id of ids) {
+      // the least used entry from the hashed one on: distinct while the palette lasts
+      const start = idHash(id) % PALETTE.length;
+      let best = start;
+      for (let i = 1; i < PALETTE.length; i++) {
+        const k = (start + i) % PALETTE.length;
+        if ((count.get(k) || 0) < (count.get(best) || 0)) best = k;
+      }
+      count.set(best, (count.get(best) || 0) + 1);
+      colors[id] = PALETTE[best];
+    }
+    defaults = { key, colors };
   }
-  return dash.colors[id];
+  return defaults.colors;
+}
+
+export function colorOf(id) {
+  return dash.colors[id] || defaultColors()[id] || PALETTE[idHash(id) % PALETTE.length];
 }
 
 // Episodes count from 1 on the page: episode N is the state after N episodes trained, as

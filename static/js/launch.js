@@ -1,6 +1,7 @@
 // The launch form: fields from the config schema, the curriculum editor as the thesis's
 // tables, validation at the field, launching.
 
+import { takesCurriculum, usesField } from "./algorithms.js";
 import { api } from "./api.js";
 import { $, debounce, el } from "./dom.js";
 import { entryLabel, locLabel } from "./format.js";
@@ -16,8 +17,11 @@ const MAIN_FIELDS = ["experiments", "episodes", "episode_steps", "seed", "device
 const HYPER_FIELDS = [
   "batch_size", "actor_lr", "critic_lr", "gamma", "tau", "buffer_size", "ou_mu", "ou_sigma",
   "ou_theta", "warmup_episodes", "updates_per_step", "actor_hidden", "actor_layers",
-  "critic_hidden", "critic_column_hidden", "critic_layers", "leaky_slope", "eval_interval",
-  "eval_starts",
+  "critic_hidden", "critic_column_hidden", "critic_layers", "leaky_slope",
+  // chapter 2's learners (tabular, DQN, MLAC): shown only for them (algorithms.js)
+  "alpha", "trace_lambda", "epsilon", "exploration_decay", "target_update_steps",
+  "discrete_actions", "rbf_per_dim", "rbf_width", "model_lr", "eval_policy",
+  "eval_interval", "eval_starts",
 ];
 // Edited elsewhere on the form, or decided by the server (it caps torch threads itself).
 // noise_sigmas (a stage x group table, issue 15) rides along from a preset like action_columns.
@@ -105,6 +109,8 @@ export function buildForm() {
   });
   $("#launch-form").addEventListener("input", (ev) => {
     if (ev.target.closest("#curriculum")) return; // handled by the table
+    if (ev.target.dataset.field === "algorithm") showAlgorithmFields();
+    if (ev.target.dataset.field === "episode_steps") renderTaskInfo();
     validateSoon();
   });
   $("#launch-form").addEventListener("submit", (ev) => {
@@ -139,20 +145,44 @@ function applyPreset(name) {
   if (config.noise_sigmas) form.extraConfig.noise_sigmas = config.noise_sigmas;
   form.stages = preset && config.curriculum ? preset.stages.map((s) => ({ ...s })) : fullStages(config.task);
   $("#use-curriculum").checked = Boolean(config.curriculum);
+  showAlgorithmFields();
   renderTaskInfo();
   renderCurriculum();
   clearErrors();
+}
+
+// The fields the chosen algorithm reads, and the curriculum only for DDPG (issue 21 §4):
+// a tabular learner's α, λ and ε, not DDPG's batch size, noise and networks.
+function showAlgorithmFields() {
+  const algo = document.querySelector('#launch-form [data-field="algorithm"]').value;
+  for (const input of document.querySelectorAll("#launch-form .fields [data-field]")) {
+    input.closest(".field").hidden = !usesField(algo, input.dataset.field);
+  }
+  const curriculum = takesCurriculum(algo);
+  const tick = $("#use-curriculum");
+  if (!curriculum && tick.checked) {
+    tick.checked = false;
+    renderCurriculum();
+  }
+  const heading = tick.closest("label").previousElementSibling;
+  for (const node of [heading, tick.closest("label"), $("#curriculum")]) node.hidden = !curriculum;
+  $("#launch-form").dataset.algorithm = algo;
 }
 
 function renderTaskInfo() {
   const task = catalog.tasks[$("#task").value];
   if (!task) return;
   const spec = task.spec;
+  // the run's episode length: the form's (a preset's) episode_steps, else the task's own
+  const typed = parseInt(document.querySelector('#launch-form [data-field="episode_steps"]')?.value, 10);
+  const steps = Number.isFinite(typed) && typed > 0 ? typed : spec.episode_steps;
+  const own = steps === spec.episode_steps ? "" : ` (the task's own: ${spec.episode_steps})`;
+  const seconds = Number((steps * spec.control_timestep).toPrecision(4));
   $("#task-desc").textContent = `${spec.description} · ${spec.observation_names.length} states, ` +
     `${spec.action_names.length} actions, reward components: ${spec.reward_components.join(", ")} · ` +
-    `${spec.episode_steps} steps of ${spec.control_timestep} s per episode`;
-  const steps = document.querySelector('[data-field="episode_steps"]');
-  if (steps) steps.placeholder = `task's own (${spec.episode_steps})`;
+    `${steps} steps of ${spec.control_timestep} s per episode (${seconds} s)${own}`;
+  const field = document.querySelector('#launch-form [data-field="episode_steps"]');
+  if (field) field.placeholder = `task's own (${spec.episode_steps})`;
 }
 
 function fullStages(taskName) {
@@ -236,6 +266,7 @@ function readForm() {
   const cfg = { task: $("#task").value, name: $("#run-name").value.trim() };
   for (const input of document.querySelectorAll("#launch-form .fields [data-field]")) {
     const name = input.dataset.field;
+    if (input.closest(".field").hidden) continue; // not read by the algorithm: the server's default
     if (input.type === "checkbox") { cfg[name] = input.checked; continue; }
     const raw = input.value.trim();
     if (raw === "") {

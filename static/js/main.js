@@ -15,7 +15,7 @@ import { wireRollout } from "./rollouts.js";
 import { pollRuns } from "./runs.js";
 import { catalog, dash, session } from "./state.js";
 import { wireSurfaces } from "./surfaces.js";
-import { showTab } from "./tabs.js";
+import { showTab, wireTabs } from "./tabs.js";
 import { fromUrl, readUrlState } from "./url.js";
 import "./viewer.js"; // loads when its tab is shown
 
@@ -33,7 +33,7 @@ async function init() {
     sessionStorage.setItem("flexrl-token", session.token);
     location.reload();
   });
-  for (const b of document.querySelectorAll(".tabs [data-tab]")) b.addEventListener("click", () => showTab(b.dataset.tab));
+  wireTabs(); // clicks, arrow keys, aria-controls
   $("#new-run").addEventListener("click", () => showTab("launch"));
   wireCurves();
   wireRollout();

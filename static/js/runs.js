@@ -39,7 +39,8 @@ function runCard(run) {
   parts.cancel = act("Cancel", "", cancelRun);
   parts.resume = act("Resume", "", resumeRun);
   parts.del = act("Delete", "danger", deleteRun);
-  const li = el("li", { class: "run", "data-run": run.id },
+  // a card is focusable; Enter or Space inspects its run (issue 21 §5)
+  const li = el("li", { class: "run", "data-run": run.id, tabindex: "0" },
     el("div", { class: "run-head" }, parts.plot, parts.name, parts.status),
     parts.meta,
     el("div", { class: "bar" }, parts.fill),
@@ -47,6 +48,11 @@ function runCard(run) {
     parts.error,
     el("div", { class: "run-actions" }, parts.cancel, parts.resume, parts.del));
   li.addEventListener("click", () => selectRun(run.id));
+  li.addEventListener("keydown", (ev) => {
+    if (ev.target !== li || (ev.key !== "Enter" && ev.key !== " ")) return; // its own buttons keep their keys
+    ev.preventDefault();
+    selectRun(run.id);
+  });
   return { li, parts };
 }
 
@@ -64,6 +70,7 @@ export function renderRuns() {
     if (list.children[i] !== li) list.insertBefore(li, list.children[i] || null);
     li.style.setProperty("--run-color", colorOf(run.id));
     li.classList.toggle("current", run.id === dash.current);
+    li.setAttribute("aria-current", String(run.id === dash.current));
     li.dataset.status = run.status;
     parts.plot.checked = dash.plotted.has(run.id);
     parts.name.textContent = run.name;
@@ -147,7 +154,8 @@ async function pollHealth() {
   try {
     const h = await api("/api/health");
     const health = $("#health");
-    health.textContent = `${h.running} training · ${h.queued} queued · up to ${h.max_jobs} at once · data ${h.data_dir.split("/").pop()}`;
+    // the data folder by its name ("data data" read as a typo when it is named data)
+    health.textContent = `${h.running} training · ${h.queued} queued · up to ${h.max_jobs} at once · runs in ${h.data_dir.split("/").pop()}/`;
     health.title = `data folder ${h.data_dir}`;
   } catch (err) {
     $("#health").textContent = failureText(err);

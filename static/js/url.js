@@ -5,7 +5,7 @@
 
 import { dash } from "./state.js";
 
-const TABS = ["launch", "curves", "rollout", "surfaces", "viewer", "studies"];
+const TABS = ["launch", "curves", "rollout", "surfaces", "maze", "viewer", "studies"];
 const ID = /^[A-Za-z0-9_-]{1,64}$/;
 
 // What the address asked for at load; `tab` null when it named none.

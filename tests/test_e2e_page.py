@@ -1,0 +1,246 @@
+"""Issue 21 §4 and §5 in the browser: a page that knows each algorithm (the launch form's
+fields, the curves' titles, the actor's saturation chart and the surfaces of a maze run)
+and the page's nits (a narrow window, stable run colours, keyboard, the header's wording,
+aligned x axes, the task's episode length). One server (its data folder named ``data``)
+with a finished SARSA maze run and a finished DDPG pendulum run; screenshots under
+test-artifacts/.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tests.test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, TINY, Server, wait_for
+
+pytestmark = pytest.mark.slow
+
+MAZE = {
+    "task": "maze", "algorithm": "sarsa", "eval_policy": "behaviour", "alpha": 0.2,
+    "experiments": 1, "episodes": 12, "eval_interval": 2, "eval_starts": 2, "device": "cpu",
+}  # fmt: skip
+PENDULUM = {**TINY, "experiments": 1, "episodes": 6, "episode_steps": 20}
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    from playwright.sync_api import sync_playwright
+
+    if not Path(CHROMIUM).exists():
+        pytest.skip("Debian's chromium is not installed (make chromium)")
+    data = tmp_path_factory.mktemp("page") / "data"  # "data data" in the header, once
+    data.mkdir()
+    srv = Server(data)
+    ids = {}
+    try:
+        for key, config in (("pend", PENDULUM), ("maze", MAZE)):
+            r = srv.api("POST", "/api/runs", json={"config": config, "name": key})
+            assert r.status_code == 201, r.text
+            ids[key] = r.json()["id"]
+        for rid in ids.values():
+            wait_for(
+                lambda rid=rid: srv.api("GET", f"/api/runs/{rid}").json()["status"] == "finished",
+                timeout=180,
+                what=f"run {rid} to finish",
+            )
+        ARTIFACTS.mkdir(exist_ok=True)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+            try:
+                yield srv, browser, ids
+            finally:
+                browser.close()
+    finally:
+        srv.stop()
+
+
+@pytest.fixture
+def page(lab):
+    _, browser, _ = lab
+    page = browser.new_page(viewport={"width": 1440, "height": 900})
+    problems: list[str] = []
+    page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+    page.on(
+        "console",
+        lambda m: (
+            problems.append(m.text) if m.type == "error" and "status of 422" not in m.text else None
+        ),
+    )
+    yield page
+    page.close()
+    assert not problems, problems
+
+
+def visible(page, field: str) -> bool:
+    return page.locator(f'#launch-form [data-field="{field}"]').is_visible()
+
+
+def test_a_maze_run_has_no_actor_chart_and_its_own_title_and_no_surfaces(lab, page):
+    """§4: no saturation chart waiting forever, a title from the run's algorithm, its
+    eval_policy and the maze's start square; the surfaces tab says it does not apply."""
+    from playwright.sync_api import expect
+
+    srv, _, ids = lab
+    maze = ids["maze"]
+    page.goto(f"{srv.url}/?plot={maze}&run={maze}&tab=curves")
+    page.wait_for_function(
+        "Number(document.querySelector('#curve').dataset.points) >= 3", timeout=20_000
+    )
+    expect(page.locator("#curve-saturation")).to_be_hidden()
+    expect(page.locator("#curve-saturation-note")).to_contain_text("not applicable to sarsa")
+    title = page.evaluate("document.querySelector('#curve').layout.title.text")
+    assert "sarsa" in title and "ε-greedy" in title and "start square" in title, title
+    assert "deterministic" not in title and "randomised" not in title, title
+    page.screenshot(path=str(ARTIFACTS / "page-maze-curves.png"), full_page=True)
+
+    page.click("[data-tab='surfaces']")
+    note = page.locator("#sf-not-available")
+    expect(note).to_be_visible()
+    expect(note).to_contain_text("not available for tabular runs")
+    expect(page.locator("#tab-surfaces .surface-layout")).to_be_hidden()
+    page.screenshot(path=str(ARTIFACTS / "page-maze-surfaces.png"))
+    note.get_by_role("button").click()
+    expect(page.locator("#tab-maze")).to_be_visible()
+
+    # a DDPG run keeps its chart and its surfaces
+    pend = ids["pend"]
+    page.goto(f"{srv.url}/?plot={pend}&run={pend}&tab=curves")
+    page.wait_for_function(
+        "Number(document.querySelector('#curve-saturation').dataset.points) >= 3",
+        timeout=20_000,
+    )
+    expect(page.locator("#curve-saturation")).to_be_visible()
+    title = page.evaluate("document.querySelector('#curve').layout.title.text")
+    assert "ddpg: deterministic policy" in title and "randomised starts" in title, title
+    page.click("[data-tab='surfaces']")
+    expect(page.locator("#tab-surfaces .surface-layout")).to_be_visible()
+    expect(page.locator("#sf-not-available")).to_have_count(0)
+
+
+def test_the_launch_form_shows_the_fields_the_algorithm_reads(lab, page):
+    """§4: a tabular preset shows α and ε, not batch size, OU noise or hidden units; DQN
+    and MLAC their own; DDPG its networks and the curriculum. §5: the task description
+    gives the preset's episode length."""
+    from playwright.sync_api import expect
+
+    srv, _, _ = lab
+    page.goto(f"{srv.url}/?tab=launch")
+    page.wait_for_selector("#preset option[value='maze-sarsa']", state="attached")
+    page.select_option("#preset", "maze-sarsa")
+    for field in ("alpha", "epsilon", "exploration_decay", "gamma", "eval_policy", "episodes"):
+        assert visible(page, field), field
+    for field in ("batch_size", "ou_sigma", "actor_hidden", "critic_hidden", "trace_lambda"):
+        assert not visible(page, field), field
+    expect(page.locator("#use-curriculum")).to_be_hidden()
+    page.screenshot(path=str(ARTIFACTS / "page-launch-maze.png"), full_page=True)
+    page.select_option('[data-field="algorithm"]', "sarsa_lambda")
+    assert visible(page, "trace_lambda") and visible(page, "alpha")
+    page.select_option('[data-field="algorithm"]', "monte_carlo")
+    assert not visible(page, "alpha")  # Monte Carlo averages its returns
+
+    page.select_option("#preset", "pendulum-dqn")
+    for field in ("epsilon", "discrete_actions", "critic_hidden", "batch_size"):
+        assert visible(page, field), field
+    for field in ("actor_hidden", "ou_theta", "alpha"):
+        assert not visible(page, field), field
+    page.select_option("#preset", "pendulum-mlac")
+    for field in ("model_lr", "rbf_per_dim", "actor_lr", "ou_sigma", "trace_lambda"):
+        assert visible(page, field), field
+    for field in ("batch_size", "actor_hidden", "epsilon"):
+        assert not visible(page, field), field
+
+    page.select_option("#preset", "reacher-ddpg-quick")
+    for field in ("batch_size", "ou_sigma", "actor_hidden", "critic"):
+        assert visible(page, field), field
+    for field in ("alpha", "epsilon", "trace_lambda", "eval_policy"):
+        assert not visible(page, field), field
+    expect(page.locator("#use-curriculum")).to_be_visible()
+    expect(page.locator("#task-desc")).to_contain_text("250 steps of")
+    page.fill('[data-field="episode_steps"]', "77")
+    expect(page.locator("#task-desc")).to_contain_text("77 steps of")
+
+
+def test_page_nits_narrow_window_colours_keyboard_header_and_axes(lab, page):
+    """§5: the sidebar stacks above the plots at 800 px; a run's colour is the same in
+    every session; cards and tabs work from the keyboard; no "data data"; the evaluation
+    and saturation plots put episode N at the same pixel."""
+    from playwright.sync_api import expect
+
+    srv, browser, ids = lab
+    pend, maze = ids["pend"], ids["maze"]
+    page.goto(f"{srv.url}/?plot={pend}&run={pend}&tab=curves")
+    page.wait_for_function(
+        "Number(document.querySelector('#curve-saturation').dataset.points) >= 3",
+        timeout=20_000,
+    )
+    expect(page.locator("#health")).to_contain_text("training")
+    assert "data data" not in page.locator("header").inner_text()
+
+    # aligned x axes: the same range, offset and length in both plots
+    axis = (
+        "(id) => { const a = document.getElementById(id)._fullLayout.xaxis;"
+        " return [a.range[0], a.range[1], a._offset, a._length]; }"
+    )
+    page.wait_for_function(f"(({axis})('curve')[1] > 0)", timeout=10_000)
+    assert page.evaluate(f"({axis})('curve')") == page.evaluate(f"({axis})('curve-saturation')")
+    page.screenshot(path=str(ARTIFACTS / "page-axes.png"), full_page=True)
+
+    # keyboard: the tabs are a tablist with arrow keys; a card takes focus and Enter
+    tab = page.locator("[data-tab='curves']")
+    expect(tab).to_have_attribute("aria-controls", "tab-curves")
+    tab.focus()
+    page.keyboard.press("ArrowRight")
+    expect(page.locator("[data-tab='rollout']")).to_have_attribute("aria-selected", "true")
+    expect(page.locator("[data-tab='rollout']")).to_be_focused()
+    expect(page.locator("#tab-rollout")).to_be_visible()
+    page.keyboard.press("ArrowLeft")
+    expect(page.locator("#tab-curves")).to_be_visible()
+    card = page.locator(f'.run[data-run="{maze}"]')
+    card.focus()
+    expect(card).to_be_focused()
+    page.keyboard.press("Enter")
+    expect(page.locator("#current-run")).to_contain_text(maze)
+    page.locator(f'.run[data-run="{pend}"]').focus()
+    page.keyboard.press(" ")
+    expect(page.locator("#current-run")).to_contain_text(pend)
+
+    # colours: the default is derived from the runs, not from the order they were shown
+    def colours(order: list[str]) -> dict[str, str]:
+        p = browser.new_page()
+        try:
+            p.goto(srv.url + "/?tab=launch")
+            p.wait_for_selector(".run", state="attached")
+            return p.evaluate(
+                """async (order) => {
+                const { colorOf } = await import('/static/js/format.js');
+                const { dash } = await import('/static/js/state.js');
+                dash.runs = [{ id: 'k' }, { id: 'a' }];  // 'a' and 'k' hash alike (97, 107)
+                const out = {};
+                for (const id of order) out[id] = colorOf(id);
+                return out;
+            }""",
+                order,
+            )
+        finally:
+            p.close()
+
+    first, second = colours(["a", "k"]), colours(["k", "a"])
+    assert first == second and first["a"] != first["k"], (first, second)
+
+    # 800 px: the runs list above, the plots the window's width
+    narrow = browser.new_page(viewport={"width": 800, "height": 900})
+    try:
+        narrow.goto(f"{srv.url}/?plot={pend}&run={pend}&tab=curves")
+        narrow.wait_for_function(
+            "Number(document.querySelector('#curve').dataset.points) >= 3", timeout=20_000
+        )
+        width = narrow.evaluate("document.querySelector('#curve').getBoundingClientRect().width")
+        assert width > 700, width
+        box = "(sel) => document.querySelector(sel).getBoundingClientRect()"
+        sidebar = narrow.evaluate(f"({box})('.sidebar').bottom")
+        main = narrow.evaluate(f"({box})('.main').top")
+        assert sidebar <= main + 1
+        narrow.screenshot(path=str(ARTIFACTS / "page-800px.png"), full_page=True)
+    finally:
+        narrow.close()
