@@ -77,7 +77,13 @@ SECTIONS: tuple[Section, ...] = (
         "learners with a replay memory and a critic network (DDPG, DQN)",
     ),
     Section("epsilon-greedy", (*TABULAR, "dqn"), ("epsilon",), "ε-greedy exploration"),
-    Section("tabular", TABULAR, ("alpha",), "the tabular TD learners (Tables A-2, A-3)"),
+    # Monte Carlo control averages its returns (1/N, thesis Alg. 6): no step size
+    Section(
+        "tabular",
+        ("sarsa", "sarsa_lambda", "q_learning"),
+        ("alpha",),
+        "the tabular TD learners (Tables A-2, A-3)",
+    ),
     Section("traces", ("sarsa_lambda", "mlac"), ("trace_lambda",), "eligibility traces"),
     Section("dqn", ("dqn",), ("discrete_actions",), "DQN (Table A-4)"),
     Section("mlac", ("mlac",), ("rbf_per_dim", "rbf_width", "model_lr"), "MLAC (Table A-5)"),
