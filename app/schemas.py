@@ -21,6 +21,11 @@ from flexrl_core.presets import presets
 from flexrl_core.store import CheckpointRecord, RunRecord, RunStatus
 from flexrl_core.tasks.base import TaskSpec
 
+# Fixed-length arrays in responses are lists with a length, not tuples: a tuple becomes
+# JSON Schema's prefixItems, which schemathesis cannot follow in a response it validates
+# (tests/test_fuzz_api.py reached these routes once the coupling routes gave it links).
+Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
+
 JobState = Literal["queued", "running"]
 
 
@@ -390,7 +395,7 @@ class RangesOut(BaseModel):
     experiment: int
     seeds: list[int] = Field(description="the rollouts' start seeds")
     steps: int = Field(description="states the ranges were taken from")
-    ranges: dict[str, tuple[float, float]] = Field(
+    ranges: dict[str, Pair] = Field(
         description="every state entry, declared angle and action: [low, high]"
     )
 
@@ -453,7 +458,7 @@ class CalibrationOut(BaseModel):
     rmse: float | None
     seeds: list[int] = Field(description="start seeds of the rollouts")
     steps: int = Field(description="steps per rollout (the time limit T)")
-    points: list[tuple[int, int, float, float]] = Field(
+    points: list[Annotated[list[float], Field(min_length=4, max_length=4)]] = Field(
         description="a fixed sample of [start index, t, Q, G] for a scatter plot"
     )
     note: str | None = Field(None, description="why there is nothing to compare, if so")

@@ -743,15 +743,19 @@ def test_page_and_offline_assets(client):
     assert js.status_code == 200 and js.content.startswith(b"/**\n* plotly.js")
     assert client.get("/static/style.css").status_code == 200
     static = Path(__file__).resolve().parent.parent / "static"
-    todo, served = ["main.js"], set()
-    while todo:  # the ES modules the page imports, followed from main.js: each is served
+    # the page's scripts (main.js and the classic studies.js), then every ES module they
+    # import (`import ... from "./x.js"` or a bare `import "./x.js"`): each is served
+    todo = re.findall(r'<script[^>]*src="/static/js/([\w-]+\.js)"', page.text)
+    assert "main.js" in todo and "studies.js" in todo
+    served: set[str] = set()
+    while todo:
         name = todo.pop()
         if name in served:
             continue
         r = client.get(f"/static/js/{name}")
         assert r.status_code == 200 and "javascript" in r.headers["content-type"], name
         served.add(name)
-        todo += re.findall(r'from "\./([\w-]+\.js)"', r.text)
+        todo += re.findall(r'^import\s+(?:[^;]*?from\s+)?"\./([\w-]+\.js)"', r.text, re.M)
     on_disk = {f.name for f in (static / "js").glob("*.js")}
     assert served == on_disk, on_disk ^ served  # no module left out, none unused
     for f in static.rglob("*"):
