@@ -5,6 +5,7 @@ browser screenshot (slow)."""
 
 from __future__ import annotations
 
+import contextlib
 import io
 import socket
 import threading
@@ -502,6 +503,7 @@ def test_viewer_screenshot_in_chromium(flex, viewer, runs):
     ghosts, and cart 2's policy over cart 1's pole angle (thesis Fig. 5-1: does cart 2's
     policy depend on cart 1?); saved to test-artifacts/viewer.png for a person to look at.
     A longer run than the others (12 episodes of 100 steps, ~5 s) so the policy has shape."""
+    from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
     data, _ = runs
@@ -526,9 +528,12 @@ def test_viewer_screenshot_in_chromium(flex, viewer, runs):
             page.get_by_text("return so far").first.wait_for(timeout=60_000)  # the readout
             time.sleep(8)  # swiftshader renders the meshes in software
             for close in page.locator(".mantine-Notification-closeButton").all():
-                close.click()  # the "software WebGL" notice would hide a corner
+                # the "software WebGL" notice would hide a corner; a notice that closed
+                # itself meanwhile has nothing left to click (a 30 s wait under load)
+                with contextlib.suppress(PlaywrightError):
+                    close.click(timeout=3_000)
             time.sleep(1)
-            page.screenshot(path=str(out))
+            page.screenshot(path=str(out), timeout=120_000)  # software WebGL: slow
         finally:
             browser.close()
     from PIL import Image

@@ -327,7 +327,7 @@ def _shot(page, path: Path) -> np.ndarray:
         with contextlib.suppress(Exception):  # the "software WebGL" notice hides a corner
             close.click(timeout=3000)
     time.sleep(1)
-    page.screenshot(path=str(path))
+    page.screenshot(path=str(path), timeout=120_000)  # software WebGL: slow
     return np.asarray(Image.open(path).convert("RGB")).astype(float)
 
 
@@ -369,11 +369,12 @@ def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
             frame.get_by_text("return so far").first.wait_for(timeout=120_000)
             src = dash.locator("#viewer-frame").get_attribute("src")
             assert src.startswith("/viewer/?") and f"run%3D{reacher}" in src
-            assert reacher in frame.locator("body").inner_text()
+            # a page busy drawing in software WebGL answers slowly (both cores may be at it)
+            assert reacher in frame.locator("body").inner_text(timeout=120_000)
             time.sleep(4)
             _shot(dash, ARTIFACTS / "viewer-dashboard.png")
             # the other client kept its own run and its compare view
-            text = tab.locator("body").inner_text()
+            text = tab.locator("body").inner_text(timeout=120_000)
             assert cartpoles in text and reacher not in text.split("Refresh runs")[0]
             assert "end of stage 0" in text and "latest" in text
         finally:
