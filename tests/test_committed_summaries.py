@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_studies import tiny_study
 
 from flexrl_core.studies import stats
 from flexrl_core.studies.analysis import NotRegenerableError, resummarize, summarize_curves
@@ -167,42 +168,12 @@ def test_rewrite_writes_the_summary_and_its_markdown_and_report(tmp_path):
     assert "statistics recomputed" in page and f"Stats version {stats.STATS_VERSION}" in page
 
 
-TINY = """
-name = "tiny"
-title = "pendulum, two critic learning rates"
-comparison = "two critic learning rates"
-
-[[variants]]
-name = "base"
-preset = "pendulum-quick"
-overrides = {eval_interval = 1, eval_starts = 2}
-
-[[sweeps]]
-variant = "base"
-field = "critic_lr"
-values = [1e-3, 3e-4]
-
-[[claims]]
-id = "faster-lr"
-text = "the larger critic learning rate ends higher"
-kind = "greater"
-a = "base-critic_lr=0.001"
-b = "base-critic_lr=0.0003"
-
-[scales.medium]
-seeds = 2
-episodes = 2
-episode_steps = 10
-"""
-
-
 def test_a_study_summary_from_the_store_regenerates_to_itself(tmp_path):
     """The real path: ``summarize`` reads a run store; the summary it writes holds what
     ``resummarize`` needs to give back the same numbers without that store."""
     from flexrl_core.studies import load_study, run_study
 
-    (tmp_path / "tiny.toml").write_text(TINY)
-    study = load_study(tmp_path / "tiny.toml")
+    study = load_study(tiny_study(tmp_path, episodes=2, steps=10))
     done = run_study(study, "medium", tmp_path / "data", torch_threads=1)
     written = _written(done.summary)
     assert written["stats_version"] == stats.STATS_VERSION
