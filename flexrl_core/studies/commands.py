@@ -156,6 +156,7 @@ def cmd_study(args: argparse.Namespace) -> int:
             log=log,
             reuse=not args.no_reuse,
             chunk=args.chunk,
+            workers=_workers(args.workers, study, args.ray),
         )
     except StudyError as exc:
         _err("study", str(exc))
@@ -175,6 +176,22 @@ def cmd_study(args: argparse.Namespace) -> int:
         }
         print(json.dumps(out))
     return EXIT_OK if outcome.status == "finished" else EXIT_FAILED
+
+
+def _workers(text: str, study: Study, ray: str | None) -> int:
+    """``--workers``: a number, or ``auto`` (on this machine: a process per core, at most one
+    per variant; with Ray: Ray places the trials)."""
+    from flexrl_core.studies.turns import default_workers
+
+    if text == "auto":
+        return 1 if ray is not None else default_workers(len(study.all_variants()))
+    return int(text)
+
+
+def _workers_arg(text: str) -> str:
+    if text == "auto" or (text.isdigit() and int(text) >= 1):
+        return text
+    raise argparse.ArgumentTypeError(f"expected auto or a whole number >= 1, got {text!r}")
 
 
 def add_study(sub: Any) -> None:
@@ -207,6 +224,15 @@ def add_study(sub: Any) -> None:
         metavar="N",
         help="train the variants in turns of N episodes, so a study stopped early has them "
         "all at about the same episode (exact resume: the numbers are those of one go)",
+    )
+    p.add_argument(
+        "--workers",
+        type=_workers_arg,
+        default="auto",
+        metavar="N|auto",
+        help="train the variants in N processes at once, one variant each at a time, every "
+        "run exactly as alone (default auto: one per core, at most one per variant; "
+        "--torch-threads then defaults to the cores shared out among them)",
     )
     p.add_argument("--json", action="store_true", help="print one final JSON line to stdout")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines on stderr")

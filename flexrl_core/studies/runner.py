@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.events import EpisodeEnd, Event, RunStarted
 from flexrl_core.store import STARTABLE, RunStore, UnknownRunError
 from flexrl_core.studies.analysis import summarize
 from flexrl_core.studies.builtin import builtin_studies
@@ -44,6 +43,9 @@ from flexrl_core.studies.records import (
 )
 from flexrl_core.studies.report import write_report
 from flexrl_core.studies.spec import Study, StudyError, expand, study_id
+from flexrl_core.studies.turns import ProcessBackend, StopAfter, run_turns_here, usable_cores
+
+__all__ = ["StopAfter", "StudyOutcome", "StudyRunner", "run_study"]
 
 
 @dataclass
@@ -208,6 +210,7 @@ class StudyRunner:
         session = {"started_at": started, "backend": "in-process", "pid": os.getpid()}
         if backend is not None:
             session["backend"] = getattr(backend, "name", "custom")
+        self._backend = backend
         with RunStore(self.data_dir) as store:
             plan = self.plan(store)
             busy = [v for v, p in plan.items() if p == "busy"]
@@ -246,8 +249,12 @@ class StudyRunner:
 
     def _close_session(self, started: float, status: str) -> None:
         self.record["wall_s"] = self.record.get("wall_s", 0.0) + (time.time() - started)
+        cpu: float | None = None
         if self.record["sessions"][-1].get("backend") == "in-process":
             cpu = time.process_time() - self._cpu_started  # this process trained every run
+        elif isinstance(self._backend, ProcessBackend):  # its workers trained the runs
+            cpu = self._backend.cpu_s + time.process_time() - self._cpu_started
+        if cpu is not None:
             self.record["cpu_s"] = self.record.get("cpu_s", 0.0) + cpu
             self.record["sessions"][-1]["cpu_s"] = cpu
         self.record["sessions"][-1]["ended_at"] = time.time()
@@ -255,49 +262,15 @@ class StudyRunner:
         self.save()
 
     def _run_in_process(self, todo: list[str]) -> None:
-        from flexrl_core import train
+        run_turns_here(self, todo)
 
-        if self.chunk is not None:
-            self._round_robin(todo)
-            return
-        for variant in todo:
-            config = runtime_config(self.configs[variant], self.device, self.threads)
-            run_id = self.record["runs"][variant]
-            self.log(f"{self.study_id}: training {variant} ({run_id})")
-            result = train(config, data_dir=self.data_dir, run_id=run_id)
-            self.log(f"{self.study_id}: {variant} {result.status} after {result.episodes} ep.")
+    def variant_config(self, variant: str) -> ExperimentConfig:
+        """``variant``'s config as it trains here (this study's device and torch threads)."""
+        return runtime_config(self.configs[variant], self.device, self.threads)
 
-    def _round_robin(self, todo: list[str]) -> None:
-        """Train the variants ``chunk`` episodes at a time, in turn, so that a study stopped
-        early (a long one, across sessions) has every variant at about the same episode.
-        Exact resume (issue 24) makes a run trained in chunks equal, to the last bit, to
-        one trained in one go. Between its turns a run is ``interrupted``, resumable."""
-        from flexrl_core import train
-
-        assert self.chunk is not None
-        pending = list(todo)
-        while pending:
-            for variant in list(pending):
-                config = runtime_config(self.configs[variant], self.device, self.threads)
-                run_id = self.record["runs"][variant]
-                with RunStore(self.data_dir) as store:
-                    done = store.get_run(run_id).episodes_done
-                stop = StopAfter(min(done + self.chunk, config.episodes))
-                self.log(f"{self.study_id}: training {variant} ({run_id}) to {stop.target}")
-                result = train(
-                    config, data_dir=self.data_dir, run_id=run_id, stop=stop, on_event=stop.seen
-                )
-                if result.status != "cancelled" or result.episodes >= config.episodes:
-                    pending.remove(variant)
-                    self.log(f"{self.study_id}: {variant} {result.status} after {result.episodes}")
-                    continue
-                with RunStore(self.data_dir) as store:
-                    store.set_status(
-                        run_id,
-                        "interrupted",
-                        f"paused after {result.episodes} episodes by study {self.study_id}'s "
-                        f"turns of {self.chunk}; `flexrl study` continues it",
-                    )
+    def run_id(self, variant: str) -> str:
+        run_id: str = self.record["runs"][variant]
+        return run_id
 
     def finish(self) -> StudyOutcome:
         """Summary and report from what the store holds now (any time, also mid-study)."""
@@ -359,23 +332,6 @@ def study_cost(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-class StopAfter:
-    """A stop signal for :func:`flexrl_core.train`: set once ``target`` episodes are done
-    (``seen`` is its ``on_event``)."""
-
-    def __init__(self, target: int) -> None:
-        self.target, self.done = target, 0
-
-    def seen(self, event: Event) -> None:
-        if isinstance(event, RunStarted):
-            self.done = event.start_episode
-        elif isinstance(event, EpisodeEnd):
-            self.done = event.episode + 1
-
-    def is_set(self) -> bool:
-        return self.done >= self.target
-
-
 def run_study(
     study: Study,
     scale: str,
@@ -387,12 +343,21 @@ def run_study(
     log: Callable[[str], None] | None = None,
     reuse: bool = True,
     chunk: int | None = None,
+    workers: int = 1,
 ) -> StudyOutcome:
-    """Run (or resume) ``study`` at ``scale`` in ``data_dir``; ``ray`` is ``None`` (in
-    process), ``"auto"`` (a local Ray, or the cluster ``RAY_ADDRESS`` names) or an address.
-    ``chunk``: in process, train the variants in turns of that many episodes."""
+    """Run (or resume) ``study`` at ``scale`` in ``data_dir``; ``ray`` is ``None`` (on this
+    machine), ``"auto"`` (a local Ray, or the cluster ``RAY_ADDRESS`` names) or an address.
+    ``chunk``: train the variants in turns of that many episodes. ``workers`` > 1: in that
+    many processes (``turns.ProcessBackend``), each with ``torch_threads`` threads (default:
+    the cores shared out among the workers)."""
     if chunk is not None and ray is not None:
-        raise StudyError("chunk applies to in-process studies; Ray runs its trials at once")
+        raise StudyError("chunk applies to studies on this machine; Ray runs its trials at once")
+    if workers < 1:
+        raise StudyError(f"workers must be >= 1, got {workers}")
+    if workers > 1 and ray is not None:
+        raise StudyError("workers apply to studies on this machine; Ray places its own trials")
+    if workers > 1 and torch_threads is None:
+        torch_threads = max(1, usable_cores() // workers)
     runner = StudyRunner(
         study,
         scale,
@@ -403,8 +368,10 @@ def run_study(
         reuse=reuse,
         chunk=chunk,
     )
-    backend = None
-    if ray is not None:
+    backend: Callable[[StudyRunner, list[str]], None] | None = None
+    if workers > 1:
+        backend = ProcessBackend(workers)
+    elif ray is not None:
         from flexrl_core.studies.ray_backend import RayBackend
 
         backend = RayBackend(ray)

@@ -1,0 +1,129 @@
+"""A study trained in worker processes (``flexrl study --workers 2``, issue 24 §2) stores the
+same numbers as one trained variant after variant in one process: each run is trained
+exactly as alone, whichever process trains each turn. A study killed with SIGKILL leaves no
+orphan worker training on, and the same command resumes it to the same numbers."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from test_studies import tiny_study
+from test_study_turns import stored
+
+from flexrl_core.store import RunStore
+from flexrl_core.studies import load_study, run_study
+from flexrl_core.studies.spec import StudyError
+from flexrl_core.studies.turns import ProcessBackend, default_workers
+
+
+def final_weights(data: Path, run_id: str) -> dict[str, torch.Tensor]:
+    with RunStore(data) as store:
+        found = store.latest_good_checkpoint(run_id)
+    assert found is not None
+    return found[1]["learners"]["actor"]
+
+
+def same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_study_in_two_workers_equals_one_trained_in_one_process(tmp_path):
+    study = load_study(tiny_study(tmp_path, episodes=5, steps=20))
+    alone = run_study(study, "medium", tmp_path / "alone", torch_threads=1)
+    lines: list[str] = []
+    pooled = run_study(
+        study, "medium", tmp_path / "pooled", torch_threads=1, chunk=2, workers=2, log=lines.append
+    )
+    assert alone.status == pooled.status == "finished"
+    assert sum("in a worker" in line for line in lines) == 6  # 2 variants x 3 turns
+    for variant, run_id in alone.runs.items():
+        got = stored(tmp_path / "pooled", pooled.runs[variant])
+        assert got and got == stored(tmp_path / "alone", run_id)
+        assert same_weights(
+            final_weights(tmp_path / "pooled", pooled.runs[variant]),
+            final_weights(tmp_path / "alone", run_id),
+        )
+    record = (pooled.folder / "study.json").read_text()
+    assert '"backend": "processes"' in record
+    # the workers' CPU time is counted (the parent alone would have spent ~nothing)
+    assert pooled.summary["cost"]["cpu_s"] > 0.5 * alone.summary["cost"]["cpu_s"]
+
+
+def test_workers_are_refused_with_ray_and_below_one(tmp_path):
+    study = load_study(tiny_study(tmp_path))
+    with pytest.raises(StudyError, match="workers must be >= 1"):
+        run_study(study, "medium", tmp_path, workers=0)
+    with pytest.raises(StudyError, match="Ray places its own trials"):
+        run_study(study, "medium", tmp_path, workers=2, ray="auto")
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        ProcessBackend(0)
+    assert 1 <= default_workers(3) <= 3 and default_workers(1) == 1
+
+
+def _children(pid: int) -> set[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True)
+    return {int(p) for p in out.stdout.split()}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_killed_study_leaves_no_orphan_and_resumes_to_the_same_numbers(tmp_path):
+    toml = tiny_study(tmp_path, episodes=4, steps=100)
+    study = load_study(toml)
+    alone = run_study(study, "medium", tmp_path / "alone", torch_threads=1)
+    data = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "flexrl_core.cli", "study", str(toml), "--scale", "medium"]
+    cmd += ["--workers", "2", "--torch-threads", "1", "--chunk", "2", "--data", str(data)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
+    workers: set[int] = set()
+    deadline = time.time() + 240
+    while time.time() < deadline:  # kill once both workers have trained an episode
+        workers |= _children(proc.pid)
+        if _episodes(data) >= 2:
+            break
+        time.sleep(0.2)
+    assert _episodes(data) >= 2, "the workers trained nothing in 240 s"
+    workers |= _children(proc.pid)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    time.sleep(2)
+    # the spawn start-up helper (resource tracker) is no trainer; the pool workers died with us
+    trainers = [p for p in workers if "resource_tracker" not in _cmdline(p)]
+    assert trainers and not [p for p in trainers if _alive(p)], "a worker outlived the study"
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    with RunStore(data) as store:
+        runs = {r.name.split("/")[-1]: r.id for r in store.list_runs()}
+    for variant, run_id in alone.runs.items():
+        assert stored(data, runs[variant]) == stored(tmp_path / "alone", run_id)
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text()
+    except FileNotFoundError:
+        return ""
+
+
+def _episodes(data: Path) -> int:
+    if not (data / "flexrl.db").exists():
+        return 0
+    try:
+        with RunStore(data) as store:
+            return sum(1 for r in store.list_runs() if r.episodes_done > 0)
+    except Exception:  # the store is being created by the study process
+        return 0
