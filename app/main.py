@@ -29,6 +29,7 @@ from flexrl_app.routes import (
     pages,
     presets,
     runs,
+    search,  # curriculum searches (flexrl_core/search, issue 22)
     studies,  # the Studies tab (flexrl_core/studies)
     tasks,
     viewer,
@@ -38,6 +39,7 @@ from flexrl_app.settings import Settings
 
 API_ROUTERS = (
     health, tasks, presets, config, runs, metrics, checkpoints, compare, viewer, studies, maze,
+    search,
 )  # fmt: skip
 
 

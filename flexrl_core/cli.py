@@ -44,6 +44,7 @@ from flexrl_core.config import ExperimentConfig, config_to_toml, parse_config, v
 from flexrl_core.presets import preset, presets
 from flexrl_core.progress import ProgressView
 from flexrl_core.resources import PrecisionError, TooLargeError, check_fits, check_precision
+from flexrl_core.search.commands import add_search
 from flexrl_core.store import RunRecord, RunStore, StoreError, default_data_dir
 from flexrl_core.studies.commands import add_report, add_studies, add_study
 
@@ -526,15 +527,9 @@ def _add_export(sub: Any) -> None:
 
 
 COMMANDS: list[Callable[[Any], None]] = [
-    _add_presets,
-    _add_train,
-    _add_runs,
-    _add_show,
-    _add_resume,
-    _add_export,
-    add_studies,
-    add_study,
-    add_report,  # flexrl_core/studies/commands.py
+    *(_add_presets, _add_train, _add_runs, _add_show, _add_resume, _add_export),
+    *(add_studies, add_study, add_report),  # flexrl_core/studies/commands.py
+    add_search,  # flexrl_core/search/commands.py
 ]
 """The library's own commands: each adds its subparser, whose ``func(args)`` returns the
 exit code."""

@@ -1,0 +1,420 @@
+"""Run a curriculum search: its trials on Ray Tune (ASHA, a budget in experiment-steps),
+then the best schedule on held-out seeds against normal and flexible DDPG, as a study.
+
+A search lives in ``<data>/searches/<search_id>/``: ``search.json`` (what it is: the
+sampled points, every trial's seeds, the held-out seeds, status, wall time; written
+atomically), ``trials.json`` (each trial's run and how it ended, kept by the driver's
+callback), ``ray/`` (Tune's experiment), ``summary.json`` and ``report.html``. The
+held-out comparison is an ordinary study in ``<data>/studies/`` (its own report too).
+
+No selection bias (issue 22 §2): the trials pick the schedule; the verdicts and
+``episodes_to_threshold_ratio`` with its 95% CI come only from the held-out re-runs, on
+seeds after every trial's (``spec.heldout_seed``), which the summary checks are disjoint.
+
+Running the same command again resumes: Tune restores its experiment (trials retried from
+their checkpoints), a finished trial phase is not run again, and the study runner resumes
+the held-out study.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from flexrl_core.search.report import write_markdown, write_report
+from flexrl_core.search.spec import (
+    Search,
+    SearchError,
+    heldout_seed,
+    heldout_study,
+    sample_points,
+    search_id,
+    seeds_per_trial,
+    trial_config,
+    trial_seeds,
+    trials_of,
+    validate,
+)
+from flexrl_core.search.trial import (
+    make_callback,
+    make_scheduler,
+    make_stopper,
+    read_trials,
+    search_trial,
+)
+from flexrl_core.store import RunStore, UnknownRunError
+from flexrl_core.studies.records import versions, write_json_atomic
+from flexrl_core.studies.runner import StudyRunner
+
+SEARCH_FILE, SUMMARY_FILE, REPORT_FILE = "search.json", "summary.json", "report.html"
+GOAL_RATIO = 0.7  # issue 22 §3: <= 0.7x normal DDPG's episodes, the CI's upper end < 1.0
+
+
+def searches_dir(data_dir: str | Path) -> Path:
+    return Path(data_dir) / "searches"
+
+
+@dataclass
+class SearchOutcome:
+    search_id: str
+    status: str
+    folder: Path
+    summary: dict[str, Any] = field(default_factory=dict)
+    report: Path | None = None
+
+
+def connect_ray(address: str) -> None:
+    """A local Ray with this machine's cores (``auto`` without ``RAY_ADDRESS``), or the
+    cluster at ``address``; nothing when Ray is already up (a test's, a notebook's)."""
+    try:
+        import ray
+    except ImportError:
+        raise SearchError("flexrl search needs Ray Tune: pip install 'flexrl[ray]'") from None
+    # a checkpoint per episode is the design (exact resume); Tune warns about it
+    os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
+    if ray.is_initialized():
+        return
+    if address == "auto" and not os.environ.get("RAY_ADDRESS"):
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+        ray.init(num_cpus=cores or os.cpu_count(), include_dashboard=False, log_to_driver=False)
+    else:
+        ray.init(address=address, log_to_driver=False)
+
+
+class SearchRunner:
+    """One search at one scale and seed in one data folder (the module docstring)."""
+
+    def __init__(
+        self,
+        search: Search,
+        scale: str,
+        data_dir: str | Path,
+        *,
+        seed: int = 0,
+        budget: int | None = None,
+        torch_threads: int | None = 1,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        if seed < 0:
+            raise SearchError(f"--seed must be >= 0, got {seed}")
+        if budget is not None and budget < 1:
+            raise SearchError(f"--budget must be >= 1 experiment-step, got {budget}")
+        validate(search, scale)
+        self.search, self.scale, self.seed, self.budget = search, scale, seed, budget
+        self.data_dir = Path(data_dir)
+        self.threads = torch_threads
+        self.log = log or (lambda msg: None)
+        self.search_id = search_id(search, scale, seed, budget)
+        self.folder = searches_dir(self.data_dir) / self.search_id
+        n = trials_of(search, scale)
+        self.points = sample_points(search, n, seed)
+        self.seeds = trial_seeds(search, scale, seed)
+        self.configs = []
+        for i, (point, s) in enumerate(zip(self.points, self.seeds, strict=True)):
+            config = trial_config(search, scale, point, s)
+            updates: dict[str, Any] = {"name": f"{self.search_id}/trial-{i}"}
+            if torch_threads is not None:
+                updates["torch_threads"] = torch_threads
+            self.configs.append(config.with_overrides(**updates).model_dump(mode="json"))
+        self.heldout_first = heldout_seed(search, scale, seed)
+        self.record = self._load_or_create()
+
+    def _load_or_create(self) -> dict[str, Any]:
+        path = self.folder / SEARCH_FILE
+        if path.exists():
+            import json
+
+            record: dict[str, Any] = json.loads(path.read_text())
+            return record
+        per = seeds_per_trial(self.search, self.scale)
+        scale = self.search.scale(self.scale)
+        return {
+            "search_id": self.search_id,
+            "name": self.search.name,
+            "title": self.search.title,
+            "scale": self.scale,
+            "scale_spec": {k: v for k, v in scale.__dict__.items()},
+            "seed": self.seed,
+            "budget": self.budget,
+            "objective": self.search.objective,
+            "definition": self.search.to_dict(),
+            "points": self.points,
+            "trial_seeds": [list(range(s, s + per)) for s in self.seeds],
+            "heldout_seeds": list(
+                range(self.heldout_first, self.heldout_first + (scale.heldout_seeds or per))
+            ),
+            "status": "queued",
+            "phase": "trials",
+            "created_at": time.time(),
+            "wall_s": 0.0,
+            "sessions": [],
+        }
+
+    def save(self) -> None:
+        self.record["updated_at"] = time.time()
+        write_json_atomic(self.folder / SEARCH_FILE, self.record)
+
+    # -- the trials -----------------------------------------------------------------------
+    def asha(self) -> dict[str, Any]:
+        """ASHA's settings: the TOML's, else a grace period that lets every trial reach the
+        whole task first (the latest possible switch plus one evaluation interval), so no
+        trial is stopped for still being in a stage its draw put later."""
+        first = trial_config(self.search, self.scale, self.points[0], 0)
+        latest = 0
+        for d in self.search.space:
+            if d.name.startswith("switch"):
+                latest = max(latest, int(max(d.corners())))
+        grace = int(self.search.asha.get("grace_period", latest + first.eval_interval))
+        return {
+            "grace_period": max(1, min(grace, first.episodes)),
+            "reduction_factor": float(self.search.asha.get("reduction_factor", 2)),
+            "max_t": first.episodes,
+        }
+
+    def run_trials(self, address: str, max_concurrent: int | None = None) -> None:
+        """The trials on Ray Tune (``max_concurrent``: at most that many at once; default:
+        as many as the cluster's CPUs hold, one per torch thread)."""
+        from ray import tune
+
+        from flexrl_core.studies.ray_backend import resources
+
+        connect_ray(address)
+        storage = (self.folder / "ray").resolve()
+        experiment = storage / self.search_id
+        trainable = tune.with_resources(
+            tune.with_parameters(search_trial, configs=self.configs, kind=self.search.objective),
+            resources(
+                trial_config(self.search, self.scale, self.points[0], 0).with_overrides(
+                    torch_threads=self.threads
+                )
+            ),
+        )
+        if tune.Tuner.can_restore(str(experiment)):
+            self.log(f"{self.search_id}: resuming the Tune experiment in {experiment}")
+            tuner = tune.Tuner.restore(
+                str(experiment), trainable, resume_unfinished=True, resume_errored=True
+            )
+        else:
+            asha = self.asha()
+            self.record["asha"] = asha
+            self.save()
+            tuner = tune.Tuner(
+                trainable,
+                param_space={"trial": tune.grid_search(list(range(len(self.configs))))},
+                tune_config=tune.TuneConfig(
+                    scheduler=make_scheduler(**asha),
+                    max_concurrent_trials=max_concurrent,
+                    trial_name_creator=lambda t: f"trial-{t.config['trial']}",
+                    trial_dirname_creator=lambda t: f"trial-{t.config['trial']}",
+                ),
+                run_config=tune.RunConfig(
+                    name=self.search_id,
+                    storage_path=str(storage),
+                    stop=make_stopper(self.budget),
+                    failure_config=tune.FailureConfig(max_failures=2),
+                    checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
+                    callbacks=[
+                        make_callback(
+                            self.data_dir, self.folder, self.search_id, self.configs, self.budget
+                        )
+                    ],
+                    verbose=0,
+                ),
+            )
+        tuner.fit()
+
+    def trials(self) -> list[dict[str, Any]]:
+        """Every sampled trial with its run, objective and how it ended (read now)."""
+        ended = read_trials(self.folder)
+        out = []
+        with RunStore(self.data_dir) as store:
+            for i, point in enumerate(self.points):
+                entry = ended.get(str(i), {})
+                row: dict[str, Any] = {
+                    "trial": i,
+                    "params": point,
+                    "seeds": self.record["trial_seeds"][i],
+                    "run_id": entry.get("run_id"),
+                    "objective": entry.get("objective"),
+                    "episodes": entry.get("episodes", 0),
+                    "experiment_steps": entry.get("experiment_steps", 0),
+                    "stopped": entry.get("stopped"),  # None, "asha", "budget", "error"
+                    "stopped_early": entry.get("stopped") == "asha",
+                    "run_status": "not started",
+                }
+                if row["run_id"]:
+                    try:
+                        run = store.get_run(row["run_id"])
+                        row["run_status"] = run.status
+                        row["episodes"] = run.episodes_done
+                    except UnknownRunError:
+                        row["run_status"] = "missing"
+                out.append(row)
+        return out
+
+    # -- the whole search -----------------------------------------------------------------
+    def run(self, address: str = "auto", heldout_in_process: bool = False) -> SearchOutcome:
+        """The trials, then the held-out study (on Ray's cores too, unless
+        ``heldout_in_process``: one run after another in this process)."""
+        started = time.time()
+        self.record["status"] = "running"
+        self.record["sessions"].append({"started_at": started, "ray": address, "pid": os.getpid()})
+        self.save()
+        try:
+            if self.record.get("phase") == "trials":
+                self.log(f"{self.search_id}: {len(self.configs)} trials on Ray Tune ({address})")
+                self.run_trials(address)
+                self.record["phase"] = "heldout"
+                self.save()
+            trials = self.trials()
+            best = pick_best(trials)
+            if best is None:
+                raise SearchError(f"search {self.search_id}: no trial reported an objective")
+            self.record["best"] = {k: best[k] for k in ("trial", "params", "objective")}
+            self.log(f"{self.search_id}: best trial {best['trial']}: {best['params']}")
+            study = heldout_study(self.search, self.scale, best["params"], self.heldout_first)
+            runner = StudyRunner(
+                study, self.scale, self.data_dir, torch_threads=self.threads, log=self.log
+            )
+            self.record["heldout_study"] = runner.study_id
+            self.save()
+            from flexrl_core.studies.ray_backend import RayBackend
+
+            heldout = runner.run(None if heldout_in_process else RayBackend(address))
+            self.record["phase"] = "done"
+            status = "finished" if heldout.status == "finished" else heldout.status
+        except BaseException:
+            self._close(started, "interrupted")
+            raise
+        self._close(started, status)
+        return self.finish(heldout.summary, str(heldout.report) if heldout.report else None)
+
+    def _close(self, started: float, status: str) -> None:
+        self.record["wall_s"] = self.record.get("wall_s", 0.0) + time.time() - started
+        self.record["sessions"][-1]["ended_at"] = time.time()
+        self.record["status"] = status
+        self.save()
+
+    def finish(self, heldout: dict[str, Any], heldout_report: str | None) -> SearchOutcome:
+        summary = summarize_search(self.record, self.trials(), heldout, heldout_report)
+        write_json_atomic(self.folder / SUMMARY_FILE, summary)
+        report = write_report(summary, self.folder / REPORT_FILE)
+        write_markdown(summary, self.folder / "summary.md")
+        return SearchOutcome(self.search_id, self.record["status"], self.folder, summary, report)
+
+
+def pick_best(trials: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The trial with the highest objective among those that ran to the end; where none did
+    (a small budget), among all that reported one."""
+    scored = [t for t in trials if t["objective"] is not None]
+    finished = [t for t in scored if t["run_status"] == "finished"]
+    pool = finished or scored
+    return max(pool, key=lambda t: (t["objective"], -t["trial"])) if pool else None
+
+
+def goal_verdict(ratio: dict[str, Any] | None) -> dict[str, Any]:
+    """Issue 22 §3's goal on the held-out ``episodes_to_threshold_ratio`` of the best
+    schedule against normal DDPG: a point at or below 0.7 with the CI's upper end below 1."""
+    if not ratio:
+        return {"verdict": "pending", "why": "the held-out runs have no evaluations yet"}
+    if not ratio.get("reference_learned", True):
+        return {
+            "verdict": "inconclusive",
+            "why": "normal DDPG did not learn on the held-out seeds at this scale (it was at "
+            "80% of its final return at its first evaluation): the ratio measures no learning",
+        }
+    if ratio.get("censored"):
+        return {"verdict": "not reached", "why": "the best schedule's mean curve never reached "
+                "80% of normal DDPG's final return (the ratio is a lower bound)"}  # fmt: skip
+    point, high = ratio["point"], ratio["high"]
+    if point <= GOAL_RATIO and high < 1.0:
+        return {"verdict": "reached", "why": f"ratio {point:.2f} <= {GOAL_RATIO}, CI high "
+                f"{high:.2f} < 1"}  # fmt: skip
+    return {
+        "verdict": "not reached",
+        "why": f"ratio {point:.2f} (CI high {high:.2f}); the goal is <= {GOAL_RATIO} with the "
+        "CI's upper end below 1.0",
+    }
+
+
+_HELDOUT_KEYS = (
+    "name",
+    "label",
+    "run_id",
+    "run_status",
+    "seeds",
+    "final_mean",
+    "auc",
+    "episodes_to_threshold_ratio",
+    "final_difference",
+    "verdicts",
+)
+
+
+def summarize_search(
+    record: dict[str, Any],
+    trials: list[dict[str, Any]],
+    heldout: dict[str, Any],
+    heldout_report: str | None,
+) -> dict[str, Any]:
+    """The search's summary: the trace of its trials, and, apart from it, the held-out
+    comparison's numbers (which alone carry verdicts)."""
+    trial_seeds = {s for t in trials for s in t["seeds"]}
+    held = set(record["heldout_seeds"])
+    by_name = {v["name"]: v for v in heldout.get("variants", [])}
+    best = by_name.get("best", {})
+    return {
+        "search_id": record["search_id"],
+        "name": record["name"],
+        "title": record["title"],
+        "scale": record["scale"],
+        "scale_note": record["scale_spec"].get("note", ""),
+        "seed": record["seed"],
+        "budget": record["budget"],
+        "objective": record["objective"],
+        "asha": record.get("asha", {}),
+        "status": record["status"],
+        "wall_s": record["wall_s"],
+        "sessions": record["sessions"],
+        "space": record["definition"]["space"],
+        "trials": trials,
+        "trial_experiment_steps": sum(int(t["experiment_steps"] or 0) for t in trials),
+        "best": record.get("best"),
+        "heldout": {
+            "study_id": record.get("heldout_study"),
+            "report": heldout_report,
+            "seeds": sorted(held),
+            "trial_seeds": sorted(trial_seeds),
+            "disjoint": not (held & trial_seeds),
+            "variants": [{k: v.get(k) for k in _HELDOUT_KEYS} for v in by_name.values()],
+            "claims": heldout.get("claims", []),
+            "goal": goal_verdict(best.get("episodes_to_threshold_ratio")),
+            "cost": heldout.get("cost"),
+            "summary": heldout,
+        },
+        "stats_version": heldout.get("stats_version"),  # of the held-out statistics
+        "versions": versions(),
+        "summarized_at": time.time(),
+    }
+
+
+def run_search(
+    search: Search,
+    scale: str,
+    data_dir: str | Path,
+    *,
+    seed: int = 0,
+    ray: str = "auto",
+    budget: int | None = None,
+    torch_threads: int | None = 1,
+    log: Callable[[str], None] | None = None,
+) -> SearchOutcome:
+    """Run (or resume) ``search`` at ``scale`` with ``seed`` in ``data_dir``."""
+    runner = SearchRunner(
+        search, scale, data_dir, seed=seed, budget=budget, torch_threads=torch_threads, log=log
+    )
+    return runner.run(ray)

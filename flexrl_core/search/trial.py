@@ -1,0 +1,285 @@
+"""A search's trials on Ray Tune: the trainable, the objective it reports, the driver's
+callback that keeps every trial an ordinary run in the store, ASHA and the budget stopper.
+
+The trial trains with no store of its own, as the study Ray backend's trials do
+(``flexrl_core/studies/ray_backend.py``, whose event and checkpoint helpers it reuses):
+after every episode it reports its events, its objective so far and its experiment-steps,
+with a Tune checkpoint (the trainer's full state, for exact resume, issue 24). The driver's
+callback creates the trial's run when Tune starts it (named ``<search_id>/trial-<i>``,
+tagged with the search id, so ``flexrl runs`` and the dashboard list it), records the
+events, copies the checkpoints into the store, and marks a trial ASHA or the budget stopped
+as ``cancelled`` with the reason. A trial whose worker dies is retried by Tune from its
+last checkpoint (``FailureConfig``) and continues exactly where it was.
+
+**The objective** is the area under the trial's evaluation curve of the *whole task*, per
+episode of the span (a mean return over training, ``stats.auc``), where an evaluation
+before the curriculum's last stage counts 0: a stage-0 evaluation scores the smaller task
+on its own reward (the Reacher's inner link alone beats two links' threshold), so it would
+reward switching late. Counting it 0 makes the objective reward what the held-out
+``episodes_to_threshold_ratio`` measures, reaching the whole task's return early, counted
+from the run's start. An area rather than the last evaluation return because the goal is
+speed, and because one evaluation of a few seeds is noisy: ASHA stops trials on it at every
+rung. ``objective = "last"`` uses the last whole-task evaluation instead.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from flexrl_core.config import parse_config
+from flexrl_core.cost import experiment_steps
+from flexrl_core.events import CheckpointSaved, Evaluation, Event, RunEnded, RunStarted
+from flexrl_core.store import RunStore
+from flexrl_core.studies import stats
+from flexrl_core.studies.ray_backend import MAX_FAILURES, checkpoint_tags, event_from_dict
+from flexrl_core.studies.records import write_json_atomic
+
+TRIALS_FILE = "trials.json"
+_STATE_FILE, _META_FILE = "state.pt", "meta.json"
+
+
+def objective(points: list[tuple[int, float]], kind: str) -> float:
+    """The search's objective from ``(episode, whole-task mean return or 0)`` points."""
+    if not points:
+        return 0.0
+    if kind == "last":
+        return float(points[-1][1])
+    episodes = np.array([p[0] for p in points])
+    values = np.array([[p[1] for p in points]])  # (1 seed: the mean curve, points)
+    return float(stats.auc(values, episodes)[0])
+
+
+def _point(evaluation: Evaluation, last_stage: int) -> tuple[int, float]:
+    whole = evaluation.stage == last_stage
+    return evaluation.episode, float(np.mean(evaluation.returns)) if whole else 0.0
+
+
+# -- the trainable (runs in a Ray worker) -------------------------------------------------
+def search_trial(params: dict[str, Any], configs: list[dict[str, Any]], kind: str) -> None:
+    from ray import tune
+
+    from flexrl_core.trainers.ddpg import DDPGTrainer
+
+    index = int(params["trial"])
+    config = parse_config(configs[index])
+    trainer = DDPGTrainer(config)
+    last_stage = trainer.curriculum.num_stages - 1
+    points: list[tuple[int, float]] = []
+    ckpt = tune.get_checkpoint()  # set when Tune retries this trial after a failure
+    if ckpt is not None:
+        with ckpt.as_directory() as folder:
+            trainer.load_state_dict(torch.load(Path(folder) / _STATE_FILE, weights_only=True))
+            meta = json.loads((Path(folder) / _META_FILE).read_text())
+            points = [(int(e), float(v)) for e, v in meta["points"]]
+    pending: list[dict[str, Any]] = []
+
+    def emit(event: Event) -> None:
+        pending.append(event.to_dict())
+
+    def metrics(done: int, finished: bool) -> dict[str, Any]:
+        return {
+            "trial": index,
+            "episode": done,
+            "objective": objective(points, kind),
+            "experiment_steps": experiment_steps(config, done) if done else 0,
+            "events": json.dumps(pending),
+            "done": finished,
+        }
+
+    def after_episode(tr: DDPGTrainer, evaluation: Evaluation | None) -> None:
+        done = tr.episode
+        if evaluation is not None:
+            points.append(_point(evaluation, last_stage))
+        tags = checkpoint_tags(done, evaluation is not None, tr.config.episodes, tr.curriculum)
+        with tempfile.TemporaryDirectory() as folder:
+            torch.save(tr.state_dict(), Path(folder) / _STATE_FILE)
+            meta = {
+                "episode": done - 1,
+                "stage": tr.curriculum.stage(done - 1),
+                "tags": tags,
+                "points": points,
+            }
+            (Path(folder) / _META_FILE).write_text(json.dumps(meta))
+            result = metrics(done, False)
+            tune.report(result, checkpoint=tune.Checkpoint.from_directory(folder))
+        pending.clear()
+
+    trainer.run(emit, None, after_episode)
+    tune.report(metrics(trainer.episode, True))
+
+
+# -- the driver's side --------------------------------------------------------------------
+def read_trials(folder: Path) -> dict[str, dict[str, Any]]:
+    """``trials.json``: trial index (as a string) -> its run id and how it ended."""
+    path = folder / TRIALS_FILE
+    if not path.exists():
+        return {}
+    data: dict[str, dict[str, Any]] = json.loads(path.read_text())
+    return data
+
+
+def make_callback(
+    data_dir: Path, folder: Path, sid: str, configs: list[dict[str, Any]], budget: int | None
+) -> Any:
+    from ray import tune
+
+    class RecordTrials(tune.Callback):
+        """Each trial an ordinary run in the driver's store (see the module docstring)."""
+
+        def __init__(self) -> None:
+            self._store: RunStore | None = None
+            self._trials: dict[str, dict[str, Any]] | None = None
+            self.steps: dict[str, int] = {}
+
+        def __getstate__(self) -> dict[str, Any]:  # Tune pickles its callbacks
+            return {"_store": None, "_trials": None, "steps": self.steps}
+
+        @property
+        def store(self) -> RunStore:
+            if self._store is None:
+                self._store = RunStore(data_dir)
+            return self._store
+
+        @property
+        def trials(self) -> dict[str, dict[str, Any]]:
+            if self._trials is None:  # the file is the truth (also after a restore)
+                self._trials = read_trials(folder)
+            return self._trials
+
+        def _save(self) -> None:
+            write_json_atomic(folder / TRIALS_FILE, self.trials)
+
+        def _run(self, trial: Any) -> str:
+            key = str(trial.config["trial"])
+            if key not in self.trials:
+                config = parse_config(configs[int(key)])
+                run = self.store.create_run(config, name=f"{sid}/trial-{key}", study=sid)
+                self.trials[key] = {"run_id": run.id, "stopped": None}
+                self._save()
+            run_id: str = self.trials[key]["run_id"]
+            return run_id
+
+        def on_trial_start(
+            self, iteration: int, trials: list[Any], trial: Any, **info: Any
+        ) -> None:
+            self._run(trial)
+
+        def on_trial_result(
+            self, iteration: int, trials: list[Any], trial: Any, result: dict[str, Any], **info: Any
+        ) -> None:
+            run_id = self._run(trial)
+            self.steps[str(trial.config["trial"])] = int(result.get("experiment_steps", 0))
+            for data in json.loads(result.get("events", "[]")):
+                event = event_from_dict(data)
+                if isinstance(event, RunStarted):
+                    self._claim(run_id, event.start_episode)
+                self.store.record(run_id, event)
+            entry = self.trials[str(trial.config["trial"])]
+            entry.update(
+                objective=result.get("objective"),
+                episodes=result.get("episode"),
+                experiment_steps=result.get("experiment_steps"),
+            )
+            if result.get("done"):
+                self._save()
+
+        def _claim(self, run_id: str, start_episode: int) -> None:
+            """The run is (re)started by its trial: from scratch, or after a retry from the
+            checkpoint of episode ``start_episode - 1`` (later metrics are dropped)."""
+            run = self.store.get_run(run_id)
+            if run.status == "running" and run.pid == os.getpid():  # a retry in this driver
+                self.store.set_status(run_id, "interrupted", "its Ray worker died; retried")
+            self.store.start_run(run_id, resume_after=start_episode - 1 if start_episode else None)
+
+        def on_checkpoint(
+            self, iteration: int, trials: list[Any], trial: Any, checkpoint: Any, **info: Any
+        ) -> None:
+            run_id = self._run(trial)
+            with checkpoint.as_directory() as path:
+                meta = json.loads((Path(path) / _META_FILE).read_text())
+                state = torch.load(Path(path) / _STATE_FILE, weights_only=True)
+            records = self.store.save_checkpoint(
+                run_id, state, meta["episode"], meta["stage"], meta["tags"]
+            )
+            for r in records:
+                if r.tag != "latest":  # as RunRecorder: no event for the rolling one
+                    self.store.record(
+                        run_id, CheckpointSaved(r.episode, r.stage, r.tag, str(r.path))
+                    )
+
+        def on_trial_complete(
+            self, iteration: int, trials: list[Any], trial: Any, **info: Any
+        ) -> None:
+            run_id = self._run(trial)
+            run = self.store.get_run(run_id)
+            entry = self.trials[str(trial.config["trial"])]
+            total = int(configs[int(str(trial.config["trial"]))]["episodes"])
+            if run.status == "running" and run.episodes_done >= total:
+                # stopped as it reported its last episode, before its RunEnded: it is done
+                self.store.record(run_id, RunEnded("finished", run.episodes_done))
+                run = self.store.get_run(run_id)
+            if run.status == "finished":
+                entry["stopped"] = None
+            else:  # Tune stopped it before its last episode
+                by_budget = budget is not None and sum(self.steps.values()) >= budget
+                entry["stopped"] = "budget" if by_budget else "asha"
+                why = (
+                    f"the search's budget of {budget} experiment-steps was spent"
+                    if by_budget
+                    else "stopped early by the search's ASHA scheduler"
+                )
+                self.store.set_status(run_id, "cancelled", f"{why} after {run.episodes_done} ep.")
+            self._save()
+
+        def on_trial_error(
+            self, iteration: int, trials: list[Any], trial: Any, **info: Any
+        ) -> None:
+            run_id = self._run(trial)
+            self.trials[str(trial.config["trial"])]["stopped"] = "error"
+            self._save()
+            error = f"Ray Tune trial {trial.trial_id} failed after {MAX_FAILURES} retries"
+            self.store.record(
+                run_id, RunEnded("failed", self.store.get_run(run_id).episodes_done, error)
+            )
+
+    return RecordTrials()
+
+
+def make_stopper(budget: int | None) -> Any:
+    """A Tune stopper that ends the whole search once its trials' experiment-steps together
+    reach ``budget`` (each trial reports its own, cumulative; retried ones count once)."""
+    from ray.tune.stopper import Stopper
+
+    class BudgetStopper(Stopper):
+        def __init__(self) -> None:
+            self.steps: dict[str, int] = {}
+
+        def __call__(self, trial_id: str, result: dict[str, Any]) -> bool:
+            self.steps[str(result.get("trial", trial_id))] = int(result.get("experiment_steps", 0))
+            return False
+
+        def stop_all(self) -> bool:
+            return budget is not None and sum(self.steps.values()) >= budget
+
+    return BudgetStopper()
+
+
+def make_scheduler(grace_period: int, reduction_factor: float, max_t: int) -> Any:
+    """ASHA (Li et al. 2020) on the objective, its time the episodes a trial has trained."""
+    from ray.tune.schedulers import ASHAScheduler
+
+    return ASHAScheduler(
+        time_attr="episode",
+        metric="objective",
+        mode="max",
+        max_t=max_t + 1,  # a trial at its last episode is not "stopped": it ends
+        grace_period=grace_period,
+        reduction_factor=reduction_factor,
+    )

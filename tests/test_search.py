@@ -1,0 +1,304 @@
+"""Curriculum search (issue 22): a malformed search file names its field; sampling is
+seeded and the held-out seeds are disjoint from every trial's; a tiny search on a local
+Ray runs its trials as ordinary runs, re-runs the best on held-out seeds as a study and
+writes its report and summary (served by the API); a SIGKILLed trial resumes exactly."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from flexrl_core import train
+from flexrl_core.config import parse_config
+from flexrl_core.search import SearchError, SearchRunner, load_search, search_from_dict
+from flexrl_core.search.spec import heldout_study, sample_points, trial_seeds
+from flexrl_core.store import RunStore
+from flexrl_core.studies.spec import expand
+
+TINY = """
+kind = "search"
+name = "tiny"
+preset = "reacher-flexible-50"
+normal = "reacher-ddpg"
+trials = @trials
+overrides = {actor_hidden = 16, critic_hidden = 32, batch_size = 16}  # smoke-sized networks
+
+[space]
+switch = {randint = [1, @switch_max]}
+noise = {choice = ["none", [[0.3, 0.3], [0.1, 0.3]]]}
+replay_at_switch = {choice = ["clear", "keep"]}
+distill_weight = {uniform = [0.0, 5.0]}
+
+[asha]
+grace_period = @grace
+reduction_factor = 2
+
+[scales.smoke]
+seeds = 2
+heldout_seeds = 2
+episodes = @episodes
+episode_steps = @steps
+eval_interval = 2
+eval_starts = 2
+flexible_switch = 2
+note = "a test of the machinery"
+"""
+
+
+def tiny(tmp_path: Path, trials=2, episodes=4, steps=10, switch_max=3, grace=2) -> Path:
+    path = tmp_path / "tiny.toml"
+    text = TINY
+    for key, value in dict(
+        trials=trials, episodes=episodes, steps=steps, switch_max=switch_max, grace=grace
+    ).items():
+        text = text.replace(f"@{key}", str(value))
+    path.write_text(text)
+    return path
+
+
+def _data(tmp_path: Path, **kw) -> dict:
+    import tomllib
+
+    return tomllib.loads(tiny(tmp_path, **kw).read_text())
+
+
+# -- definitions --------------------------------------------------------------------------
+BAD_SPACE = [  # (space key, its distribution, what the error must say)
+    ("switch", {"normal": [5, 50]}, "space.switch: unknown distribution 'normal'"),
+    ("switch", {"randint": [5.5, 9]}, "space.switch: randint needs integer"),
+    ("switch", {"randint": [9, 5]}, "space.switch: randint needs low < high"),
+    ("critic_lr", {"loguniform": [0, 1]}, "space.critic_lr: loguniform needs low > 0"),
+    ("colour", {"choice": [1, 2]}, "space.colour: not a config field"),
+    ("noise", [0.3, 0.1], "space.noise: must be one Tune distribution"),
+]
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        *((lambda d, k=k, v=v: d["space"].update({k: v}), m) for k, v, m in BAD_SPACE),
+        (lambda d: d.pop("kind"), 'kind = "search"'),
+        (lambda d: d.update(budget=3), "unknown key(s) budget"),
+        (lambda d: d["scales"]["smoke"].update(seed=3), "scales.smoke: unknown key(s) seed"),
+    ],
+)
+def test_malformed_search_files_name_the_field(tmp_path, change, message):
+    data = _data(tmp_path)
+    change(data)
+    with pytest.raises(SearchError) as err:
+        search_from_dict(data, "tiny.toml")
+    assert message in str(err.value)
+
+
+def test_a_switch_range_outside_the_runs_episodes_is_refused(tmp_path):
+    search = load_search(tiny(tmp_path, episodes=4, switch_max=50))
+    with pytest.raises(SearchError) as err:
+        SearchRunner(search, "smoke", tmp_path / "data")
+    msg = str(err.value)
+    assert "space.switch" in msg and "1..50" in msg and "1..3" in msg
+    with pytest.raises(SearchError, match="defines no scale 'medium'"):
+        SearchRunner(load_search(tiny(tmp_path)), "medium", tmp_path / "data")
+    bad = _data(tmp_path)
+    bad["space"]["replay_at_switch"] = {"choice": ["clear", "sometimes"]}
+    with pytest.raises(SearchError, match=r"space.replay_at_switch = 'sometimes'"):
+        SearchRunner(search_from_dict(bad), "smoke", tmp_path / "data")
+
+
+def test_sampling_is_seeded_and_heldout_seeds_are_disjoint(tmp_path):
+    search = load_search(tiny(tmp_path, trials=4))
+    a, b, c = (sample_points(search, 4, s) for s in (0, 0, 1))
+    assert a == b and a != c  # --seed fixes the searcher
+    assert all(1 <= p["switch"] <= 3 for p in a)  # randint's upper end is inclusive here
+    runner = SearchRunner(search, "smoke", tmp_path / "data", seed=3)
+    trial_sets = [set(s) for s in runner.record["trial_seeds"]]
+    held = set(runner.record["heldout_seeds"])
+    assert len(held) == 2 and all(len(s) == 2 for s in trial_sets)
+    assert not held & set().union(*trial_sets)  # never a seed a trial used
+    assert len(set().union(*trial_sets)) == 8  # trials do not share seeds either
+    assert trial_seeds(search, "smoke", 3)[0] == min(min(s) for s in trial_sets)
+    study = heldout_study(search, "smoke", a[0], runner.heldout_first)
+    for config in expand(study, "smoke").values():  # all three variants on those seeds
+        assert set(range(config.seed, config.seed + config.experiments)) == held
+
+
+# -- on a local Ray -----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def local_ray():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def tiny_search(local_ray, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("search")
+    search = load_search(tiny(tmp))
+    runner = SearchRunner(search, "smoke", tmp / "data", seed=0)
+    return runner, runner.run("auto", heldout_in_process=True)  # no Ray start-ups for 3 tiny runs
+
+
+@pytest.mark.slow
+def test_tiny_search_completes_and_writes_its_report(tiny_search):
+    runner, out = tiny_search
+    assert out.status == "finished"
+    summary = json.loads((out.folder / "summary.json").read_text())
+    assert (out.folder / "report.html").read_text().count("Held-out comparison") == 1
+    assert len(summary["trials"]) == 2
+    with RunStore(runner.data_dir) as store:
+        tagged = {r.id: r for r in store.list_runs(study=out.search_id)}
+        for t in summary["trials"]:  # every trial is an ordinary, tagged run
+            run = tagged[t["run_id"]]
+            assert run.name == f"{out.search_id}/trial-{t['trial']}"
+            config = parse_config(run.config)
+            assert list(range(config.seed, config.seed + config.experiments)) == t["seeds"]
+            assert config.curriculum[1].start_episode == t["params"]["switch"]
+            assert run.status in ("finished", "cancelled") and t["objective"] is not None
+            assert store.metrics(run.id, "eval")
+        held = summary["heldout"]
+        assert held["disjoint"] and held["seeds"] == runner.record["heldout_seeds"]
+        heldout_runs = {v["name"]: v["run_id"] for v in held["variants"]}
+        assert set(heldout_runs) == {"normal", "flexible", "best"}
+        best = parse_config(store.get_run(heldout_runs["best"]).config)
+        assert best.curriculum[1].start_episode == summary["best"]["params"]["switch"]
+        for run_id in heldout_runs.values():  # held-out runs: the held-out seeds only
+            config = parse_config(store.get_run(run_id).config)
+            assert set(range(config.seed, config.seed + config.experiments)) == set(held["seeds"])
+    ratio = {v["name"]: v["episodes_to_threshold_ratio"] for v in held["variants"]}
+    assert ratio["normal"]["point"] == 1.0 and "high" in ratio["best"]
+    assert held["goal"]["verdict"] in ("reached", "not reached", "inconclusive")
+    assert (out.folder / "summary.md").read_text().startswith("# Curriculum search")
+
+
+@pytest.mark.slow
+def test_search_api_lists_and_serves_a_search(tiny_search):
+    from fastapi import FastAPI
+    from fastapi.testclient import TestClient
+
+    from flexrl_app.routes import search as search_routes
+    from flexrl_app.settings import Settings
+
+    runner, out = tiny_search
+    app = FastAPI()
+    app.state.settings = Settings(data_dir=runner.data_dir, viewer_port=None, trusted_hosts=None)
+    app.include_router(search_routes.router)
+    with TestClient(app) as client:
+        listed = client.get("/api/searches").json()
+        assert [s["search_id"] for s in listed] == [out.search_id]
+        one = client.get(f"/api/searches/{out.search_id}").json()
+        assert [t["run_id"] for t in one["trials"]] == [t["run_id"] for t in out.summary["trials"]]
+        assert one["heldout"]["study_id"] == out.summary["heldout"]["study_id"]
+        missing = client.get("/api/searches/nope")
+        assert missing.status_code == 404 and "no search 'nope'" in missing.json()["detail"]
+
+
+def _own_trial_pids() -> list[int]:
+    """Ray Tune trial processes (``ray::ImplicitFunc``) under this test process only: other
+    sessions on the machine may run Ray trials of their own."""
+    children: dict[int, list[int]] = {}
+    titles: dict[int, bytes] = {}
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            titles[int(proc.name)] = (proc / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(proc.name))
+    todo, mine = [os.getpid()], []
+    while todo:
+        pid = todo.pop()
+        for c in children.get(pid, []):
+            todo.append(c)
+            if titles.get(c, b"").startswith(b"ray::ImplicitFunc"):
+                mine.append(c)
+    return mine
+
+
+@pytest.mark.slow
+def test_a_sigkilled_trial_resumes_exactly(local_ray, tmp_path):
+    """A trial's worker is SIGKILLed mid-run: Tune retries it from its last checkpoint, the
+    run continues in the store, and every trial's numbers equal a plain run of its config."""
+    search = load_search(tiny(tmp_path, episodes=10, steps=10, switch_max=4, grace=10))
+    runner = SearchRunner(search, "smoke", tmp_path / "data", seed=1)
+    killed: list[int] = []
+
+    def running() -> list[tuple[int, int]]:
+        """(checkpoints written, worker pid) of each trial, from Tune's folders: the trials'
+        own progress (the driver's store lags them by several episodes on a loaded machine)
+        and the pid its results name."""
+        out = []
+        for trial in (runner.folder / "ray" / runner.search_id).glob("trial-*"):
+            numbers = [int(c.name.rsplit("_", 1)[1]) for c in trial.glob("checkpoint_*")]
+            try:
+                lines = (trial / "result.json").read_text().splitlines()
+                pid = json.loads(lines[-1])["pid"]
+            except (OSError, IndexError, KeyError, ValueError):
+                continue
+            out.append((max(numbers, default=-1) + 1, pid))
+        return out
+
+    def kill_one() -> None:
+        deadline = time.time() + 150
+        while time.time() < deadline and not killed:
+            time.sleep(0.05)
+            mine = _own_trial_pids()
+            for done, pid in running():
+                # mid-run only: one killed as it reports its last episode is not retried
+                if 2 <= done <= 5 and pid in mine:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+                    break
+
+    killer = threading.Thread(target=kill_one, daemon=True)
+    killer.start()
+    runner.run_trials("auto")
+    killer.join(timeout=1)
+    assert killed, "no trial was killed: the test did not exercise the retry"
+    resumed = 0
+    with RunStore(runner.data_dir) as store:
+        for t in runner.trials():
+            assert t["run_status"] == "finished" and t["episodes"] == 10
+            starts = [e.data["start_episode"] for e in store.events_after(t["run_id"])
+                      if e.kind == "started"]  # fmt: skip
+            if len(starts) > 1:
+                resumed += 1
+                assert starts[0] == 0 and 0 < starts[-1] < 10
+                assert "resumed" in [e.kind for e in store.events_after(t["run_id"])]
+            plain = tmp_path / f"plain-{t['trial']}"
+            config = parse_config(runner.configs[t["trial"]])
+            train(config, data_dir=plain)
+            with RunStore(plain) as p:
+                (ref,) = p.list_runs()
+                mine = [
+                    (m.kind, m.episode, m.experiment, m.value) for m in store.metrics(t["run_id"])
+                ]
+                theirs = [(m.kind, m.episode, m.experiment, m.value) for m in p.metrics(ref.id)]
+            assert mine == theirs  # exact, across the kill
+    assert resumed == 1
+
+
+def test_search_command_refuses_a_bad_file_with_the_field_named(tmp_path, capsys):
+    import argparse
+
+    from flexrl_core.commands import EXIT_USAGE
+    from flexrl_core.search.commands import add_search
+
+    bad = tmp_path / "bad.toml"
+    text = tiny(tmp_path).read_text().replace("randint = [1, 3]", "randint = [1, 40]")  # 4 episodes
+    bad.write_text(text)
+    parser = argparse.ArgumentParser(prog="flexrl")
+    add_search(parser.add_subparsers())  # as flexrl_core/cli.py's COMMANDS registers it
+    args = parser.parse_args(["search", str(bad), "--seed", "2"])
+    args.data_dir = tmp_path / "data"
+    assert args.func(args) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "flexrl search: error: space.switch: range 1..40" in err
+    assert not (tmp_path / "data").exists()  # refused before anything ran
