@@ -94,13 +94,15 @@ def main() -> None:
         CheckpointChoice("latest", "latest", 1, 99),
     ]
     loaded = {tag: LoadedAgent(a) for tag, a in agents.items()}
-    viewer = FlexViewer(
+    flex = FlexViewer(
         lambda: [RunChoice("bench", "bench", E)],
         lambda run: choices,
         lambda run, tag: loaded[tag],
         lambda agent, e, seed: rollout_for(agent, e, seed, steps=200),
         port=0,
+        per_client=False,  # the shared view, driven by its methods (no browser)
     )
+    viewer = flex.shared
     results = []
 
     def record(case: str, threads: int, fn: Callable[[], object]) -> None:
@@ -113,7 +115,7 @@ def main() -> None:
 
     try:
         agent, views = agents["latest"], loaded["latest"].views  # views kept, as the cache does
-        plot = SurfacePlot(viewer.server, "/bench_plot", np.array([0.0, -5.0, 0.0]), 2.0)
+        plot = SurfacePlot(flex.server, "/bench_plot", np.array([0.0, -5.0, 0.0]), 2.0)
         surface = actor_surface(agent, 3, X, Y, "cart2/force", grid=GRID)
         every_experiment = np.zeros((E, GRID * GRID, agent.spec.n_observations), np.float32)
         for threads in (1, 2):
@@ -144,7 +146,7 @@ def main() -> None:
                     lambda: viewer.show_surface("critic", X, Y, "policy", grid=GRID),
                 )
     finally:
-        viewer.close()
+        flex.close()
     meta = {
         "python": platform.python_version(),
         "torch": torch.__version__,

@@ -366,3 +366,29 @@ def test_openapi_documents_the_inspection_views(runs):
     for view in ("coupling", "calibration"):
         get = paths[f"/api/runs/{{run_id}}/checkpoints/{{tag}}/{view}"]["get"]
         assert {"200", "404", "409", "422"} <= set(get["responses"])
+
+
+def test_the_coupling_curve_is_each_checkpoints_own_index_and_is_cached(runs):
+    """Issue 21 §1, the curve over checkpoints: one entry per stored checkpoint, oldest
+    first, each equal to that checkpoint's own /coupling; asked again, served from the
+    cache (nothing recomputed); errors as for one checkpoint."""
+    client, twin, dqn, _ = runs
+    params = {"experiment": 1, "starts": 2}
+    r = client.get(f"/api/runs/{twin['id']}/coupling", params=params)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    tags = [c["tag"] for c in client.get(f"/api/runs/{twin['id']}/checkpoints").json()]
+    assert [c["tag"] for c in body["checkpoints"]] == tags and len(tags) >= 2
+    episodes = [c["episode"] for c in body["checkpoints"]]
+    assert episodes == sorted(episodes)
+    for c, k in zip(body["checkpoints"], body["coupling"], strict=True):
+        one = client.get(f"/api/runs/{twin['id']}/checkpoints/{c['tag']}/coupling", params=params)
+        assert k["checkpoint"] == c["tag"] and k["stage"] == c["stage"]
+        np.testing.assert_allclose(k["index"], one.json()["index"], atol=1e-9)
+    again = client.get(f"/api/runs/{twin['id']}/coupling", params=params).json()
+    assert again["coupling"] == body["coupling"] and again["ms"] < 50  # cached
+    assert (
+        client.get(f"/api/runs/{twin['id']}/coupling", params={"experiment": 2}).status_code == 404
+    )
+    assert client.get(f"/api/runs/{dqn['id']}/coupling").status_code == 409
+    assert client.get("/api/runs/nope/coupling").status_code == 404

@@ -519,6 +519,13 @@ def test_the_form_shows_every_problem_at_once_at_its_field(lab, page):
     expect(page.locator('[aria-label="stage 2 pole/torque"]')).to_have_class(re.compile("invalid"))
     expect(page.locator('[aria-label="stage 1 pole/cos"]')).not_to_have_class(re.compile("invalid"))
     expect(page.locator('[data-field="experiments"]')).to_have_class(re.compile("invalid"))
+    # issue 21.5: a stage that controls nothing and also starts past the run's end shows both
+    start2 = page.locator('#curriculum tr[data-stage="2"] input[type=number]')
+    start_before = start2.input_value()
+    start2.fill("100000")
+    expect(row2).to_contain_text("starts at episode 100000")
+    expect(row2).to_contain_text("controls no action")
+    expect(start2).to_have_class(re.compile("invalid"))
     page.screenshot(path=str(SHOTS / "launch-errors.png"), full_page=True)
     # item 6: the rotated entry names stay below "States observed"; a help text cut at
     # two lines opens whole on a click
@@ -538,6 +545,7 @@ def test_the_form_shows_every_problem_at_once_at_its_field(lab, page):
     expect(row1).to_contain_text("closes pole/sin")
     expect(row2).to_contain_text("controls no action")
     page.fill('[data-field="experiments"]', "1")
+    start2.fill(start_before)
     page.check('[aria-label="stage 1 pole/sin"]')
     page.check('[aria-label="stage 2 pole/torque"]')
     expect(row1).to_be_hidden()

@@ -244,3 +244,120 @@ def test_page_nits_narrow_window_colours_keyboard_header_and_axes(lab, page):
         narrow.screenshot(path=str(ARTIFACTS / "page-800px.png"), full_page=True)
     finally:
         narrow.close()
+
+
+def test_reload_keeps_the_maze_tab_unticked_runs_and_a_launch_alone(lab, page):
+    """§5 reload: the Maze tab stays the Maze tab; a run the user unticked stays unticked
+    (an address with ``plot=`` and no id: nothing ticked); a new launch is shown alone,
+    not overlaid on the run that was ticked before, and stays so after a reload."""
+    from playwright.sync_api import expect
+
+    srv, _, ids = lab
+    pend, maze = ids["pend"], ids["maze"]
+    box = lambda rid: page.locator(f'.run[data-run="{rid}"] input[type=checkbox]')  # noqa: E731
+
+    page.goto(f"{srv.url}/?plot={maze}&run={maze}&tab=maze")
+    expect(page.locator("#maze-panels canvas").first).to_be_visible(timeout=20_000)
+    page.reload()
+    expect(page.locator("#maze-panels canvas").first).to_be_visible(timeout=20_000)
+    page.wait_for_timeout(3500)  # two polls of the run list: nothing moves the view
+    expect(page.locator("#tab-maze")).to_be_visible()
+    expect(page.locator("#tab-curves")).to_be_hidden()
+    assert "tab=maze" in page.url
+    page.screenshot(path=str(ARTIFACTS / "page-reload-maze.png"))
+
+    page.goto(f"{srv.url}/?plot={pend}&run={pend}&tab=curves")
+    expect(box(pend)).to_be_checked(timeout=20_000)
+    box(pend).uncheck()
+    page.wait_for_function("new URLSearchParams(location.search).get('plot') === ''")
+    page.reload()
+    expect(page.locator("#current-run")).to_contain_text(pend, timeout=20_000)
+    page.wait_for_timeout(3500)
+    expect(box(pend)).not_to_be_checked()
+    page.locator(f'.run[data-run="{maze}"] .run-name').click()  # inspecting ticks nothing
+    expect(page.locator("#current-run")).to_contain_text(maze)
+    expect(box(maze)).not_to_be_checked()
+
+    page.goto(f"{srv.url}/?plot={pend}&run={pend}&tab=launch")
+    expect(box(pend)).to_be_checked(timeout=20_000)
+    page.wait_for_selector("#preset option[value='maze-sarsa']", state="attached")
+    page.select_option("#preset", "maze-sarsa")
+    page.fill('[data-field="episodes"]', "4")
+    page.click("#launch")
+    expect(page.locator("#launch-status")).to_contain_text("launched run", timeout=20_000)
+    new = page.locator("#launch-status").inner_text().split("launched run ")[1].strip()
+    try:
+        expect(box(new)).to_be_checked(timeout=20_000)
+        expect(box(pend)).not_to_be_checked()
+        assert f"plot={new}&" in page.url or page.url.endswith(f"plot={new}")
+        page.reload()
+        expect(box(new)).to_be_checked(timeout=20_000)
+        page.wait_for_timeout(2000)
+        expect(box(pend)).not_to_be_checked()
+        expect(page.locator("#current-run")).to_contain_text(new)
+    finally:
+        srv.api("POST", f"/api/runs/{new}/cancel")
+
+
+def test_surfaces_redraw_during_a_drag_keep_axis_titles_and_coupling_curve(lab, page):
+    """§5: a slider dragged for 2 s redraws the surface while it moves (a throttle, not a
+    debounce that waited for the end), one redraw after a slider move is timed (printed);
+    the 3D view leaves room for its axis titles. §1: the coupling index as a curve over
+    the run's checkpoints, a point per checkpoint."""
+    from playwright.sync_api import expect
+
+    srv, _, ids = lab
+    pend = ids["pend"]
+    page.goto(f"{srv.url}/?plot={pend}&run={pend}&tab=surfaces")
+    plot = page.locator("#sf-plot")
+    page.wait_for_function("Number(document.querySelector('#sf-plot').dataset.draws) >= 1")
+    # the pendulum's two states are both on the axes: drag the grid's slider
+    expect(page.locator("#sf-grid")).to_be_visible()
+    before = int(plot.get_attribute("data-draws"))
+    during = page.evaluate(
+        """async () => {
+        const input = document.querySelector('#sf-grid');
+        const plot = document.querySelector('#sf-plot');
+        const lo = Number(input.min), hi = Number(input.max);
+        for (let i = 0; i < 66; i++) {  // 2 s of a drag, an input event every 30 ms
+            input.value = String(lo + ((hi - lo) * (i % 33)) / 33);
+            input.dispatchEvent(new Event('input', { bubbles: true }));
+            await new Promise((r) => setTimeout(r, 30));
+        }
+        return Number(plot.dataset.draws);
+    }"""
+    )
+    assert during - before >= 3, (before, during)  # redrawn while the slider moved
+    page.select_option("#sf-view", "surface")
+    page.wait_for_function(
+        "document.querySelector('#sf-plot')._fullLayout.scene"
+        " && document.querySelector('#sf-plot')._fullLayout.scene.camera.eye.x > 1.5"
+    )
+    margin = page.evaluate("document.querySelector('#sf-plot')._fullLayout.margin.l")
+    assert margin >= 20
+    page.wait_for_timeout(1500)
+    page.screenshot(path=str(ARTIFACTS / "page-surface-3d.png"))
+    page.select_option("#sf-view", "heatmap")
+    page.wait_for_timeout(1000)
+    one = """async () => {  // one slider move to the surface drawn, in the browser
+        const input = document.querySelector('#sf-grid');
+        const plot = document.querySelector('#sf-plot');
+        const n = Number(plot.dataset.draws), t = performance.now();
+        input.value = input.value === '41' ? '31' : '41';
+        input.dispatchEvent(new Event('input', { bubbles: true }));
+        while (Number(plot.dataset.draws) === n) await new Promise((r) => setTimeout(r, 2));
+        return performance.now() - t;
+    }"""
+    times = sorted(page.evaluate(one) for _ in range(7))
+    print(f"surface redraw after a slider move: median {times[3]:.0f} ms, all {times}")
+    assert times[3] < 2000
+
+    total = len(srv.api("GET", f"/api/runs/{pend}/checkpoints").json())
+    page.click("#cp-compute")
+    page.wait_for_function(
+        f"Number(document.querySelector('#cp-curve').dataset.points) === {total}",
+        timeout=60_000,
+    )
+    expect(page.locator("#cp-info")).to_contain_text(f"curve over {total} checkpoints")
+    page.locator("#cp-curve").scroll_into_view_if_needed()
+    page.screenshot(path=str(ARTIFACTS / "page-coupling-curve.png"), full_page=True)

@@ -367,6 +367,28 @@ def test_checkpoint_switch_redraws_the_surface(viewer, runs):
     assert viewer.plots[0].labels["title"].text.startswith("end of stage 0")
 
 
+def test_an_angle_has_one_slider_setting_its_cos_and_sin(viewer, runs):
+    """Issue 21.5: as on the page, a declared angle has one slider in [-π, π]; its cos
+    and sin sliders are hidden and follow it (shown, instead, when one is on an axis)."""
+    _, ids = runs
+    viewer.load(ids["two_cartpoles"], checkpoint="latest", seed=0)
+    g = viewer.gui
+    viewer.show_surface("actor", "cart1/x", "cart1/x_vel", "cart1/force")
+    angle = g.angle_sliders["cart2/pole_angle"]
+    assert angle.visible and angle.min == pytest.approx(-3.14)
+    assert not g.entry_sliders["cart2/pole_cos"].visible
+    assert not g.entry_sliders["cart2/pole_sin"].visible
+    viewer.show_surface(fixed={"cart2/pole_cos": 0.6, "cart2/pole_sin": 0.8})
+    assert angle.value == pytest.approx(np.arctan2(0.8, 0.6), abs=0.01)
+    viewer.panel._set_angle("cart2/pole_angle", 2.0)  # what a drag of it does
+    assert g.entry_sliders["cart2/pole_cos"].value == pytest.approx(np.cos(2.0), abs=0.01)
+    assert g.entry_sliders["cart2/pole_sin"].value == pytest.approx(np.sin(2.0), abs=0.01)
+    viewer.show_surface("actor", "cart2/pole_cos", "cart1/x", "cart1/force")
+    assert not g.angle_sliders["cart2/pole_angle"].visible
+    assert g.entry_sliders["cart2/pole_sin"].visible
+    assert g.angle_sliders["cart1/pole_angle"].visible
+
+
 def test_use_current_frame_state(viewer, runs):
     _, ids = runs
     (replay,) = viewer.load(ids["reacher"], checkpoint="latest", seed=1)

@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import itertools
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -145,6 +146,67 @@ def test_each_client_has_its_own_session_following_its_url(flex, store):
         finally:
             await a.close()
             await b.close()
+
+    asyncio.run(scenario())
+    wait(lambda: not flex.sessions, 10, "every session to close")
+
+
+def test_following_the_dashboard_updates_the_session_in_place(flex, store):
+    """Issue 21.5: the dashboard's selection moves (``follow_tab``, what ``POST
+    /api/viewer/follow`` calls): the same client's session loads it in place, keeping the
+    compare mode, playback position, playing, ghosts and, on the same run, the camera;
+    a page's iframe that reconnects is shown the newest selection, not its URL's."""
+    _, cartpoles, reacher = store
+    base = f"ws://127.0.0.1:{flex.port}"
+    tags = [c.tag for c in flex.sources.list_checkpoints(cartpoles)]
+    other = next(t for t in tags if t not in ("latest", "stage-0-end"))
+
+    def loaded(s, first) -> bool:  # the status is the last thing a load writes
+        return s.replays is not first and "Loading" not in s.gui.status.content
+
+    async def scenario():
+        url = f"{base}/?run={cartpoles}&checkpoint=latest&compare=stage-0-end&tab=page-1"
+        ws = await viser_client(url)
+        try:
+            (s,) = await asyncio.to_thread(flex.wait_for_session, 1)
+            await asyncio.to_thread(wait, lambda: len(s.replays) == 2, 60, "the load")
+            assert flex.tab_session("page-1") is s
+            await asyncio.to_thread(s.set_ghosts, True, 5)
+            await asyncio.to_thread(s.set_frame, 17)
+            s.client.camera.position = (4.0, -6.0, 2.5)  # the user turned the camera
+            camera = np.array(s.client.camera.position)
+            first = s.replays
+
+            assert await asyncio.to_thread(flex.follow_tab, "page-1", cartpoles, other)
+            await asyncio.to_thread(
+                wait, lambda: loaded(s, first) and len(s.replays) == 2, 60, "the follow"
+            )
+            assert sorted(r.checkpoint.tag for r in s.replays) == sorted(["stage-0-end", other])
+            assert s.replays[s.primary].checkpoint.tag == other and s.gui.compare.value
+            assert s.last_error is None, s.last_error
+            assert s.frame == 17 and not s.playing  # the same step shown
+            assert s.replay_scene.ghost_handles and s.gui.ghosts.value
+            assert np.allclose(s.client.camera.position, camera)  # the same run: kept
+            assert list(flex.sessions.values()) == [s]  # the same client, no reload
+
+            second = s.replays
+            await asyncio.to_thread(s.play)  # playing, it goes on playing
+            await asyncio.to_thread(flex.follow_tab, "page-1", reacher, "latest")
+            await asyncio.to_thread(wait, lambda: loaded(s, second), 60, "the other run")
+            assert s.replays[0].run_id == reacher
+            assert [r.checkpoint.tag for r in s.replays] == ["stage-0-end", "latest"]
+            assert s.replay_scene.ghost_handles and s.playing
+            assert not flex.follow_tab("no-such-page", reacher)  # no session: remembered only
+        finally:
+            await ws.close()
+        # the page's iframe reconnects with its first URL: it is shown the newest selection
+        ws = await viser_client(url)
+        try:
+            (s,) = await asyncio.to_thread(flex.wait_for_session, 1)
+            await asyncio.to_thread(wait, lambda: len(s.replays) == 2, 60, "the reload")
+            assert s.replays[0].run_id == reacher
+        finally:
+            await ws.close()
 
     asyncio.run(scenario())
     wait(lambda: not flex.sessions, 10, "every session to close")
@@ -373,6 +435,24 @@ def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
             assert reacher in frame.locator("body").inner_text(timeout=120_000)
             time.sleep(4)
             _shot(dash, ARTIFACTS / "viewer-dashboard.png")
+            # the dashboard inspects another run: the same iframe document (not reloaded)
+            # shows it, its viewer session updated in place (issue 21.5)
+            dash.evaluate("document.querySelector('#viewer-frame').contentWindow.__kept = 1")
+            dash.locator(f"#runs li:has-text('{cartpoles}')").first.click()
+            dash.wait_for_function(
+                "document.querySelector('#viewer-frame').dataset.followed === 'true'",
+                timeout=30_000,
+            )
+            status = re.compile(rf"Run\s+{cartpoles}\s*, experiment")  # the panel's status
+            wait(
+                lambda: status.search(frame.locator("body").inner_text(timeout=120_000)),
+                150,
+                "the iframe to follow the cartpoles",
+            )
+            assert dash.locator("#viewer-frame").get_attribute("src") == src
+            kept = "document.querySelector('#viewer-frame').contentWindow.__kept"
+            assert dash.evaluate(kept) == 1
+            _shot(dash, ARTIFACTS / "viewer-dashboard-followed.png")
             # the other client kept its own run and its compare view
             text = tab.locator("body").inner_text(timeout=120_000)
             assert cartpoles in text and reacher not in text.split("Refresh runs")[0]

@@ -18,6 +18,7 @@ from typing import Annotated
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Query
+from pydantic import BaseModel, Field
 
 from flexrl_app.agents import LoadedAgent
 from flexrl_app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error, loaded_agent
@@ -426,3 +427,59 @@ def calibration(
         note=note,
         ms=(time.perf_counter() - t0) * 1e3,
     )
+
+
+class CouplingCurveOut(BaseModel):
+    """The coupling index at every checkpoint of a run, oldest first (issue 21 §1: the
+    curve over checkpoints); ``coupling[i]`` is ``checkpoints[i]``'s."""
+
+    run_id: str
+    checkpoints: list[CheckpointOut]
+    coupling: list[CouplingOut]
+    ms: float = Field(description="server time for the checkpoints not cached yet, ms")
+
+
+_curve_cache: OrderedDict[tuple, CouplingOut] = OrderedDict()
+_curve_lock = threading.Lock()
+CURVE_CACHED = 512
+"""Coupling answers kept, keyed by checkpoint file (SHA-256) and query: a checkpoint's
+index is computed once, a rolling ``latest`` again when it moves on."""
+
+
+@router.get("/{run_id}/coupling", response_model=CouplingCurveOut, responses=NO_ACTOR_CRITIC)
+def coupling_curve(
+    run: RunDep,
+    store: StoreDep,
+    agents: AgentsDep,
+    experiment: Annotated[int, Query(ge=0, description="which experiment's networks")] = 0,
+    groups: Annotated[GroupBy, Query(description="state groups: the columns")] = "curriculum",
+    network: Annotated[Network, Query(description="actor: ∂π/∂s; critic: ∂²Q/∂a∂s")] = "actor",
+    weighting: Annotated[
+        Weighting, Query(description="raw derivatives, or times each entry's spread")
+    ] = "raw",
+    starts: Starts = 3,
+) -> CouplingCurveOut:
+    """The coupling index (as ``…/checkpoints/{tag}/coupling``) of every checkpoint of
+    the run, each computed once per checkpoint file and query and cached."""
+    _check_experiment(run, experiment, ["query", "experiment"])
+    t0 = time.perf_counter()
+    shown, out = [], []
+    for c in store.checkpoints(run.id):
+        key = (run.id, c.sha256, experiment, groups, network, weighting, starts)
+        with _curve_lock:
+            hit = _curve_cache.get(key)
+        if hit is None:
+            try:
+                hit = coupling(run, c.tag, agents, experiment, groups, network, weighting, starts)
+            except HTTPException as exc:
+                if exc.status_code == 404:  # replaced or pruned meanwhile (eval-*)
+                    continue
+                raise
+            with _curve_lock:
+                _curve_cache[key] = hit
+                while len(_curve_cache) > CURVE_CACHED:
+                    _curve_cache.popitem(last=False)
+        shown.append(checkpoint_out(c))
+        out.append(hit.model_copy(update={"checkpoint": c.tag}))
+    ms = (time.perf_counter() - t0) * 1e3
+    return CouplingCurveOut(run_id=run.id, checkpoints=shown, coupling=out, ms=ms)

@@ -101,6 +101,28 @@ def config_problems(body: dict[str, Any]) -> list[dict[str, Any]]:
                 ]
             )
     add(_stage_problems(body))
+    if "episodes" not in bad:
+        add(_start_problems(body))
+    return out
+
+
+def _start_problems(body: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every stage that starts at or past the run's end, with the config's own message
+    (``ExperimentConfig._check_against_task`` checks it only for the last stage, and only
+    once the curriculum built: a stage that also closes an entry hid it, issue 21.5)."""
+    stages = body.get("curriculum")
+    episodes = body.get("episodes", ExperimentConfig.model_fields["episodes"].default)
+    if not isinstance(stages, list) or isinstance(episodes, bool) or not isinstance(episodes, int):
+        return []
+    out = []
+    for k, stage in enumerate(stages):
+        start = stage.get("start_episode") if isinstance(stage, dict) else None
+        if isinstance(start, int) and not isinstance(start, bool) and start >= episodes > 0:
+            msg = (
+                f"curriculum stage {k} starts at episode {start} but the run has only "
+                f"{episodes} episodes"
+            )
+            out.append({"loc": ["body", "curriculum", k], "msg": msg, "type": "value_error"})
     return out
 
 

@@ -5,15 +5,18 @@ records they return. :func:`store_sources` makes the listing functions from a ru
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future
 from typing import NamedTuple
 
 from flexrl_app.agents import LoadedAgent
 from flexrl_app.labels import checkpoint_label
 from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.evaluation import Rollout
+from flexrl_core.inspection import experiment_view
 from flexrl_core.store import RunStore
 
 
@@ -48,7 +51,15 @@ class Replay(NamedTuple):
 ListRuns = Callable[[], Sequence[RunChoice]]
 ListCheckpoints = Callable[[str], Sequence[CheckpointChoice]]
 LoadAgent = Callable[[str, str], LoadedAgent]
-RolloutFn = Callable[[DDPGAgent, int, int], Rollout]
+RolloutFn = Callable[..., Rollout]
+"""``(agent, experiment, seed)`` -> the recorded rollout; the default, ``rollout_for``, also
+takes ``steps=`` (the first steps only), which is what makes previews possible."""
+
+PREVIEW_STEPS = 100
+"""Steps of a rollout recorded first and shown at once, while the whole episode (1000 steps
+on the cartpoles: 3-8 s of CPU) is recorded in the background and then swapped in place
+(issue 21.5: a replay ready in <= 5 s). A deterministic policy from the same start: the
+preview is exactly the whole episode's first steps."""
 
 
 def store_sources(store: RunStore) -> tuple[ListRuns, ListCheckpoints]:
@@ -84,26 +95,89 @@ class Sources:
         load_agent: LoadAgent,
         rollout: RolloutFn,
         keep: int = 6,
+        preview_steps: int | None = None,
     ) -> None:
         self.list_runs, self.list_checkpoints = list_runs, list_checkpoints
         self.load_agent, self._rollout, self.keep = load_agent, rollout, keep
+        self.preview_steps = preview_steps
+        """Record this many steps first (see :data:`PREVIEW_STEPS`); ``None``: no previews
+        (an injected rollout function need not take ``steps=``)."""
         self._rollouts: OrderedDict[tuple, Rollout] = OrderedDict()
+        self._recording: dict[tuple, Future] = {}  # whole rollouts being recorded now
         self._lock = threading.Lock()
 
-    def recorded(
+    def cached(self, run_id: str, ck: CheckpointChoice, e: int, seed: int) -> Rollout | None:
+        """The whole rollout, if it was recorded already."""
+        key = (run_id, ck.tag, ck.episode, e, seed)
+        with self._lock:
+            hit = self._rollouts.get(key)
+            if hit is not None:
+                self._rollouts.move_to_end(key)
+            return hit
+
+    def preview(
         self, run_id: str, ck: CheckpointChoice, agent: DDPGAgent, e: int, seed: int
+    ) -> Rollout | None:
+        """The first :attr:`preview_steps` of the rollout, when previews are on, the
+        whole one is not recorded yet and is longer. The caller holds the agent's lock."""
+        steps = self.preview_steps
+        if steps is None or steps >= agent.config.episode_length():
+            return None
+        if self.cached(run_id, ck, e, seed) is not None:
+            return None
+        return self._rollout(agent, e, seed, steps=steps)  # type: ignore[no-any-return]
+
+    def recorded(
+        self,
+        run_id: str,
+        ck: CheckpointChoice,
+        agent: DDPGAgent,
+        e: int,
+        seed: int,
+        view: DDPGAgent | None = None,
     ) -> Rollout:
         """The rollout of ``agent`` (experiment ``e``, start ``seed``), recorded once.
-        The caller holds the agent's lock."""
+        The caller holds the agent's lock, or passes ``view``: a one-experiment copy of
+        experiment ``e`` (``experiment_view``) that is rolled out instead, no lock held."""
         key = (run_id, ck.tag, ck.episode, e, seed)
         with self._lock:
             hit = self._rollouts.get(key)
             if hit is not None:
                 self._rollouts.move_to_end(key)
                 return hit
-        rollout = self._rollout(agent, e, seed)
+            running = self._recording.get(key)  # another session records it now: wait
+            if running is None:
+                self._recording[key] = mine = Future()
+        if running is not None:
+            return running.result()
+        try:
+            if view is None:
+                rollout = self._rollout(agent, e, seed)
+            else:
+                rollout = dataclasses.replace(self._rollout(view, 0, seed), experiment=e)
+        except BaseException as exc:
+            with self._lock:
+                del self._recording[key]
+            mine.set_exception(exc)
+            raise
         with self._lock:
             self._rollouts[key] = rollout
             while len(self._rollouts) > self.keep:
                 self._rollouts.popitem(last=False)
+            del self._recording[key]
+        mine.set_result(rollout)
         return rollout
+
+    def record_whole(
+        self, replays: Sequence[Replay], previews: Sequence[int]
+    ) -> dict[int, Rollout]:
+        """The whole rollouts of ``replays[k]`` for k in ``previews`` (shown as previews),
+        each on a private one-experiment copy of its agent: the agent's lock is held only
+        to copy it, so surfaces and the API are not kept waiting by the recording."""
+        whole = {}
+        for k in previews:
+            r = replays[k]
+            with r.loaded.lock:
+                view = experiment_view(r.agent, r.experiment)
+            whole[k] = self.recorded(r.run_id, r.checkpoint, r.agent, r.experiment, r.seed, view)
+        return whole

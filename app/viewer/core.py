@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ from flexrl_app.agents import AgentCache
 from flexrl_app.settings import DEFAULT_HOST
 from flexrl_app.settings import DEFAULT_VIEWER_PORT as DEFAULT_PORT
 from flexrl_app.viewer.choices import (
+    PREVIEW_STEPS,
     ListCheckpoints,
     ListRuns,
     LoadAgent,
@@ -45,6 +47,17 @@ from flexrl_app.viewer.session import ViewerSession
 from flexrl_core.inspection import rollout_for
 
 ROLLOUTS_KEPT = 6  # a compare view needs two; agents are the injected cache's
+TABS_KEPT = 64  # dashboard pages whose latest selection is remembered (for reconnects)
+
+
+def warm_up() -> None:
+    """What the first replay would otherwise wait for: torch's first optimiser (every
+    agent builds its Adams) imports ``torch._dynamo``, 4 s on an idle 2-core machine and
+    12 s on a loaded one, measured by ``benchmarks/viewer_ready.py``'s cold start. Run
+    beside the server's start-up; a load that comes first waits on the same import."""
+    import torch
+
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
 
 
 class FlexViewer:
@@ -76,16 +89,22 @@ class FlexViewer:
         per_client: bool = True,
         on_close: Callable[[], None] | None = None,
     ) -> None:
-        self.sources = Sources(list_runs, list_checkpoints, load_agent, rollout, ROLLOUTS_KEPT)
+        previews = PREVIEW_STEPS if rollout is rollout_for else None  # it takes steps=
+        self.sources = Sources(
+            list_runs, list_checkpoints, load_agent, rollout, ROLLOUTS_KEPT, previews
+        )
         self.per_client = per_client
         self._on_close = on_close
         self._lock = threading.Lock()
         self._sessions: dict[int, ViewerSession] = {}
+        self._tabs: dict[str, int] = {}  # dashboard tab key -> its iframe's client id
+        self._wanted: OrderedDict[str, dict[str, Any]] = OrderedDict()  # tab -> last follow
         self._shared: ViewerSession | None = None
         # viser's own default host is 0.0.0.0: always pass one
         self.server = viser.ViserServer(host=host, port=port, label=label, verbose=verbose)
         self.host = host
         self.port = self.server.get_port()  # viser takes the next free port if it is busy
+        threading.Thread(target=warm_up, name="flexrl-viewer-warm-up", daemon=True).start()
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 
@@ -167,14 +186,48 @@ class FlexViewer:
                 raise TimeoutError(f"{len(sessions)} of {count} viewer clients connected")
             time.sleep(0.05)
 
+    def follow_tab(
+        self,
+        tab: str,
+        run_id: str,
+        checkpoint: str | None = None,
+        experiment: int | None = None,
+    ) -> bool:
+        """Show ``run_id`` at ``checkpoint`` in the session of the dashboard page ``tab``
+        (the key in its iframe's websocket URL), in place: its compare mode, playback
+        position, ghosts and camera stay (``ViewerSession.follow(keep=True)``). Whether a
+        connected session took it; either way it is remembered, and an iframe of that
+        page that (re)connects later is shown it instead of its URL's older selection."""
+        wanted = {"run_id": run_id, "checkpoint": checkpoint}
+        with self._lock:
+            self._wanted[tab] = wanted
+            self._wanted.move_to_end(tab)
+            while len(self._wanted) > TABS_KEPT:
+                self._wanted.popitem(last=False)
+            session = self._sessions.get(self._tabs.get(tab, -1))
+        if session is None:
+            return False
+        session.follow(run_id, checkpoint, experiment=experiment, keep=True)
+        return True
+
+    def tab_session(self, tab: str) -> ViewerSession | None:
+        """The connected session of the dashboard page ``tab``, if any."""
+        with self._lock:
+            return self._sessions.get(self._tabs.get(tab, -1))
+
     def _on_connect(self, client: viser.ClientHandle) -> None:
         if not self.per_client:
             self.shared.refresh_runs()  # a new tab sees the run list as it is now
             return
         session = ViewerSession(client, self.sources)
+        wanted, tab = follow_request(self.server, client.client_id)
         with self._lock:
             self._sessions[client.client_id] = session
-        wanted = follow_request(self.server, client.client_id)
+            if tab is not None:
+                self._tabs[tab] = client.client_id
+                newer = self._wanted.get(tab)  # followed in place since the URL was made
+                if newer is not None and isinstance(wanted, dict):
+                    wanted = {**wanted, **newer}
         if isinstance(wanted, str):
             session.gui.status.content = f"**Error:** {wanted}"
         elif wanted is not None:
@@ -183,6 +236,8 @@ class FlexViewer:
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             session = self._sessions.pop(client.client_id, None)
+            for tab in [t for t, c in self._tabs.items() if c == client.client_id]:
+                del self._tabs[tab]
         if session is not None:
             session.close()
 

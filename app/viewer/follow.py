@@ -2,10 +2,13 @@
 
 The dashboard embeds the viewer in an iframe whose URL names the websocket to use
 (viser's client reads ``?websocket=`` from its own URL and connects there verbatim), and
-that websocket URL carries the selection: ``…/viewer/ws?run=ID&checkpoint=TAG``. A new
-session reads the query of its connection's handshake and loads what it names; when the
-dashboard's selection changes, the page points the iframe at a new URL (a new client, a
-new session). Plain functions; viser only through the server handed in.
+that websocket URL carries the selection: ``…/viewer/ws?run=ID&checkpoint=TAG&tab=KEY``. A
+new session reads the query of its connection's handshake and loads what it names. The
+``tab`` key names the dashboard page the iframe belongs to: when the dashboard's selection
+changes, the page asks the viewer (``POST /api/viewer/follow``) to show it in that tab's
+running session (``FlexViewer.follow_tab``), so the viewer keeps its compare mode,
+playback position, ghosts and camera (issue 21.5) instead of a reloaded iframe losing them.
+Plain functions; viser only through the server handed in.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from urllib.parse import parse_qs, urlsplit
 _RUN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")  # as flexrl_app.deps.RUN_ID_PATTERN
 _TAG = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")  # as flexrl_app.deps.TAG_PATTERN
 _INT = re.compile(r"^[0-9]{1,6}$")
+TAB = re.compile(r"^[A-Za-z0-9_-]{1,64}$")  # the key a dashboard page gives its iframe
 
 
 def parse_follow(path: str) -> dict[str, Any] | None:
@@ -46,6 +50,13 @@ def parse_follow(path: str) -> dict[str, Any] | None:
     }
 
 
+def parse_tab(path: str) -> str | None:
+    """The dashboard tab key in a request path (``?tab=KEY``), ``None`` when absent or
+    malformed (a key is only an address for later follows, never shown)."""
+    values = parse_qs(urlsplit(path).query).get("tab")
+    return values[-1] if values and TAB.match(values[-1]) else None
+
+
 def handshake_path(server: Any, client_id: int) -> str | None:
     """The path and query of a connected client's websocket handshake.
 
@@ -60,12 +71,13 @@ def handshake_path(server: Any, client_id: int) -> str | None:
         return None
 
 
-def follow_request(server: Any, client_id: int) -> dict[str, Any] | str | None:
-    """What the client's URL asks for (a dict), an error to show (a str), or None."""
+def follow_request(server: Any, client_id: int) -> tuple[dict[str, Any] | str | None, str | None]:
+    """What the client's URL asks for (a dict), an error to show (a str), or None; and the
+    dashboard tab key it carries, if any."""
     path = handshake_path(server, client_id)
     if path is None:
-        return None
+        return None, None
     try:
-        return parse_follow(path)
+        return parse_follow(path), parse_tab(path)
     except ValueError as exc:
-        return str(exc)
+        return str(exc), parse_tab(path)

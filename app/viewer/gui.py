@@ -20,6 +20,10 @@ class Gui:
 
     def __init__(self) -> None:
         self.entry_sliders: dict[str, viser.GuiSliderHandle] = {}
+        # one slider per declared angle (TaskSpec.angles), setting its cos and sin entries'
+        # (hidden) sliders, as the page's one angle slider does (issue 21.5)
+        self.angle_sliders: dict[str, viser.GuiSliderHandle] = {}
+        self.angle_pairs: dict[str, tuple[str, str]] = {}  # angle -> (cos, sin) entries
         self.entries_folder: viser.GuiFolderHandle | None = None
         self.entries_spec: str | None = None
 

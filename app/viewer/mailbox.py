@@ -18,7 +18,7 @@ from typing import Any
 class LatestWins:
     """Pending requests by kind; posting a kind replaces (cancels) its pending request."""
 
-    ORDER = ("load", "playback", "ghosts", "surface", "frame")
+    ORDER = ("load", "extend", "playback", "ghosts", "surface", "frame")
     """The order one batch runs in: a load before what follows it."""
 
     def __init__(self) -> None:

@@ -205,6 +205,18 @@ class ReplayScene:
         self.frame = t
         return t
 
+    def replace_rollouts(self, rollouts: Sequence[Rollout]) -> None:
+        """The copies' rollouts replaced by longer recordings of the same episodes (the
+        whole episode after its preview): same models, layout and labels; the ghosts are
+        rebuilt when next shown."""
+        if len(rollouts) != len(self.copies):
+            raise ValueError(f"{len(self.copies)} copies, {len(rollouts)} rollouts")
+        for c, r in zip(self.copies, rollouts, strict=True):
+            if r.qpos.shape[1] != c.rollout.qpos.shape[1]:
+                raise ValueError(f"{r.task}: not a recording of the same model")
+            c.rollout = r
+        self._remove_ghosts()
+
     # -- ghosts ---------------------------------------------------------------------------
     def show_ghosts(self, visible: bool, every: int = GHOST_EVERY) -> None:
         every = max(1, int(every))

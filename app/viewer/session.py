@@ -12,6 +12,7 @@ methods post the same requests and wait, so tests drive a session without a brow
 from __future__ import annotations
 
 import contextlib
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -32,6 +33,7 @@ from flexrl_app.viewer.scene import (
     surface_row,
 )
 from flexrl_app.viewer.surfaces import CRITIC_CHOSEN, CRITIC_POLICY, SurfacePanel
+from flexrl_core.evaluation import Rollout
 from flexrl_core.inspection import Surface
 from flexrl_core.tasks.base import TaskSpec
 
@@ -49,8 +51,9 @@ class ViewerSession:
         self.primary = 0  # index in ``replays`` of the checkpoint chosen (not compared)
         self.replay_scene: ReplayScene | None = None
         self.last_error: str | None = None
-        self._camera_box: np.ndarray | None = None
+        self._camera_key: tuple | None = None
         self._frame = 0
+        self._asked_frame = 0
         self.clock = PlaybackClock()
         self.gui = build_gui(target)
         self.panel = SurfacePanel(target, self.gui, self._on_entry_slider)
@@ -112,19 +115,39 @@ class ViewerSession:
         run_id: str,
         checkpoint: str | None = None,
         compare: str | None = None,
-        experiment: int = 0,
-        seed: int = 0,
+        experiment: int | None = None,
+        seed: int | None = None,
+        keep: bool = False,
     ) -> None:
-        """Show what the dashboard inspects: choose it in the panel and post its load
-        (not waited for; an unknown run or checkpoint is reported in the status)."""
+        """Show what the dashboard inspects: choose it in the panel, post its load (not
+        waited for; errors go to the status). ``keep`` (the selection moved, issue 21.5):
+        in place, keeping compare mode (the same compared checkpoint on the same run, else
+        the end of stage 0), experiment and seed (``None``: the shown ones on the same run,
+        else 0), ghosts, playback and camera (``_show``)."""
         run = next((r for r in self._runs.values() if r.id == run_id), None)
+        if run is None:  # launched since this session listed the runs
+            self.refresh_runs()
+            run = next((r for r in self._runs.values() if r.id == run_id), None)
         if run is None:
             self.gui.status.content = error_markdown(ValueError(f"no run {run_id!r}"))
             return
-        self.gui.run.value = run.label
-        self._on_run_chosen()
-        self.gui.status.content = f"Loading `{run_id}` (the dashboard's selection) …"
-        self._post("load", lambda: self._do_load(run_id, experiment, checkpoint, seed, compare))
+        g = self.gui
+        shown = self._runs.get(g.run.value)
+        same_run = shown is not None and shown.id == run_id and bool(self.replays)
+        if keep and g.compare.value and compare is None:
+            chosen = self._checkpoints.get(g.compare_with.value)
+            compare = chosen.tag if same_run and chosen is not None else "stage-0-end"
+        e = experiment if experiment is not None else int(g.experiment.value) * same_run
+        s = seed if seed is not None else int(g.seed.value) * same_run
+        g.run.value = run.label
+        self._on_run_chosen()  # the run's checkpoints as they are now
+        tags = {c.tag for c in self._checkpoints.values()}
+        if compare is not None and compare not in tags:
+            compare = None  # e.g. a one-stage run has no end of stage 0
+        if keep and checkpoint not in tags:
+            checkpoint = None  # the page's list not refreshed yet for the new run: newest
+        g.status.content = f"Loading `{run_id}` (the dashboard's selection) …"
+        self._post("load", lambda: self._do_load(run_id, e, checkpoint, s, compare))
 
     def set_frame(self, t: int, timeout: float = 30.0) -> int:
         return self._mail.call("frame", lambda: self._show_frame(t), timeout)
@@ -279,22 +302,63 @@ class ViewerSession:
                 raise ValueError(f"run {run_id} has no checkpoint {compare!r} to compare with")
             shown.append(by_tag[compare])
         shown.sort(key=lambda c: (c.episode, c.tag == "latest"))  # earlier stage in front
-        replays = []
+        replays, previews = [], []
         for ck in shown:
             loaded = self.sources.load_agent(run_id, ck.tag)
             agent = loaded.agent
             if not 0 <= experiment < agent.E:
                 raise ValueError(f"experiment must be in [0, {agent.E}), got {experiment}")
             with loaded.lock:  # the API may evaluate the same cached agent meanwhile
-                rollout = self.sources.recorded(run_id, ck, agent, experiment, seed)
+                rollout = self.sources.preview(run_id, ck, agent, experiment, seed)
+                if rollout is None:
+                    rollout = self.sources.recorded(run_id, ck, agent, experiment, seed)
+                else:
+                    previews.append(len(replays))
             replays.append(Replay(run_id, ck, experiment, seed, loaded, rollout))
         self._show(replays, shown.index(primary))
         self._reflect_load(run_id, experiment, primary, seed, compare)
+        if previews:  # the whole episodes, recorded beside the worker, then swapped in
+            n = len(replays[previews[0]].rollout.rewards)
+            self.gui.status.content += f"\n\n*Recording the episode: {n} steps shown so far.*"
+            threading.Thread(
+                target=self._record_whole, args=(replays, previews), daemon=True
+            ).start()
         return replays
 
+    def _record_whole(self, replays: list[Replay], previews: list[int]) -> None:
+        """Beside the worker: the previews' whole rollouts, then swapped in by the worker."""
+        try:
+            whole = self.sources.record_whole(replays, previews)
+        except Exception as exc:
+            self._report_error(exc)
+            return
+        self._post("extend", lambda: self._extend(replays, whole))
+
+    def _extend(self, replays: list[Replay], whole: dict[int, Rollout]) -> None:
+        """The whole rollouts in place of the previews (nothing if another load came)."""
+        if self.replays is not replays:
+            return
+        self.replays = [
+            r._replace(rollout=whole[k]) if k in whole else r for k, r in enumerate(replays)
+        ]
+        g = self.gui
+        if self.replay_scene is not None:
+            self.replay_scene.replace_rollouts([r.rollout for r in self.replays])
+            frames = self.replay_scene.frames
+        else:
+            frames = len(self.replays[0].rollout.states)
+        g.timeline.max = max(1, frames - 1)
+        self._apply_ghosts()
+        if not self.clock.playing and self._asked_frame > self._frame:
+            self._show_frame(min(self._asked_frame, frames - 1))
+        g.readout.content = readout_html(self.replays, self.primary, self._frame)
+        g.status.content = status_markdown(self.replays, self.primary, bool(self.replay_scene))
+
     def _show(self, replays: list[Replay], primary: int) -> None:
-        """Replace the scene: models, ghosts, surfaces, GUI ranges, camera."""
-        if self.clock.playing:
+        """Replace the scene: models, ghosts, surfaces, GUI ranges, camera. The frame shown
+        stays (clipped to the new rollout), and playback goes on if it was playing."""
+        was_playing = self.clock.playing
+        if was_playing:
             self._set_playing(False)
         if self.replay_scene is not None:
             self.replay_scene.remove()
@@ -317,11 +381,12 @@ class ViewerSession:
         for o in origins:  # the difference plot's place too: ticking it keeps the view
             lo = np.minimum(lo, o)
             hi = np.maximum(hi, o + np.array([size * 1.3, size, size / 2]))
-        self._set_camera(lo, hi)
+        self._set_camera(lo, hi, (tuple(r.rollout.task for r in replays), replays[0].run_id))
         self.panel.sync_sliders(replays[0].agent.spec, replays)
         frames = self.replay_scene.frames if self.replay_scene else len(rollouts[0].states)
         g = self.gui
         g.timeline.max = max(1, frames - 1)
+        self._asked_frame = self._frame  # back to it once a preview's whole episode is in
         self._frame = min(self._frame, frames - 1)
         g.timeline.disabled = False
         g.play.disabled = self.replay_scene is None
@@ -329,15 +394,17 @@ class ViewerSession:
         self._show_frame(self._frame)  # draws the surfaces too when they follow the frame
         if g.show_surface.value and not g.follow_frame.value:
             self._draw_surfaces()
+        if was_playing and self.replay_scene is not None:
+            self._set_playing(True)
         g.status.content = status_markdown(replays, primary, self.replay_scene is not None)
 
-    def _set_camera(self, lo: np.ndarray, hi: np.ndarray) -> None:
-        """Frame the scene, unless it has the same layout as before (switching checkpoints
-        keeps the user's camera)."""
-        box = np.concatenate([lo, hi])
-        if self._camera_box is not None and np.allclose(box, self._camera_box, atol=1e-6):
+    def _set_camera(self, lo: np.ndarray, hi: np.ndarray, layout: tuple) -> None:
+        """Frame the scene, unless it has the same layout as before: the same run and the
+        same number of copies of the same tasks (switching checkpoints, or following the
+        dashboard to another checkpoint, keeps the user's camera)."""
+        if layout == self._camera_key:
             return
-        self._camera_box = box
+        self._camera_key = layout
         position, look_at = camera_for(lo, hi)
         if self.client is not None:  # this browser's camera only
             cameras = [self.client.camera]

@@ -6,6 +6,7 @@ sliders move. Runs on the viewer's worker thread only; the numbers come from
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 
@@ -134,7 +135,10 @@ class SurfacePanel:
             if g.entries_spec != spec.name:
                 self._rebuild_sliders(spec, ranges)
             else:
+                components = {n for pair in spec.angles.values() for n in pair}
                 for name, slider in g.entry_sliders.items():
+                    if name in components:
+                        continue  # cos and sin: [-1, 1] always (their angle sets them)
                     lo, hi, step = nice_range(*ranges[name])
                     slider.min, slider.max, slider.step = lo, hi, step
                     slider.precision = step_digits(step)
@@ -145,30 +149,84 @@ class SurfacePanel:
         for name, slider in g.entry_sliders.items():
             is_action = name in spec.action_names
             slider.disabled = name in axes or (is_action and not chosen)
+        for angle, handle in g.angle_sliders.items():
+            on_axis = any(n in axes for n in spec.angles[angle])
+            handle.visible = not on_axis  # else its other component's own slider
+            for n in spec.angles[angle]:
+                g.entry_sliders[n].visible = on_axis
 
     def _rebuild_sliders(self, spec: TaskSpec, ranges: dict[str, tuple[float, float]]) -> None:
+        """A slider per entry; a declared angle's cos and sin entries get one angle slider
+        in [-π, π] instead (theirs stay, hidden, holding cos θ and sin θ), unless one of
+        them is on an axis (``sync_sliders``)."""
         g = self.gui
         if g.entries_folder is not None:
             g.entries_folder.remove()
-        g.entry_sliders = {}
+        g.entry_sliders, g.angle_sliders = {}, {}
+        g.angle_pairs = dict(spec.angles)
+        components = {n for pair in spec.angles.values() for n in pair}
         with g.surface_folder:
             g.entries_folder = self.server.gui.add_folder("Other entries", order=g.entries_order)
             with g.entries_folder:
                 for name in spec.entry_names():
-                    lo, hi, step = nice_range(*ranges[name])
+                    angle = spec.angle_of(name)
+                    if angle is not None and angle not in g.angle_sliders:
+                        cos_name, sin_name = spec.angles[angle]
+                        handle = self.server.gui.add_slider(
+                            f"{angle} [rad]",
+                            min=-3.14,
+                            max=3.14,
+                            step=0.01,
+                            initial_value=0.0,
+                            hint=f"sets {cos_name} = cos and {sin_name} = sin of this angle",
+                        )
+                        handle.on_update(self._angle_callback(angle))
+                        g.angle_sliders[angle] = handle
+                    lo, hi, step = (
+                        (-1.0, 1.0, 0.01) if name in components else (nice_range(*ranges[name]))
+                    )
+                    initial = 0.0  # every other entry 0 by default, cos and sin too
                     slider = self.server.gui.add_slider(
-                        name, min=lo, max=hi, step=step, initial_value=float(np.clip(0.0, lo, hi))
+                        name,
+                        min=lo,
+                        max=hi,
+                        step=step,
+                        initial_value=float(np.clip(initial, lo, hi)),
                     )
                     slider.on_update(self._on_slider)
                     g.entry_sliders[name] = slider
         g.entries_spec = spec.name
 
+    def _angle_callback(self, angle: str) -> Callable[[viser.GuiEvent], None]:
+        def moved(event: viser.GuiEvent) -> None:
+            if event.client_id is None:  # set by the worker (set_sliders): nothing to do
+                return
+            self._set_angle(angle, float(self.gui.angle_sliders[angle].value))
+            self._on_slider(event)
+
+        return moved
+
+    def _set_angle(self, angle: str, theta: float) -> None:
+        cos_name, sin_name = self._angles()[angle]
+        self.gui.entry_sliders[cos_name].value = math.cos(theta)
+        self.gui.entry_sliders[sin_name].value = math.sin(theta)
+
+    def _angles(self) -> dict[str, tuple[str, str]]:
+        """Angle -> (cos, sin) entry names of the task the sliders were built for."""
+        return self.gui.angle_pairs
+
     def set_sliders(self, values: Mapping[str, float]) -> None:
-        """Sliders to ``values`` (by entry name), clipped to their ranges."""
+        """Sliders to ``values`` (by entry name), clipped to their ranges; an angle's
+        slider follows its cos and sin."""
         for name, value in values.items():
             slider = self.gui.entry_sliders.get(name)
             if slider is not None:
                 slider.value = float(np.clip(value, slider.min, slider.max))
+        for angle, (cos_name, sin_name) in self._angles().items():
+            if cos_name in values or sin_name in values:
+                c = float(self.gui.entry_sliders[cos_name].value)
+                s = float(self.gui.entry_sliders[sin_name].value)
+                self.gui.angle_sliders[angle].value = round(math.atan2(s, c), 2)
 
     def zero(self) -> None:
         self.set_sliders(dict.fromkeys(self.gui.entry_sliders, 0.0))

@@ -1,12 +1,15 @@
 // Coupling index and critic calibration of the surfaces tab's checkpoint and experiment
 // (issue 21): a heat map of actions x state groups (thesis Figs. 5-1, 5-4 as a number:
 // does cart 2's force depend on cart 1's states?) and Q(s, π(s)) against the discounted
-// Monte-Carlo return over the checkpoint's own rollouts. Computed on request (the first
-// one rolls the policy out), from /coupling and /calibration.
+// Monte-Carlo return over the checkpoint's own rollouts, and the coupling index as a
+// curve over the run's checkpoints (one line per action ← group cell: watch cart 2's
+// force come to depend on cart 1's states, or not). Computed on request (the first one
+// rolls the policy out), from …/{tag}/coupling, …/{tag}/calibration and /runs/{id}/coupling
+// (each checkpoint computed once on the server, then cached).
 
 import { api } from "./api.js";
 import { $ } from "./dom.js";
-import { fmt, plotConfig } from "./format.js";
+import { episodeNumber, fmt, plotConfig } from "./format.js";
 import { dash } from "./state.js";
 
 let seq = 0;
@@ -50,6 +53,31 @@ function drawCalibration(k) {
   node.dataset.draws = String(Number(node.dataset.draws || 0) + 1);
 }
 
+function drawCurve(curve, shownTag) {
+  const node = $("#cp-curve");
+  const first = curve.coupling[0];
+  if (!first) { Plotly.purge(node); return; }
+  const x = curve.checkpoints.map((c) => episodeNumber(c.episode));
+  const labels = curve.checkpoints.map((c) => c.label);
+  const traces = [];
+  first.action_names.forEach((action, a) => first.groups.forEach((group, g) => {
+    traces.push({
+      type: "scatter", mode: "lines+markers", x, name: `${action} ← ${group}`, text: labels,
+      y: curve.coupling.map((k) => (k.open_actions[a] ? k.index[a][g] : null)),
+      hovertemplate: `${action} ← ${group}: %{y:.3f}<br>%{text}<extra></extra>`,
+    });
+  }));
+  const at = curve.checkpoints.findIndex((c) => c.tag === shownTag);
+  const shapes = at < 0 ? [] : [{ type: "line", x0: x[at], x1: x[at], yref: "paper", y0: 0, y1: 1, line: { dash: "dot", color: "#888" } }];
+  Plotly.react(node, traces, {
+    title: { text: `${first.network === "actor" ? "Actor" : "Critic"} coupling over the run's checkpoints · experiment ${first.experiment} (dotted: the checkpoint above)`, font: { size: 14 } },
+    margin: { l: 60, r: 20, t: 40, b: 50 }, shapes,
+    xaxis: { title: { text: "episode" } }, yaxis: { title: { text: "share of the action's dependence" }, range: [0, 1.05] },
+  }, plotConfig(`coupling-curve-${first.network}`));
+  node.dataset.draws = String(Number(node.dataset.draws || 0) + 1);
+  node.dataset.points = String(x.length);
+}
+
 async function compute() {
   const tag = $("#sf-checkpoint").value;
   if (!dash.current || !tag) { $("#cp-info").textContent = "choose a run and a checkpoint first"; return; }
@@ -65,7 +93,10 @@ async function compute() {
     if (mine !== seq) return;
     drawCoupling(c);
     drawCalibration(k);
-    let info = `${c.states} visited states of ${c.seeds.length} rollouts · coupling ${c.ms.toFixed(0)} ms, calibration ${k.ms.toFixed(0)} ms · ${c.method}`;
+    const curve = await api(`/api/runs/${dash.current}/coupling?${cq}`);
+    if (mine !== seq) return;
+    drawCurve(curve, tag);
+    let info = `${c.states} visited states of ${c.seeds.length} rollouts · coupling ${c.ms.toFixed(0)} ms, calibration ${k.ms.toFixed(0)} ms, curve over ${curve.checkpoints.length} checkpoints ${curve.ms.toFixed(0)} ms · ${c.method}`;
     if (k.note) info += ` · ${k.note}`;
     else if (k.tail === "drop") info += ` · calibration over states with ≥ ${k.horizon} steps left (γ^${k.horizon} ≤ ${k.tail_tol})`;
     $("#cp-info").textContent = info;

@@ -372,7 +372,10 @@ async function launch() {
     const run = await api("/api/runs", { method: "POST", body: { config: readForm() } });
     clearErrors();
     status.textContent = `launched run ${run.id}`;
+    // the new run alone: not overlaid on whatever was ticked before (issue 21 §5)
+    dash.plotted.clear();
     dash.plotted.add(run.id);
+    dash.plotChosen = true;
     dash.current = run.id;
     writeUrlState();
     await pollRuns();

@@ -21,6 +21,7 @@ function runCard(run) {
   parts.plot.addEventListener("click", (ev) => ev.stopPropagation());
   parts.plot.addEventListener("change", () => {
     if (parts.plot.checked) dash.plotted.add(run.id); else dash.plotted.delete(run.id);
+    dash.plotChosen = true;
     writeUrlState();
     syncStreams();
     drawCurves();
@@ -124,7 +125,7 @@ export async function pollRuns() {
       for (const id of [...dash.plotted]) if (!runById(id)) dash.plotted.delete(id);
       if (dash.current && !runById(dash.current)) dash.current = null;
       const start = defaultRun(dash.runs);
-      if (start && !dash.plotted.size) dash.plotted.add(start.id);
+      if (start && !dash.plotted.size && !dash.plotChosen) dash.plotted.add(start.id);
       if (start && !dash.current) dash.current = dash.plotted.size ? [...dash.plotted][0] : start.id;
       if (dash.runs.length && dash.tab === "launch" && !fromUrl.tab) showTab("curves");
     }
@@ -190,7 +191,7 @@ async function deleteRun(id) {
 
 function selectRun(id) {
   dash.current = id;
-  if (!dash.plotted.size) dash.plotted.add(id);
+  if (!dash.plotted.size && !dash.plotChosen) dash.plotted.add(id);
   writeUrlState();
   renderRuns();
   syncStreams();

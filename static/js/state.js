@@ -18,6 +18,7 @@ export const session = { token: null };
 export const dash = {
   runs: [], // RunOut[] of the last poll
   plotted: new Set(), // run ids overlaid in the curves
+  plotChosen: false, // the user (or the address) chose the ticks: none is added for them
   current: null, // run id inspected (rollout, surfaces)
   colors: {}, // run id -> colour
   tab: null,

@@ -10,7 +10,7 @@
 import { api, describeDetail } from "./api.js";
 import { on } from "./bus.js";
 import { checkpointOf, refreshCheckpoints } from "./checkpoints.js";
-import { $, debounce, el } from "./dom.js";
+import { $, el } from "./dom.js";
 import { entryLabel, fmt, plotConfig, runById } from "./format.js";
 import { catalog, dash } from "./state.js";
 
@@ -238,7 +238,27 @@ function fixedStates(spec, x, y) {
   return fixed;
 }
 
-export const requestSurface = debounce(async () => {
+// Redraws during a drag (issue 21 §5: a debounce drew only once the slider stopped): a
+// request leaves at most every THROTTLE_MS; while one is in flight, later changes wait
+// and the newest of them goes when it returns (latest wins, nothing aborted midway).
+const THROTTLE_MS = 30;
+const flow = { timer: null, busy: false, queued: false };
+
+export function requestSurface() {
+  if (flow.busy) { flow.queued = true; return; }
+  if (flow.timer) return;
+  flow.timer = setTimeout(async () => {
+    flow.timer = null;
+    flow.busy = true;
+    flow.queued = false;
+    try { await fetchSurface(); } finally {
+      flow.busy = false;
+      if (flow.queued) requestSurface();
+    }
+  }, THROTTLE_MS);
+}
+
+async function fetchSurface() {
   const run = runById(dash.current);
   const tag = $("#sf-checkpoint").value;
   if (!run || !tag || dash.tab !== "surfaces") return;
@@ -268,7 +288,7 @@ export const requestSurface = debounce(async () => {
     if (err.name === "AbortError" || seq !== surface.seq) return;
     $("#sf-info").textContent = err.status === 422 ? describeDetail(err.detail) : err.message;
   }
-}, 60);
+}
 
 function drawSurface(s, run) {
   const view = $("#sf-view").value;
@@ -301,7 +321,9 @@ function drawSurface(s, run) {
   const what = s.reference ? `${s.checkpoint} − ${s.reference} (stage ${s.stage} − stage ${s.reference_stage})` : `stage ${s.stage}`;
   const title = `${s.kind === "actor" ? "Actor" : "Critic"} ${s.z_name}${unit ? ` [${unit}]` : ""} · experiment ${s.experiment} · ${what}`;
   const layout = view === "surface"
-    ? { title: { text: title, font: { size: 14 } }, margin: { l: 0, r: 0, t: 40, b: 0 }, scene: { xaxis: { title: { text: axisTitle(s.x_name) } }, yaxis: { title: { text: axisTitle(s.y_name) } }, zaxis: { title: { text: zTitle }, range: zmin !== null ? [zmin, zmax] : undefined } } }
+    // 3D: the camera a step back and a margin, so that no axis title is cut at the edge
+    // (issue 21 §5); uirevision keeps the user's own rotation across redraws
+    ? { title: { text: title, font: { size: 14 } }, margin: { l: 20, r: 20, t: 40, b: 20 }, uirevision: "surface", scene: { camera: { eye: { x: 1.7, y: 1.7, z: 1.2 } }, xaxis: { title: { text: axisTitle(s.x_name) } }, yaxis: { title: { text: axisTitle(s.y_name) } }, zaxis: { title: { text: zTitle }, range: zmin !== null ? [zmin, zmax] : undefined } } }
     : { title: { text: title, font: { size: 14 } }, margin: { l: 70, r: 20, t: 40, b: 50 }, xaxis: { title: { text: axisTitle(s.x_name) } }, yaxis: { title: { text: axisTitle(s.y_name) } } };
   const node = $("#sf-plot");
   Plotly.react(node, [{ ...common, type: view === "surface" ? "surface" : "heatmap" }], layout, plotConfig(`surface-${s.kind}`));

@@ -1,7 +1,8 @@
 // What the user looks at, kept in the address bar (issue 13 item 1): the ticked runs, the
 // inspected run, the tab and each run's colour survive a reload, and a copied link opens
 // the same view. ?plot=ID,ID&run=ID&tab=NAME&colors=ID:RRGGBB,ID:RRGGBB (history
-// .replaceState: no history entry per click). The token is never written here.
+// .replaceState: no history entry per click). The token is never written here. An empty
+// ?plot= says "nothing ticked" (issue 21 §5: an unticked run came back ticked on reload).
 
 import { dash } from "./state.js";
 
@@ -14,6 +15,7 @@ export const fromUrl = { plotted: [], current: null, tab: null, colors: {} };
 export function readUrlState() {
   const p = new URLSearchParams(location.search);
   fromUrl.plotted = (p.get("plot") || "").split(",").filter((id) => ID.test(id));
+  if (p.has("plot")) dash.plotChosen = true;
   fromUrl.current = ID.test(p.get("run") || "") ? p.get("run") : null;
   fromUrl.tab = TABS.includes(p.get("tab")) ? p.get("tab") : null;
   for (const pair of (p.get("colors") || "").split(",")) {
@@ -35,6 +37,7 @@ export function writeUrlState() {
     const known = (id) => !dash.runs.length || dash.runs.some((r) => r.id === id);
     const plotted = [...dash.plotted].filter(known);
     if (plotted.length) p.set("plot", plotted.join(","));
+    else if (dash.plotChosen) p.set("plot", ""); // unticked on purpose: keep it so
     if (dash.current) p.set("run", dash.current);
     if (dash.tab) p.set("tab", dash.tab);
     // colours of the runs shown: ticked, inspected
