@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, TINY, Server, wait_for
+from test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, TINY, Server, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -361,3 +361,35 @@ def test_surfaces_redraw_during_a_drag_keep_axis_titles_and_coupling_curve(lab, 
     expect(page.locator("#cp-info")).to_contain_text(f"curve over {total} checkpoints")
     page.locator("#cp-curve").scroll_into_view_if_needed()
     page.screenshot(path=str(ARTIFACTS / "page-coupling-curve.png"), full_page=True)
+
+
+def test_the_filmstrip_says_its_true_spacing_and_pages_through_its_snapshots(lab, page):
+    """§5: the filmstrip's caption gives the spacing of the snapshots it shows, and a strip
+    wider than the panel is paged, a panel's width of snapshots at a time."""
+    from playwright.sync_api import expect
+
+    srv, _, ids = lab
+    pend = ids["pend"]
+    page.goto(f"{srv.url}/?plot={pend}&run={pend}&tab=rollout")
+    page.wait_for_function(
+        "document.querySelector('#cmp-b') && document.querySelector('#cmp-b').value"
+    )
+    page.fill("#cmp-every", "1")
+    page.click("#cmp-go")
+    caption = page.locator("#cmp-strips figcaption")
+    expect(caption).to_contain_text("Snapshots at every step", timeout=120_000)
+    steps = page.locator("#cmp-strips img").get_attribute("data-steps").split(",")
+    assert len(steps) >= 15  # 20 steps an episode: one snapshot per step, not thinned
+    label = page.locator("#cmp-strips .strip-page")
+    first = label.inner_text()
+    assert first.strip().startswith("snapshots 1–") and f"of {len(steps)}" in first
+    view = page.locator("#cmp-strips .strip-view").bounding_box()
+    assert view is not None and view["width"] <= page.viewport_size["width"]
+    page.click("#cmp-strips .strip-next")
+    assert label.inner_text() != first
+    shift = page.evaluate("document.querySelector('#cmp-strips img').style.marginLeft")
+    assert shift.startswith("-") and shift != "-0px"
+    ticks = page.locator("#cmp-strips figure > div:last-child span").all_inner_texts()
+    assert ticks and ticks[0] != "step 0"  # the second page starts further on
+    page.locator("#cmp-strips").scroll_into_view_if_needed()
+    page.screenshot(path=str(ARTIFACTS / "page-filmstrip.png"), full_page=False)

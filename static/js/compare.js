@@ -1,6 +1,6 @@
 // Rollout comparison (issue 13.8): two checkpoints of the inspected run from the same
 // start, their states and actions overlaid (thesis Figs. 4-1 to 4-8 side by side), and
-// each rollout as a filmstrip of snapshots every 10 steps (thesis Figs. 9-17), rendered
+// each rollout as a filmstrip of snapshots (every 10 steps, thinned to 30; thesis Figs. 9-17), rendered
 // by MuJoCo offscreen on the server (GET /api/runs/{id}/compare, …/filmstrip.png).
 // Builds its own panel at the end of the Rollout tab (main.js calls wireCompare once).
 
@@ -127,10 +127,44 @@ async function strips(runId, which, params) {
   const steps = (res.headers.get("X-Filmstrip-Steps") || "").split(",").filter(Boolean);
   const frameWidth = Number((res.headers.get("X-Filmstrip-Frame") || "200x120").split("x")[0]);
   const names = which.map(([name, tag]) => `${name} (${name === "A" ? "top" : "bottom"}): ${tag}`).join(" · ");
-  caption.textContent = `Snapshots every ${params.every} steps, steps ${steps[0]}–${steps[steps.length - 1]} (MuJoCo offscreen rendering, one camera) · ${names}`;
-  const img = el("img", { src: url, alt: `snapshots at steps ${steps.join(", ")}: ${names}`, "data-steps": steps.join(","), style: "display:block" });
-  const ticks = steps.map((s) => el("span", { text: `step ${s}`, style: `flex:none;width:${frameWidth + 2}px;font-size:11px;color:#555` }));
-  figure.append(el("div", { class: "strip-scroll", style: "overflow-x:auto;max-width:100%" }, img, el("div", { style: "display:flex" }, ...ticks)));
+  caption.textContent = `${spacing(steps.map(Number), params.every)}, steps ${steps[0]}–${steps[steps.length - 1]} (MuJoCo offscreen rendering, one camera) · ${names}`;
+  const img = el("img", { src: url, alt: `snapshots at steps ${steps.join(", ")}: ${names}`, "data-steps": steps.join(","), style: "display:block;max-width:none" });
+  // One page of snapshots at a time, as many as fit the panel (the whole strip of 30 is
+  // ~6000 px wide): the image slides under a window one frame pitch wide per snapshot.
+  const pitch = frameWidth + 2; // a 2-px white line between frames (app/filmstrip.py)
+  const perPage = Math.max(1, Math.min(steps.length, Math.floor((box.clientWidth || 1000) / pitch)));
+  const pages = Math.ceil(steps.length / perPage);
+  const view = el("div", { class: "strip-view", style: `overflow:hidden;width:${perPage * pitch}px;max-width:100%` }, img);
+  const tickRow = el("div", { style: "display:flex" });
+  const label = el("span", { class: "strip-page", "aria-live": "polite" });
+  const prev = el("button", { type: "button", class: "strip-prev", text: "◀ earlier", "aria-label": "earlier snapshots" });
+  const next = el("button", { type: "button", class: "strip-next", text: "later ▶", "aria-label": "later snapshots" });
+  let page = 0;
+  const show = () => {
+    const first = page * perPage, last = Math.min(steps.length, first + perPage);
+    img.style.marginLeft = `-${first * pitch}px`;
+    tickRow.replaceChildren(...steps.slice(first, last).map((s) => el("span", { text: `step ${s}`, style: `flex:none;width:${pitch}px;font-size:11px;color:#555` })));
+    label.textContent = ` snapshots ${first + 1}–${last} of ${steps.length} `;
+    prev.disabled = page === 0;
+    next.disabled = page >= pages - 1;
+  };
+  prev.addEventListener("click", () => { page = Math.max(0, page - 1); show(); });
+  next.addEventListener("click", () => { page = Math.min(pages - 1, page + 1); show(); });
+  show();
+  const pager = pages > 1 ? el("div", { class: "strip-pager" }, prev, label, next) : label;
+  figure.append(pager, view, tickRow);
+}
+
+// "Snapshots every N steps" only when they are: the server thins long episodes to 30.
+function spacing(steps, asked) {
+  const gaps = steps.slice(1).map((s, i) => s - steps[i]);
+  if (!gaps.length) return "One snapshot";
+  if (gaps.every((g) => g === gaps[0])) {
+    const every = gaps[0] === 1 ? "at every step" : `every ${gaps[0]} steps`;
+    return `Snapshots ${every}${gaps[0] !== Number(asked) ? ` (${asked} asked; thinned to ${steps.length})` : ""}`;
+  }
+  const mean = Math.round((steps[steps.length - 1] - steps[0]) / gaps.length);
+  return `${steps.length} snapshots, about every ${mean} steps (${asked} asked; thinned to ${steps.length})`;
 }
 
 // The hook main.js calls once: the panel, and its checkpoint lists kept in step.
