@@ -159,7 +159,7 @@ def test_maze_tab_draws_one_heat_map_per_checkpoint_in_the_browser(maze_run):
 
     from playwright.sync_api import expect, sync_playwright
 
-    from tests.test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, Server
+    from test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, Server
 
     if not Path(CHROMIUM).exists():
         pytest.skip("Debian's chromium is not installed (make chromium)")

@@ -12,7 +12,7 @@ from flexrl_core.events import Evaluation
 from flexrl_core.presets import episodes_to_epsilon
 from flexrl_core.runs import load_agent
 from flexrl_core.tasks.maze import maze_layout
-from tests.test_maze import optimal_return
+from test_maze import optimal_return
 
 
 def greedy_start_returns(agent, steps: int = 100) -> np.ndarray:
