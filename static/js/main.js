@@ -11,6 +11,7 @@ import { wireCurves } from "./curves.js";
 import { $ } from "./dom.js";
 import { buildForm } from "./launch.js";
 import "./maze.js"; // draws when its tab is shown ("tab-shown" on bus.js)
+import "./search.js"; // curriculum searches: studies.js wires them into the Studies tab
 import { wireRollout } from "./rollouts.js";
 import { pollRuns } from "./runs.js";
 import { catalog, dash, session } from "./state.js";

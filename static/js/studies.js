@@ -181,6 +181,7 @@
     } catch (err) {
       note.textContent = problem(err);
     }
+    if (search) await search.refreshSearches(); // the curriculum searches (issue 22 §4)
     timer = setTimeout(refresh, running ? POLL_MS : IDLE_MS);
   }
 
@@ -336,18 +337,33 @@
     Plotly.react(node, traces, { ...layout, shapes, annotations }, m.plotConfig("study-components"));
   }
 
+  // -- curriculum searches (issue 22 §4): search.js draws them below the study view; a
+  // search's held-out comparison, an ordinary study, opens in this view ------------------
+  let search = null; // search.js, once loaded
+  function showStudy(id) {
+    $("study-select").dataset.want = id;
+    shownSummary = { id: null, key: null, at: 0 };
+    refresh().then(() => $("study-select").scrollIntoView({ block: "start", behavior: "smooth" }));
+  }
+  async function loadSearch(section) {
+    search = await import("/static/js/search.js");
+    search.wireSearches(section, { showStudy });
+    if (!section.hidden) await search.refreshSearches();
+  }
+
   document.addEventListener("DOMContentLoaded", () => {
     const section = $("tab-studies");
     const select = $("study-select");
     if (!section || !select) return;
     build(section);
+    loadSearch(section);
     select.addEventListener("change", () => { shownSummary = { id: null, key: null, at: 0 }; refresh(); });
     // Refresh whenever the tab becomes visible, however it was shown: a click, or the
     // address (`?tab=studies`) on a reload or a shared link.
     new MutationObserver(() => {
       if (!section.hidden) {
         refresh();
-        for (const id of ["study-curves", "study-components"]) {
+        for (const id of ["study-curves", "study-components", "search-plot"]) {
           const node = $(id);
           if (node.data && window.Plotly) Plotly.Plots.resize(node);
         }
