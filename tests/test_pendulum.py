@@ -1,5 +1,7 @@
 """The thesis's pendulum in its (θ, θ̇) form (Example 2.4, Table 2-2) and chapter 2's
-learners on it: DQN (Table A-4), DDPG as Table A-6 sets it."""
+learners on it: DQN (Table A-4), DDPG as Table A-6 sets it. Their learning runs (the slow
+tests) are tests/test_pendulum_dqn_learns.py and tests/test_pendulum_a6_learns.py: files of
+their own, so that ``--dist loadfile`` can give them to different workers."""
 
 from __future__ import annotations
 
@@ -137,20 +139,6 @@ def upright_share_from_rest(agent, steps: int) -> np.ndarray:
     return share
 
 
-@pytest.mark.slow
-def test_dqn_swings_up_and_balances_from_rest_within_30_episodes() -> None:
-    """Example 2.4: "after about 100 episodes the agent has found a policy that swings the
-    pendulum up and keeps it balanced". With the preset's copy every 100 updates every seed
-    balances from rest by episode 20 (measured: all three at 20, 30 and 100); this asserts it
-    at 30. Before training no seed is ever upright."""
-    config = preset("pendulum-dqn").with_overrides(
-        experiments=3, episodes=30, eval_interval=30, eval_starts=2, torch_threads=1
-    )
-    assert (upright_share_from_rest(DQNAgent(config), 200) == 0).all()
-    share = upright_share_from_rest(train(config).agent, 200)
-    assert (share >= 0.9).all(), share
-
-
 # -- DDPG as Table A-6 sets it -------------------------------------------------------------
 def test_ddpg_a6_hard_copies_targets_every_100_updates_and_decays_its_noise() -> None:
     config = preset("pendulum-ddpg-a6").with_overrides(
@@ -172,21 +160,6 @@ def test_ddpg_a6_hard_copies_targets_every_100_updates_and_decays_its_noise() ->
     trainer.episode = 10
     trainer.run_episode(learn=False)
     assert trainer.noise.sigma == pytest.approx(0.3 * 0.98**10)
-
-
-@pytest.mark.slow
-def test_ddpg_a6_swings_up_and_balances_from_rest_within_40_episodes() -> None:
-    """Example 2.6: "after about 60 episodes the agent has found a policy that swings the
-    pendulum up and keeps it balanced". With Table A-6's learning rates read as swapped
-    (actor 1e-4, critic 1e-3; see presets.py) every seed balances from rest by episode 30
-    (measured, 10 s episodes); as printed, one seed of three never swings up. 10 s episodes
-    here (the preset's are 15 s) to halve the test's cost."""
-    config = preset("pendulum-ddpg-a6").with_overrides(
-        experiments=3, episodes=40, episode_steps=200, eval_interval=40, eval_starts=2,
-        torch_threads=1,
-    )  # fmt: skip
-    share = upright_share_from_rest(train(config).agent, 200)
-    assert (share >= 0.9).all(), share
 
 
 # -- MLAC (Alg. 8, Table A-5) --------------------------------------------------------------
