@@ -11,7 +11,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, TINY, Server, wait_for
 
 pytestmark = pytest.mark.slow

@@ -158,7 +158,6 @@ def test_maze_tab_draws_one_heat_map_per_checkpoint_in_the_browser(maze_run):
     from pathlib import Path
 
     from playwright.sync_api import expect, sync_playwright
-
     from test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, Server
 
     if not Path(CHROMIUM).exists():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_maze import optimal_return
 
 from flexrl_core import preset, train
 from flexrl_core.agents.tabular import TabularLearners
@@ -12,7 +13,6 @@ from flexrl_core.events import Evaluation
 from flexrl_core.presets import episodes_to_epsilon
 from flexrl_core.runs import load_agent
 from flexrl_core.tasks.maze import maze_layout
-from test_maze import optimal_return
 
 
 def greedy_start_returns(agent, steps: int = 100) -> np.ndarray:
