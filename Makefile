@@ -31,7 +31,7 @@ run: install
 	$(VENV)/bin/flexrl serve --data $(FLEXRL_DATA)
 
 test: install chromium
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=25
 
 test-fast: install
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not slow"
