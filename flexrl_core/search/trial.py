@@ -35,14 +35,20 @@ import torch
 
 from flexrl_core.config import parse_config
 from flexrl_core.cost import experiment_steps
-from flexrl_core.events import CheckpointSaved, Evaluation, Event, RunEnded, RunStarted
+from flexrl_core.events import Evaluation, Event, RunEnded, RunStarted
 from flexrl_core.store import RunStore
 from flexrl_core.studies import stats
-from flexrl_core.studies.ray_backend import MAX_FAILURES, checkpoint_tags, event_from_dict
+from flexrl_core.studies.ray_backend import (
+    _META_FILE,
+    _STATE_FILE,
+    MAX_FAILURES,
+    checkpoint_tags,
+    event_from_dict,
+    store_tune_checkpoint,
+)
 from flexrl_core.studies.records import write_json_atomic
 
 TRIALS_FILE = "trials.json"
-_STATE_FILE, _META_FILE = "state.pt", "meta.json"
 
 
 def objective(points: list[tuple[int, float]], kind: str) -> float:
@@ -201,18 +207,7 @@ def make_callback(
         def on_checkpoint(
             self, iteration: int, trials: list[Any], trial: Any, checkpoint: Any, **info: Any
         ) -> None:
-            run_id = self._run(trial)
-            with checkpoint.as_directory() as path:
-                meta = json.loads((Path(path) / _META_FILE).read_text())
-                state = torch.load(Path(path) / _STATE_FILE, weights_only=True)
-            records = self.store.save_checkpoint(
-                run_id, state, meta["episode"], meta["stage"], meta["tags"]
-            )
-            for r in records:
-                if r.tag != "latest":  # as RunRecorder: no event for the rolling one
-                    self.store.record(
-                        run_id, CheckpointSaved(r.episode, r.stage, r.tag, str(r.path))
-                    )
+            store_tune_checkpoint(self.store, self._run(trial), checkpoint)
 
         def on_trial_complete(
             self, iteration: int, trials: list[Any], trial: Any, **info: Any

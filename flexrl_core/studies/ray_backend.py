@@ -62,6 +62,19 @@ def checkpoint_tags(done: int, evaluated: bool, config_episodes: int, curriculum
     return tags
 
 
+def store_tune_checkpoint(store: RunStore, run_id: str, checkpoint: Any) -> None:
+    """Copy a trial's Tune checkpoint into ``store`` as the run's checkpoints, with the
+    events ``RunRecorder`` records (none for the rolling ``latest``). The driver's half of
+    what ``_trial`` writes; the curriculum search's trials write the same files."""
+    with checkpoint.as_directory() as folder:
+        meta = json.loads((Path(folder) / _META_FILE).read_text())
+        state = torch.load(Path(folder) / _STATE_FILE, weights_only=True)
+    records = store.save_checkpoint(run_id, state, meta["episode"], meta["stage"], meta["tags"])
+    for r in records:
+        if r.tag != "latest":
+            store.record(run_id, CheckpointSaved(r.episode, r.stage, r.tag, str(r.path)))
+
+
 # -- the trial (runs in a Ray worker) -----------------------------------------------------
 def _trial(
     params: dict[str, Any], configs: dict[str, dict[str, Any]], resume: dict[str, bytes]
@@ -132,18 +145,7 @@ def _make_callback(data_dir: Path, run_ids: dict[str, str]) -> Any:
         def on_checkpoint(
             self, iteration: int, trials: list[Any], trial: Any, checkpoint: Any, **info: Any
         ) -> None:
-            run_id = run_ids[trial.config["variant"]]
-            with checkpoint.as_directory() as folder:
-                meta = json.loads((Path(folder) / _META_FILE).read_text())
-                state = torch.load(Path(folder) / _STATE_FILE, weights_only=True)
-            records = self.store.save_checkpoint(
-                run_id, state, meta["episode"], meta["stage"], meta["tags"]
-            )
-            for r in records:
-                if r.tag != "latest":  # as RunRecorder: no event for the rolling one
-                    self.store.record(
-                        run_id, CheckpointSaved(r.episode, r.stage, r.tag, str(r.path))
-                    )
+            store_tune_checkpoint(self.store, run_ids[trial.config["variant"]], checkpoint)
 
         def on_trial_error(
             self, iteration: int, trials: list[Any], trial: Any, **info: Any
