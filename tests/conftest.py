@@ -79,3 +79,27 @@ TWIN_CURRICULUM = [
 @pytest.fixture
 def twin_curriculum() -> list[dict]:
     return [dict(s) for s in TWIN_CURRICULUM]
+
+
+# Test files that start a local Ray. Two local Rays started at once by the suite's two
+# workers can find each other (a driver joins the cluster already running), and one's
+# shutdown then breaks the other's trials: seen as two failures when test_search.py and
+# test_studies.py ran side by side, each passing alone. Such files take turns.
+RAY_MODULES = {"test_search", "test_e2e_search", "test_studies"}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_local_ray_at_a_time(request: pytest.FixtureRequest):  # type: ignore[no-untyped-def]
+    if request.module.__name__.rsplit(".", 1)[-1] not in RAY_MODULES:
+        yield
+        return
+    import fcntl
+    import tempfile
+    from pathlib import Path
+
+    with open(Path(tempfile.gettempdir()) / "flexrl-tests-ray.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
