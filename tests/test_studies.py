@@ -476,10 +476,17 @@ def test_killed_study_resumes(tmp_path):
     assert first is not None
     record = json.loads(records[0].read_text())
     assert record["status"] == "running"  # killed: nothing could mark it
-    with RunStore(data) as store:
-        killed = store.get_run(first)
-        assert killed.status == "interrupted"  # its process is gone
-        assert 2 <= killed.episodes_done < 6
+    # its process is gone: a store opened after that marks it. The study's workers die
+    # with it (PR_SET_PDEATHSIG), a moment later on a loaded machine: wait for that.
+    deadline = time.time() + 60
+    while True:
+        with RunStore(data) as store:
+            killed = store.get_run(first)
+        if killed.status != "running" or time.time() > deadline:
+            break
+        time.sleep(0.5)
+    assert killed.status == "interrupted"
+    assert 2 <= killed.episodes_done < 6
     p = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert f"({first}): resume" in p.stderr

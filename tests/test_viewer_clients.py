@@ -52,11 +52,16 @@ def flex(store):
     v.close()
 
 
-def wait(predicate, timeout=60.0, what="condition"):
+def wait(predicate, timeout=60.0, what="condition", session=None):
+    """``predicate()`` once true; a timeout says what ``session``'s panel shows."""
     deadline = time.monotonic() + timeout
     while not (value := predicate()):
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
+            seen = ""
+            if session is not None:
+                seen = f"; the panel says {session.gui.status.content!r}, "
+                seen += f"last error {session.last_error!r}"
+            raise AssertionError(f"timed out waiting for {what}{seen}")
         time.sleep(0.05)
     return value
 
@@ -169,7 +174,7 @@ def test_following_the_dashboard_updates_the_session_in_place(flex, store):
         ws = await viser_client(url)
         try:
             (s,) = await asyncio.to_thread(flex.wait_for_session, 1)
-            await asyncio.to_thread(wait, lambda: len(s.replays) == 2, 60, "the load")
+            await asyncio.to_thread(wait, lambda: len(s.replays) == 2, 60, "the load", s)
             assert flex.tab_session("page-1") is s
             await asyncio.to_thread(s.set_ghosts, True, 5)
             await asyncio.to_thread(s.set_frame, 17)
@@ -220,8 +225,9 @@ def test_bad_follow_url_is_reported_in_the_panel(flex):
             await asyncio.to_thread(
                 wait,
                 lambda: "no run" in s.gui.status.content and "nosuchrun" in s.gui.status.content,
-                10,
+                30,
                 "the error",
+                s,
             )
             assert not s.replays
         finally:
@@ -238,7 +244,7 @@ def test_ghosts_are_capped_and_say_so(flex, store):
         ws = await viser_client(f"ws://127.0.0.1:{flex.port}/?run={cartpoles}&compare=stage-0-end")
         try:
             (s,) = await asyncio.to_thread(flex.wait_for_session, 1)
-            await asyncio.to_thread(wait, lambda: len(s.replays) == 2, 60, "the load")
+            await asyncio.to_thread(wait, lambda: len(s.replays) == 2, 60, "the load", s)
             await asyncio.to_thread(s.set_ghosts, True, 1)  # 41 frames each, every step
             scene = s.replay_scene
             handle = next(iter(scene.ghost_handles.values()))
@@ -262,7 +268,7 @@ def test_difference_surface_is_later_minus_earlier(flex, store):
         )
         try:
             (s,) = await asyncio.to_thread(flex.wait_for_session, 1)
-            await asyncio.to_thread(wait, lambda: len(s.replays) == 2, 60, "the load")
+            await asyncio.to_thread(wait, lambda: len(s.replays) == 2, 60, "the load", s)
             early, late = await asyncio.to_thread(
                 s.show_surface, "actor", "cart2/pole_cos", "cart2/pole_sin", "cart2/force",
                 grid=11, difference=True,

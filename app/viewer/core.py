@@ -231,7 +231,10 @@ class FlexViewer:
         if isinstance(wanted, str):
             session.gui.status.content = f"**Error:** {wanted}"
         elif wanted is not None:
-            session.follow(**wanted)
+            try:
+                session.follow(**wanted)
+            except Exception as exc:  # viser's pool would only print it: show it
+                session._report_error(exc)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:

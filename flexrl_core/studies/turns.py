@@ -158,15 +158,19 @@ def _target(runner: TurnRunner, variant: str, config: ExperimentConfig) -> int:
 _PR_SET_PDEATHSIG = 1
 
 
-def _worker_init() -> None:
+def _worker_init(study_pid: int | None = None) -> None:
     """In each worker: die with the study process (Linux), so that a study killed with
-    SIGKILL leaves no orphan training; elsewhere an orphan ends with its turn."""
+    SIGKILL leaves no orphan training; elsewhere an orphan ends with its turn. A study
+    killed while this worker started, before the death signal was armed, is caught by
+    the parent check after it."""
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
         except (OSError, AttributeError):  # no prctl: best effort only
             pass
+        if study_pid is not None and os.getppid() != study_pid:
+            os._exit(1)
 
 
 def _worker_turn(
@@ -195,7 +199,10 @@ class ProcessBackend:
         pending = set(todo)
         running: dict[Future[TurnResult], str] = {}
         pool = ProcessPoolExecutor(
-            max_workers=n, mp_context=get_context("spawn"), initializer=_worker_init
+            max_workers=n,
+            mp_context=get_context("spawn"),
+            initializer=_worker_init,
+            initargs=(os.getpid(),),
         )
         try:
             while pending:
