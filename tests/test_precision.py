@@ -151,7 +151,13 @@ def test_bf16_batched_experiments_equal_separate_runs():
 
 @pytest.mark.slow
 def test_bf16_ddpg_learns_pendulum_swing_up():
-    """tests/test_learning.py's run and threshold, in bf16."""
+    """tests/test_learning.py's run and threshold, in bf16. Only where flexrl lets a user
+    train in bf16 (native bf16: AVX-512 BF16, AMX, or a GPU with bf16): emulated, the run
+    took 549 s on a 2-core AVX2 EPYC (9 minutes of a 10-minute suite) for a precision
+    flexrl refuses there. bf16's numerics are checked everywhere by the tests above."""
+    native, found = resources.native_bf16("cpu")
+    if not native:
+        pytest.skip(f"flexrl refuses bf16 here ({found}); it learns where it runs natively")
     config = ExperimentConfig(
         task="pendulum",
         experiments=3,
