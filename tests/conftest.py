@@ -5,6 +5,7 @@ decentralized agents and masks can be tested in milliseconds."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 # One intra-op thread per process, set before torch is imported, inherited by the CLI
@@ -14,7 +15,8 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -84,18 +86,16 @@ def twin_curriculum() -> list[dict]:
 # Test files that start a local Ray. Two local Rays started at once by the suite's two
 # workers can find each other (a driver joins the cluster already running), and one's
 # shutdown then breaks the other's trials: seen as two failures when test_search.py and
-# test_studies.py ran side by side, each passing alone. Such files take turns.
-RAY_MODULES = {"test_search", "test_e2e_search", "test_studies"}
+# test_studies.py ran side by side, each passing alone. They take turns: these modules
+# (Ray in a module fixture) for the whole module; a single test that starts Ray asks for
+# the ``local_ray_turn`` fixture, so that the rest of its file runs meanwhile.
+RAY_MODULES = {"test_search", "test_e2e_search"}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_local_ray_at_a_time(request: pytest.FixtureRequest):  # type: ignore[no-untyped-def]
-    if request.module.__name__.rsplit(".", 1)[-1] not in RAY_MODULES:
-        yield
-        return
+@contextlib.contextmanager
+def _ray_turn() -> Iterator[None]:
     import fcntl
     import tempfile
-    from pathlib import Path
 
     with open(Path(tempfile.gettempdir()) / "flexrl-tests-ray.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -103,3 +103,19 @@ def _one_local_ray_at_a_time(request: pytest.FixtureRequest):  # type: ignore[no
             yield
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_local_ray_at_a_time(request: pytest.FixtureRequest) -> Iterator[None]:
+    if request.module.__name__.rsplit(".", 1)[-1] not in RAY_MODULES:
+        yield
+        return
+    with _ray_turn():
+        yield
+
+
+@pytest.fixture
+def local_ray_turn() -> Iterator[None]:
+    """This test's turn to start a local Ray (see ``RAY_MODULES``)."""
+    with _ray_turn():
+        yield
