@@ -32,7 +32,6 @@ from typing import Any, TextIO
 
 from pydantic import ValidationError
 
-from flexrl_core.agents.base import resolve_device
 from flexrl_core.commands import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -131,6 +130,8 @@ def build_config(args: argparse.Namespace) -> ExperimentConfig:
     overrides = {k: v for k, v in flags.items() if v is not None}
     overrides.update(parse_assignments(args.set or []))
     if overrides.get("device") == "cuda":
+        from flexrl_core.agents.base import resolve_device  # torch: only when asked for
+
         try:
             resolve_device("cuda")
         except ValueError as exc:

@@ -15,6 +15,7 @@ import re
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from urllib.parse import quote
@@ -29,7 +30,7 @@ from test_viewer import CHROMIUM, CHROMIUM_ARGS, train_into  # tests/ is on sys.
 from websockets.asyncio.client import connect
 from websockets.exceptions import InvalidStatus
 
-from flexrl_app.viewer import FlexViewer
+from flexrl_app.viewer import FlexViewer, core
 from flexrl_app.viewer.follow import parse_follow
 from flexrl_app.viewer.scene import MAX_GHOSTS
 from flexrl_app.viewer.surfaces import nice_range
@@ -205,16 +206,61 @@ def test_following_the_dashboard_updates_the_session_in_place(flex, store):
         finally:
             await ws.close()
         # the page's iframe reconnects with its first URL: it is shown the newest selection
-        ws = await viser_client(url)
+        # (the old session may not be gone yet: the new one is another)
+        old, ws = s, await viser_client(url)
         try:
-            (s,) = await asyncio.to_thread(flex.wait_for_session, 1)
-            await asyncio.to_thread(wait, lambda: len(s.replays) == 2, 60, "the reload")
-            assert s.replays[0].run_id == reacher
+            (s,) = await asyncio.to_thread(
+                wait, lambda: [x for x in flex.sessions.values() if x is not old], 30, "it"
+            )
+            await asyncio.to_thread(wait, lambda: len(s.replays) == 2, 60, "the reload", s)
+            assert s.replays[0].run_id == reacher and s.client_id != old.client_id
         finally:
             await ws.close()
 
     asyncio.run(scenario())
     wait(lambda: not flex.sessions, 10, "every session to close")
+
+
+def test_a_client_gone_while_its_session_is_built_leaves_none(flex, store, monkeypatch):
+    """viser runs connect and disconnect callbacks side by side in its thread pool: a
+    client that closes while its session is still being built (here: held in its first
+    run listing) must not leave the session behind once it is built. On CI such a
+    session outlived a closed client, and the next tests' ``wait_for_session`` handed
+    them it instead of their own."""
+    _, cartpoles, _ = store
+    building, release, built = threading.Event(), threading.Event(), []
+    list_runs = flex.sources.list_runs
+
+    def held_list_runs():
+        building.set()
+        release.wait(30)
+        return list_runs()
+
+    class Recorded(core.ViewerSession):
+        def __init__(self, *args, **kwargs) -> None:
+            built.append(self)
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(flex.sources, "list_runs", held_list_runs)
+    monkeypatch.setattr(core, "ViewerSession", Recorded)
+
+    async def scenario():
+        ws = await viser_client(f"ws://127.0.0.1:{flex.port}/?run={cartpoles}&tab=page-gone")
+        try:
+            await asyncio.to_thread(wait, building.is_set, 30, "the session to be built")
+        finally:
+            await ws.close()
+        await asyncio.to_thread(wait, lambda: not flex.server.get_clients(), 10, "the close")
+
+    try:
+        asyncio.run(scenario())
+        time.sleep(0.5)  # viser's disconnect callbacks have run meanwhile
+    finally:
+        release.set()
+    (session,) = built
+    wait(lambda: session._mail.mail.closed or flex.sessions, 30, "the session to be built")
+    assert not flex.sessions and flex.tab_session("page-gone") is None
+    assert session._mail.mail.closed  # its worker stopped
 
 
 def test_bad_follow_url_is_reported_in_the_panel(flex):

@@ -222,12 +222,22 @@ class FlexViewer:
         session = ViewerSession(client, self.sources)
         wanted, tab = follow_request(self.server, client.client_id)
         with self._lock:
-            self._sessions[client.client_id] = session
-            if tab is not None:
-                self._tabs[tab] = client.client_id
-                newer = self._wanted.get(tab)  # followed in place since the URL was made
-                if newer is not None and isinstance(wanted, dict):
-                    wanted = {**wanted, **newer}
+            # viser runs this and ``_on_disconnect`` side by side in its thread pool: a
+            # client that closed while its session was being built is already gone from
+            # viser's clients (viser drops it before it calls ``_on_disconnect``, which
+            # then found no session to close). Checked under our lock, so a disconnect
+            # after the check finds the session registered.
+            gone = client.client_id not in self.server.get_clients()
+            if not gone:
+                self._sessions[client.client_id] = session
+                if tab is not None:
+                    self._tabs[tab] = client.client_id
+                    newer = self._wanted.get(tab)  # followed in place since the URL was made
+                    if newer is not None and isinstance(wanted, dict):
+                        wanted = {**wanted, **newer}
+        if gone:
+            session.close()
+            return
         if isinstance(wanted, str):
             session.gui.status.content = f"**Error:** {wanted}"
         elif wanted is not None:

@@ -13,13 +13,17 @@ import os
 from pathlib import Path
 from typing import Any, BinaryIO
 
-import torch
-
 TEMP_SUFFIX = ".partial"
 _CHUNK = 16 << 20
 
 
+# torch is imported where a checkpoint is encoded or decoded, not with the store: the
+# CLI's commands that only read records answer without loading it (~2 s).
+
+
 def encode_state(state: dict[str, Any]) -> bytes:
+    import torch
+
     buffer = io.BytesIO()
     torch.save(state, buffer)
     return buffer.getvalue()
@@ -27,6 +31,8 @@ def encode_state(state: dict[str, Any]) -> bytes:
 
 def decode_state(data: bytes, map_location: Any = "cpu") -> dict[str, Any]:
     """The state in ``data``; tensors only (``weights_only``), no pickled code runs."""
+    import torch
+
     state: dict[str, Any] = torch.load(
         io.BytesIO(data), map_location=map_location, weights_only=True
     )
