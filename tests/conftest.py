@@ -89,7 +89,7 @@ def twin_curriculum() -> list[dict]:
 # test_studies.py ran side by side, each passing alone. They take turns: these modules
 # (Ray in a module fixture) for the whole module; a single test that starts Ray asks for
 # the ``local_ray_turn`` fixture, so that the rest of its file runs meanwhile.
-RAY_MODULES = {"test_search", "test_e2e_search"}
+RAY_MODULES = {"test_search"}
 
 
 @contextlib.contextmanager

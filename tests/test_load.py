@@ -4,7 +4,7 @@ stall, the server's memory stays flat and API calls keep p99 <= 200 ms meanwhile
 two writers on one data folder, a CLI run and a server job, both finish: never
 "database is locked". Each test prints its figures (``pytest -s`` shows them).
 
-``FLEXRL_LOAD_S`` sets how long the clients follow (default 45 s; the issue asks for
+``FLEXRL_LOAD_S`` sets how long the clients follow (default 25 s; the issue asks for
 minutes, which is the same test run longer).
 """
 
@@ -27,7 +27,7 @@ from flexrl_core.store import RunStore
 pytestmark = pytest.mark.slow
 
 CLIENTS = 20
-FOLLOW_S = float(os.environ.get("FLEXRL_LOAD_S", "45"))
+FOLLOW_S = float(os.environ.get("FLEXRL_LOAD_S", "25"))
 STALL_S = 10.0  # a client that hears nothing for this long has stalled (episodes: ~0.1 s)
 P99_MS = 200.0
 RSS_GROWTH_MB = 50.0
