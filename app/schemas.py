@@ -247,6 +247,15 @@ class CurvePoint(BaseModel):
     saturated: Stats | None = Field(
         None, description="train: the fraction of actions with |tanh z| > 0.99, across experiments"
     )
+    q_ratio: Stats | None = Field(
+        None,
+        description="eval: the critic's mean Q(s, π(s)) over the mean discounted return on "
+        "the evaluation's own episodes (1: calibrated, > 1: overestimates), across experiments "
+        "(issue 21 §2; none where episodes are shorter than the discount horizon)",
+    )
+    q_pearson: Stats | None = Field(
+        None, description="eval: the Pearson r of that Q and return, across experiments"
+    )
 
 
 class MetricsOut(BaseModel):

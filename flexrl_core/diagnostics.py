@@ -50,6 +50,7 @@ import torch
 from torch import Tensor
 
 from flexrl_core.agents.ddpg import DDPGAgent
+from flexrl_core.evaluation import EvalVisits
 from flexrl_core.inspection import Views, _check_experiment, experiment_view
 from flexrl_core.tasks import make_task
 
@@ -409,6 +410,45 @@ def critic_calibration(
     )
 
 
+def evaluation_calibration(
+    agent: DDPGAgent,
+    visits: EvalVisits,
+    tail_tol: float = TAIL_TOL,
+    chunk: int = 20_000,
+) -> tuple[list[float | None], list[float | None]]:
+    """The critic's calibration over one evaluation's episodes, per experiment (issue
+    21 §2: recorded at every evaluation, so that overestimation is seen as it starts):
+    (mean Q / mean G, Pearson r of Q and G). Q(s_t, π(s_t)) of the states the
+    deterministic policy visited, G_t their discounted return with the tail dropped as in
+    :func:`critic_calibration` (``"drop"``: only states with ≥ H steps left); None where
+    an episode is shorter than H (e.g. the pendulum's 200 steps at γ = 0.99) or a
+    statistic is undefined. All experiments in one batched critic pass per ``chunk``
+    states."""
+    require_actor_critic(agent)
+    E, n, T, _ = visits.actions.shape
+    gamma = agent.config.gamma
+    horizon = tail_horizon(gamma, tail_tol)
+    kept = T - horizon + 1  # t = 0 .. T - H: at least H steps left
+    if kept <= 0:
+        return [None] * E, [None] * E
+    states = visits.states[:, :, :kept].reshape(E, n * kept, -1)
+    actions = visits.actions[:, :, :kept].reshape(E, n * kept, -1)
+    q = np.concatenate(
+        [
+            agent.q_value(states[:, i : i + chunk], actions[:, i : i + chunk])
+            for i in range(0, n * kept, chunk)
+        ],
+        axis=1,
+    )  # (E, n * kept)
+    g = discounted_returns(visits.rewards, gamma)[:, :, :kept].reshape(E, n * kept)
+    ratios, pearsons = [], []
+    for e in range(E):
+        pearson, ratio, _, _ = calibration_stats(q[e], g[e])
+        ratios.append(ratio)
+        pearsons.append(pearson)
+    return ratios, pearsons
+
+
 __all__ = [
     "ACTION_STEP",
     "MAX_POINTS",
@@ -426,6 +466,7 @@ __all__ = [
     "coupling_index",
     "critic_calibration",
     "discounted_returns",
+    "evaluation_calibration",
     "require_actor_critic",
     "state_groups",
     "tail_horizon",

@@ -19,28 +19,55 @@ from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.tasks.base import Task
 
 
+class EvalVisits(NamedTuple):
+    """What an evaluation visited, per experiment and start: the observations the policy
+    saw (unmasked, T + 1 of them), the actions it sent and the rewards it got."""
+
+    states: np.ndarray  # (E, n, T + 1, S)
+    actions: np.ndarray  # (E, n, T, A), the task's units
+    rewards: np.ndarray  # (E, n, T)
+
+
 class EvalResult(NamedTuple):
     returns: np.ndarray  # (E, n) undiscounted return per start
     components: np.ndarray  # (E, n, C)
+    visits: EvalVisits | None = None  # with ``record=True``
 
 
 def evaluate(
-    agent: DDPGAgent, task: Task, rngs: list[np.random.Generator], steps: int
+    agent: DDPGAgent,
+    task: Task,
+    rngs: list[np.random.Generator],
+    steps: int,
+    record: bool = False,
 ) -> EvalResult:
     """Run the deterministic policy on ``task``, which holds E x n instances (experiment-
-    major: instances e*n .. e*n+n-1 belong to experiment e)."""
+    major: instances e*n .. e*n+n-1 belong to experiment e). ``record``: keep the visited
+    states, actions and rewards too (the critic's calibration at every evaluation)."""
     E = agent.E
     n = task.num_instances // E
     state_mask = agent.stage_masks(agent.stage)[0]
     obs = task.reset(rngs)
     returns = np.zeros(task.num_instances)
     comps = np.zeros((task.num_instances, len(task.spec.reward_components)))
+    seen: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for _ in range(steps):
         actions = agent.act((obs * state_mask).reshape(E, n, -1))  # (E, n, A)
+        before = obs
         obs, reward, components = task.step(actions.reshape(E * n, -1).astype(np.float64))
         returns += reward
         comps += components
-    return EvalResult(returns.reshape(E, n), comps.reshape(E, n, -1))
+        if record:
+            seen.append((before, actions, reward))
+    visits = None
+    if record:
+        states = np.stack([s for s, _, _ in seen] + [obs], axis=1)  # (E*n, T + 1, S)
+        visits = EvalVisits(
+            states.reshape(E, n, steps + 1, -1),
+            np.stack([a for _, a, _ in seen], axis=2),  # (E, n, T, A)
+            np.stack([r for _, _, r in seen], axis=1).reshape(E, n, steps),
+        )
+    return EvalResult(returns.reshape(E, n), comps.reshape(E, n, -1), visits)
 
 
 @dataclass(frozen=True)

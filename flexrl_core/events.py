@@ -66,6 +66,11 @@ class Evaluation(Event):
     returns: list[float]  # (E,) mean over starts
     returns_std: list[float]  # (E,) std over starts
     components: list[list[float]]  # (E, C) mean over starts
+    # The critic on the evaluation's own episodes (actor-critic learners; issue 21 §2):
+    # mean Q(s, π(s)) / mean discounted return, and their Pearson r, per experiment; None
+    # where undefined (episodes shorter than the discount horizon; ``diagnostics``)
+    q_ratio: list[float | None] = field(default_factory=list)  # (E,)
+    q_pearson: list[float | None] = field(default_factory=list)  # (E,)
 
     def pooled(self) -> tuple[float, float]:
         """(mean over experiments, std over every experiment and start)."""

@@ -19,7 +19,9 @@ MAZE = {
     "task": "maze", "algorithm": "sarsa", "eval_policy": "behaviour", "alpha": 0.2,
     "experiments": 1, "episodes": 12, "eval_interval": 2, "eval_starts": 2, "device": "cpu",
 }  # fmt: skip
-PENDULUM = {**TINY, "experiments": 1, "episodes": 6, "episode_steps": 20}
+# γ = 0.8: 14 steps ahead hold 95 % of the discounted return, so the critic's calibration
+# is judged on 7 states of each 20-step evaluation episode (issue 21 §2)
+PENDULUM = {**TINY, "experiments": 1, "episodes": 6, "episode_steps": 20, "gamma": 0.8}
 
 
 @pytest.fixture(scope="module")
@@ -87,6 +89,7 @@ def test_a_maze_run_has_no_actor_chart_and_its_own_title_and_no_surfaces(lab, pa
         "Number(document.querySelector('#curve').dataset.points) >= 3", timeout=20_000
     )
     expect(page.locator("#curve-saturation")).to_be_hidden()
+    expect(page.locator("#curve-calibration")).to_be_hidden()  # no critic of Q either
     expect(page.locator("#curve-saturation-note")).to_contain_text("not applicable to sarsa")
     title = page.evaluate("document.querySelector('#curve').layout.title.text")
     assert "sarsa" in title and "ε-greedy" in title and "start square" in title, title
@@ -112,6 +115,20 @@ def test_a_maze_run_has_no_actor_chart_and_its_own_title_and_no_surfaces(lab, pa
     expect(page.locator("#curve-saturation")).to_be_visible()
     title = page.evaluate("document.querySelector('#curve').layout.title.text")
     assert "ddpg: deterministic policy" in title and "randomised starts" in title, title
+    # the critic's calibration at each of the 3 evaluations, as the API computed it
+    page.wait_for_function(
+        "Number(document.querySelector('#curve-calibration').dataset.points) === 3",
+        timeout=20_000,
+    )
+    expect(page.locator("#curve-calibration")).to_be_visible()
+    drawn = page.evaluate(
+        """() => document.getElementById('curve-calibration').data
+             .filter((t) => t.name && t.name.endsWith('mean Q / mean return')).map((t) => t.y)"""
+    )
+    points = srv.api("GET", f"/api/runs/{pend}/metrics").json()["points"]
+    assert drawn == [[p["q_ratio"]["mean"] for p in points]]
+    page.locator("#curve-calibration").scroll_into_view_if_needed()
+    page.screenshot(path=str(ARTIFACTS / "page-calibration.png"), full_page=True)
     page.click("[data-tab='surfaces']")
     expect(page.locator("#tab-surfaces .surface-layout")).to_be_visible()
     expect(page.locator("#sf-not-available")).to_have_count(0)
@@ -183,6 +200,7 @@ def test_page_nits_narrow_window_colours_keyboard_header_and_axes(lab, page):
     )
     page.wait_for_function(f"(({axis})('curve')[1] > 0)", timeout=10_000)
     assert page.evaluate(f"({axis})('curve')") == page.evaluate(f"({axis})('curve-saturation')")
+    assert page.evaluate(f"({axis})('curve')") == page.evaluate(f"({axis})('curve-calibration')")
     page.screenshot(path=str(ARTIFACTS / "page-axes.png"), full_page=True)
 
     # keyboard: the tabs are a tablist with arrow keys; a card takes focus and Enter

@@ -64,6 +64,8 @@ def curve_point(
     critic_loss: Sequence[float | None] | None = None,
     preact_abs: Sequence[float | None] | None = None,
     saturated: Sequence[float | None] | None = None,
+    q_ratio: Sequence[float | None] | None = None,
+    q_pearson: Sequence[float | None] | None = None,
 ) -> CurvePoint:
     """One curve point from per-experiment returns (E,) and component returns (E, C)."""
 
@@ -75,6 +77,13 @@ def curve_point(
     losses = arr(critic_loss) if critic_loss else None
     z_abs = arr(preact_abs) if preact_abs else None
     sat = arr(saturated) if saturated else None
+
+    def across(xs: Sequence[float | None] | None) -> Stats | None:
+        if not xs:
+            return None
+        found = stats(arr(xs))
+        return found if found.mean is not None else None
+
     return CurvePoint(
         episode=episode,
         stage=stage,
@@ -85,6 +94,8 @@ def curve_point(
         critic_loss=stats(losses) if losses is not None and losses.size else None,
         preact_abs=stats(z_abs) if z_abs is not None and z_abs.size else None,
         saturated=stats(sat) if sat is not None and sat.size else None,
+        q_ratio=across(q_ratio),
+        q_pearson=across(q_pearson),
     )
 
 
@@ -104,10 +115,29 @@ def saturation_by_episode(store: RunStore, run_id: str) -> dict[int, tuple[list,
         seq = events[-1].seq
 
 
+def calibration_by_episode(store: RunStore, run_id: str) -> dict[int, tuple[list, list]]:
+    """Episode index -> (q_ratio, q_pearson) per experiment, from the run's ``Evaluation``
+    events (issue 21 §2; the metrics table holds the returns only). The newest event of
+    an episode wins, as in :func:`saturation_by_episode`."""
+    out: dict[int, tuple[list, list]] = {}
+    seq = 0
+    while True:
+        events = store.events_after(run_id, seq, 5_000)
+        for ev in events:
+            if ev.kind == Evaluation.kind and ev.data.get("q_ratio"):
+                out[ev.data["episode"]] = (ev.data["q_ratio"], ev.data.get("q_pearson") or [])
+        if len(events) < 5_000:
+            return out
+        seq = events[-1].seq
+
+
 def points_from_rows(
-    rows: list[MetricRow], saturation: dict[int, tuple[list, list]] | None = None
+    rows: list[MetricRow],
+    saturation: dict[int, tuple[list, list]] | None = None,
+    calibration: dict[int, tuple[list, list]] | None = None,
 ) -> list[CurvePoint]:
     saturation = saturation or {}
+    calibration = calibration or {}
     by_episode: dict[int, list[MetricRow]] = {}
     for r in rows:
         by_episode.setdefault(r.episode, []).append(r)
@@ -116,6 +146,7 @@ def points_from_rows(
         group.sort(key=lambda r: r.experiment)
         losses = [r.critic_loss for r in group] if group[0].kind == "train" else None
         z_abs, sat = saturation.get(episode, (None, None))
+        q_ratio, q_pearson = calibration.get(episode, (None, None))
         out.append(
             curve_point(
                 episode,
@@ -125,6 +156,8 @@ def points_from_rows(
                 losses,
                 z_abs,
                 sat,
+                q_ratio,
+                q_pearson,
             )
         )
     return out
@@ -136,11 +169,15 @@ def message(ev: EventRecord) -> StreamMessage:
     if ev.kind in (EpisodeEnd.kind, Evaluation.kind):
         point = curve_point(
             d["episode"], d["stage"], d["returns"], d["components"], d.get("critic_loss"),
-            d.get("preact_abs"), d.get("saturated"),
+            d.get("preact_abs"), d.get("saturated"), d.get("q_ratio"), d.get("q_pearson"),
         )  # fmt: skip
     status = d.get("status") if ev.kind in (StatusChanged.kind, RunEnded.kind) else None
     if ev.kind == Evaluation.kind:
-        d = {k: v for k, v in d.items() if k not in ("returns", "components", "returns_std")}
+        d = {
+            k: v
+            for k, v in d.items()
+            if k not in ("returns", "components", "returns_std", "q_ratio", "q_pearson")
+        }
     elif ev.kind == EpisodeEnd.kind:
         d = {"episode": d["episode"], "stage": d["stage"]}  # the rest is in `point`
     return StreamMessage(
@@ -181,6 +218,7 @@ def get_metrics(
         points=points_from_rows(
             store.metrics(run.id, kind),
             saturation_by_episode(store, run.id) if kind == "train" else None,
+            calibration_by_episode(store, run.id) if kind == "eval" else None,
         ),
     )
 
@@ -203,11 +241,16 @@ def get_metrics_csv(
     points = points_from_rows(
         store.metrics(run.id, kind),
         saturation_by_episode(store, run.id) if kind == "train" else None,
+        calibration_by_episode(store, run.id) if kind == "eval" else None,
     )
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     stat_names = ("mean", "std", "min", "max")
-    extra = ["critic_loss_mean", "preact_abs_mean", "saturated_mean"] if kind == "train" else []
+    extra = (
+        ["critic_loss_mean", "preact_abs_mean", "saturated_mean"]
+        if kind == "train"
+        else ["q_ratio_mean", "q_pearson_mean"]
+    )
     w.writerow(
         ["episode", "episodes_trained", "stage", "n"]
         + [f"return_{s}" for s in stat_names]
@@ -223,11 +266,10 @@ def get_metrics_csv(
         row = [p.episode, episode_number(p.episode), p.stage, p.n]
         row += [num(getattr(p.value, s)) for s in stat_names]
         row += [num(getattr(c, s)) for c in p.components for s in stat_names]
-        if kind == "train":
-            row += [
-                num(x.mean if x is not None else None)
-                for x in (p.critic_loss, p.preact_abs, p.saturated)
-            ]
+        extras = (p.critic_loss, p.preact_abs, p.saturated) if kind == "train" else (
+            p.q_ratio, p.q_pearson
+        )  # fmt: skip
+        row += [num(x.mean if x is not None else None) for x in extras]
         row += [num(v) for v in p.per_experiment]
         w.writerow(row)
     return PlainTextResponse(

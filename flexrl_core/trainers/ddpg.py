@@ -16,6 +16,7 @@ import torch
 
 from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.config import ExperimentConfig
+from flexrl_core.diagnostics import evaluation_calibration
 from flexrl_core.evaluation import evaluate
 from flexrl_core.events import EpisodeEnd, Evaluation, Event, RunStarted, StageSwitch
 from flexrl_core.noise import OUNoise, scheduled_sigma
@@ -277,13 +278,17 @@ class DDPGTrainer:
             for rng in self.eval_rngs
             for seed in rng.integers(0, 2**63 - 1, size=n)
         ]
-        result = evaluate(self.agent, self.eval_task, rngs, self.steps)
+        result = evaluate(self.agent, self.eval_task, rngs, self.steps, record=True)
+        assert result.visits is not None
+        q_ratio, q_pearson = evaluation_calibration(self.agent, result.visits)
         return Evaluation(
             episode=episode,
             stage=self.agent.stage,
             returns=result.returns.mean(axis=1).tolist(),
             returns_std=result.returns.std(axis=1).tolist(),
             components=result.components.mean(axis=1).tolist(),
+            q_ratio=q_ratio,
+            q_pearson=q_pearson,
         )
 
     def eval_due(self, episode: int) -> bool:

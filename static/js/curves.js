@@ -157,8 +157,8 @@ export function drawCurves() {
   const band = $("#curve-band").value;
   const w = Number($("#curve-smooth").value);
   $("#curve-smooth-out").textContent = w <= 1 ? "off" : `${w} points`;
-  const traces = [], compTraces = [], shapes = [], annotations = [], satTraces = [];
-  let total = 0, multiComponent = false, satTotal = 0, xmax = 0, actorRuns = 0;
+  const traces = [], compTraces = [], shapes = [], annotations = [], satTraces = [], calTraces = [];
+  let total = 0, multiComponent = false, satTotal = 0, xmax = 0, actorRuns = 0, calTotal = 0, evals = 0;
   const ids = dash.runs.map((r) => r.id).filter((id) => dash.plotted.has(id)).reverse(); // oldest first
   ids.forEach((id, r) => {
     const run = runById(id);
@@ -202,6 +202,17 @@ export function drawCurves() {
     satTraces.push(...curveTraces(tx, tpts.map((p) => p.saturated), { name: `${runLabel(run)} · saturated fraction`, color, band: "none", w, group: `${id}/sat`, hover: "saturated" }));
     satTraces.push(...curveTraces(tx, tpts.map((p) => p.preact_abs), { name: `${runLabel(run)} · mean |pre-tanh|`, color, band: "none", w, dash: "dot", group: `${id}/z`, hover: "mean |z|" }).map((t) => ({ ...t, yaxis: "y2" })));
     satTotal += tpts.length;
+    // the critic's calibration at every evaluation (issue 21 §2): mean Q(s, π(s)) over the
+    // mean discounted return on the evaluation's own episodes, and their Pearson r
+    const ev = curveOf(id, "eval");
+    if (!ev.loaded && !ev.loading) loadCurve(id, "eval");
+    evals += ev.points.size;
+    const cpts = [...ev.points.values()].filter((p) => p.q_ratio).sort((a, b) => a.episode - b.episode);
+    const cx = cpts.map((p) => episodeNumber(p.episode));
+    if (cx.length) xmax = Math.max(xmax, cx[cx.length - 1]);
+    calTraces.push(...curveTraces(cx, cpts.map((p) => p.q_ratio), { name: `${runLabel(run)} · mean Q / mean return`, color, band: "none", w: 1, group: `${id}/qratio`, hover: "Q / return" }));
+    calTraces.push(...curveTraces(cx, cpts.map((p) => p.q_pearson), { name: `${runLabel(run)} · Pearson r`, color, band: "none", w: 1, dash: "dot", group: `${id}/qr`, hover: "r" }).map((t) => ({ ...t, yaxis: "y2" })));
+    calTotal += cpts.length;
   });
   $("#curve-empty").hidden = ids.length > 0;
   const node = $("#curve");
@@ -211,7 +222,7 @@ export function drawCurves() {
   // the plots one above the other share their x range and their left and right margins,
   // so episode N sits at the same pixel in each (issue 21 §5); the legends go in the right
   // margin, which is as wide as the longest legend entry needs (not pushed per plot)
-  const names = [...traces, ...satTraces, ...compTraces].filter((t) => t.showlegend !== false).map((t) => t.name || "");
+  const names = [...traces, ...satTraces, ...calTraces, ...compTraces].filter((t) => t.showlegend !== false).map((t) => t.name || "");
   const longest = Math.max(0, ...names.map((n) => n.length));
   const width = node.clientWidth || 900;
   // a narrow window (under 900 px) puts the legends below the plots instead
@@ -269,6 +280,24 @@ export function drawCurves() {
       legend, // right-aligned: clear of the right axis's ticks and title
     };
     Plotly.react(satNode, satTraces, satLayout, plotConfig("saturation"));
+  }
+  const calNode = $("#curve-calibration");
+  calNode.hidden = !actorRuns;
+  calNode.dataset.points = String(calTotal);
+  if (actorRuns) {
+    // evaluations but no figure: every episode is shorter than the discount horizon
+    const wait = evals ? "no state of these evaluations has the discount horizon (γ^H ≤ 5 %) ahead of it: episodes too short to judge the critic" : "waiting for the first evaluation";
+    const calLayout = {
+      ...layout("", "mean Q / mean return", calTotal ? annotations : waiting(wait)),
+      yaxis: { title: { text: "mean Q / mean return" }, rangemode: "tozero", zeroline: false },
+      yaxis2: { title: { text: "Pearson r" }, overlaying: "y", side: "right", range: [-1.05, 1.05], tickmode: "array", tickvals: [-1, -0.5, 0, 0.5, 1], zeroline: false, showgrid: false },
+      shapes: [...shapes, { type: "line", xref: "paper", x0: 0, x1: 1, y0: 1, y1: 1, line: { color: "#5f6b7a", width: 1, dash: "dash" } }],
+      title: { text: "critic calibration at each evaluation: mean Q(s, π(s)) / mean discounted return (solid, left; 1 = calibrated, above = overestimates), Pearson r (dotted, right)", font: { size: 13 } },
+      margin: margin(40, 40),
+      xaxis: xaxis(""),
+      legend,
+    };
+    Plotly.react(calNode, calTraces, calLayout, plotConfig("calibration"));
   }
 }
 
