@@ -14,7 +14,11 @@ from 300 random starts of the real task (Table 1's start distribution) with the 
 episode length. A reaching policy scores several times more; we ask that at least two of
 three seeds score at least twice the zero-action return (measured: 22 per 200 steps; the
 three seeds scored 74.8, 48.9 and 62.2 with γ = 0.95, against 2 of 3 above twice it, with
-thin margins, at 0.99; 57 s of CPU outside pytest).
+thin margins, at 0.99; 57 s of CPU outside pytest). Re-measured for issue 23 on a 2-core
+AVX2 EPYC (seeds 0-5, the test's evaluation starts): 52.2, 52.9, 57.1, 43.1, 50.1, 45.5 at
+20 episodes, against twice the zero action's 44; not fewer episodes: at 15, 46.6, 34.6,
+57.1, 27.6, 40.2, 42.0. Nor narrower nets: with 32 actor / 64 critic units, 52.0, 53.2,
+25.3, 42.1, 48.5, 34.3 at 20.
 
 Settings are Table 4's (networks, batch, τ, OU noise) except γ and, to fit a CI budget, the
 learning rates (1e-3 instead of 1e-4, as in the ``-quick`` presets) and the episodes

@@ -725,3 +725,103 @@ def test_a_run_stored_without_a_field_that_changes_training_is_not_reused(tmp_pa
     second = run_study(load_study(_renamed(tmp_path, "later", "[1e-3, 3e-4]")), "medium", tmp_path)
     assert second.runs["base-critic_lr=0.001"] == old
     assert second.runs["base-critic_lr=0.0003"] != older
+
+
+# -- the coupling claim (issue 21 §1: thesis Figs. 5-1 / 5-4 judged from CIs) -------------
+COUPLED = """
+name = "coupled"
+comparison = "single- vs multi-column critic, a few steps"
+
+[[variants]]
+name = "single-column"
+preset = "two-cartpoles-flexible-quick"
+[variants.overrides]
+actor_hidden = 8
+critic_hidden = 8
+critic_column_hidden = 8
+batch_size = 8
+eval_interval = 2
+eval_starts = 1
+episode_steps = 30
+
+[[variants]]
+name = "multi-column"
+preset = "two-cartpoles-multi-column-quick"
+[variants.overrides]
+actor_hidden = 8
+critic_hidden = 8
+critic_column_hidden = 8
+batch_size = 8
+eval_interval = 2
+eval_starts = 1
+episode_steps = 30
+
+[[claims]]
+id = "couples"
+text = "a single-column critic couples cart 2's action to cart 1's states more"
+kind = "couples_more"
+a = "single-column"
+b = "multi-column"
+network = "actor"
+action = "{action}"
+group = "cart1"
+
+[scales.medium]
+seeds = 2
+episodes = 3
+switch_factor = 0.1
+"""
+
+
+def _couples(a, b) -> dict:
+    curve = lambda cells: CurveData(  # noqa: E731
+        np.array([0]), np.ones((len(cells), 1)), np.ones((len(cells), 1, 0)), [], [], True,
+        {"actor:cart2/force<-cart1": np.asarray(cells)},
+    )  # fmt: skip
+    claim = dict(kind="couples_more", a="s", b="m", network="actor", action="cart2/force",
+                 group="cart1")  # fmt: skip
+    data = {} if a is None else {"s": curve(a), "m": curve(b)}
+    return judge(claim, data)
+
+
+def test_the_coupling_rule_is_greaters_on_the_cell():
+    assert (
+        _couples([0.4, 0.45, 0.5, 0.42, 0.47], [0.1, 0.12, 0.09, 0.11, 0.1])["verdict"]
+        == REPRODUCED
+    )
+    assert (
+        _couples([0.1, 0.12, 0.09, 0.11, 0.1], [0.4, 0.45, 0.5, 0.42, 0.47])["verdict"]
+        == NOT_REPRODUCED
+    )
+    assert (
+        _couples([0.1, 0.5, 0.2, 0.4, 0.3], [0.3, 0.2, 0.4, 0.1, 0.35])["verdict"] == INCONCLUSIVE
+    )
+    assert _couples(None, None)["verdict"] == "pending"
+
+
+def test_a_coupling_claim_is_measured_at_each_runs_last_checkpoint(tmp_path):
+    from flexrl_core.diagnostics import coupling_index, visit
+    from flexrl_core.runs import load_agent
+    from flexrl_core.studies.analysis import resummarize
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(COUPLED.format(action="cart3/force"))
+    with pytest.raises(StudyError, match=r"no action 'cart3/force'; actions: cart1/force"):
+        expand(load_study(bad), "medium")
+    good = tmp_path / "good.toml"
+    good.write_text(COUPLED.format(action="cart2/force"))
+    done = run_study(load_study(good), "medium", tmp_path / "data", torch_threads=1)
+    summary = json.loads((done.folder / "summary.json").read_text())
+    (claim,) = summary["claims"]
+    assert claim["verdict"] in (REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE), claim
+    for variant in summary["variants"]:  # each seed's cell, as the library computes it
+        agent = load_agent(tmp_path / "data", variant["run_id"])
+        cells = []
+        for e in range(agent.E):
+            v = visit(agent, e, range(3))
+            c = coupling_index(agent, e, v.states.reshape(-1, v.states.shape[-1]), "subtasks")
+            cells.append(c.matrix[c.action_names.index("cart2/force"), c.groups.index("cart1")])
+        stored = variant["per_seed"]["coupling"]["actor:cart2/force<-cart1"]
+        np.testing.assert_allclose(stored, cells, rtol=1e-6)
+    again = resummarize(summary)["claims"][0]  # from the stored cells, no store
+    assert again["verdict"] == claim["verdict"] and again["numbers"] == claim["numbers"]

@@ -20,6 +20,7 @@ from flexrl_core.config import parse_config
 from flexrl_core.store import RunStore, UnknownRunError
 from flexrl_core.studies import stats
 from flexrl_core.studies.records import versions
+from flexrl_core.studies.spec import coupling_key
 from flexrl_core.studies.verdicts import CurveData, judge, variant_verdict
 
 THRESHOLD = 0.8  # episodes to reach 80% of the best variant's final return (issue 9)
@@ -176,6 +177,8 @@ def summarize_curves(
                 "components": {  # name -> (seeds, points)
                     n: c.components[:, :, k].tolist() for k, n in enumerate(c.component_names)
                 },
+                # coupling_key -> (seeds,) at the last checkpoint (couples_more claims)
+                "coupling": {k: v.tolist() for k, v in c.coupling.items()},
             },
             final_mean=stats.interval_estimate(c.final, stats.mean).to_dict(),
             final_iqm=stats.interval_estimate(c.final, stats.iqm).to_dict(),
@@ -346,7 +349,41 @@ def _stored_curves(variant: dict[str, Any]) -> CurveData:
         names,
         switches,
         bool(per_seed["finished"]),
+        {k: np.asarray(v, dtype=float) for k, v in per_seed.get("coupling", {}).items()},
     )
+
+
+def coupling_at_last_checkpoint(
+    data_dir: str | Path, run_id: str, claims: list[dict[str, Any]], starts: int = 3
+) -> dict[str, np.ndarray]:
+    """``coupling_key`` -> each experiment's cell of the coupling index
+    (``diagnostics.coupling_index``, the task's sub-tasks as columns, row-normalised) at
+    the run's newest checkpoint, over the states its deterministic rollouts from seeds
+    0 .. ``starts``-1 visit: the ``couples_more`` claims' numbers. Empty without a
+    checkpoint. Loads torch (a lazy import, pointing down)."""
+    from flexrl_core.diagnostics import coupling_index, visit
+    from flexrl_core.runs import load_agent
+    from flexrl_core.store import StoreError
+
+    try:
+        agent = load_agent(data_dir, run_id)
+    except (StoreError, FileNotFoundError):
+        return {}
+    out: dict[str, np.ndarray] = {}
+    views: dict = {}
+    visits = [visit(agent, e, range(starts), views=views) for e in range(agent.E)]
+    for claim in claims:
+        cells = []
+        for e, v in enumerate(visits):
+            c = coupling_index(
+                agent, e, v.states.reshape(-1, v.states.shape[-1]), "subtasks",
+                claim["network"], views=views,
+            )  # fmt: skip
+            cells.append(
+                c.matrix[c.action_names.index(claim["action"]), c.groups.index(claim["group"])]
+            )
+        out[coupling_key(claim)] = np.asarray(cells, dtype=float)
+    return out
 
 
 def summarize(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
@@ -367,6 +404,11 @@ def summarize(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
                 "episodes_total": run.episodes,
             }
             curves[variant] = load_curves(store, run_id)
+    claims = record.get("definition", {}).get("claims", [])
+    for variant, c in curves.items():  # the couples_more claims that name the variant
+        mine = [x for x in claims if x["kind"] == "couples_more" and variant in (x["a"], x["b"])]
+        if mine:
+            c.coupling = coupling_at_last_checkpoint(data_dir, record["runs"][variant], mine)
     summary = summarize_curves(record, curves, runs)
     summary["versions"] = versions()
     return summary

@@ -23,6 +23,28 @@ _RETAINED = (
 # (Table 4, 3 seeds x 200 episodes of 1000 steps) stayed flat at 131-183 through episode 160
 # and reached 239-245 by episodes 170-200; at the old medium scale (80 episodes of 500
 # steps) it never started, so every claim against it was inconclusive.
+_COUPLED = (
+    "with a single-column critic the final policy of cart 2 depends on cart 1's states (an "
+    "unnecessary coordination, Fig. 5-1); with a multi-column critic it does so less "
+    "(Fig. 5-4)"
+)
+
+
+def _coupled(suffix: str = "") -> Claim:
+    """Figs. 5-1 / 5-4 as a claim (issue 21 §1): the actor's coupling index, cell
+    (cart2/force, cart1), single- above multi-column."""
+    return Claim(
+        "single-couples-cart2-to-cart1",
+        _COUPLED + suffix,
+        "couples_more",
+        a="single-column",
+        b="multi-column",
+        network="actor",
+        action="cart2/force",
+        group="cart1",
+    )
+
+
 _MEDIUM_TC_EPISODES = 250
 _MEDIUM_TC_NOTE = (
     "5 seeds (thesis 15) x 250 episodes (thesis 500) of 1000 steps (the thesis's), switch "
@@ -154,6 +176,7 @@ FIG5_3 = Study(
         Claim(
             "multi-column-retains-cart1", _RETAINED, "retained", a="multi-column", component="cart1"
         ),
+        _coupled(),
     ),
     scales={
         "medium": Scale(
@@ -218,6 +241,7 @@ FIG7_1 = Study(
             a="multi-column",
             component="cart2",
         ),
+        _coupled(" (judged here on sparse TwoCartpoles, as ch. 7 uses the multi-column critic)"),
     ),
     scales={
         "medium": Scale(

@@ -38,6 +38,7 @@ ClaimKind = Literal[
     "component_not_learned",  # a reward component stays near zero to the end
     "retained",  # a component after the switch stays above its untrained level
     "drop_and_recover",  # the return drops at the switch and recovers within the run
+    "couples_more",  # a's network couples an action to a state group more than b's
 ]
 CLAIM_KINDS: tuple[str, ...] = ClaimKind.__args__  # type: ignore[attr-defined]
 
@@ -79,6 +80,11 @@ class Claim:
     b: str = ""  # the variant it compares with (greater, similar, faster)
     component: str = ""  # reward component (component_not_learned, retained)
     margin: float = 0.15  # similar: relative equivalence margin; others: see verdicts.py
+    # couples_more: the coupling index's cell (``action`` row, ``group`` column of the
+    # task's sub-tasks) of the ``network`` (actor or critic) at the run's last checkpoint
+    network: str = ""
+    action: str = ""
+    group: str = ""
 
 
 @dataclass(frozen=True)
@@ -248,7 +254,29 @@ def expand(study: Study, scale: str) -> dict[str, ExperimentConfig]:
             raise StudyError(
                 f"claim {claim.id!r}: unknown kind {claim.kind!r}; kinds: {', '.join(CLAIM_KINDS)}"
             )
+        if claim.kind == "couples_more":
+            _check_coupling_claim(study, claim, configs)
     return configs
+
+
+def _check_coupling_claim(study: Study, claim: Claim, configs: dict[str, ExperimentConfig]) -> None:
+    """A ``couples_more`` claim names a network, one of the task's actions and sub-tasks."""
+    where = f"study {study.name!r}, claim {claim.id!r}"
+    if claim.network not in ("actor", "critic") or not claim.b:
+        raise StudyError(f"{where}: couples_more needs b and network = 'actor' or 'critic'")
+    spec = configs[claim.a].task_spec()
+    if claim.action not in spec.action_names:
+        raise StudyError(
+            f"{where}: no action {claim.action!r}; actions: {', '.join(spec.action_names)}"
+        )
+    if claim.group not in spec.subtasks:
+        groups = ", ".join(spec.subtasks) or "none"
+        raise StudyError(f"{where}: no sub-task {claim.group!r}; sub-tasks: {groups}")
+
+
+def coupling_key(claim: dict[str, Any]) -> str:
+    """The name of a ``couples_more`` claim's cell: ``critic:cart2/force<-cart1``."""
+    return f"{claim['network']}:{claim['action']}<-{claim['group']}"
 
 
 def study_id(study: Study, scale: str, configs: dict[str, ExperimentConfig]) -> str:

@@ -31,6 +31,9 @@ common horizon: the end of the run once both finished).
 - ``drop_and_recover``: the drop at the switch has a CI above 0 and the mean curve regains
   its pre-switch level within the run -> reproduced; a drop CI below 0 (no drop) or no
   recovery -> not reproduced.
+- ``couples_more`` (issue 21 §1; thesis Fig. 5-4, ch. 7): the coupling index's cell
+  (``action`` row, sub-task ``group`` column, row-normalised) of a's network at its last
+  checkpoint, minus b's: the same rule as ``greater``.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from flexrl_core.studies.spec import coupling_key
 from flexrl_core.studies.stats import (
     Interval,
     auc,
@@ -68,9 +72,12 @@ class CurveData:
         component_names: list[str],
         switches: list[int],
         finished: bool,
+        coupling: dict[str, np.ndarray] | None = None,
     ) -> None:
         self.episodes, self.returns, self.components = episodes, returns, components
         self.component_names, self.switches, self.finished = component_names, switches, finished
+        self.coupling = coupling or {}
+        """``coupling_key`` -> per-seed cell at the last checkpoint (``couples_more``)."""
 
     def component(self, name: str) -> np.ndarray:
         if name not in self.component_names:
@@ -93,6 +100,7 @@ class CurveData:
             self.component_names,
             self.switches,
             self.finished,
+            self.coupling,
         )
 
 
@@ -303,6 +311,22 @@ def _judge(
             "evidence": text,
             "numbers": {"drop": eff.drop.to_dict(), "recovery_episodes": rec},
         }
+
+    if kind == "couples_more":
+        assert b is not None
+        key = coupling_key(claim)
+        xa, xb = a.coupling.get(key), b.coupling.get(key)
+        if xa is None or xb is None or not len(xa) or not len(xb):
+            return {"verdict": PENDING, "evidence": "no checkpoint measured yet", "numbers": {}}
+        d = difference_ci(xa, xb)
+        ia, ib = interval_estimate(xa, mean), interval_estimate(xb, mean)
+        text = (
+            f"{claim['network']} coupling of {claim['action']} on {claim['group']}'s states "
+            f"(its share of the action's row) at the last checkpoint: {claim['a']} {_fmt(ia)}, "
+            f"{claim['b']} {_fmt(ib)}; difference {_fmt(d)}"
+        )
+        numbers = {"a": ia.to_dict(), "b": ib.to_dict(), "difference": d.to_dict()}
+        return {"verdict": _ordered(d), "evidence": text, "numbers": numbers}
 
     raise ValueError(f"unknown claim kind {kind!r}")
 
