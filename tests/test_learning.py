@@ -36,21 +36,22 @@ from flexrl_core.runs import train
 BALANCED = 140.0
 
 
-@pytest.mark.slow
-def test_ddpg_learns_pendulum_swing_up():
-    config = ExperimentConfig(
-        task="pendulum",
-        experiments=5,
-        seed=1,
-        episodes=15,
-        actor_lr=1e-3,
-        critic_lr=1e-3,
-        actor_hidden=32,  # Table 4: 100 (see the module docstring)
-        critic_hidden=64,  # Table 4: 200
-        eval_interval=3,
-        eval_starts=10,
-        torch_threads=1,
-    )
+SWING_UP = ExperimentConfig(  # tests/test_precision.py trains it in bf16 too
+    task="pendulum",
+    experiments=5,
+    seed=1,
+    episodes=15,
+    actor_lr=1e-3,
+    critic_lr=1e-3,
+    actor_hidden=32,  # Table 4: 100 (see the module docstring)
+    critic_hidden=64,  # Table 4: 200
+    eval_interval=3,
+    eval_starts=10,
+    torch_threads=1,
+)
+
+
+def assert_swings_up(config: ExperimentConfig) -> None:
     result = train(config)
     assert result.status == "finished"
     first = np.array(result.evaluations[0].returns)
@@ -58,3 +59,8 @@ def test_ddpg_learns_pendulum_swing_up():
     learned = final >= BALANCED
     assert learned.sum() >= 3, f"final evaluation returns {final.round(1)}"
     assert np.all(final[learned] > first[learned] + 50)
+
+
+@pytest.mark.slow
+def test_ddpg_learns_pendulum_swing_up():
+    assert_swings_up(SWING_UP)

@@ -13,6 +13,7 @@ benchmarks/precision_learning.py (dm_control cartpole, both precisions).
 import numpy as np
 import pytest
 import torch
+from test_learning import SWING_UP, assert_swings_up  # tests/ is on sys.path
 
 from flexrl_core import resources
 from flexrl_core.agents.ddpg import DDPGAgent
@@ -152,27 +153,11 @@ def test_bf16_batched_experiments_equal_separate_runs():
 @pytest.mark.slow
 def test_bf16_ddpg_learns_pendulum_swing_up():
     """tests/test_learning.py's run and threshold, in bf16. Only where flexrl lets a user
-    train in bf16 (native bf16: AVX-512 BF16, AMX, or a GPU with bf16): emulated, the run
-    took 549 s on a 2-core AVX2 EPYC (9 minutes of a 10-minute suite) for a precision
-    flexrl refuses there. bf16's numerics are checked everywhere by the tests above."""
+    train in bf16 (native bf16: AVX-512 BF16, AMX, or a GPU with bf16): emulated, the
+    run (then 30 episodes of Table 4's widths) took 549 s on a 2-core AVX2 EPYC, 9 minutes
+    of a 10-minute suite, for a precision flexrl refuses there. bf16's numerics are
+    checked everywhere by the tests above."""
     native, found = resources.native_bf16("cpu")
     if not native:
         pytest.skip(f"flexrl refuses bf16 here ({found}); it learns where it runs natively")
-    config = ExperimentConfig(
-        task="pendulum",
-        experiments=3,
-        seed=1,
-        episodes=30,
-        actor_lr=1e-3,
-        critic_lr=1e-3,
-        eval_interval=5,
-        eval_starts=10,
-        precision="bf16",
-    )
-    result = train(config)
-    assert result.status == "finished"
-    first = np.array(result.evaluations[0].returns)
-    final = np.array(result.final_evaluation().returns)
-    learned = final >= 140.0
-    assert learned.sum() >= 2, f"final evaluation returns {final.round(1)}"
-    assert np.all(final[learned] > first[learned] + 50)
+    assert_swings_up(SWING_UP.with_overrides(precision="bf16"))
