@@ -432,6 +432,13 @@ def test_viewer_through_the_dashboards_port_and_token(public_server, store):
 
 
 # -- the real browser -------------------------------------------------------------------
+_VIEW_3D = "document.querySelectorAll('canvas').forEach(c => c.parentElement.style.display = '%s')"
+"""Hide (``"none"``) or show (``""``) a viser page's 3D view. Idle, a viser page still draws
+about 4 frames a second, in software WebGL a whole core (measured on a 2-core EPYC:
+chromium's GPU process at 100 % beside one idle tab, 0 % with its 3D view hidden); its
+panel, the DOM, goes on following the server meanwhile."""
+
+
 def _shot(page, path: Path) -> np.ndarray:
     from PIL import Image
 
@@ -474,6 +481,7 @@ def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
             copies = image[:, : int(image.shape[1] * 0.25)]
             wood = (copies[..., 0] > 170) & (copies[..., 1] > 130) & (copies[..., 2] < 140)
             assert wood.sum() > 50, "no cart drawn on the first frame"
+            tab.evaluate(_VIEW_3D % "none")  # a whole core to the dashboard's page meanwhile
 
             dash = browser.new_page(viewport={"width": 1300, "height": 800})
             dash.goto(f"{url}/?token={token}")
@@ -506,6 +514,7 @@ def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
             assert dash.evaluate(kept) == 1
             _shot(dash, ARTIFACTS / "viewer-dashboard-followed.png")
             # the other client kept its own run and its compare view
+            tab.evaluate(_VIEW_3D % "")  # shown again: its scene's labels in the text too
             text = tab.locator("body").inner_text(timeout=120_000)
             assert cartpoles in text and reacher not in text.split("Refresh runs")[0]
             assert "end of stage 0" in text and "latest" in text
