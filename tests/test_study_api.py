@@ -127,8 +127,11 @@ def test_launch_progress_cancel_resume_finish(server):
     )
     assert p["status"] == "interrupted" and p["resumable"] and not p["cancellable"]
     assert 0 < p["episodes_done"] < 16, p
-    # every run interrupted, none left `queued` (a later server would adopt it as its own)
-    assert {v["run_status"] for v in p["variants"]} == {"interrupted"}, p["variants"]
+    # every run resumable, none left `queued` (a later server would adopt it as its own):
+    # `interrupted`, or `cancelled` when the Ctrl-C came as a turn ended (its run stopped
+    # by the turn, and not yet marked paused: both resume the same way, as below)
+    statuses = {v["run_status"] for v in p["variants"]}
+    assert statuses <= {"interrupted", "cancelled"} and "interrupted" in statuses, p["variants"]
     again = server.api("POST", f"/api/studies/{sid}/cancel")
     assert again.status_code == 409 and "not running" in again.json()["detail"]
 
