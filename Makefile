@@ -7,7 +7,7 @@ CHROMIUM ?= /usr/bin/chromium
 FLEXRL_DATA ?= ./flexrl-data
 # Test processes: the suite is single-threaded per test (OMP_NUM_THREADS=1), so one worker
 # per core; each test file runs whole on one worker (its module fixtures are built once).
-TEST_WORKERS ?= 3
+TEST_WORKERS ?= 2
 
 .PHONY: install run test test-fast lint format chromium bench wheel-check clean
 
