@@ -370,7 +370,7 @@ def coupling_at_last_checkpoint(
     except (StoreError, FileNotFoundError):
         return {}
     out: dict[str, np.ndarray] = {}
-    views: dict = {}
+    views: dict[int, Any] = {}  # one-experiment agents, built once (inspection.Views)
     visits = [visit(agent, e, range(starts), views=views) for e in range(agent.E)]
     for claim in claims:
         cells = []

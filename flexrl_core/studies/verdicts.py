@@ -315,11 +315,11 @@ def _judge(
     if kind == "couples_more":
         assert b is not None
         key = coupling_key(claim)
-        xa, xb = a.coupling.get(key), b.coupling.get(key)
-        if xa is None or xb is None or not len(xa) or not len(xb):
+        ca, cb = a.coupling.get(key), b.coupling.get(key)
+        if ca is None or cb is None or not len(ca) or not len(cb):
             return {"verdict": PENDING, "evidence": "no checkpoint measured yet", "numbers": {}}
-        d = difference_ci(xa, xb)
-        ia, ib = interval_estimate(xa, mean), interval_estimate(xb, mean)
+        d = difference_ci(ca, cb)
+        ia, ib = interval_estimate(ca, mean), interval_estimate(cb, mean)
         text = (
             f"{claim['network']} coupling of {claim['action']} on {claim['group']}'s states "
             f"(its share of the action's row) at the last checkpoint: {claim['a']} {_fmt(ia)}, "
