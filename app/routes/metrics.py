@@ -99,36 +99,33 @@ def curve_point(
     )
 
 
-def saturation_by_episode(store: RunStore, run_id: str) -> dict[int, tuple[list, list]]:
-    """Episode index -> (preact_abs, saturated) per experiment, from the run's
-    ``EpisodeEnd`` events (the metrics table does not hold them; issue 10). A resumed run
-    trains its later episodes again: the newest event of an episode wins."""
+def _by_episode(
+    store: RunStore, run_id: str, kind: str, first: str, second: str
+) -> dict[int, tuple[list, list]]:
+    """Episode index -> (data[first], data[second]) of the run's ``kind`` events that carry
+    ``first``. A resumed run trains its later episodes again: the newest event wins."""
     out: dict[int, tuple[list, list]] = {}
     seq = 0
     while True:
         events = store.events_after(run_id, seq, 5_000)
         for ev in events:
-            if ev.kind == EpisodeEnd.kind and ev.data.get("preact_abs"):
-                out[ev.data["episode"]] = (ev.data["preact_abs"], ev.data.get("saturated") or [])
+            if ev.kind == kind and ev.data.get(first):
+                out[ev.data["episode"]] = (ev.data[first], ev.data.get(second) or [])
         if len(events) < 5_000:
             return out
         seq = events[-1].seq
+
+
+def saturation_by_episode(store: RunStore, run_id: str) -> dict[int, tuple[list, list]]:
+    """Episode index -> (preact_abs, saturated) per experiment, from the run's
+    ``EpisodeEnd`` events (the metrics table does not hold them; issue 10)."""
+    return _by_episode(store, run_id, EpisodeEnd.kind, "preact_abs", "saturated")
 
 
 def calibration_by_episode(store: RunStore, run_id: str) -> dict[int, tuple[list, list]]:
     """Episode index -> (q_ratio, q_pearson) per experiment, from the run's ``Evaluation``
-    events (issue 21 §2; the metrics table holds the returns only). The newest event of
-    an episode wins, as in :func:`saturation_by_episode`."""
-    out: dict[int, tuple[list, list]] = {}
-    seq = 0
-    while True:
-        events = store.events_after(run_id, seq, 5_000)
-        for ev in events:
-            if ev.kind == Evaluation.kind and ev.data.get("q_ratio"):
-                out[ev.data["episode"]] = (ev.data["q_ratio"], ev.data.get("q_pearson") or [])
-        if len(events) < 5_000:
-            return out
-        seq = events[-1].seq
+    events (issue 21 §2; the metrics table holds the returns only)."""
+    return _by_episode(store, run_id, Evaluation.kind, "q_ratio", "q_pearson")
 
 
 def points_from_rows(
