@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from flexrl_core.config import parse_config
-from flexrl_core.store import RunStore, UnknownRunError
+from flexrl_core.store import RunStore, StoreError, UnknownRunError
 from flexrl_core.studies import stats
 from flexrl_core.studies.records import versions
 from flexrl_core.studies.spec import coupling_key
@@ -353,6 +353,26 @@ def _stored_curves(variant: dict[str, Any]) -> CurveData:
     )
 
 
+_COUPLING_CACHE: dict[tuple[str, str, str, str], dict[str, np.ndarray]] = {}
+
+
+def _coupling_cached(
+    data_dir: str | Path, run_id: str, claims: list[dict[str, Any]]
+) -> dict[str, np.ndarray]:
+    """:func:`coupling_at_last_checkpoint`, once per checkpoint file: the dashboard's live
+    summary and every turn's report call ``summarize`` again, and a rollout per experiment
+    costs seconds."""
+    with RunStore(data_dir) as store:
+        try:
+            sha = store.checkpoint(run_id, None).sha256
+        except StoreError:
+            return {}
+    key = (str(data_dir), run_id, sha, repr(sorted(coupling_key(x) for x in claims)))
+    if key not in _COUPLING_CACHE:
+        _COUPLING_CACHE[key] = coupling_at_last_checkpoint(data_dir, run_id, claims)
+    return _COUPLING_CACHE[key]
+
+
 def coupling_at_last_checkpoint(
     data_dir: str | Path, run_id: str, claims: list[dict[str, Any]], starts: int = 3
 ) -> dict[str, np.ndarray]:
@@ -407,8 +427,8 @@ def summarize(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
     claims = record.get("definition", {}).get("claims", [])
     for variant, c in curves.items():  # the couples_more claims that name the variant
         mine = [x for x in claims if x["kind"] == "couples_more" and variant in (x["a"], x["b"])]
-        if mine:
-            c.coupling = coupling_at_last_checkpoint(data_dir, record["runs"][variant], mine)
+        if mine and c.finished:  # measured once its run ended (pending before, as judged)
+            c.coupling = _coupling_cached(data_dir, record["runs"][variant], mine)
     summary = summarize_curves(record, curves, runs)
     summary["versions"] = versions()
     return summary

@@ -16,7 +16,7 @@ import torch
 
 from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.config import ExperimentConfig
-from flexrl_core.diagnostics import evaluation_calibration
+from flexrl_core.diagnostics import TAIL_TOL, evaluation_calibration, tail_horizon
 from flexrl_core.evaluation import evaluate
 from flexrl_core.events import EpisodeEnd, Evaluation, Event, RunStarted, StageSwitch
 from flexrl_core.noise import OUNoise, scheduled_sigma
@@ -278,9 +278,14 @@ class DDPGTrainer:
             for rng in self.eval_rngs
             for seed in rng.integers(0, 2**63 - 1, size=n)
         ]
-        result = evaluate(self.agent, self.eval_task, rngs, self.steps, record=True)
-        assert result.visits is not None
-        q_ratio, q_pearson = evaluation_calibration(self.agent, result.visits)
+        # the critic's calibration needs the visits only where an episode is longer than
+        # the discount horizon (else it is none, and nothing is recorded)
+        record = self.steps >= tail_horizon(cfg.gamma, TAIL_TOL)
+        result = evaluate(self.agent, self.eval_task, rngs, self.steps, record=record)
+        none: list[float | None] = [None] * self.agent.E
+        q_ratio, q_pearson = none, list(none)
+        if result.visits is not None:
+            q_ratio, q_pearson = evaluation_calibration(self.agent, result.visits)
         return Evaluation(
             episode=episode,
             stage=self.agent.stage,
