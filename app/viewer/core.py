@@ -30,7 +30,7 @@ from typing import Any
 
 import viser
 
-from flexrl_app.agents import AgentCache
+from flexrl_app.agents import AgentCache, start_warm_up
 from flexrl_app.settings import DEFAULT_HOST
 from flexrl_app.settings import DEFAULT_VIEWER_PORT as DEFAULT_PORT
 from flexrl_app.viewer.choices import (
@@ -48,16 +48,6 @@ from flexrl_core.inspection import rollout_for
 
 ROLLOUTS_KEPT = 6  # a compare view needs two; agents are the injected cache's
 TABS_KEPT = 64  # dashboard pages whose latest selection is remembered (for reconnects)
-
-
-def warm_up() -> None:
-    """What the first replay would otherwise wait for: torch's first optimiser (every
-    agent builds its Adams) imports ``torch._dynamo``, 4 s on an idle 2-core machine and
-    12 s on a loaded one, measured by ``benchmarks/viewer_ready.py``'s cold start. Run
-    beside the server's start-up; a load that comes first waits on the same import."""
-    import torch
-
-    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
 
 
 class FlexViewer:
@@ -104,7 +94,7 @@ class FlexViewer:
         self.server = viser.ViserServer(host=host, port=port, label=label, verbose=verbose)
         self.host = host
         self.port = self.server.get_port()  # viser takes the next free port if it is busy
-        threading.Thread(target=warm_up, name="flexrl-viewer-warm-up", daemon=True).start()
+        start_warm_up()  # the first replay loads an agent
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 

@@ -238,24 +238,28 @@ function fixedStates(spec, x, y) {
   return fixed;
 }
 
-// Redraws during a drag (issue 21 §5: a debounce drew only once the slider stopped): a
-// request leaves at most every THROTTLE_MS; while one is in flight, later changes wait
-// and the newest of them goes when it returns (latest wins, nothing aborted midway).
+// Redraws during a drag (issue 21 §5: a debounce drew only once the slider stopped): the
+// first change of a pause leaves at once (a leading edge: a lone slider move pays no wait);
+// after it, a request leaves at most every THROTTLE_MS, and while one is in flight later
+// changes wait and the newest of them goes when it returns (latest wins, nothing aborted
+// midway).
 const THROTTLE_MS = 30;
-const flow = { timer: null, busy: false, queued: false };
+const flow = { timer: null, busy: false, queued: false, last: -Infinity };
 
 export function requestSurface() {
   if (flow.busy) { flow.queued = true; return; }
   if (flow.timer) return;
+  const wait = Math.max(0, flow.last + THROTTLE_MS - performance.now());
   flow.timer = setTimeout(async () => {
     flow.timer = null;
     flow.busy = true;
     flow.queued = false;
+    flow.last = performance.now();
     try { await fetchSurface(); } finally {
       flow.busy = false;
       if (flow.queued) requestSurface();
     }
-  }, THROTTLE_MS);
+  }, wait);
 }
 
 async function fetchSurface() {
