@@ -23,10 +23,8 @@ from flexrl_core.agents.base import learner_seed, resolve_device
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.nets import Actor, Critic
+from flexrl_core.optim import FusedAdam
 from flexrl_core.replay import Batch
-
-# One fused kernel per parameter for Adam's elementwise maths (it was ~40% of an update).
-_ADAM: dict[str, Any] = {"fused": True}
 
 
 class UpdateMetrics(NamedTuple):
@@ -121,8 +119,10 @@ class DDPGLearners:
         self._actor_target_params: list[Tensor] = list(self.actor_target.parameters())
         self._critic_target_params: list[Tensor] = list(self.critic_target.parameters())
         # No weight decay anywhere: it would move the zero weights of closed inputs.
-        self.actor_opt = torch.optim.Adam(self._actor_params, lr=config.actor_lr, **_ADAM)
-        self.critic_opt = torch.optim.Adam(self._critic_params, lr=config.critic_lr, **_ADAM)
+        # Adam's elementwise maths in one fused kernel (it was ~40% of an update as a loop),
+        # called without torch.optim's import of torch._dynamo (flexrl_core/optim.py)
+        self.actor_opt = FusedAdam(self._actor_params, lr=config.actor_lr)
+        self.critic_opt = FusedAdam(self._critic_params, lr=config.critic_lr)
         self.state_mask = torch.ones(P, 1, S, device=device)
         self.action_mask = torch.ones(P, 1, A, device=device)
         # issue 15 (none of it acts with the defaults, the thesis's flexible DDPG):

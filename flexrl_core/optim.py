@@ -1,0 +1,133 @@
+"""Adam as flexrl's learners use it: torch's fused kernel, without ``torch.optim``.
+
+``torch.optim.Adam(..., fused=True)`` calls one kernel, ``torch._fused_adam_``, after
+Python bookkeeping that flexrl does not need (grouping tensors by device and dtype, hooks,
+``differentiable``). Every public method of ``torch.optim.Optimizer`` is also wrapped to
+import ``torch._dynamo`` on first use: 1.4-2.2 s in every process that trains, measured on
+a 2-core AVX2 EPYC (issue 23: a study turn's workers, each ``flexrl train``, each server
+that trains). :class:`FusedAdam` calls the same kernel with the same arguments in the same
+order, so its steps are bit-for-bit those of ``torch.optim.Adam(params, lr, fused=True)``
+(``tests/test_optim.py`` checks it), and its ``state_dict`` has torch's layout: a
+checkpoint written by either loads into the other.
+
+Adam itself: Kingma & Ba 2015, the optimiser of the thesis's Table 4 and Table A-6; no
+weight decay (it would move the zero weights of closed inputs, thesis §4-1).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Iterable
+from typing import Any
+
+import torch
+from torch import Tensor
+
+BETAS = (0.9, 0.999)
+EPS = 1e-8
+
+
+class FusedAdam:
+    """Adam over one group of parameters, torch's defaults (betas 0.9/0.999, eps 1e-8,
+    no weight decay, no AMSGrad), one fused kernel call per step."""
+
+    def __init__(self, params: Iterable[Tensor], lr: float) -> None:
+        self.params: list[Tensor] = list(params)
+        if not self.params:
+            raise ValueError("FusedAdam got no parameters")
+        if not lr >= 0.0:
+            raise ValueError(f"learning rate must be >= 0, got {lr}")
+        self.lr = float(lr)
+        # per parameter (keyed by the tensor, as torch.optim's ``state``), created at its
+        # first step with a gradient
+        self.state: dict[Tensor, dict[str, Tensor]] = {}
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        for p in self.params:
+            if set_to_none:
+                p.grad = None
+            elif p.grad is not None:
+                p.grad.detach_().zero_()
+
+    @torch.no_grad()
+    def step(self) -> None:
+        """One Adam step of every parameter that has a gradient (the others keep their
+        moments and count no step, as in torch.optim)."""
+        params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
+        for p in self.params:
+            if p.grad is None:
+                continue
+            state = self.state.get(p)
+            if state is None:
+                state = self.state[p] = {
+                    "step": torch.zeros((), dtype=torch.float32, device=p.device),
+                    "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
+                    "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format),
+                }
+            params.append(p)
+            grads.append(p.grad)
+            exp_avgs.append(state["exp_avg"])
+            exp_avg_sqs.append(state["exp_avg_sq"])
+            steps.append(state["step"])
+        if not params:
+            return
+        # torch.optim.adam._fused_adam, for one device and dtype
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(
+            params, grads, exp_avgs, exp_avg_sqs, [], steps,
+            amsgrad=False, lr=self.lr, beta1=BETAS[0], beta2=BETAS[1], weight_decay=0.0,
+            eps=EPS, maximize=False, grad_scale=None, found_inf=None,
+        )  # fmt: skip
+
+    def state_dict(self) -> dict[str, Any]:
+        """torch.optim's layout: ``state`` by parameter index, one ``param_groups`` entry
+        with every key ``torch.optim.Adam(fused=True)`` writes."""
+        group = {
+            "lr": self.lr, "betas": BETAS, "eps": EPS, "weight_decay": 0, "amsgrad": False,
+            "maximize": False, "foreach": None, "capturable": False, "differentiable": False,
+            "fused": True, "decoupled_weight_decay": False,
+            "params": list(range(len(self.params))),
+        }  # fmt: skip
+        state = {i: self.state[p] for i, p in enumerate(self.params) if p in self.state}
+        return {"state": state, "param_groups": [group]}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Moments and step counts from :meth:`state_dict` or ``torch.optim.Adam``'s
+        (one group of as many parameters); refused, naming the mismatch, otherwise."""
+        groups = state_dict.get("param_groups")
+        if not isinstance(groups, list) or len(groups) != 1:
+            raise ValueError("an Adam state must have exactly one parameter group")
+        (group,) = groups
+        ids = list(group.get("params", []))
+        if len(ids) != len(self.params):
+            raise ValueError(
+                f"the Adam state has {len(ids)} parameters, this optimiser {len(self.params)}"
+            )
+        betas = tuple(group.get("betas", BETAS))
+        hyper = (betas, group.get("eps", EPS), group.get("weight_decay", 0))
+        if hyper != (BETAS, EPS, 0):
+            raise ValueError(
+                f"the Adam state has betas, eps, weight decay {hyper}, FusedAdam {(BETAS, EPS, 0)}"
+            )
+        if group.get("amsgrad") or group.get("maximize"):
+            raise ValueError("the Adam state uses AMSGrad or maximize, FusedAdam neither")
+        saved = copy.deepcopy(state_dict["state"])
+        state: dict[Tensor, dict[str, Tensor]] = {}
+        for position, saved_id in enumerate(ids):
+            if saved_id not in saved:
+                continue
+            p = self.params[position]
+            entry = saved[saved_id]
+            for key in ("exp_avg", "exp_avg_sq"):
+                if entry[key].shape != p.shape:
+                    raise ValueError(
+                        f"the Adam state's {key} of parameter {position} is "
+                        f"{tuple(entry[key].shape)}, the parameter {tuple(p.shape)}"
+                    )
+            state[p] = {
+                "step": torch.as_tensor(entry["step"]).to(dtype=torch.float32, device=p.device),
+                "exp_avg": entry["exp_avg"].to(dtype=p.dtype, device=p.device),
+                "exp_avg_sq": entry["exp_avg_sq"].to(dtype=p.dtype, device=p.device),
+            }
+        self.state = state
+        self.lr = float(group.get("lr", self.lr))
