@@ -21,29 +21,6 @@ from flexrl_core.store import CheckpointError, CheckpointRecord, RunStore
 DEFAULT_SIZE = 6
 """Agents kept: the page's checkpoint plus the viewer's two compared ones, with room."""
 
-_warm = {"started": False}
-_warm_lock = threading.Lock()
-
-
-def _warm_up() -> None:
-    import torch
-
-    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
-
-
-def start_warm_up() -> None:
-    """Start, once per process and in the background, what the first checkpoint load
-    would otherwise wait for: torch's first optimiser (every agent builds its Adams)
-    imports ``torch._dynamo``, 2.2 s on an idle 2-core AVX2 EPYC and 12 s on a loaded
-    machine. ``benchmarks/page_inspection.py`` measured a first coupling request at 2.7 s
-    without it (the import) against 0.55 s with the agent loaded. A load that comes first
-    waits on the same import (Python's import lock), so nothing is paid twice."""
-    with _warm_lock:
-        if _warm["started"]:
-            return
-        _warm["started"] = True
-    threading.Thread(target=_warm_up, name="flexrl-torch-warm-up", daemon=True).start()
-
 
 @dataclass
 class LoadedAgent:
@@ -63,7 +40,6 @@ class AgentCache:
         if size < 1:
             raise ValueError(f"size must be >= 1, got {size}")
         self.store, self.size = store, size
-        start_warm_up()
         self._agents: OrderedDict[tuple[str, str], LoadedAgent] = OrderedDict()
         self._lock = threading.Lock()
 

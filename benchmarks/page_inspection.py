@@ -14,9 +14,8 @@ in a subprocess, one torch thread, as ``flexrl serve`` runs) and Debian's headle
 - ``first request``: ``GET …/coupling`` (actor), ``GET …/coupling?network=critic`` and
   ``GET …/calibration`` one after the other for an experiment whose rollouts are not cached
   yet, timed at the client over loopback (so server time plus a loopback round trip per
-  request), ``--settle`` seconds after the server answered its health check (a person
-  opens the page and picks a checkpoint first; the server's start-up imports what torch's
-  first optimiser needs in the background meanwhile, ``flexrl_app.agents.start_warm_up``).
+  request), ``--settle`` seconds after the server answered its health check (default 0: the
+  worst case, a request at once).
   The first experiment also pays the checkpoint's load from disk; each later one
   (experiments 1, 2, …) finds the agent cached, as a user moving through experiments does.
 - ``redraw``: in the Surfaces tab, one move of a fixed state's slider until the new surface is
@@ -137,7 +136,7 @@ def main() -> None:
     ap.add_argument("--experiments", type=int, default=15)
     ap.add_argument("--cold", type=int, default=4, help="experiments measured cold")
     ap.add_argument("--repeats", type=int, default=15)
-    ap.add_argument("--settle", type=float, default=5.0, help="seconds after start-up")
+    ap.add_argument("--settle", type=float, default=0.0, help="seconds after start-up")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp)

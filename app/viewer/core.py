@@ -30,7 +30,7 @@ from typing import Any
 
 import viser
 
-from flexrl_app.agents import AgentCache, start_warm_up
+from flexrl_app.agents import AgentCache
 from flexrl_app.settings import DEFAULT_HOST
 from flexrl_app.settings import DEFAULT_VIEWER_PORT as DEFAULT_PORT
 from flexrl_app.viewer.choices import (
@@ -94,7 +94,6 @@ class FlexViewer:
         self.server = viser.ViserServer(host=host, port=port, label=label, verbose=verbose)
         self.host = host
         self.port = self.server.get_port()  # viser takes the next free port if it is busy
-        start_warm_up()  # the first replay loads an agent
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 
