@@ -543,7 +543,7 @@ def test_viewer_screenshot_in_chromium(flex, viewer, runs):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1600, "height": 1000})
+            page = browser.new_page(viewport={"width": 1200, "height": 750})
             page.goto(flex.url)
             page.wait_for_selector("canvas", timeout=60_000)
             page.get_by_text("flexrl viewer").first.wait_for(timeout=60_000)
@@ -562,4 +562,4 @@ def test_viewer_screenshot_in_chromium(flex, viewer, runs):
 
     image = np.asarray(Image.open(out).convert("RGB")).astype(float)
     scene = image[:, : int(image.shape[1] * 0.7)]  # left of the control panel
-    assert image.shape[:2] == (1000, 1600) and scene.std() > 10  # something is drawn
+    assert image.shape[:2] == (750, 1200) and scene.std() > 10  # something is drawn

@@ -470,7 +470,7 @@ def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            tab = browser.new_page(viewport={"width": 1200, "height": 720})
+            tab = browser.new_page(viewport={"width": 960, "height": 600})
             tab.goto(f"{url}/viewer/?token={token}&websocket={quote(ws, safe='')}")
             tab.get_by_text("return so far").first.wait_for(timeout=120_000)
             tab.get_by_text("end of stage 0").first.wait_for(timeout=30_000)
@@ -483,7 +483,7 @@ def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
             assert wood.sum() > 50, "no cart drawn on the first frame"
             tab.evaluate(_VIEW_3D % "none")  # a whole core to the dashboard's page meanwhile
 
-            dash = browser.new_page(viewport={"width": 1300, "height": 800})
+            dash = browser.new_page(viewport={"width": 1100, "height": 700})
             dash.goto(f"{url}/?token={token}")
             dash.locator(f"#runs li:has-text('{reacher}')").first.click()
             dash.locator(".tabs [data-tab=viewer]").click()
