@@ -15,6 +15,7 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
+from collections import Counter
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -24,6 +25,29 @@ import pytest
 from flexrl_core.tasks import task_names
 from flexrl_core.tasks.base import StepResult, Task, TaskSpec, register
 from flexrl_core.tasks.pendulum import Pendulum
+
+# The order xdist hands files out in (``--dist loadfile --no-loadscope-reorder``, the
+# Makefile's): the long single-test files first, then the others by number of tests, as
+# xdist's own reorder would. With that reorder a file of one test goes last, so the A6
+# learning run (100 s) started at the end and ran alone while the other worker idled
+# (issue 23; a 2-core AVX2 EPYC). Within a file the order is the file's own.
+LONGEST_FIRST = (
+    "test_pendulum_a6_learns.py",
+    "test_pendulum_dqn_learns.py",
+    "test_fuzz_api.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    counts = Counter(item.path.name for item in items)
+
+    def key(item: pytest.Item) -> tuple[int, int, str]:
+        name = item.path.name
+        first = LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+        return first, -counts[name], name
+
+    items.sort(key=key)  # stable: a file's tests keep their order
+
 
 TWIN_SPEC = TaskSpec(
     name="twin_pendulums",
