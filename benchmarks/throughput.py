@@ -268,8 +268,33 @@ def _matmul_flops(calls: list[tuple[Any, list[Any], dict[str, Any]]]) -> int:
     return total
 
 
+def _kind() -> str:
+    """What a timing means here: one thread's CPU time is the step's cost when it has the
+    core to itself; with more threads the CPU time adds theirs up, so wall time is used."""
+    return "cpu" if torch.get_num_threads() == 1 else "wall"
+
+
+def large_sgemm(precision: str, size: int = 2048, n: int = 5, rounds: int = 5) -> float:
+    """GFLOP/s of one large square matmul (``size``², the dtype the update's matmuls run
+    in): the yardstick issue 24 asks every figure to be set against, measured in the same
+    run at the same thread count."""
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+    gen = torch.Generator().manual_seed(0)
+    a = torch.randn(size, size, generator=gen).to(dtype)
+    b = torch.randn(size, size, generator=gen).to(dtype)
+    a @ b
+    best = np.inf
+    for _ in range(rounds):
+        with _Clock() as c:
+            for _ in range(n):
+                a @ b
+        best = min(best, getattr(c, _kind()) / n)
+    return 2 * size**3 / best / 1e9
+
+
 def measure_ceiling(E: int, precision: str, n: int = 20, rounds: int = 5) -> dict[str, Any]:
-    """One update's matmuls alone vs the whole update, interleaved, best of ``rounds``."""
+    """One update's matmuls alone vs the whole update, interleaved, best of ``rounds``,
+    and both against a large SGEMM (or bf16 GEMM) of the same run."""
     trainer = DDPGTrainer(flexrl_config(E, 200, precision=precision))
     _warm(trainer)
     learners = trainer.agent.learners
@@ -278,6 +303,7 @@ def measure_ceiling(E: int, precision: str, n: int = 20, rounds: int = 5) -> dic
         learners.update(batch)
     calls = _record_matmuls(lambda: learners.update(batch))
     flops = _matmul_flops(calls)
+    kind = _kind()
 
     def matmuls() -> None:
         for func, args, kwargs in calls:
@@ -293,25 +319,32 @@ def measure_ceiling(E: int, precision: str, n: int = 20, rounds: int = 5) -> dic
         with _Clock() as cu:
             for _ in range(n):
                 learners.update(batch)
-        best["matmuls"] = min(best["matmuls"], cm.cpu / n)
-        best["update"] = min(best["update"], cu.cpu / n)
-        pcts.append(100 * cm.cpu / cu.cpu)
+        tm, tu = getattr(cm, kind), getattr(cu, kind)
+        best["matmuls"] = min(best["matmuls"], tm / n)
+        best["update"] = min(best["update"], tu / n)
+        pcts.append(100 * tm / tu)
+    sgemm = large_sgemm(precision)
+    update_rate = flops / best["update"] / 1e9
+    ceiling_rate = flops / best["matmuls"] / 1e9
     return {
         "E": E,
         "precision": precision,
+        "threads": torch.get_num_threads(),
         "matmuls_per_update": len(calls),
         "gflop_per_update": flops / 1e9,
         "ceiling_ms": best["matmuls"] * 1e3,
-        "ceiling_gflop_per_s": flops / best["matmuls"] / 1e9,
+        "ceiling_gflop_per_s": ceiling_rate,
         "update_ms": best["update"] * 1e3,
-        "update_gflop_per_s": flops / best["update"] / 1e9,
+        "update_gflop_per_s": update_rate,
         "update_pct_of_ceiling": 100 * best["matmuls"] / best["update"],
         "update_pct_of_ceiling_per_round": [round(p, 1) for p in pcts],
-        "timing": "process CPU time, one torch thread",
+        "large_gemm_gflop_per_s": sgemm,
+        "ceiling_pct_of_large_gemm": 100 * ceiling_rate / sgemm,
+        "update_pct_of_large_gemm": 100 * update_rate / sgemm,
+        "timing": "process CPU time, one torch thread" if kind == "cpu" else "wall time",
     }
 
 
-# -- a whole run --------------------------------------------------------------------------
 def whole_run(E: int, episodes: int, steps: int, eval_interval: int) -> dict[str, Any]:
     """``two-cartpoles-flexible`` shrunk to ``episodes`` x ``steps`` (switch halfway), with a
     run store: evaluations, checkpoints (every episode and every evaluation) and SQLite
@@ -649,11 +682,16 @@ def main() -> None:
             f"{ceil['gflop_per_update']:.3f} GFLOP; matmuls alone {ceil['ceiling_ms']:.2f} ms "
             f"({ceil['ceiling_gflop_per_s']:.0f} GFLOP/s); the update {ceil['update_ms']:.2f} ms "
             f"({ceil['update_gflop_per_s']:.0f} GFLOP/s) = {ceil['update_pct_of_ceiling']:.0f}% "
-            f"of the ceiling (rounds {ceil['update_pct_of_ceiling_per_round']})"
+            f"of the ceiling (rounds {ceil['update_pct_of_ceiling_per_round']})\n"
+            f"  against a 2048² GEMM of the same run ({ceil['large_gemm_gflop_per_s']:.0f} "
+            f"GFLOP/s, {ceil['threads']} thread(s)): the matmuls "
+            f"{ceil['ceiling_pct_of_large_gemm']:.0f}%, the update "
+            f"{ceil['update_pct_of_large_gemm']:.0f}% (issue 24's goal: 75% on 2 threads)"
         )
         step = by_name.get(f"flexrl batched E=15 {precision}")
         if step is not None:
-            step_ms = step["cpu_seconds"] / args.steps * 1e3
+            spent = step["cpu_seconds"] if args.threads == 1 else step["seconds"]  # wall
+            step_ms = spent / args.steps * 1e3
             ceil["step_ms_cpu"] = step_ms
             ceil["step_pct_of_ceiling"] = 100 * ceil["ceiling_ms"] / step_ms
             print(
