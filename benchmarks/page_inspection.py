@@ -19,8 +19,9 @@ in a subprocess, one torch thread, as ``flexrl serve`` runs) and Debian's headle
   The first experiment also pays the checkpoint's load from disk; each later one
   (experiments 1, 2, …) finds the agent cached, as a user moving through experiments does.
 - ``redraw``: in the Surfaces tab, one move of a fixed state's slider until the new surface is
-  drawn (``#sf-plot``'s draw counter moves), in the browser's own clock: the request
-  (``POST …/surface``, 41 x 41), the JSON, Plotly's redraw of the heat map. Median of
+  drawn (``#sf-plot``'s draw counter moves, then the next animation frame), in the
+  browser's own clock: the request (``POST …/surface``, 41 x 41), the JSON, Plotly's
+  redraw of the heat map, the frame that shows it (the poll adds up to ~4 ms). Median of
   ``--repeats`` moves, each after the last one was drawn.
 
 Prints a table with the CPU and writes ``benchmarks/results/page_inspection.json``.
@@ -61,6 +62,7 @@ MOVE = """async () => {  // one slider move to the surface drawn, in the browser
     input.value = String(lo + (hi - lo) * (high ? 0.3 : 0.7));
     input.dispatchEvent(new Event('input', { bubbles: true }));
     while (Number(plot.dataset.draws) === n) await new Promise((r) => setTimeout(r, 1));
+    await new Promise((r) => requestAnimationFrame(() => r()));  // the frame painted
     return performance.now() - t;
 }"""
 

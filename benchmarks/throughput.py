@@ -692,7 +692,8 @@ def main() -> None:
         if step is not None:
             spent = step["cpu_seconds"] if args.threads == 1 else step["seconds"]  # wall
             step_ms = spent / args.steps * 1e3
-            ceil["step_ms_cpu"] = step_ms
+            ceil["step_ms"] = step_ms
+            ceil["step_timing"] = "process CPU time" if args.threads == 1 else "wall time"
             ceil["step_pct_of_ceiling"] = 100 * ceil["ceiling_ms"] / step_ms
             print(
                 f"  the whole step (task, acting, replay, update) {step_ms:.2f} ms = "

@@ -17,6 +17,7 @@ weight decay (it would move the zero weights of closed inputs, thesis §4-1).
 from __future__ import annotations
 
 import copy
+import warnings
 from collections.abc import Iterable
 from typing import Any
 
@@ -111,6 +112,12 @@ class FusedAdam:
             )
         if group.get("amsgrad") or group.get("maximize"):
             raise ValueError("the Adam state uses AMSGrad or maximize, FusedAdam neither")
+        if group.get("fused") is not True:  # flexrl's Adam was unfused before 23256af
+            warnings.warn(
+                "this Adam state was written by an unfused Adam: it continues with the fused "
+                "kernel, equal up to float rounding but not bit for bit",
+                stacklevel=2,
+            )
         saved = copy.deepcopy(state_dict["state"])
         state: dict[Tensor, dict[str, Tensor]] = {}
         for position, saved_id in enumerate(ids):

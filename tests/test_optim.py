@@ -87,6 +87,10 @@ def test_a_state_of_another_shape_is_refused_by_name():
     other[1] = torch.nn.Parameter(torch.zeros(3, 2, 1, 5))
     with pytest.raises(ValueError, match=r"exp_avg of parameter 1 is \(3, 2, 1, 4\)"):
         FusedAdam(other, lr=1e-3).load_state_dict(state)
+    unfused = _saved(state)
+    unfused["param_groups"][0]["fused"] = None  # as torch.optim.Adam() without fused=True
+    with pytest.warns(UserWarning, match="unfused Adam.*not bit for bit"):
+        FusedAdam(_params(0), lr=1e-3).load_state_dict(unfused)
     state["param_groups"][0]["betas"] = (0.5, 0.9)
     with pytest.raises(ValueError, match="betas"):
         FusedAdam(_params(0), lr=1e-3).load_state_dict(state)

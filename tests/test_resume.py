@@ -182,6 +182,44 @@ def test_resumed_from_latest_every_method_continues_exactly(case, stop_after):
         for name, value in tensors.items():
             if torch.is_tensor(value):
                 assert torch.equal(value, b[part][name]), f"{case}: {part}.{name}"
+    _same_adam(a, b, case)
+
+
+def _same_adam(a: dict, b: dict, what: str) -> None:
+    """Both learner states' Adam moments and step counts, entry by entry (every optimiser
+    state among them: DDPG's actor and critic, DQN's one)."""
+    opts = [k for k, v in a.items() if isinstance(v, dict) and "param_groups" in v]
+    assert opts, f"{what}: no optimiser state"
+    for opt in opts:
+        sa, sb = a[opt]["state"], b[opt]["state"]
+        assert set(sa) == set(sb), f"{what}: {opt} has state for other parameters"
+        for i in sa:
+            for key in ("step", "exp_avg", "exp_avg_sq"):
+                assert torch.equal(sa[i][key], sb[i][key]), f"{what}: {opt}[{i}].{key}"
+
+
+@pytest.mark.parametrize("case", ["flexible", "kickstarting", "decentralized"])
+def test_a_checkpoint_written_through_torch_optim_resumes_exactly(case, monkeypatch):
+    """Runs stored before flexrl had its own Adam (``flexrl_core/optim.py``) resume bit for
+    bit: the run trained and checkpointed with ``torch.optim.Adam(fused=True)``, as the
+    code did until December 2026, continues under ``FusedAdam`` exactly as it would have
+    continued under torch.optim."""
+    import flexrl_core.agents.ddpg as ddpg
+
+    config = CASES[case]
+    with monkeypatch.context() as m:
+        m.setattr(ddpg, "FusedAdam", lambda params, lr: torch.optim.Adam(params, lr, fused=True))
+        whole, _, done = run_through(config)
+        first, state, _ = run_through(config, stop_after=3)
+        assert isinstance(done.agent.learners.actor_opt, torch.optim.Adam)
+    rest, _, resumed = run_through(config, state=state)
+    assert type(resumed.agent.learners.actor_opt).__name__ == "FusedAdam"
+    assert [e.to_dict() for e in first + rest] == [e.to_dict() for e in whole]
+    a, b = done.agent.learners.state_dict(), resumed.agent.learners.state_dict()
+    for part in ("actor", "critic", "actor_target", "critic_target"):
+        for name, value in a[part].items():
+            assert torch.equal(value, b[part][name]), f"{case}: {part}.{name}"
+    _same_adam(a, b, case)
 
 
 def test_a_checkpoint_without_its_replay_resumes_with_warm_up_and_says_so(tmp_path):
