@@ -1,14 +1,18 @@
 """Curriculum search (issue 22): a malformed search file names its field; sampling is
 seeded and the held-out seeds are disjoint from every trial's; a tiny search on a local
 Ray runs its trials as ordinary runs, re-runs the best on held-out seeds as a study and
-writes its report and summary (served by the API); a SIGKILLed trial resumes exactly."""
+writes its report and summary (served by the API); a SIGKILLed trial resumes exactly, and
+so does a search whose whole driver (``flexrl search``) was SIGKILLed."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -22,6 +26,8 @@ from flexrl_core.search import SearchError, SearchRunner, load_search, search_fr
 from flexrl_core.search.spec import heldout_study, sample_points, trial_seeds
 from flexrl_core.store import RunStore
 from flexrl_core.studies.spec import expand
+
+BIN = Path(sys.executable).parent
 
 TINY = """
 kind = "search"
@@ -285,6 +291,117 @@ def test_a_sigkilled_trial_resumes_exactly(local_ray, tmp_path):
                 theirs = [(m.kind, m.episode, m.experiment, m.value) for m in p.metrics(ref.id)]
             assert mine == theirs  # exact, across the kill
     assert resumed == 1
+
+
+def _descendants(root: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            children.setdefault(ppid, []).append(int(proc.name))
+    todo, out = [root], set()
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.add(c)
+            todo.append(c)
+    return out
+
+
+def _titles(pids: list[int]) -> list[str]:
+    out = []
+    for pid in pids:
+        try:
+            out.append(f"{pid}: {(Path('/proc') / str(pid) / 'cmdline').read_bytes()[:120]!r}")
+        except OSError:
+            out.append(f"{pid}: gone")
+    return out
+
+
+def _idle_agent(pid: int) -> bool:
+    try:
+        title = (Path("/proc") / str(pid) / "cmdline").read_bytes()
+    except OSError:
+        return False
+    return title.startswith((b"ray::DashboardAgent", b"ray::RuntimeEnvAgent"))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+def test_a_sigkilled_search_driver_resumes_where_it_stopped(local_ray, tmp_path):
+    """``flexrl search`` itself is SIGKILLed while its trials train (its local Ray with it:
+    none of its processes outlives it). The same search started again (``SearchRunner.run``,
+    what the command runs; here on the test's Ray, with the three tiny held-out runs in
+    process, to spare two Ray start-ups) restores Tune's experiment: the trials go on from
+    their checkpoints, none starts over from episode 0, every trial's numbers equal a plain
+    run of its config, and the held-out study runs to its report."""
+    path = tiny(tmp_path, episodes=8, steps=10, switch_max=4, grace=10)  # ASHA stops none
+    data = tmp_path / "data"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env.pop("RAY_ADDRESS", None)
+    cmd = [BIN / "flexrl", "--data", data, "search", path, "--seed", "3", "--quiet"]
+    driver = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    family: set[int] = set()
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and driver.poll() is None:
+            time.sleep(0.1)
+            family |= _descendants(driver.pid)
+            with contextlib.suppress(Exception), RunStore(data) as store:
+                done = [r.episodes_done for r in store.list_runs()]
+                if done and max(done) >= 2 and max(done) < 6:
+                    break
+        assert driver.poll() is None, driver.stderr.read().decode()[-3000:]
+        family |= _descendants(driver.pid)
+        driver.kill()
+        driver.wait(30)
+        # the driver's Ray (its raylet, GCS, trial workers) shares its fate; only Ray's two
+        # idle agents (dashboard, runtime env) linger, a minute or two, with no raylet left
+        # to serve: they train nothing and write nothing
+        wait_until = time.monotonic() + 60
+        while (left := [p for p in family if _alive(p) and not _idle_agent(p)]) and (
+            time.monotonic() < wait_until
+        ):
+            time.sleep(0.2)
+        assert not left, f"processes of the killed search outlived it: {_titles(left)}"
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+            driver.wait()
+        driver.stderr.close()
+
+    runner = SearchRunner(load_search(path), "smoke", data, seed=3)
+    assert runner.record["status"] == "running" and runner.record["phase"] == "trials"
+    out = runner.run("auto", heldout_in_process=True)
+    assert out.status == "finished" and (out.folder / "report.html").exists()
+    assert len(runner.record["sessions"]) == 2  # one run of the search across two sessions
+    resumed = 0
+    with RunStore(data) as store:
+        trials = runner.trials()
+        assert len(trials) == 2
+        for t in trials:
+            assert t["run_status"] == "finished" and t["episodes"] == 8
+            starts = [e.data["start_episode"] for e in store.events_after(t["run_id"])
+                      if e.kind == "started"]  # fmt: skip
+            assert starts[0] == 0 and all(s > 0 for s in starts[1:]), starts
+            resumed += len(starts) > 1
+            plain = tmp_path / f"plain-{t['trial']}"
+            train(parse_config(runner.configs[t["trial"]]), data_dir=plain)
+            with RunStore(plain) as p:
+                (ref,) = p.list_runs()
+                theirs = [(m.kind, m.episode, m.experiment, m.value) for m in p.metrics(ref.id)]
+            mine = [(m.kind, m.episode, m.experiment, m.value) for m in store.metrics(t["run_id"])]
+            assert mine == theirs  # exact, across the driver's death
+        assert len(store.list_runs(study=runner.search_id)) == 2  # no trial run twice
+    assert resumed >= 1  # at least one trial was cut and went on from a checkpoint
 
 
 def test_search_command_refuses_a_bad_file_with_the_field_named(tmp_path, capsys):

@@ -11,9 +11,11 @@ No selection bias (issue 22 §2): the trials pick the schedule; the verdicts and
 ``episodes_to_threshold_ratio`` with its 95% CI come only from the held-out re-runs, on
 seeds after every trial's (``spec.heldout_seed``), which the summary checks are disjoint.
 
-Running the same command again resumes: Tune restores its experiment (trials retried from
-their checkpoints), a finished trial phase is not run again, and the study runner resumes
-the held-out study.
+Running the same command again resumes: Tune restores its experiment, and each unfinished
+trial goes on from its newest checkpoint, Tune's own or, where Tune's is missing (a driver
+SIGKILLed before Tune synced it), the driver's store's resume point, which every trial's
+checkpoints are copied into (``trial.stored_resume_points``); a finished trial phase is not
+run again, and the study runner resumes the held-out study.
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ from flexrl_core.search.trial import (
     make_stopper,
     read_trials,
     search_trial,
+    stored_resume_points,
 )
 from flexrl_core.store import RunStore, UnknownRunError
 from flexrl_core.studies.records import versions, write_json_atomic
@@ -186,7 +189,12 @@ class SearchRunner:
         storage = (self.folder / "ray").resolve()
         experiment = storage / self.search_id
         trainable = tune.with_resources(
-            tune.with_parameters(search_trial, configs=self.configs, kind=self.search.objective),
+            tune.with_parameters(
+                search_trial,
+                configs=self.configs,
+                kind=self.search.objective,
+                resume=stored_resume_points(self.data_dir, self.folder),
+            ),
             resources(
                 trial_config(self.search, self.scale, self.points[0], 0).with_overrides(
                     torch_threads=self.threads

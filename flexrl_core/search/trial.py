@@ -9,7 +9,8 @@ callback creates the trial's run when Tune starts it (named ``<search_id>/trial-
 tagged with the search id, so ``flexrl runs`` and the dashboard list it), records the
 events, copies the checkpoints into the store, and marks a trial ASHA or the budget stopped
 as ``cancelled`` with the reason. A trial whose worker dies is retried by Tune from its
-last checkpoint (``FailureConfig``) and continues exactly where it was.
+last checkpoint (``FailureConfig``) and continues exactly where it was; a search started
+again after its driver died passes each unfinished trial the store's resume point too.
 
 **The objective** is the area under the trial's evaluation curve of the *whole task*, per
 episode of the span (a mean return over training, ``stats.auc``), where an evaluation
@@ -24,6 +25,7 @@ rung. ``objective = "last"`` uses the last whole-task evaluation instead.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import tempfile
@@ -68,7 +70,17 @@ def _point(evaluation: Evaluation, last_stage: int) -> tuple[int, float]:
 
 
 # -- the trainable (runs in a Ray worker) -------------------------------------------------
-def search_trial(params: dict[str, Any], configs: list[dict[str, Any]], kind: str) -> None:
+def search_trial(
+    params: dict[str, Any],
+    configs: list[dict[str, Any]],
+    kind: str,
+    resume: dict[str, dict[str, Any]] | None = None,
+) -> None:
+    """One trial. ``resume`` (trial index -> ``state``, the bytes of a stored checkpoint,
+    and ``points``, its evaluations as (episode, stage, mean return)) is the driver's
+    store's resume point of each unfinished trial, for a search started again after its
+    driver died: Tune's own checkpoint of a trial may then be missing (not yet synced to
+    its storage), and the trial would otherwise start over."""
     from ray import tune
 
     from flexrl_core.trainers.ddpg import DDPGTrainer
@@ -79,11 +91,18 @@ def search_trial(params: dict[str, Any], configs: list[dict[str, Any]], kind: st
     last_stage = trainer.curriculum.num_stages - 1
     points: list[tuple[int, float]] = []
     ckpt = tune.get_checkpoint()  # set when Tune retries this trial after a failure
+    stored = (resume or {}).get(str(index))
     if ckpt is not None:
         with ckpt.as_directory() as folder:
             trainer.load_state_dict(torch.load(Path(folder) / _STATE_FILE, weights_only=True))
             meta = json.loads((Path(folder) / _META_FILE).read_text())
             points = [(int(e), float(v)) for e, v in meta["points"]]
+    elif stored is not None:
+        trainer.load_state_dict(torch.load(io.BytesIO(stored["state"]), weights_only=True))
+        points = [
+            (int(e), float(v) if int(stage) == last_stage else 0.0)
+            for e, stage, v in stored["points"]
+        ]
     pending: list[dict[str, Any]] = []
 
     def emit(event: Event) -> None:
@@ -122,6 +141,33 @@ def search_trial(params: dict[str, Any], configs: list[dict[str, Any]], kind: st
 
 
 # -- the driver's side --------------------------------------------------------------------
+def stored_resume_points(data_dir: Path, folder: Path) -> dict[str, dict[str, Any]]:
+    """For ``search_trial``'s ``resume``: each unfinished trial's newest good checkpoint in
+    the driver's store, with its evaluations up to it (the objective's points so far)."""
+    out: dict[str, dict[str, Any]] = {}
+    trials = read_trials(folder)
+    if not trials:
+        return out
+    with RunStore(data_dir) as store:
+        for key, entry in trials.items():
+            run = store.get_run(entry["run_id"])
+            if run.status == "finished":
+                continue
+            found = store.latest_good_checkpoint(run.id)
+            if found is None:
+                continue
+            record, state = found
+            buffer = io.BytesIO()
+            torch.save(state, buffer)
+            points = [
+                (e.episode, e.stage, float(np.mean(e.returns)))  # as _point takes it
+                for e in store.evaluations(run.id)
+                if e.episode <= record.episode
+            ]
+            out[key] = {"state": buffer.getvalue(), "points": points}
+    return out
+
+
 def read_trials(folder: Path) -> dict[str, dict[str, Any]]:
     """``trials.json``: trial index (as a string) -> its run id and how it ended."""
     path = folder / TRIALS_FILE
