@@ -30,7 +30,8 @@ from flexrl_core.tasks.pendulum import Pendulum
 # Makefile's): the long single-test files first, then the others by number of tests, as
 # xdist's own reorder would. With that reorder a file of one test goes last, so the A6
 # learning run (100 s) started at the end and ran alone while the other worker idled
-# (issue 23; a 2-core AVX2 EPYC). Within a file the order is the file's own.
+# (issue 23; a 2-core AVX2 EPYC). Within a file the order is the file's own. Without
+# ``--no-loadscope-reorder`` xdist sorts by test count again, which is only slower.
 LONGEST_FIRST = (
     "test_pendulum_a6_learns.py",
     "test_pendulum_dqn_learns.py",
