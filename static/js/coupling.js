@@ -72,7 +72,9 @@ function drawCurve(curve, shownTag) {
   Plotly.react(node, traces, {
     title: { text: `${first.network === "actor" ? "Actor" : "Critic"} coupling over the run's checkpoints · experiment ${first.experiment} (dotted: the checkpoint above)`, font: { size: 14 } },
     margin: { l: 60, r: 20, t: 40, b: 50 }, shapes,
-    xaxis: { title: { text: "episode" } }, yaxis: { title: { text: "share of the action's dependence" }, range: [0, 1.05] },
+    // episodes are whole numbers: no 2.5 between checkpoints 2 and 3 of a short run
+    xaxis: { title: { text: "episode" }, tickformat: "d", ...(Math.max(...x) - Math.min(...x) <= 10 ? { dtick: 1 } : {}) },
+    yaxis: { title: { text: "share of the action's dependence" }, range: [0, 1.05] },
   }, plotConfig(`coupling-curve-${first.network}`));
   node.dataset.draws = String(Number(node.dataset.draws || 0) + 1);
   node.dataset.points = String(x.length);
