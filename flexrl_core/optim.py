@@ -8,7 +8,8 @@ a 2-core AVX2 EPYC (issue 23: a study turn's workers, each ``flexrl train``, eac
 that trains). :class:`FusedAdam` calls the same kernel with the same arguments in the same
 order, so its steps are bit-for-bit those of ``torch.optim.Adam(params, lr, fused=True)``
 (``tests/test_optim.py`` checks it), and its ``state_dict`` has torch's layout: a
-checkpoint written by either loads into the other.
+checkpoint written by either loads into the other. :class:`Adam` does the same for
+``torch.optim.Adam``'s default, unfused CPU step (DQN's optimiser).
 
 Adam itself: Kingma & Ba 2015, the optimiser of the thesis's Table 4 and Table A-6; no
 weight decay (it would move the zero weights of closed inputs, thesis §4-1).
@@ -32,10 +33,12 @@ class FusedAdam:
     """Adam over one group of parameters, torch's defaults (betas 0.9/0.999, eps 1e-8,
     no weight decay, no AMSGrad), one fused kernel call per step."""
 
+    fused = True
+
     def __init__(self, params: Iterable[Tensor], lr: float) -> None:
         self.params: list[Tensor] = list(params)
         if not self.params:
-            raise ValueError("FusedAdam got no parameters")
+            raise ValueError(f"{type(self).__name__} got no parameters")
         if not lr >= 0.0:
             raise ValueError(f"learning rate must be >= 0, got {lr}")
         self.lr = float(lr)
@@ -50,6 +53,20 @@ class FusedAdam:
             elif p.grad is not None:
                 p.grad.detach_().zero_()
 
+    def _state(self, p: Tensor) -> dict[str, Tensor]:
+        state = self.state.get(p)
+        if state is None:
+            state = self.state[p] = {
+                # where torch.optim keeps it: the kernel's device when fused, else the CPU
+                "step": torch.zeros((), dtype=torch.float32, device=self._step_device(p)),
+                "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
+                "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format),
+            }
+        return state
+
+    def _step_device(self, p: Tensor) -> torch.device:
+        return p.device if self.fused else torch.device("cpu")
+
     @torch.no_grad()
     def step(self) -> None:
         """One Adam step of every parameter that has a gradient (the others keep their
@@ -58,20 +75,23 @@ class FusedAdam:
         for p in self.params:
             if p.grad is None:
                 continue
-            state = self.state.get(p)
-            if state is None:
-                state = self.state[p] = {
-                    "step": torch.zeros((), dtype=torch.float32, device=p.device),
-                    "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
-                    "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format),
-                }
+            state = self._state(p)
             params.append(p)
             grads.append(p.grad)
             exp_avgs.append(state["exp_avg"])
             exp_avg_sqs.append(state["exp_avg_sq"])
             steps.append(state["step"])
-        if not params:
-            return
+        if params:
+            self._update(params, grads, exp_avgs, exp_avg_sqs, steps)
+
+    def _update(
+        self,
+        params: list[Tensor],
+        grads: list[Tensor],
+        exp_avgs: list[Tensor],
+        exp_avg_sqs: list[Tensor],
+        steps: list[Tensor],
+    ) -> None:
         # torch.optim.adam._fused_adam, for one device and dtype
         torch._foreach_add_(steps, 1)
         torch._fused_adam_(
@@ -82,11 +102,11 @@ class FusedAdam:
 
     def state_dict(self) -> dict[str, Any]:
         """torch.optim's layout: ``state`` by parameter index, one ``param_groups`` entry
-        with every key ``torch.optim.Adam(fused=True)`` writes."""
+        with every key ``torch.optim.Adam`` writes (``fused`` True, or None unfused)."""
         group = {
             "lr": self.lr, "betas": BETAS, "eps": EPS, "weight_decay": 0, "amsgrad": False,
             "maximize": False, "foreach": None, "capturable": False, "differentiable": False,
-            "fused": True, "decoupled_weight_decay": False,
+            "fused": True if self.fused else None, "decoupled_weight_decay": False,
             "params": list(range(len(self.params))),
         }  # fmt: skip
         state = {i: self.state[p] for i, p in enumerate(self.params) if p in self.state}
@@ -112,10 +132,11 @@ class FusedAdam:
             )
         if group.get("amsgrad") or group.get("maximize"):
             raise ValueError("the Adam state uses AMSGrad or maximize, FusedAdam neither")
-        if group.get("fused") is not True:  # flexrl's Adam was unfused before 23256af
+        if bool(group.get("fused")) != self.fused:  # DDPG's Adam was unfused before 23256af
+            written, now = ("a fused", "unfused") if group.get("fused") else ("an unfused", "fused")
             warnings.warn(
-                "this Adam state was written by an unfused Adam: it continues with the fused "
-                "kernel, equal up to float rounding but not bit for bit",
+                f"this Adam state was written by {written} Adam: it continues with the {now} "
+                "step, equal up to float rounding but not bit for bit",
                 stacklevel=2,
             )
         saved = copy.deepcopy(state_dict["state"])
@@ -132,9 +153,42 @@ class FusedAdam:
                         f"{tuple(entry[key].shape)}, the parameter {tuple(p.shape)}"
                     )
             state[p] = {
-                "step": torch.as_tensor(entry["step"]).to(dtype=torch.float32, device=p.device),
+                "step": torch.as_tensor(entry["step"]).to(
+                    dtype=torch.float32, device=self._step_device(p)
+                ),
                 "exp_avg": entry["exp_avg"].to(dtype=p.dtype, device=p.device),
                 "exp_avg_sq": entry["exp_avg_sq"].to(dtype=p.dtype, device=p.device),
             }
         self.state = state
         self.lr = float(group.get("lr", self.lr))
+
+
+class Adam(FusedAdam):
+    """Adam as ``torch.optim.Adam(params, lr)`` steps on the CPU by default (no ``fused``,
+    no ``foreach``): one parameter after another, the same tensor operations in the same
+    order as ``torch.optim.adam._single_tensor_adam``, so bit for bit its numbers, without
+    ``torch.optim`` (DQN, whose learning test's seeds were chosen on these numbers)."""
+
+    fused = False
+
+    def _update(
+        self,
+        params: list[Tensor],
+        grads: list[Tensor],
+        exp_avgs: list[Tensor],
+        exp_avg_sqs: list[Tensor],
+        steps: list[Tensor],
+    ) -> None:
+        beta1, beta2 = BETAS
+        for param, grad, exp_avg, exp_avg_sq, step_t in zip(
+            params, grads, exp_avgs, exp_avg_sqs, steps, strict=True
+        ):
+            step_t += 1
+            exp_avg.lerp_(grad, 1 - beta1)
+            exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+            step = step_t.item()
+            bias_correction1 = 1 - beta1**step
+            bias_correction2 = 1 - beta2**step
+            step_size = self.lr / bias_correction1
+            denom = (exp_avg_sq.sqrt() / bias_correction2**0.5).add_(EPS)
+            param.addcdiv_(exp_avg, denom, value=-step_size)

@@ -1,6 +1,7 @@
-"""flexrl's Adam (``flexrl_core/optim.py``) against torch's: the same fused kernel, so the
-same steps bit for bit; checkpoints interchangeable; and a process that trains DDPG never
-imports ``torch._dynamo`` (1.4-2.2 s per process on a 2-core AVX2 EPYC, issue 23)."""
+"""flexrl's Adams (``flexrl_core/optim.py``) against torch's: the same fused kernel, or the
+same unfused operations, so the same steps bit for bit; checkpoints interchangeable; and a
+process that trains never imports ``torch._dynamo`` (1.4-2.2 s per process on a 2-core
+AVX2 EPYC, issue 23)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,13 @@ import sys
 import pytest
 import torch
 
-from flexrl_core.optim import FusedAdam
+from flexrl_core.optim import Adam, FusedAdam
+
+# flexrl's optimiser and the torch.optim one it must equal
+PAIRS = [
+    pytest.param(FusedAdam, lambda p, lr: torch.optim.Adam(p, lr=lr, fused=True), id="fused"),
+    pytest.param(Adam, lambda p, lr: torch.optim.Adam(p, lr=lr), id="unfused"),
+]
 
 
 def _params(seed: int) -> list[torch.nn.Parameter]:
@@ -26,10 +33,11 @@ def _grads(params, step: int, skip: int | None = None) -> None:
         p.grad = None if i == skip else torch.randn(p.shape, generator=g) * 10 ** (i - 2)
 
 
-def test_steps_equal_torch_fused_adam_bit_for_bit():
+@pytest.mark.parametrize(("mine", "torchs"), PAIRS)
+def test_steps_equal_torch_adam_bit_for_bit(mine, torchs):
     ours, theirs = _params(0), _params(0)
-    a = FusedAdam(ours, lr=3e-3)
-    b = torch.optim.Adam(theirs, lr=3e-3, fused=True)
+    a = mine(ours, lr=3e-3)
+    b = torchs(theirs, lr=3e-3)
     for step in range(12):
         skip = 2 if step in (3, 4) else None  # a parameter without a gradient counts no step
         for params, opt in ((ours, a), (theirs, b)):
@@ -49,10 +57,11 @@ def _saved(state: dict) -> dict:
     return torch.load(buf)
 
 
-def test_state_dicts_load_both_ways_and_continue_identically():
+@pytest.mark.parametrize(("mine", "torchs"), PAIRS)
+def test_state_dicts_load_both_ways_and_continue_identically(mine, torchs):
     ours, theirs = _params(1), _params(1)
-    a = FusedAdam(ours, lr=1e-3)
-    b = torch.optim.Adam(theirs, lr=1e-3, fused=True)
+    a = mine(ours, lr=1e-3)
+    b = torchs(theirs, lr=1e-3)
     for step in range(3):
         for params, opt in ((ours, a), (theirs, b)):
             _grads(params, step)
@@ -63,9 +72,9 @@ def test_state_dicts_load_both_ways_and_continue_identically():
     for p, q, src in zip(x, y, ours, strict=True):
         p.data.copy_(src.data)
         q.data.copy_(src.data)
-    a2 = FusedAdam(x, lr=0.5)  # the state's lr wins, as in torch.optim
+    a2 = mine(x, lr=0.5)  # the state's lr wins, as in torch.optim
     a2.load_state_dict(_saved(b.state_dict()))
-    b2 = torch.optim.Adam(y, lr=0.5, fused=True)
+    b2 = torchs(y, lr=0.5)
     b2.load_state_dict(_saved(a.state_dict()))
     assert a2.lr == 1e-3
     for step in range(3, 6):
@@ -91,18 +100,23 @@ def test_a_state_of_another_shape_is_refused_by_name():
     unfused["param_groups"][0]["fused"] = None  # as torch.optim.Adam() without fused=True
     with pytest.warns(UserWarning, match="unfused Adam.*not bit for bit"):
         FusedAdam(_params(0), lr=1e-3).load_state_dict(unfused)
+    with pytest.warns(UserWarning, match="a fused Adam.*not bit for bit"):
+        Adam(_params(0), lr=1e-3).load_state_dict(_saved(state))
     state["param_groups"][0]["betas"] = (0.5, 0.9)
     with pytest.raises(ValueError, match="betas"):
         FusedAdam(_params(0), lr=1e-3).load_state_dict(state)
 
 
-def test_training_ddpg_does_not_import_torch_dynamo():
+NETS = {"ddpg": "actor_hidden=8, critic_hidden=8", "dqn": "algorithm='dqn'"}
+
+
+@pytest.mark.parametrize("algorithm", list(NETS))
+def test_training_does_not_import_torch_dynamo(algorithm):
     code = (
         "import sys\n"
         "from flexrl_core import ExperimentConfig, train\n"
         "train(ExperimentConfig(task='pendulum', experiments=1, episodes=2, episode_steps=20,"
-        " batch_size=8, actor_hidden=8, critic_hidden=8, eval_interval=1, eval_starts=1,"
-        " device='cpu'))\n"
+        f" batch_size=8, eval_interval=1, eval_starts=1, device='cpu', {NETS[algorithm]}))\n"
         "print('dynamo' if 'torch._dynamo' in sys.modules else 'clean')\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

@@ -198,27 +198,36 @@ def _same_adam(a: dict, b: dict, what: str) -> None:
                 assert torch.equal(sa[i][key], sb[i][key]), f"{what}: {opt}[{i}].{key}"
 
 
-@pytest.mark.parametrize("case", ["flexible", "kickstarting", "decentralized"])
+@pytest.mark.parametrize("case", ["flexible", "kickstarting", "decentralized", "dqn (chapter 2)"])
 def test_a_checkpoint_written_through_torch_optim_resumes_exactly(case, monkeypatch):
     """Runs stored before flexrl had its own Adam (``flexrl_core/optim.py``) resume bit for
     bit: the run trained and checkpointed with ``torch.optim.Adam(fused=True)``, as the
     code did until December 2026, continues under ``FusedAdam`` exactly as it would have
     continued under torch.optim."""
     import flexrl_core.agents.ddpg as ddpg
+    import flexrl_core.agents.dqn as dqn
 
     config = CASES[case]
     with monkeypatch.context() as m:
         m.setattr(ddpg, "FusedAdam", lambda params, lr: torch.optim.Adam(params, lr, fused=True))
+        m.setattr(dqn, "Adam", lambda params, lr: torch.optim.Adam(params, lr))  # unfused
         whole, _, done = run_through(config)
         first, state, _ = run_through(config, stop_after=3)
-        assert isinstance(done.agent.learners.actor_opt, torch.optim.Adam)
     rest, _, resumed = run_through(config, state=state)
-    assert type(resumed.agent.learners.actor_opt).__name__ == "FusedAdam"
-    assert [e.to_dict() for e in first + rest] == [e.to_dict() for e in whole]
+
+    def optimiser(trainer):
+        learners = trainer.agent.learners
+        return learners.opt if hasattr(learners, "opt") else learners.actor_opt
+
+    assert isinstance(optimiser(done), torch.optim.Optimizer)  # the old path wrote it
+    assert not isinstance(optimiser(resumed), torch.optim.Optimizer)  # flexrl's continued
     a, b = done.agent.learners.state_dict(), resumed.agent.learners.state_dict()
-    for part in ("actor", "critic", "actor_target", "critic_target"):
-        for name, value in a[part].items():
-            assert torch.equal(value, b[part][name]), f"{case}: {part}.{name}"
+    assert [e.to_dict() for e in first + rest] == [e.to_dict() for e in whole]
+    for part, tensors in a.items():
+        if isinstance(tensors, dict) and "param_groups" not in tensors:  # the networks
+            for name, value in tensors.items():
+                if torch.is_tensor(value):
+                    assert torch.equal(value, b[part][name]), f"{case}: {part}.{name}"
     _same_adam(a, b, case)
 
 

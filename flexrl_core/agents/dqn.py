@@ -23,6 +23,7 @@ from torch import Tensor
 
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.nets import ColumnMLP
+from flexrl_core.optim import Adam
 from flexrl_core.replay import Batch
 
 
@@ -46,7 +47,8 @@ class DQNLearners:
         self.target.load_state_dict(self.net.state_dict())
         for p in self.target.parameters():
             p.requires_grad_(False)
-        self.opt = torch.optim.Adam(self.net.parameters(), lr=config.critic_lr)
+        # torch.optim.Adam's unfused step, without torch.optim (flexrl_core/optim.py)
+        self.opt = Adam(self.net.parameters(), lr=config.critic_lr)
         self.updates = 0
         low, high = spec.action_low[0], spec.action_high[0]
         self.torques = np.linspace(low, high, K)  # (K,) task units
