@@ -343,7 +343,8 @@ def test_a_sigkilled_search_driver_resumes_where_it_stopped(local_ray, tmp_path)
     process, to spare two Ray start-ups) restores Tune's experiment: the trials go on from
     their checkpoints, none starts over from episode 0, every trial's numbers equal a plain
     run of its config, and the held-out study runs to its report."""
-    path = tiny(tmp_path, episodes=8, steps=10, switch_max=4, grace=10)  # ASHA stops none
+    # ASHA stops none; 12 episodes leave a wide window to kill in on a fast machine
+    path = tiny(tmp_path, episodes=12, steps=10, switch_max=4, grace=14)
     data = tmp_path / "data"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     env.pop("RAY_ADDRESS", None)
@@ -357,7 +358,7 @@ def test_a_sigkilled_search_driver_resumes_where_it_stopped(local_ray, tmp_path)
             family |= _descendants(driver.pid)
             with contextlib.suppress(Exception), RunStore(data) as store:
                 done = [r.episodes_done for r in store.list_runs()]
-                if done and max(done) >= 2 and max(done) < 6:
+                if done and max(done) >= 2 and max(done) < 9:
                     break
         assert driver.poll() is None, driver.stderr.read().decode()[-3000:]
         family |= _descendants(driver.pid)
@@ -388,7 +389,7 @@ def test_a_sigkilled_search_driver_resumes_where_it_stopped(local_ray, tmp_path)
         trials = runner.trials()
         assert len(trials) == 2
         for t in trials:
-            assert t["run_status"] == "finished" and t["episodes"] == 8
+            assert t["run_status"] == "finished" and t["episodes"] == 12
             starts = [e.data["start_episode"] for e in store.events_after(t["run_id"])
                       if e.kind == "started"]  # fmt: skip
             assert starts[0] == 0 and all(s > 0 for s in starts[1:]), starts
