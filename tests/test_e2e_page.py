@@ -368,6 +368,25 @@ def test_surfaces_redraw_during_a_drag_keep_axis_titles_and_coupling_curve(lab, 
     times = sorted(page.evaluate(one) for _ in range(7))
     print(f"surface redraw after a slider move: median {times[3]:.0f} ms, all {times}")
     assert times[3] < 2000
+    # the throttle's leading edge: after a pause, a slider move's request leaves at once,
+    # not after the throttle's 30 ms (a check timer of 15 ms, set just after the move,
+    # runs after a timer of 0 ms and before one of 30 ms, however loaded the page is)
+    page.wait_for_timeout(300)
+    sent_at_once = page.evaluate(
+        """() => new Promise((done) => {
+        const input = document.querySelector('#sf-grid');
+        const real = window.fetch;
+        let sent = false;
+        window.fetch = (...args) => {
+            if (String(args[0]).endsWith('/surface')) sent = true;
+            return real(...args);
+        };
+        input.value = input.value === '41' ? '31' : '41';
+        input.dispatchEvent(new Event('input', { bubbles: true }));
+        setTimeout(() => { window.fetch = real; done(sent); }, 15);
+    })"""
+    )
+    assert sent_at_once, "a lone slider move waited for the throttle"
 
     total = len(srv.api("GET", f"/api/runs/{pend}/checkpoints").json())
     page.click("#cp-compute")
