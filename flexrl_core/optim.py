@@ -29,11 +29,12 @@ BETAS = (0.9, 0.999)
 EPS = 1e-8
 
 
-class FusedAdam:
+class _Adam:
     """Adam over one group of parameters, torch's defaults (betas 0.9/0.999, eps 1e-8,
-    no weight decay, no AMSGrad), one fused kernel call per step."""
+    no weight decay, no AMSGrad): the state and its checkpoint layout; a subclass's
+    ``_update`` is the step's arithmetic."""
 
-    fused = True
+    fused: bool
 
     def __init__(self, params: Iterable[Tensor], lr: float) -> None:
         self.params: list[Tensor] = list(params)
@@ -92,13 +93,7 @@ class FusedAdam:
         exp_avg_sqs: list[Tensor],
         steps: list[Tensor],
     ) -> None:
-        # torch.optim.adam._fused_adam, for one device and dtype
-        torch._foreach_add_(steps, 1)
-        torch._fused_adam_(
-            params, grads, exp_avgs, exp_avg_sqs, [], steps,
-            amsgrad=False, lr=self.lr, beta1=BETAS[0], beta2=BETAS[1], weight_decay=0.0,
-            eps=EPS, maximize=False, grad_scale=None, found_inf=None,
-        )  # fmt: skip
+        raise NotImplementedError
 
     def state_dict(self) -> dict[str, Any]:
         """torch.optim's layout: ``state`` by parameter index, one ``param_groups`` entry
@@ -128,10 +123,11 @@ class FusedAdam:
         hyper = (betas, group.get("eps", EPS), group.get("weight_decay", 0))
         if hyper != (BETAS, EPS, 0):
             raise ValueError(
-                f"the Adam state has betas, eps, weight decay {hyper}, FusedAdam {(BETAS, EPS, 0)}"
+                f"the Adam state has betas, eps, weight decay {hyper}, "
+                f"{type(self).__name__} {(BETAS, EPS, 0)}"
             )
         if group.get("amsgrad") or group.get("maximize"):
-            raise ValueError("the Adam state uses AMSGrad or maximize, FusedAdam neither")
+            raise ValueError("the Adam state uses AMSGrad or maximize: flexrl's Adams use neither")
         if bool(group.get("fused")) != self.fused:  # DDPG's Adam was unfused before 23256af
             written, now = ("a fused", "unfused") if group.get("fused") else ("an unfused", "fused")
             warnings.warn(
@@ -163,7 +159,29 @@ class FusedAdam:
         self.lr = float(group.get("lr", self.lr))
 
 
-class Adam(FusedAdam):
+class FusedAdam(_Adam):
+    """One fused kernel call per step (DDPG's optimiser)."""
+
+    fused = True
+
+    def _update(
+        self,
+        params: list[Tensor],
+        grads: list[Tensor],
+        exp_avgs: list[Tensor],
+        exp_avg_sqs: list[Tensor],
+        steps: list[Tensor],
+    ) -> None:
+        # torch.optim.adam._fused_adam, for one device and dtype
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(
+            params, grads, exp_avgs, exp_avg_sqs, [], steps,
+            amsgrad=False, lr=self.lr, beta1=BETAS[0], beta2=BETAS[1], weight_decay=0.0,
+            eps=EPS, maximize=False, grad_scale=None, found_inf=None,
+        )  # fmt: skip
+
+
+class Adam(_Adam):
     """Adam as ``torch.optim.Adam(params, lr)`` steps on the CPU by default (no ``fused``,
     no ``foreach``): one parameter after another, the same tensor operations in the same
     order as ``torch.optim.adam._single_tensor_adam``, so bit for bit its numbers, without
