@@ -160,9 +160,40 @@ class _Adam:
 
 
 class FusedAdam(_Adam):
-    """One fused kernel call per step (DDPG's optimiser)."""
+    """One fused kernel call per step (DDPG's optimiser).
+
+    ``segments``: slices of every parameter's first axis that are stepped as tensors of
+    their own, each with its own step count (issue 24 §2: runs sharing one learner set,
+    each its rows). The kernel computes a tensor's last elements, those after its vector
+    loop, by another path that may round differently; stepped per segment, a run's rows
+    see exactly the arithmetic of a run's own parameters."""
 
     fused = True
+
+    def __init__(
+        self, params: Iterable[Tensor], lr: float, segments: list[slice] | None = None
+    ) -> None:
+        super().__init__(params, lr)
+        self.segments = segments
+        # a segment's step count, for every parameter and segment after the first (whose
+        # count is the state's own "step", so that state_dict() holds it)
+        self._segment_steps: dict[Tensor, list[Tensor]] = {}
+
+    def segment_steps(self, p: Tensor) -> list[Tensor]:
+        """The step counts of ``p``'s segments, in order (the first is its state's)."""
+        state = self._state(p)
+        if self.segments is None:
+            return [state["step"]]
+        more = self._segment_steps.get(p)
+        if more is None or len(more) != len(self.segments) - 1:
+            more = self._segment_steps[p] = [
+                state["step"].clone() for _ in range(len(self.segments) - 1)
+            ]
+        return [state["step"], *more]
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        super().load_state_dict(state_dict)
+        self._segment_steps = {}  # every segment from the loaded count
 
     def _update(
         self,
@@ -172,6 +203,13 @@ class FusedAdam(_Adam):
         exp_avg_sqs: list[Tensor],
         steps: list[Tensor],
     ) -> None:
+        if self.segments is not None:
+            cut = [(i, seg) for i in range(len(params)) for seg in self.segments]
+            steps = [t for p in params for t in self.segment_steps(p)]
+            params = [params[i][seg] for i, seg in cut]
+            grads = [grads[i][seg] for i, seg in cut]
+            exp_avgs = [exp_avgs[i][seg] for i, seg in cut]
+            exp_avg_sqs = [exp_avg_sqs[i][seg] for i, seg in cut]
         # torch.optim.adam._fused_adam, for one device and dtype
         torch._foreach_add_(steps, 1)
         torch._fused_adam_(

@@ -64,6 +64,37 @@ def train(
     available) is refused with :class:`~flexrl_core.resources.TooLargeError` before
     anything is allocated or stored; ``precision = "bf16"`` where the hardware only
     emulates bf16 with :class:`~flexrl_core.resources.PrecisionError`."""
+    return train_with(
+        make_trainer,
+        config,
+        data_dir=data_dir,
+        on_event=on_event,
+        stop=stop,
+        run_id=run_id,
+        name=name,
+        study=study,
+        checkpoint_every=checkpoint_every,
+        keep_resume=keep_resume,
+        memory_budget=memory_budget,
+    )
+
+
+def train_with(
+    build: Callable[[ExperimentConfig], RunnableTrainer],
+    config: ExperimentConfig | None,
+    *,
+    data_dir: str | Path | None = None,
+    on_event: Callable[[Event], None] | None = None,
+    stop: StopSignal | None = None,
+    run_id: str | None = None,
+    name: str | None = None,
+    study: str | None = None,
+    checkpoint_every: int = 1,
+    keep_resume: int = 1,
+    memory_budget: int | None = None,
+) -> TrainResult:
+    """:func:`train` with the trainer made by ``build`` from the run's config (the
+    runs of :mod:`flexrl_core.together` get trainers that share one learner set)."""
     if config is not None:
         check_precision(config)
         check_fits(config, memory_budget)
@@ -72,7 +103,7 @@ def train(
             raise TypeError("train(): run_id= needs data_dir=")
         if config is None:
             raise TypeError("train(): config is required without a stored run to resume")
-        return make_trainer(config).run(on_event or (lambda event: None), stop)
+        return build(config).run(on_event or (lambda event: None), stop)
 
     with RunStore(data_dir) as store:
         checked = config is not None
@@ -80,7 +111,7 @@ def train(
         if not checked:  # a stored run's config, resumed without one given
             check_precision(config)
             check_fits(config, memory_budget)
-        trainer = make_trainer(config)
+        trainer = build(config)
         found = store.latest_good_checkpoint(run.id, map_location=trainer.agent.device)
         if found:
             trainer.load_state_dict(found[1])

@@ -40,6 +40,14 @@ class LearnerLayout(NamedTuple):
     action_columns: list[list[int]]  # actor columns as action indices
 
 
+class LearnerPlan(NamedTuple):
+    """What a run's learners are built from: their layout, seeds and critic width."""
+
+    layout: LearnerLayout
+    seeds: list[int]
+    critic_hidden: int | None
+
+
 def _zero_init_first_layer(groups: np.ndarray, column_groups: np.ndarray | None) -> torch.Tensor:
     """(P, C, n_in) True where a first-layer weight must start at zero.
 
@@ -64,7 +72,10 @@ class DDPGLearners:
         seeds: list[int],
         device: torch.device,
         critic_hidden: int | None = None,
+        segments: list[slice] | None = None,
     ) -> None:
+        """``segments``: the rows of each run where learners of several runs share the set
+        (:mod:`flexrl_core.agents.shared`): elementwise steps run per run, as alone."""
         spec = config.task_spec()
         P, S, A = len(seeds), spec.n_observations, spec.n_actions
         self.P, self.S, self.A, self.device = P, S, A, device
@@ -121,15 +132,26 @@ class DDPGLearners:
         # No weight decay anywhere: it would move the zero weights of closed inputs.
         # Adam's elementwise maths in one fused kernel (it was ~40% of an update as a loop),
         # called without torch.optim's import of torch._dynamo (flexrl_core/optim.py)
-        self.actor_opt = FusedAdam(self._actor_params, lr=config.actor_lr)
-        self.critic_opt = FusedAdam(self._critic_params, lr=config.critic_lr)
+        self.actor_opt = FusedAdam(self._actor_params, lr=config.actor_lr, segments=segments)
+        self.critic_opt = FusedAdam(self._critic_params, lr=config.critic_lr, segments=segments)
+        # target tracking per run's rows too (segments), for the same reason as Adam's
+        cut = segments or [slice(None)]
+        self._track = [
+            ([t[c] for t in targets], [p[c] for p in params])
+            for targets, params in (
+                (self._actor_target_params, self._actor_params),
+                (self._critic_target_params, self._critic_params),
+            )
+            for c in cut
+        ]
         self.state_mask = torch.ones(P, 1, S, device=device)
         self.action_mask = torch.ones(P, 1, A, device=device)
         # issue 15 (none of it acts with the defaults, the thesis's flexible DDPG):
         self._frozen: list[tuple[Tensor, Tensor, Tensor]] = []  # (param, keep, frozen part)
         self.distill_actor: torch.nn.Module | None = None  # kickstarting teacher
         self.distill_mask = torch.zeros(P, 1, A, device=device)
-        self.distill_coef = 0.0
+        # a float, or (P,) per learner where learners of several runs share the set
+        self.distill_coef: float | Tensor = 0.0
 
     @torch.no_grad()
     def freeze_critic_columns(self, below: int) -> None:
@@ -228,13 +250,15 @@ class DDPGLearners:
             # and their zero weights stay zero. Reported actor_loss stays −Q.
             zf = z.float()
             extra = self.preact_penalty * (zf * am).pow(2).sum(dim=2).mean(dim=1)  # (P,)
-        if self.distill_actor is not None and self.distill_coef > 0:
+        coef = self.distill_coef
+        kicking = coef > 0 if isinstance(coef, float) else bool(coef.any())
+        if self.distill_actor is not None and kicking:
             # Kickstarting (Schmitt et al. 2018): keep the actions learned in earlier
             # stages near the actor frozen at the switch, with a decaying weight.
             with torch.no_grad():
                 teacher = self.distill_actor(s)  # (P, B, A)
             gap = (torch.tanh(z.float()) - teacher) * self.distill_mask
-            kick = self.distill_coef * gap.pow(2).sum(dim=2).mean(dim=1)  # (P,)
+            kick = coef * gap.pow(2).sum(dim=2).mean(dim=1)  # (P,)
             extra = kick if extra is None else extra + kick
         if extra is not None:
             (actor_loss + extra).sum().backward(inputs=self._actor_params)
@@ -249,8 +273,8 @@ class DDPGLearners:
                     torch._foreach_copy_(self._actor_target_params, self._actor_params)
                     torch._foreach_copy_(self._critic_target_params, self._critic_params)
             else:  # θ' ← τ θ + (1 − τ) θ' (thesis Alg. 2)
-                torch._foreach_lerp_(self._actor_target_params, self._actor_params, self.tau)
-                torch._foreach_lerp_(self._critic_target_params, self._critic_params, self.tau)
+                for targets, params in self._track:
+                    torch._foreach_lerp_(targets, params, self.tau)
         return UpdateMetrics(critic_loss.detach(), actor_loss.detach())
 
     def _mixed(self) -> torch.autocast:
@@ -296,41 +320,33 @@ class DDPGAgent:
     actions. Both are the same batched DDPG with different masks: composition, not a
     second training loop."""
 
-    def __init__(self, config: ExperimentConfig, device: torch.device | None = None) -> None:
+    def __init__(
+        self,
+        config: ExperimentConfig,
+        device: torch.device | None = None,
+        learners: DDPGLearners | None = None,
+    ) -> None:
+        """``learners``: this agent's rows of a learner set shared with other runs
+        (:mod:`flexrl_core.agents.shared`, issue 24 §2); by default its own."""
         self.config = config
         self.spec = spec = config.task_spec()
         self.curriculum: Curriculum = config.build_curriculum()
         self.device = device or resolve_device(config.device)
         self.E = config.experiments
-        S, A = spec.n_observations, spec.n_actions
-        if config.algorithm == "decentralized":
-            # Sub-task g owns the entries its patterns match (thesis §3-3).
-            self.subtasks = list(spec.subtasks)
-            sub_s = np.zeros((len(self.subtasks), S), dtype=np.float32)
-            sub_a = np.zeros((len(self.subtasks), A), dtype=np.float32)
-            for g, name in enumerate(self.subtasks):
-                owned = {n for p in spec.subtasks[name] for n in spec.match(p)}
-                sub_s[g] = [n in owned for n in spec.observation_names]
-                sub_a[g] = [n in owned for n in spec.action_names]
-            self.reward_index: np.ndarray | None = np.array(
-                [spec.reward_components.index(n) for n in self.subtasks]
-            )
-            critic_hidden = config.critic_column_hidden  # Table 4: 100 in decentralized DDPG
-        else:
-            self.subtasks = []
-            sub_s, sub_a = np.ones((1, S), np.float32), np.ones((1, A), np.float32)
-            self.reward_index = None
-            critic_hidden = None
-        self.G = sub_s.shape[0]  # learners per experiment
-        self._sub_s, self._sub_a = sub_s, sub_a
+        sub = _subtasks(config)
+        self.subtasks, self.reward_index = sub.names, sub.reward_index
+        self._sub_s, self._sub_a = sub.states, sub.actions
+        self.G = self._sub_s.shape[0]  # learners per experiment
         P = self.E * self.G
-        # Learner (e, g) is index e * G + g; its seed depends only on (seed + e, g), and
-        # distinct pairs never share a seed, however many sub-tasks there are.
-        seeds = [learner_seed(config.seed + e, g) for e in range(self.E) for g in range(self.G)]
-        s_groups = np.where(np.tile(sub_s, (self.E, 1)) > 0, self.curriculum.state_groups(), -1)
-        a_groups = np.where(np.tile(sub_a, (self.E, 1)) > 0, self.curriculum.action_groups(), -1)
-        layout = LearnerLayout(s_groups, a_groups, config.build_action_columns())
-        self.learners = DDPGLearners(config, layout, seeds, self.device, critic_hidden)
+        self.plan = learner_plan(config)
+        if learners is None:
+            plan = self.plan
+            learners = DDPGLearners(
+                config, plan.layout, plan.seeds, self.device, plan.critic_hidden
+            )
+        elif learners.P != P:
+            raise ValueError(f"the agent has {P} learners, the learner rows given {learners.P}")
+        self.learners = learners
         self.P = P
         low = torch.tensor(spec.action_low, dtype=torch.float32, device=self.device)
         high = torch.tensor(spec.action_high, dtype=torch.float32, device=self.device)
@@ -404,6 +420,47 @@ class DDPGAgent:
         if not np.isfinite(arr).all():
             raise ValueError(f"{what} contain NaN or inf")
         return torch.from_numpy(arr).to(self.device)
+
+
+class _Subtasks(NamedTuple):
+    names: list[str]
+    states: np.ndarray  # (G, S) 1 where sub-task g owns the state entry
+    actions: np.ndarray  # (G, A)
+    reward_index: np.ndarray | None  # (G,) reward component of each sub-task
+    critic_hidden: int | None
+
+
+def _subtasks(config: ExperimentConfig) -> _Subtasks:
+    """Decentralized DDPG's sub-tasks (one learner each), or one that owns everything."""
+    spec = config.task_spec()
+    S, A = spec.n_observations, spec.n_actions
+    if config.algorithm != "decentralized":
+        return _Subtasks([], np.ones((1, S), np.float32), np.ones((1, A), np.float32), None, None)
+    # Sub-task g owns the entries its patterns match (thesis §3-3).
+    names = list(spec.subtasks)
+    sub_s = np.zeros((len(names), S), dtype=np.float32)
+    sub_a = np.zeros((len(names), A), dtype=np.float32)
+    for g, name in enumerate(names):
+        owned = {n for p in spec.subtasks[name] for n in spec.match(p)}
+        sub_s[g] = [n in owned for n in spec.observation_names]
+        sub_a[g] = [n in owned for n in spec.action_names]
+    reward_index = np.array([spec.reward_components.index(n) for n in names])
+    # Table 4: a critic of 100 units in decentralized DDPG
+    return _Subtasks(names, sub_s, sub_a, reward_index, config.critic_column_hidden)
+
+
+def learner_plan(config: ExperimentConfig) -> LearnerPlan:
+    """The layout, seeds and critic width of ``config``'s learners (:class:`DDPGAgent`)."""
+    curriculum = config.build_curriculum()
+    sub = _subtasks(config)
+    E, G = config.experiments, sub.states.shape[0]
+    # Learner (e, g) is index e * G + g; its seed depends only on (seed + e, g), and
+    # distinct pairs never share a seed, however many sub-tasks there are.
+    seeds = [learner_seed(config.seed + e, g) for e in range(E) for g in range(G)]
+    s_groups = np.where(np.tile(sub.states, (E, 1)) > 0, curriculum.state_groups(), -1)
+    a_groups = np.where(np.tile(sub.actions, (E, 1)) > 0, curriculum.action_groups(), -1)
+    layout = LearnerLayout(s_groups, a_groups, config.build_action_columns())
+    return LearnerPlan(layout, seeds, sub.critic_hidden)
 
 
 def _clone(module: torch.nn.Module) -> torch.nn.Module:
