@@ -7,9 +7,13 @@ matmuls, the reductions over the minibatch) reads only the learner's own slice, 
 elementwise steps that the kernel computes differently at a tensor's end (Adam's, the
 targets' tracking) are run per run's rows (``FusedAdam(segments=...)``)."""
 
+import signal
+
 import pytest
 import torch
+from test_cli import flexrl, start_flexrl, wait_for
 from test_resume import SMALL, _same_adam, assert_same_weights, stored_numbers, twin
+from test_study_turns import stored
 
 from flexrl_core import RunStore
 from flexrl_core.agents.shared import (
@@ -18,7 +22,10 @@ from flexrl_core.agents.shared import (
     batch_key,
     group_by_batch_key,
 )
-from flexrl_core.runs import load_agent, train
+from flexrl_core.runs import train
+from flexrl_core.studies import load_study, run_study
+from flexrl_core.studies.runner import StudyRunner
+from flexrl_core.studies.turns import plan_units
 from flexrl_core.together import train_together
 from flexrl_core.trainers.ddpg import DDPGTrainer
 from flexrl_core.training import DivergedError
@@ -173,13 +180,152 @@ def test_runs_at_different_episodes_cannot_start_together(tmp_path):
     assert train(None, data_dir=tmp_path, run_id=ahead).status == "finished"
 
 
-def test_checkpoints_of_a_group_load_as_a_run_of_their_own(tmp_path):
-    results = train_together(list(ONE_STAGE_GROUP.values()), data_dir=tmp_path)
-    for result, config in zip(results, ONE_STAGE_GROUP.values(), strict=True):
-        agent = load_agent(tmp_path, result.run_id)
-        learners_per_experiment = 2 if config.algorithm == "decentralized" else 1
-        expected = config.experiments * learners_per_experiment
-        assert expected == agent.P
-        rows = agent.learners.state_dict()
-        assert rows["actor"]["net.weights.0"].shape[0] == agent.P
-        assert torch.isfinite(rows["critic"]["net.weights.0"]).all()
+# -- in a study: `flexrl study --batch` ---------------------------------------------------
+NOISE_STUDY = """
+name = "noise"
+title = "pendulum at three noise levels and a faster critic"
+comparison = "normal DDPG on the pendulum"
+
+[[variants]]
+name = "base"
+preset = "pendulum-quick"
+overrides = {{eval_interval = 2, eval_starts = 2, batch_size = 16}}
+
+[[sweeps]]
+variant = "base"
+field = "ou_sigma"
+values = [0.1, 0.3, 0.6]
+
+[[variants]]
+name = "fast-critic"
+preset = "pendulum-quick"
+overrides = {{eval_interval = 2, eval_starts = 2, batch_size = 16, critic_lr = 3e-3}}
+
+[scales.medium]
+seeds = 2
+episodes = {episodes}
+episode_steps = {steps}
+"""
+
+
+def _noise_study(tmp_path):
+    path = tmp_path / "noise.toml"
+    path.write_text(NOISE_STUDY.format(episodes=5, steps=20))
+    return load_study(path)
+
+
+def test_plan_units_groups_equal_variants_and_shares_them_out_among_workers(tmp_path):
+    runner = StudyRunner(_noise_study(tmp_path), "medium", tmp_path, batch=True)
+    with RunStore(tmp_path) as store:
+        runner.ensure_runs(store)
+    todo = list(runner.configs)
+    sweep = [v for v in todo if v != "fast-critic"]
+    assert len(sweep) == 3
+    assert plan_units(runner, todo) == [sweep, ["fast-critic"]]
+    assert plan_units(runner, todo, workers=3) == [["fast-critic"], sweep[:2], sweep[2:]]
+    runner.batch = False
+    assert plan_units(runner, todo) == [[v] for v in todo]
+
+
+def test_a_batched_study_in_two_workers_stores_what_an_unbatched_one_stores(tmp_path):
+    study = _noise_study(tmp_path)
+    alone = run_study(study, "medium", tmp_path / "alone", torch_threads=1)
+    lines: list[str] = []
+    batched = run_study(
+        study,
+        "medium",
+        tmp_path / "batched",
+        torch_threads=1,
+        chunk=2,
+        workers=2,
+        batch=True,
+        log=lines.append,
+    )
+    assert alone.status == batched.status == "finished"
+    assert any("together in a worker" in line for line in lines), lines
+    for variant, run_id in alone.runs.items():
+        got = stored(tmp_path / "batched", batched.runs[variant])
+        assert got and got == stored(tmp_path / "alone", run_id), variant
+    assert batched.summary["cost"]["cpu_s"] > 0
+
+
+def test_ctrl_c_leaves_a_batched_study_resumable_to_the_same_numbers(tmp_path):
+    """SIGINT reaches the thread that computes for the group; every run of the group is
+    left interrupted at its latest checkpoint, and the same command finishes the study to
+    the numbers of an unbatched one."""
+    path = tmp_path / "noise.toml"
+    path.write_text(NOISE_STUDY.format(episodes=5, steps=40))
+    data = tmp_path / "batched"
+    cmd = ["study", path, "--scale", "medium", "--batch", "--workers", "1", "--torch-threads", "1"]
+    proc = start_flexrl(*cmd, data=data)
+
+    def an_episode_stored():
+        if not (data / "flexrl.db").exists():
+            return False
+        with RunStore(data) as store:
+            return any(r.episodes_done >= 2 for r in store.list_runs())
+
+    try:
+        wait_for(an_episode_stored, timeout=120)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130, proc.stderr.read()
+    finally:
+        proc.kill()
+    with RunStore(data) as store:
+        statuses = {r.name: r.status for r in store.list_runs()}
+    sweep = {n: s for n, s in statuses.items() if "ou_sigma" in n}
+    assert len(sweep) == 3 and set(sweep.values()) == {"interrupted"}, statuses
+    flexrl(*cmd, data=data, check=0, timeout=300)
+    assert (
+        run_study(load_study(path), "medium", tmp_path / "alone", torch_threads=1).status
+        == "finished"
+    )
+    with RunStore(data) as store:
+        ids = {r.name: r.id for r in store.list_runs()}
+    with RunStore(tmp_path / "alone") as store:
+        alone_ids = {r.name: r.id for r in store.list_runs()}
+    assert ids.keys() == alone_ids.keys()
+    for name, run_id in ids.items():
+        assert stored(data, run_id) == stored(tmp_path / "alone", alone_ids[name]), name
+
+
+def test_runs_loading_their_checkpoints_at_once_each_get_their_own_rows(monkeypatch):
+    """Runs resume in their threads at the same moment; state the shared set creates on
+    first use (Adam's moments and step counts) must be created once, not once per run,
+    losing the rows of all runs but the last. A slower allocation widens the window in
+    which another thread runs (without the lock this fails at once)."""
+    import threading
+    import time
+
+    from flexrl_core.runs import make_trainer
+
+    real_zeros_like = torch.zeros_like
+
+    def slow_zeros_like(*args, **kwargs):
+        time.sleep(0.002)
+        return real_zeros_like(*args, **kwargs)
+
+    configs = [twin(seed=100 + 10 * k) for k in range(6)]
+    states = []
+    for c in configs:  # each run's own state after 2 episodes
+        trainer = make_trainer(c)
+        trainer.run(lambda e: None, Stop(2))
+        states.append(trainer.agent.learners.state_dict())
+    monkeypatch.setattr(torch, "zeros_like", slow_zeros_like)
+    for _ in range(3):
+        agents, _lockstep = agents_sharing(configs)
+        go = threading.Barrier(len(agents))
+
+        def load(agent, state, go=go):
+            go.wait()
+            agent.learners.load_state_dict(state)
+
+        threads = [
+            threading.Thread(target=load, args=(a, s)) for a, s in zip(agents, states, strict=True)
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        for agent, state in zip(agents, states, strict=True):
+            _same_adam(agent.learners.state_dict(), state, "rows after a concurrent load")

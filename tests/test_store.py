@@ -366,3 +366,28 @@ def test_study_runs_are_tagged_and_listed_by_study(tmp_path):
         assert {r.id for r in store.list_runs(status="finished")} == {a.run_id, b.run_id}
         assert store.list_runs(status="finished", study="s2") == []
         assert store.get_run(a.run_id).to_dict()["study"] == "s1"
+
+
+def test_stores_opened_at_once_on_a_new_folder_all_open(tmp_path):
+    """Runs trained together open one new store from several threads at once (as workers
+    of a study may from several processes): one creates the schema, and none may see it
+    half-made ("an SQLite database but not a flexrl one")."""
+    for trial in range(40):
+        folder = tmp_path / str(trial)
+        errors: list[Exception] = []
+        go = threading.Barrier(6)
+
+        def open_store(folder=folder, errors=errors, go=go):
+            go.wait()
+            try:
+                with RunStore(folder) as store:
+                    store.list_runs()
+            except Exception as exc:
+                errors.append(exc)
+
+        threads = [threading.Thread(target=open_store) for _ in range(6)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors, f"trial {trial}: {errors[0]}"

@@ -153,6 +153,10 @@ class Lockstep:
         offsets = np.concatenate([[0], np.cumsum(sizes)]).tolist()
         self.rows = [slice(int(a), int(b)) for a, b in itertools.pairwise(offsets)]
         self._cv = threading.Condition()
+        # held while a run writes shared state outside a computation (its checkpoint's
+        # rows, its masks, a kickstarting teacher): state created on first use (Adam's
+        # moments, the teacher's copy) must be created once, not once per run
+        self.state_lock = threading.Lock()
         self._asked: dict[int, tuple[str, tuple[Any, ...]]] = {}
         self._answers: dict[int, Any] = {}
         self._live = set(range(len(sizes)))
@@ -315,12 +319,14 @@ class LearnerRows:
 
     def set_masks(self, state_mask: np.ndarray, action_mask: np.ndarray) -> None:
         sh = self.shared
-        sh.state_mask[self.rows] = torch.as_tensor(state_mask, dtype=torch.float32)[:, None]
-        sh.action_mask[self.rows] = torch.as_tensor(action_mask, dtype=torch.float32)[:, None]
+        with self.lockstep.state_lock:
+            sh.state_mask[self.rows] = torch.as_tensor(state_mask, dtype=torch.float32)[:, None]
+            sh.action_mask[self.rows] = torch.as_tensor(action_mask, dtype=torch.float32)[:, None]
 
     def freeze_critic_columns(self, below: int) -> None:
         # equal for every run of the group (batch_key), so freezing all rows is each run's
-        self.shared.freeze_critic_columns(below)
+        with self.lockstep.state_lock:
+            self.shared.freeze_critic_columns(below)
 
     def finite(self) -> Tensor:
         return self.shared.finite()[self.rows]
@@ -333,9 +339,10 @@ class LearnerRows:
     @distill_coef.setter
     def distill_coef(self, value: float) -> None:
         sh = self.shared
-        if not isinstance(sh.distill_coef, Tensor):
-            sh.distill_coef = torch.full((sh.P,), float(sh.distill_coef), device=sh.device)
-        sh.distill_coef[self.rows] = value
+        with self.lockstep.state_lock:
+            if not isinstance(sh.distill_coef, Tensor):
+                sh.distill_coef = torch.full((sh.P,), float(sh.distill_coef), device=sh.device)
+            sh.distill_coef[self.rows] = value
 
     @property
     def distill_actor(self) -> _RowsState | None:
@@ -351,24 +358,30 @@ class LearnerRows:
         # every run of the group is at the same update here, so one copy of the actor
         # taken now is each run's actor at its switch
         sh = self.shared
-        sh.distill_actor = _clone(sh.actor)
-        sh.distill_mask[self.rows] = torch.as_tensor(
-            previous_action_mask, dtype=torch.float32, device=sh.device
-        )[:, None]
+        with self.lockstep.state_lock:
+            sh.distill_actor = _clone(sh.actor)
+            sh.distill_mask[self.rows] = torch.as_tensor(
+                previous_action_mask, dtype=torch.float32, device=sh.device
+            )[:, None]
         self._distilling = True
 
     def restore_distillation(self, actor_state: dict[str, Tensor], mask: Tensor) -> None:
         sh = self.shared
-        if sh.distill_actor is None:
-            sh.distill_actor = _clone(sh.actor)
-        _write_rows(sh.distill_actor, actor_state, self.rows)
-        sh.distill_mask[self.rows] = mask.to(sh.device)
+        with self.lockstep.state_lock:
+            if sh.distill_actor is None:
+                sh.distill_actor = _clone(sh.actor)
+            _write_rows(sh.distill_actor, actor_state, self.rows)
+            sh.distill_mask[self.rows] = mask.to(sh.device)
         self._distilling = True
 
     def state_dict(self) -> dict[str, Any]:
         """This run's rows, in the layout of a run's own learners: a checkpoint written
         here resumes alone, and one written alone resumes here."""
         sh, rows = self.shared, self.rows
+        with self.lockstep.state_lock:
+            return self._state_dict(sh, rows)
+
+    def _state_dict(self, sh: DDPGLearners, rows: slice) -> dict[str, Any]:
         return {
             "actor": _rows_of(sh.actor.state_dict(), rows),
             "critic": _rows_of(sh.critic.state_dict(), rows),
@@ -381,11 +394,12 @@ class LearnerRows:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         sh, rows = self.shared, self.rows
-        for name in ("actor", "critic", "actor_target", "critic_target"):
-            _write_rows(getattr(sh, name), state[name], rows)
-        for name in ("actor_opt", "critic_opt"):
-            _load_adam_rows(getattr(sh, name), state[name], self.lane, rows)
-        sh.updates = int(state.get("updates", 0))
+        with self.lockstep.state_lock:
+            for name in ("actor", "critic", "actor_target", "critic_target"):
+                _write_rows(getattr(sh, name), state[name], rows)
+            for name in ("actor_opt", "critic_opt"):
+                _load_adam_rows(getattr(sh, name), state[name], self.lane, rows)
+            sh.updates = int(state.get("updates", 0))
 
 
 def _adam_rows(opt: Any, lane: int, rows: slice) -> dict[str, Any]:

@@ -149,10 +149,17 @@ class RunStore(CheckpointsMixin):
         where = f"{self.db_path}"
         try:
             conn = self._conn()
-            version = conn.execute("PRAGMA user_version").fetchone()[0]
-            tables = {
-                r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")
-            }
+            # one read transaction: the version and the tables of one moment, even while
+            # another process or thread creates the schema (else it could be seen half-made:
+            # its tables committed after our version was read)
+            conn.execute("BEGIN")
+            try:
+                version = conn.execute("PRAGMA user_version").fetchone()[0]
+                tables = {
+                    r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")
+                }
+            finally:
+                conn.execute("COMMIT")
             check = conn.execute("PRAGMA quick_check(1)").fetchone()[0] if tables else "ok"
         except sqlite3.DatabaseError as exc:
             raise StoreError(

@@ -157,6 +157,7 @@ def cmd_study(args: argparse.Namespace) -> int:
             reuse=not args.no_reuse,
             chunk=args.chunk,
             workers=_workers(args.workers, study, args.ray),
+            batch=args.batch,
         )
     except StudyError as exc:
         _err("study", str(exc))
@@ -233,6 +234,14 @@ def add_study(sub: Any) -> None:
         help="train the variants in N processes at once, one variant each at a time, every "
         "run exactly as alone (default auto: one per core, at most one per variant; "
         "--torch-threads then defaults to the cores shared out among them)",
+    )
+    p.add_argument(
+        "--batch",
+        action="store_true",
+        help="train variants whose networks and schedules are equal (most of the beyond-* "
+        "studies') together as one batched network, each storing exactly what it stores "
+        "alone; pays where a run is small for its device (few seeds, a GPU), not at 5 "
+        "seeds on a CPU (README, benchmarks/batched_variants.py)",
     )
     p.add_argument("--json", action="store_true", help="print one final JSON line to stdout")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines on stderr")

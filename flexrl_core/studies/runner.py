@@ -99,12 +99,14 @@ class StudyRunner:
         log: Callable[[str], None] | None = None,
         reuse: bool = True,
         chunk: int | None = None,
+        batch: bool = False,
     ) -> None:
         if chunk is not None and chunk < 1:
             raise StudyError(f"chunk must be >= 1 episode, got {chunk}")
         self.study, self.scale = study, scale
         self.reuse = reuse
         self.chunk = chunk
+        self.batch = batch  # variants of equal network and schedule as one learner set
         self.data_dir = Path(data_dir)
         self.configs = expand(study, scale)
         self.study_id = study_id(study, scale, self.configs)
@@ -344,12 +346,17 @@ def run_study(
     reuse: bool = True,
     chunk: int | None = None,
     workers: int = 1,
+    batch: bool = False,
 ) -> StudyOutcome:
     """Run (or resume) ``study`` at ``scale`` in ``data_dir``; ``ray`` is ``None`` (on this
     machine), ``"auto"`` (a local Ray, or the cluster ``RAY_ADDRESS`` names) or an address.
     ``chunk``: train the variants in turns of that many episodes. ``workers`` > 1: in that
     many processes (``turns.ProcessBackend``), each with ``torch_threads`` threads (default:
-    the cores shared out among the workers)."""
+    the cores shared out among the workers). ``batch``: variants whose networks and
+    schedules are equal train together as one batched learner set, each storing what it
+    stores alone (``turns.plan_units``; issue 24 §2)."""
+    if batch and ray is not None:
+        raise StudyError("batch applies to studies on this machine; Ray runs each trial alone")
     if chunk is not None and ray is not None:
         raise StudyError("chunk applies to studies on this machine; Ray runs its trials at once")
     if workers < 1:
@@ -367,6 +374,7 @@ def run_study(
         log=log,
         reuse=reuse,
         chunk=chunk,
+        batch=batch,
     )
     backend: Callable[[StudyRunner, list[str]], None] | None = None
     if workers > 1:

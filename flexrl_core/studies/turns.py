@@ -29,7 +29,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -39,6 +39,7 @@ from typing import Any, Protocol
 from flexrl_core.config import ExperimentConfig, parse_config
 from flexrl_core.events import EpisodeEnd, Event, RunStarted
 from flexrl_core.store import RunStore
+from flexrl_core.training import TrainResult
 
 
 class StopAfter:
@@ -85,11 +86,73 @@ def train_turn(
     from flexrl_core import train
 
     cpu = time.process_time()
+    stop = _stop(data_dir, run_id, config, chunk)
+    on_event = stop.seen if stop is not None else None
+    result = train(config, data_dir=data_dir, run_id=run_id, stop=stop, on_event=on_event)
+    turn = _turn_ended(data_dir, variant, run_id, config, result, chunk, study_id)
+    return TurnResult(*turn[:4], time.process_time() - cpu)
+
+
+def train_unit_turn(
+    data_dir: str | Path,
+    variants: Sequence[str],
+    configs: Sequence[ExperimentConfig],
+    run_ids: Sequence[str],
+    chunk: int | None,
+    study_id: str,
+) -> list[TurnResult]:
+    """A turn of several variants trained together as one batched learner set
+    (:func:`flexrl_core.together.train_together`, ``flexrl study --batch``); each run stores
+    what it stores alone. Runs that cannot start together (one resumes exactly, another
+    not) train alone in this turn instead, each from its latest checkpoint."""
+    from flexrl_core.agents.shared import LockstepError
+    from flexrl_core.together import train_together
+
+    if len(variants) == 1:
+        return [train_turn(data_dir, variants[0], configs[0], run_ids[0], chunk, study_id)]
+    cpu = time.process_time()
+    stops = [_stop(data_dir, r, c, chunk) for r, c in zip(run_ids, configs, strict=True)]
+    try:
+        results = train_together(
+            list(configs),
+            data_dir=data_dir,
+            run_ids=list(run_ids),
+            stops=stops,
+            on_events=[s.seen if s is not None else None for s in stops],
+        )
+    except LockstepError:
+        return [
+            train_turn(data_dir, v, c, r, chunk, study_id)
+            for v, c, r in zip(variants, configs, run_ids, strict=True)
+        ]
+    share = (time.process_time() - cpu) / len(variants)  # one process trained them all
+    return [
+        TurnResult(*_turn_ended(data_dir, v, r, c, result, chunk, study_id)[:4], share)
+        for v, c, r, result in zip(variants, configs, run_ids, results, strict=True)
+    ]
+
+
+def _stop(
+    data_dir: str | Path, run_id: str, config: ExperimentConfig, chunk: int | None
+) -> StopAfter | None:
     if chunk is None:
-        result = train(config, data_dir=data_dir, run_id=run_id)
-        return TurnResult(variant, result.status, result.episodes, True, time.process_time() - cpu)
-    stop = StopAfter(min(episodes_done(data_dir, run_id) + chunk, config.episodes))
-    result = train(config, data_dir=data_dir, run_id=run_id, stop=stop, on_event=stop.seen)
+        return None
+    return StopAfter(min(episodes_done(data_dir, run_id) + chunk, config.episodes))
+
+
+def _turn_ended(
+    data_dir: str | Path,
+    variant: str,
+    run_id: str,
+    config: ExperimentConfig,
+    result: TrainResult,
+    chunk: int | None,
+    study_id: str,
+) -> tuple[str, str, int, bool]:
+    """(variant, status, episodes, finished) of a turn; a run paused before its end is
+    left ``interrupted`` with a message that says what continues it."""
+    if chunk is None:
+        return variant, result.status, result.episodes, True
     finished = result.status != "cancelled" or result.episodes >= config.episodes
     if not finished:
         with RunStore(data_dir) as store:
@@ -100,7 +163,7 @@ def train_turn(
                 f"{chunk}; `flexrl study` continues it",
             )
     status = result.status if finished else "interrupted"
-    return TurnResult(variant, status, result.episodes, finished, time.process_time() - cpu)
+    return variant, status, result.episodes, finished
 
 
 class TurnRunner(Protocol):
@@ -109,6 +172,7 @@ class TurnRunner(Protocol):
     data_dir: Path
     study_id: str
     chunk: int | None
+    batch: bool
     log: Callable[[str], None]
 
     def variant_config(self, variant: str) -> ExperimentConfig: ...
@@ -116,28 +180,69 @@ class TurnRunner(Protocol):
     def run_id(self, variant: str) -> str: ...
 
 
+Unit = list[str]  # variants trained in one turn together (one, unless the study batches)
+
+
+def plan_units(runner: TurnRunner, todo: list[str], workers: int = 1) -> list[Unit]:
+    """The variants of ``todo`` as units of training. Without ``runner.batch``, one variant
+    each. With it, DDPG variants of equal :func:`~flexrl_core.agents.shared.batch_key`
+    that have trained equally far share a unit (one batched learner set), and units are
+    halved, largest first, until there is one per worker where the variants allow."""
+    if not runner.batch:
+        return [[v] for v in todo]
+    from flexrl_core.agents.shared import batch_key
+
+    groups: dict[tuple[Any, ...], Unit] = {}
+    for v in todo:
+        config = runner.variant_config(v)
+        batchable = config.algorithm in ("ddpg", "decentralized")
+        key = (batch_key(config), _done(runner, v)) if batchable else (v,)
+        groups.setdefault(key, []).append(v)
+    units = list(groups.values())
+    while len(units) < workers and max(len(u) for u in units) > 1:
+        largest = max(units, key=len)
+        units.remove(largest)
+        half = (len(largest) + 1) // 2
+        units += [largest[:half], largest[half:]]
+    return units
+
+
 def run_turns_here(runner: TurnRunner, todo: list[str]) -> float:
-    """Every turn in this process, the variants in turn; returns the CPU time spent."""
+    """Every turn in this process, the units in turn; returns the CPU time spent."""
     cpu = 0.0
-    pending = list(todo)
+    pending = plan_units(runner, todo)
     while pending:
-        for variant in list(pending):
-            turn = _turn(runner, variant)
-            cpu += turn.cpu_s
-            if turn.finished:
-                pending.remove(variant)
+        for unit in list(pending):
+            for turn in _turn(runner, unit):
+                cpu += turn.cpu_s
+                if turn.finished:
+                    unit.remove(turn.variant)
+            if not unit:
+                pending.remove(unit)
     return cpu
 
 
-def _turn(runner: TurnRunner, variant: str) -> TurnResult:
-    run_id = runner.run_id(variant)
-    config = runner.variant_config(variant)
-    target = _target(runner, variant, config)
-    runner.log(f"{runner.study_id}: training {variant} ({run_id}) to {target}")
-    turn = train_turn(runner.data_dir, variant, config, run_id, runner.chunk, runner.study_id)
-    if turn.finished:
-        runner.log(_ended(runner, turn))
-    return turn
+def _turn(runner: TurnRunner, unit: Unit) -> list[TurnResult]:
+    runner.log(f"{runner.study_id}: training {_unit_label(runner, unit)}")
+    turns = train_unit_turn(
+        runner.data_dir,
+        unit,
+        [runner.variant_config(v) for v in unit],
+        [runner.run_id(v) for v in unit],
+        runner.chunk,
+        runner.study_id,
+    )
+    for turn in turns:
+        if turn.finished:
+            runner.log(_ended(runner, turn))
+    return turns
+
+
+def _unit_label(runner: TurnRunner, unit: Unit) -> str:
+    """``flexible (ab12cd34) to 40``, or ``a (..), b (..) to 40 together``."""
+    runs = ", ".join(f"{v} ({runner.run_id(v)})" for v in unit)
+    target = min(_target(runner, v, runner.variant_config(v)) for v in unit)
+    return f"{runs} to {target}" + (" together" if len(unit) > 1 else "")
 
 
 def _ended(runner: TurnRunner, turn: TurnResult) -> str:
@@ -174,9 +279,15 @@ def _worker_init(study_pid: int | None = None) -> None:
 
 
 def _worker_turn(
-    data_dir: str, variant: str, config: dict[str, Any], run_id: str, chunk: int | None, sid: str
-) -> TurnResult:
-    return train_turn(data_dir, variant, parse_config(config), run_id, chunk, sid)
+    data_dir: str,
+    variants: list[str],
+    configs: list[dict[str, Any]],
+    run_ids: list[str],
+    chunk: int | None,
+    sid: str,
+) -> list[TurnResult]:
+    parsed = [parse_config(c) for c in configs]
+    return train_unit_turn(data_dir, variants, parsed, run_ids, chunk, sid)
 
 
 class ProcessBackend:
@@ -192,12 +303,13 @@ class ProcessBackend:
         self.cpu_s = 0.0  # the workers' CPU time, summed over their turns
 
     def __call__(self, runner: TurnRunner, todo: list[str]) -> None:
-        n = min(self.workers, len(todo))
+        units = plan_units(runner, todo, self.workers)
+        n = min(self.workers, len(units))
         if n <= 1:
             self.cpu_s += run_turns_here(runner, todo)
             return
-        pending = set(todo)
-        running: dict[Future[TurnResult], str] = {}
+        pending = {i: u for i, u in enumerate(units)}
+        running: dict[Future[list[TurnResult]], int] = {}
         pool = ProcessPoolExecutor(
             max_workers=n,
             mp_context=get_context("spawn"),
@@ -206,19 +318,21 @@ class ProcessBackend:
         )
         try:
             while pending:
-                idle = sorted(pending - set(running.values()))
+                idle = sorted(set(pending) - set(running.values()))
                 while idle and len(running) < n:
-                    variant = min(idle, key=lambda v: _done(runner, v))
-                    idle.remove(variant)
-                    running[self._submit(pool, runner, variant)] = variant
+                    i = min(idle, key=lambda k: min(_done(runner, v) for v in pending[k]))
+                    idle.remove(i)
+                    running[self._submit(pool, runner, pending[i])] = i
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in done:
-                    variant = running.pop(future)
-                    turn = future.result()  # a turn that raised raises here
-                    self.cpu_s += turn.cpu_s
-                    if turn.finished:
-                        pending.discard(variant)
-                        runner.log(_ended(runner, turn))
+                    i = running.pop(future)
+                    for turn in future.result():  # a turn that raised raises here
+                        self.cpu_s += turn.cpu_s
+                        if turn.finished:
+                            pending[i].remove(turn.variant)
+                            runner.log(_ended(runner, turn))
+                    if not pending[i]:
+                        del pending[i]
         except BaseException:
             # Ctrl-C reaches the workers too (one process group): each marks its run
             # interrupted; wait for them so that no run is left claimed by a live process.
@@ -227,18 +341,15 @@ class ProcessBackend:
         pool.shutdown(wait=True)
 
     def _submit(
-        self, pool: ProcessPoolExecutor, runner: TurnRunner, variant: str
-    ) -> Future[TurnResult]:
-        config = runner.variant_config(variant)
-        run_id = runner.run_id(variant)
-        target = _target(runner, variant, config)
-        runner.log(f"{runner.study_id}: training {variant} ({run_id}) to {target} in a worker")
+        self, pool: ProcessPoolExecutor, runner: TurnRunner, unit: Unit
+    ) -> Future[list[TurnResult]]:
+        runner.log(f"{runner.study_id}: training {_unit_label(runner, unit)} in a worker")
         return pool.submit(
             _worker_turn,
             str(runner.data_dir),
-            variant,
-            config.model_dump(mode="json"),
-            run_id,
+            list(unit),
+            [runner.variant_config(v).model_dump(mode="json") for v in unit],
+            [runner.run_id(v) for v in unit],
             runner.chunk,
             runner.study_id,
         )
