@@ -145,6 +145,24 @@ def check_fits(config: ExperimentConfig, budget: int | None = None) -> MemoryEst
     return estimate
 
 
+class GroupTooLargeError(ValueError):
+    """Runs to be trained at once in one process exceed the budget together."""
+
+
+def check_group_fits(configs: list[ExperimentConfig], budget: int | None = None) -> int:
+    """The summed estimate of runs trained together in one process
+    (:mod:`flexrl_core.together`); :class:`GroupTooLargeError` over ``budget`` (default:
+    half the memory available now), each run's own :func:`check_fits` aside."""
+    total = sum(estimate_memory(c).total for c in configs)
+    budget = default_budget() if budget is None else budget
+    if total > budget:
+        raise GroupTooLargeError(
+            f"the {len(configs)} runs together need about {_fmt(total)} of memory, over the "
+            f"budget of {_fmt(budget)}; train fewer of them together"
+        )
+    return total
+
+
 # -- precision ----------------------------------------------------------------------------
 BF16_OVERRIDE = "FLEXRL_ALLOW_EMULATED_BF16"
 """Set to 1 to train in bf16 where the hardware only emulates it (tests of bf16's numerics)."""

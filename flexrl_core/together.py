@@ -24,6 +24,7 @@ from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.agents.shared import LaneAborted, LearnerRows, agents_sharing
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.events import Evaluation, Event
+from flexrl_core.resources import check_group_fits
 from flexrl_core.runs import train_with
 from flexrl_core.store import RunStore
 from flexrl_core.trainers import RunnableTrainer
@@ -69,7 +70,9 @@ def train_together(
     A run that ends (finished, diverged, failed) leaves the group and the others go on.
     The runs must start at the same episode (all fresh, or all resumed from the same
     episode). Ctrl-C stops all of them, each left ``interrupted`` and resumable. If a run
-    fails, the others train to their end first; then its error is raised."""
+    fails, the others train to their end first; then its error is raised. Runs that would
+    not fit the memory together are refused before anything is allocated or stored
+    (:class:`~flexrl_core.resources.GroupTooLargeError`)."""
     n = len(configs)
     run_ids = list(run_ids) if run_ids is not None else [None] * n
     names = list(names) if names is not None else [None] * n
@@ -81,6 +84,7 @@ def train_together(
     if len(on_events) != n:
         raise ValueError(f"train_together(): on_events has {len(on_events)} entries for {n} runs")
     resolved = _configs(configs, run_ids, data_dir)
+    check_group_fits(resolved, memory_budget)  # before anything is allocated or stored
     agents, lockstep = agents_sharing(resolved)
     trainers = [
         _RowsTrainer(c, agent, agent.learners)  # type: ignore[arg-type]

@@ -329,3 +329,14 @@ def test_runs_loading_their_checkpoints_at_once_each_get_their_own_rows(monkeypa
             t.join()
         for agent, state in zip(agents, states, strict=True):
             _same_adam(agent.learners.state_dict(), state, "rows after a concurrent load")
+
+
+def test_a_group_too_large_for_the_memory_is_refused_before_anything_is_stored(tmp_path):
+    from flexrl_core.resources import GroupTooLargeError, estimate_memory
+
+    group = list(CURRICULUM_GROUP.values())
+    one = estimate_memory(group[0]).total
+    with pytest.raises(GroupTooLargeError, match="4 runs together need about"):
+        train_together(group, data_dir=tmp_path, memory_budget=int(2.5 * one))
+    with RunStore(tmp_path) as store:
+        assert store.list_runs() == []

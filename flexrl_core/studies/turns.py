@@ -17,6 +17,10 @@ Measured on the Xeon @ 2.00GHz (AVX-512, no BF16) of 16 December 2026, fig7 smok
 of one thread each against one process of two threads; the faster is ``flexrl study``'s
 default (``default_workers``).
 
+With ``flexrl study --batch`` the unit of a turn is a group of variants that can share one
+learner set (:func:`plan_units`; :mod:`flexrl_core.together`), trained together in one
+process; each run still stores what it stores alone (``tests/test_batched.py``).
+
 Workers are spawned (a fresh interpreter: no torch state forked mid-use) and die with the
 study process (``PR_SET_PDEATHSIG`` on Linux): a study killed with SIGKILL leaves no
 orphan training on, and its runs, claimed by dead pids, are resumable.
