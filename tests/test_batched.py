@@ -340,3 +340,41 @@ def test_a_group_too_large_for_the_memory_is_refused_before_anything_is_stored(t
         train_together(group, data_dir=tmp_path, memory_budget=int(2.5 * one))
     with RunStore(tmp_path) as store:
         assert store.list_runs() == []
+
+
+def test_runs_asking_for_different_computations_stop_the_group_with_a_clear_error():
+    """Runs of one key ask for the same computations in the same order; if one does not,
+    the group stops (no run trains on a wrong answer) and says which asked for what."""
+    import threading
+
+    from flexrl_core.agents.shared import LaneAborted
+
+    agents, lockstep = agents_sharing([twin(), twin(seed=9)])
+    states = torch.zeros(agents[0].P, 1, agents[0].learners.S)
+    actions = torch.zeros(agents[0].P, 1, agents[0].learners.A)
+    raised = []
+
+    def ask(i):
+        try:
+            if i == 0:
+                agents[i].learners.act(states)
+            else:
+                agents[i].learners.q_value(states, actions)
+        except LaneAborted as exc:
+            raised.append(exc)
+        finally:
+            lockstep.leave(i)
+
+    threads = [threading.Thread(target=ask, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    with pytest.raises(LockstepError, match=r"out of step .*run 0: act, run 1: q_value"):
+        try:
+            lockstep.serve()
+        except LockstepError as exc:
+            lockstep.abort(exc)
+            raise
+        finally:
+            for t in threads:
+                t.join()
+    assert len(raised) == 2

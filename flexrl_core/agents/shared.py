@@ -218,16 +218,17 @@ class Lockstep:
                 )
             return dict.fromkeys(asked)
         n_args = len(next(iter(asked.values()))[1])
+        for k in range(n_args):  # equal trailing shapes, else the runs differ
+            first = next(iter(asked.values()))[1][k]
+            if isinstance(first, Tensor):
+                shapes = {tuple(args[k].shape[1:]) for _, args in asked.values()}
+                if len(shapes) != 1:
+                    raise LockstepError(f"{op}: the runs' inputs differ in shape: {shapes}")
         lanes = range(len(self.sizes))
         joined = [
             _join([asked[i][1][k] if i in asked else None for i in lanes], self.sizes)
             for k in range(n_args)
         ]
-        for k, x in enumerate(joined):  # equal trailing shapes, else the runs differ
-            if isinstance(x, Tensor):
-                shapes = {tuple(asked[i][1][k].shape[1:]) for i in asked}
-                if len(shapes) != 1:
-                    raise LockstepError(f"{op}: the runs' inputs differ in shape: {shapes}")
         result = getattr(self.learners, op)(*joined)
         self.calls += 1
         parts = _split(result, self.rows)
