@@ -110,6 +110,34 @@ class _Adam:
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         """Moments and step counts from :meth:`state_dict` or ``torch.optim.Adam``'s
         (one group of as many parameters); refused, naming the mismatch, otherwise."""
+        ids = self.check_state(state_dict)
+        saved = copy.deepcopy(state_dict["state"])
+        state: dict[Tensor, dict[str, Tensor]] = {}
+        for position, saved_id in enumerate(ids):
+            if saved_id not in saved:
+                continue
+            p = self.params[position]
+            entry = saved[saved_id]
+            for key in ("exp_avg", "exp_avg_sq"):
+                if entry[key].shape != p.shape:
+                    raise ValueError(
+                        f"the Adam state's {key} of parameter {position} is "
+                        f"{tuple(entry[key].shape)}, the parameter {tuple(p.shape)}"
+                    )
+            state[p] = {
+                "step": torch.as_tensor(entry["step"]).to(
+                    dtype=torch.float32, device=self._step_device(p)
+                ),
+                "exp_avg": entry["exp_avg"].to(dtype=p.dtype, device=p.device),
+                "exp_avg_sq": entry["exp_avg_sq"].to(dtype=p.dtype, device=p.device),
+            }
+        self.state = state
+        self.lr = float(state_dict["param_groups"][0].get("lr", self.lr))
+
+    def check_state(self, state_dict: dict[str, Any]) -> list[int]:
+        """The saved ids of this optimiser's parameters, in order, once ``state_dict``'s
+        group is found to fit it (one group of as many parameters, the same betas, eps and
+        weight decay; a warning where the fused flag differs); else a ValueError."""
         groups = state_dict.get("param_groups")
         if not isinstance(groups, list) or len(groups) != 1:
             raise ValueError("an Adam state must have exactly one parameter group")
@@ -133,30 +161,9 @@ class _Adam:
             warnings.warn(
                 f"this Adam state was written by {written} Adam: it continues with the {now} "
                 "step, equal up to float rounding but not bit for bit",
-                stacklevel=2,
+                stacklevel=3,
             )
-        saved = copy.deepcopy(state_dict["state"])
-        state: dict[Tensor, dict[str, Tensor]] = {}
-        for position, saved_id in enumerate(ids):
-            if saved_id not in saved:
-                continue
-            p = self.params[position]
-            entry = saved[saved_id]
-            for key in ("exp_avg", "exp_avg_sq"):
-                if entry[key].shape != p.shape:
-                    raise ValueError(
-                        f"the Adam state's {key} of parameter {position} is "
-                        f"{tuple(entry[key].shape)}, the parameter {tuple(p.shape)}"
-                    )
-            state[p] = {
-                "step": torch.as_tensor(entry["step"]).to(
-                    dtype=torch.float32, device=self._step_device(p)
-                ),
-                "exp_avg": entry["exp_avg"].to(dtype=p.dtype, device=p.device),
-                "exp_avg_sq": entry["exp_avg_sq"].to(dtype=p.dtype, device=p.device),
-            }
-        self.state = state
-        self.lr = float(group.get("lr", self.lr))
+        return ids
 
 
 class FusedAdam(_Adam):

@@ -100,7 +100,7 @@ def train_together(
             return trainers[i]
 
         try:
-            results[i] = train_with(
+            result = train_with(
                 build,
                 resolved[i],
                 data_dir=data_dir,
@@ -113,6 +113,10 @@ def train_together(
                 keep_resume=keep_resume,
                 memory_budget=memory_budget,
             )
+            # the run's own agent with its rows as they are now (the group computes
+            # nothing until this run has left, so they are its final weights)
+            result.agent = _own_agent(trainers[i])
+            results[i] = result
         except BaseException as exc:  # recorded; raised in the calling thread at the end
             errors[i] = exc
         finally:
@@ -142,6 +146,16 @@ def train_together(
             raise RuntimeError(f"run {i} of the group ended without a result")
         done.append(r)
     return done
+
+
+def _own_agent(trainer: DDPGTrainer) -> DDPGAgent:
+    """A standalone agent of ``trainer``'s run: its learners' rows copied out of the
+    shared set, its stage set, as ``train`` hands back a run's agent."""
+    shared = trainer.agent
+    agent = DDPGAgent(trainer.config, device=shared.device)
+    agent.learners.load_state_dict(shared.learners.state_dict())
+    agent.set_stage(shared.stage)
+    return agent
 
 
 def _configs(

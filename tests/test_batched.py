@@ -9,20 +9,22 @@ targets' tracking) are run per run's rows (``FusedAdam(segments=...)``)."""
 
 import signal
 
+import numpy as np
 import pytest
 import torch
 from test_cli import flexrl, start_flexrl, wait_for
-from test_resume import SMALL, _same_adam, assert_same_weights, stored_numbers, twin
+from test_resume import CASES, SMALL, _same_adam, assert_same_weights, stored_numbers, twin
 from test_study_turns import stored
 
 from flexrl_core import RunStore
+from flexrl_core.agents.ddpg import DDPGLearners
 from flexrl_core.agents.shared import (
     LockstepError,
     agents_sharing,
     batch_key,
     group_by_batch_key,
 )
-from flexrl_core.runs import train
+from flexrl_core.runs import load_agent, train
 from flexrl_core.studies import load_study, run_study
 from flexrl_core.studies.runner import StudyRunner
 from flexrl_core.studies.turns import plan_units
@@ -57,18 +59,55 @@ class Stop:
         return self.done >= self.after
 
 
+THREE_STAGES = [
+    {"start_episode": 0, "states": [1, 1, 0, 0, 1, 0], "actions": [1, 0]},
+    {"start_episode": 2, "states": ["*"], "actions": [1, 0]},
+    {"start_episode": 3, "states": ["*"], "actions": ["*"]},
+]
+# kickstarting at two switches, beside a run that does not kickstart (the teacher is one
+# module of the group: a run's switch must change no other run's teacher)
+KICKSTART_GROUP = {
+    "kickstarting, 3 stages": twin(
+        curriculum=THREE_STAGES, distill_weight=0.5, distill_decay_episodes=2.0
+    ),
+    "flexible, 3 stages": twin(curriculum=THREE_STAGES, seed=51),
+    "kickstarting harder, 3 stages": twin(
+        curriculum=THREE_STAGES, distill_weight=2.0, distill_decay_episodes=1.0, seed=61
+    ),
+}
+
+
+def _latest(data, run_id):
+    """The latest checkpoint's whole state (the resume part included)."""
+    with RunStore(data) as store:
+        found = store.latest_good_checkpoint(run_id)
+    assert found is not None
+    return found[1]
+
+
 def _alone(tmp_path, configs):
     return {name: train(c, data_dir=tmp_path / "alone").run_id for name, c in configs.items()}
 
 
 @pytest.mark.parametrize(
-    "group", [CURRICULUM_GROUP, ONE_STAGE_GROUP], ids=["curricula", "one stage"]
+    "group",
+    [CURRICULUM_GROUP, ONE_STAGE_GROUP, KICKSTART_GROUP],
+    ids=["curricula", "one stage", "kickstarting at two switches"],
 )
-def test_runs_trained_together_store_what_they_store_alone(tmp_path, group):
+def test_runs_trained_together_store_what_they_store_alone(tmp_path, group, monkeypatch):
     assert len(group_by_batch_key(list(group.values()))) == 1
     alone = _alone(tmp_path, group)
+    updates = []  # the shared set's updates: one per step for all runs, not one per run
+    real_update = DDPGLearners.update
+    monkeypatch.setattr(
+        DDPGLearners,
+        "update",
+        lambda self, batch: updates.append(self.P) or real_update(self, batch),
+    )
     results = train_together(list(group.values()), data_dir=tmp_path / "together")
     assert [r.status for r in results] == ["finished"] * len(group)
+    learners = sum(r.agent.P for r in results)
+    assert updates and set(updates) == {learners}, "the runs did not share one learner set"
     for (name, solo_id), result in zip(alone.items(), results, strict=True):
         a = stored_numbers(tmp_path / "alone", solo_id)
         b = stored_numbers(tmp_path / "together", result.run_id)
@@ -76,6 +115,21 @@ def test_runs_trained_together_store_what_they_store_alone(tmp_path, group):
         assert a[1] == b[1], f"{name}: the stored metrics differ"
         assert_same_weights(a[2], b[2])
         _same_adam(a[2], b[2], name)
+        assert len(updates) == a[2]["updates"], name
+        # the latest checkpoint whole: the replay memory and the kickstarting teacher too
+        ra = _latest(tmp_path / "alone", solo_id)["resume"]
+        rb = _latest(tmp_path / "together", result.run_id)["resume"]
+        assert ra.keys() == rb.keys(), name
+        for key in ra["replay"]:
+            va, vb = ra["replay"][key], rb["replay"][key]
+            assert torch.equal(va, vb) if isinstance(va, torch.Tensor) else va == vb, key
+        if "distill_actor" in ra:
+            for k, v in ra["distill_actor"].items():
+                assert torch.equal(v, rb["distill_actor"][k]), f"{name}: teacher {k}"
+        # the result's agent is the run's own, usable after the group has ended
+        x = torch.linspace(-1, 1, result.agent.E * 3 * 6).reshape(result.agent.E, 3, 6)
+        solo = load_agent(tmp_path / "alone", solo_id)
+        assert (result.agent.act(x.numpy()) == solo.act(x.numpy())).all(), name
 
 
 def test_a_group_stopped_midway_resumes_together_or_alone_exactly(tmp_path):
@@ -141,6 +195,37 @@ def test_a_diverged_run_leaves_and_the_others_train_on_exactly(tmp_path, monkeyp
         assert a[1] == stored_numbers(tmp_path / "together", result.run_id)[1], name
 
 
+def test_a_run_whose_weights_go_nan_diverges_alone(tmp_path, monkeypatch):
+    """Real NaN rows in the shared set (a NaN reward trained on): that run ends diverged,
+    naming its experiment, and the others' numbers are still those of alone."""
+    group = dict(list(CURRICULUM_GROUP.items())[:2])
+    alone = _alone(tmp_path, group)
+    doomed = group["mixed replay"]
+    real_init = DDPGTrainer.__init__
+
+    def init(self, config, agent=None):
+        real_init(self, config, agent)
+        if config is doomed:
+            real_step = self.task.step
+            steps = []
+
+            def step_with_nan(actions):
+                out = real_step(actions)
+                steps.append(1)
+                if len(steps) > 30 * 2:  # from episode 1 on (after warm-up and episode 0)
+                    out.reward[1] = np.nan
+                return out
+
+            self.task.step = step_with_nan
+
+    monkeypatch.setattr(DDPGTrainer, "__init__", init)
+    results = train_together(list(group.values()), data_dir=tmp_path / "together")
+    assert [r.status for r in results] == ["finished", "diverged"]
+    assert "experiment 1" in results[1].error
+    flexible = stored_numbers(tmp_path / "alone", alone["flexible"])
+    assert flexible[1] == stored_numbers(tmp_path / "together", results[0].run_id)[1]
+
+
 def test_a_failing_run_is_failed_and_raised_after_the_others_end(tmp_path, monkeypatch):
     group = dict(list(CURRICULUM_GROUP.items())[:2])
     doomed = group["mixed replay"]
@@ -161,6 +246,11 @@ def test_a_failing_run_is_failed_and_raised_after_the_others_end(tmp_path, monke
 
 def test_configs_that_cannot_share_are_refused_by_name():
     normal, flexible = ONE_STAGE_GROUP["normal"], CURRICULUM_GROUP["flexible"]
+    with pytest.raises(ValueError, match="no runs"):
+        train_together([])
+    dqn = [CASES["dqn (chapter 2)"], CASES["dqn (chapter 2)"].with_overrides(seed=3)]
+    with pytest.raises(ValueError, match=r"only DDPG runs .* not dqn"):
+        train_together(dqn)
     assert batch_key(normal) != batch_key(flexible)  # a switch at episode 2 in one only
     with pytest.raises(ValueError, match="equal network shapes"):
         agents_sharing([normal, flexible])
@@ -247,6 +337,9 @@ def test_a_batched_study_in_two_workers_stores_what_an_unbatched_one_stores(tmp_
         got = stored(tmp_path / "batched", batched.runs[variant])
         assert got and got == stored(tmp_path / "alone", run_id), variant
     assert batched.summary["cost"]["cpu_s"] > 0
+    # again: nothing left to train, the study stays finished
+    again = run_study(study, "medium", tmp_path / "batched", torch_threads=1, batch=True)
+    assert again.status == "finished"
 
 
 def test_ctrl_c_leaves_a_batched_study_resumable_to_the_same_numbers(tmp_path):

@@ -23,7 +23,10 @@ What must be equal for runs to share a set is :func:`batch_key`: the shapes, eve
 hyperparameter of the update, and the schedule (episodes, their length, switch and warm-up
 episodes, evaluations), so that every run asks for the same operations in the same order and
 Adam's one step count per tensor is every run's own. A run trained this way stores the same
-numbers as alone (``tests/test_batched.py`` says how exactly).
+numbers as alone, to the last bit (``tests/test_batched.py``; checked on a CPU, with one and
+with two torch threads). On a GPU it is untested: cuBLAS may choose its batched-matmul
+algorithm by the number of matrices, and then the numbers would be equal only up to
+rounding.
 """
 
 from __future__ import annotations
@@ -71,7 +74,8 @@ def batch_key(config: ExperimentConfig) -> tuple[Any, ...]:
     fills = config.warmup_episodes * config.episode_length() >= config.batch_size
     kept = None if fills else config.replay_at_switch != "clear"
     return (
-        kept, config.task, config.episodes, config.episode_length(), config.warmup_episodes,
+        kept, min(config.buffer_size, config.episode_length()),  # saturation's sample
+        config.task, config.episodes, config.episode_length(), config.warmup_episodes,
         tuple(s.start_episode for s in curriculum.stages), config.eval_interval,
         config.eval_starts, config.updates_per_step, config.batch_size,
         config.actor_hidden, config.actor_layers, config.leaky_slope,
@@ -116,7 +120,13 @@ class LaneAborted(BaseException):
 
 
 class LockstepError(RuntimeError):
-    """Runs of one group asked for different operations: they are not batchable."""
+    """Runs of one group asked for different operations, or inputs of another shape: a
+    bug, or a difference :func:`batch_key` does not know of."""
+
+
+class LockstepStartError(LockstepError):
+    """Runs of one group cannot start together: they are at different episodes, or not all
+    resume exactly. Trained alone, each goes on from its own checkpoint."""
 
 
 def _split(value: Any, rows: list[slice]) -> list[Any]:
@@ -134,6 +144,9 @@ def _join(values: list[Any], sizes: list[int]) -> Any:
     """The rows of all runs as one value; a run that left (None) gets zeros."""
     live = next(v for v in values if v is not None)
     if isinstance(live, Tensor):
+        for i, (v, n) in enumerate(zip(values, sizes, strict=True)):
+            if v is not None and v.shape[0] != n:
+                raise LockstepError(f"run {i} has {n} learners but gave {v.shape[0]} rows")
         return torch.cat(
             [
                 v if v is not None else live.new_zeros((n, *live.shape[1:]))
@@ -161,6 +174,7 @@ class Lockstep:
         self._answers: dict[int, Any] = {}
         self._live = set(range(len(sizes)))
         self._abort: BaseException | None = None
+        self._ended = False  # serve() has returned: nobody computes any more
         self.calls = 0  # shared computations served
 
     # -- in a run's thread ----------------------------------------------------------------
@@ -169,6 +183,11 @@ class Lockstep:
         with self._cv:
             if self._abort is not None:
                 raise LaneAborted(str(self._abort)) from self._abort
+            if self._ended:
+                raise RuntimeError(
+                    "the group these learner rows belonged to has ended; use the run's own "
+                    "agent (TrainResult.agent, or flexrl_core.load_agent)"
+                )
             self._asked[lane] = (op, args)
             self._cv.notify_all()
             while lane not in self._answers and self._abort is None:
@@ -196,6 +215,7 @@ class Lockstep:
                 while self._live and not self._live <= self._asked.keys():
                     self._cv.wait()
                 if not self._live:
+                    self._ended = True
                     return
                 asked = {lane: self._asked.pop(lane) for lane in self._live}
             answers = self._compute(asked)
@@ -212,9 +232,10 @@ class Lockstep:
         if op == "start":  # every run must begin at the same episode, the same way
             starts = {args for _, args in asked.values()}
             if len(starts) != 1:
-                raise LockstepError(
-                    "the runs of a batched group must start at the same episode, all "
-                    f"resuming exactly or none; got (episode, exact) {sorted(starts)}"
+                raise LockstepStartError(
+                    "the runs of a batched group must start at the same episode and update, "
+                    "all resuming exactly or none; got (episode, exact, updates) "
+                    f"{sorted(starts)}"
                 )
             return dict.fromkeys(asked)
         n_args = len(next(iter(asked.values()))[1])
@@ -243,6 +264,16 @@ class _RowsState:
 
     def state_dict(self) -> dict[str, Tensor]:
         return _rows_of(self.module.state_dict(), self.rows)
+
+
+class _LockedRowsState(_RowsState):
+    def __init__(self, module: torch.nn.Module, rows: slice, lock: threading.Lock) -> None:
+        super().__init__(module, rows)
+        self.lock = lock
+
+    def state_dict(self) -> dict[str, Tensor]:
+        with self.lock:
+            return super().state_dict()
 
 
 def _per_learner(key: str) -> bool:
@@ -288,6 +319,7 @@ class LearnerRows:
         self.P = lockstep.sizes[lane]
         self.S, self.A, self.device = self.shared.S, self.shared.A, self.shared.device
         self._distilling = False
+        self._updates = 0  # the update count of this run's checkpoint, if it resumed
 
     # -- computations, in lockstep with the group -----------------------------------------
     def act(self, states: Tensor) -> Tensor:
@@ -306,8 +338,9 @@ class LearnerRows:
         return self.lockstep.call(self.lane, "update", batch)
 
     def start(self, episode: int, exact: bool) -> None:
-        """Meet the group before the first episode: all must start alike."""
-        self.lockstep.call(self.lane, "start", episode, exact)
+        """Meet the group before the first episode: all must start alike (the same
+        episode and update count, all resuming exactly or none)."""
+        self.lockstep.call(self.lane, "start", episode, exact, self._updates)
 
     # -- this run's rows ------------------------------------------------------------------
     @property
@@ -349,18 +382,21 @@ class LearnerRows:
     def distill_actor(self) -> _RowsState | None:
         if not self._distilling or self.shared.distill_actor is None:
             return None
-        return _RowsState(self.shared.distill_actor, self.rows)
+        return _LockedRowsState(self.shared.distill_actor, self.rows, self.lockstep.state_lock)
 
     @property
     def distill_mask(self) -> Tensor:
         return self.shared.distill_mask[self.rows]
 
     def start_distillation(self, previous_action_mask: np.ndarray) -> None:
-        # every run of the group is at the same update here, so one copy of the actor
-        # taken now is each run's actor at its switch
+        # the teacher is one module for the group, made once; each run copies its own
+        # rows of the actor into it, so that no run's teacher (nor its checkpoint) changes
+        # when another run switches
         sh = self.shared
         with self.lockstep.state_lock:
-            sh.distill_actor = _clone(sh.actor)
+            if sh.distill_actor is None:
+                sh.distill_actor = _clone(sh.actor)
+            _write_rows(sh.distill_actor, _rows_of(sh.actor.state_dict(), self.rows), self.rows)
             sh.distill_mask[self.rows] = torch.as_tensor(
                 previous_action_mask, dtype=torch.float32, device=sh.device
             )[:, None]
@@ -400,7 +436,8 @@ class LearnerRows:
                 _write_rows(getattr(sh, name), state[name], rows)
             for name in ("actor_opt", "critic_opt"):
                 _load_adam_rows(getattr(sh, name), state[name], self.lane, rows)
-            sh.updates = int(state.get("updates", 0))
+            # equal in every run of the group once all have loaded ("start" checks it)
+            self._updates = sh.updates = int(state.get("updates", 0))
 
 
 def _adam_rows(opt: Any, lane: int, rows: slice) -> dict[str, Any]:
@@ -420,10 +457,12 @@ def _adam_rows(opt: Any, lane: int, rows: slice) -> dict[str, Any]:
 
 
 def _load_adam_rows(opt: Any, state: dict[str, Any], lane: int, rows: slice) -> None:
-    """A run's Adam moments and step counts into its rows (its segment)."""
+    """A run's Adam moments and step counts into its rows (its segment), checked as a
+    run's own Adam checks a state it loads."""
+    ids = opt.check_state(state)
     saved = state["state"]
     with torch.no_grad():
-        for i, p in enumerate(opt.params):
+        for p, i in zip(opt.params, ids, strict=True):
             if i not in saved:  # never stepped: no more in the other runs (same episode)
                 continue
             ours = opt._state(p)
@@ -444,6 +483,14 @@ def agents_sharing(
     """One :class:`DDPGAgent` per config, all on one shared learner set, and the
     :class:`Lockstep` their computations meet in. The configs must share a
     :func:`batch_key`."""
+    if not configs:
+        raise ValueError("no runs to train together")
+    other = sorted({c.algorithm for c in configs} - {"ddpg", "decentralized"})
+    if other:
+        raise ValueError(
+            f"only DDPG runs (algorithm ddpg or decentralized) can share a learner set, "
+            f"not {', '.join(other)}"
+        )
     keys = {batch_key(c) for c in configs}
     if len(keys) != 1:
         raise ValueError(
@@ -466,6 +513,7 @@ __all__: list[str] = [
     "LearnerRows",
     "Lockstep",
     "LockstepError",
+    "LockstepStartError",
     "agents_sharing",
     "batch_key",
     "group_by_batch_key",

@@ -109,7 +109,7 @@ def train_unit_turn(
     (:func:`flexrl_core.together.train_together`, ``flexrl study --batch``); each run stores
     what it stores alone. Runs that cannot start together (one resumes exactly, another
     not) train alone in this turn instead, each from its latest checkpoint."""
-    from flexrl_core.agents.shared import LockstepError
+    from flexrl_core.agents.shared import LockstepStartError
     from flexrl_core.together import train_together
 
     if len(variants) == 1:
@@ -124,7 +124,7 @@ def train_unit_turn(
             stops=stops,
             on_events=[s.seen if s is not None else None for s in stops],
         )
-    except LockstepError:
+    except LockstepStartError:  # any other error of the group is a bug: raised
         return [
             train_turn(data_dir, v, c, r, chunk, study_id)
             for v, c, r in zip(variants, configs, run_ids, strict=True)
@@ -192,7 +192,7 @@ def plan_units(runner: TurnRunner, todo: list[str], workers: int = 1) -> list[Un
     each. With it, DDPG variants of equal :func:`~flexrl_core.agents.shared.batch_key`
     that have trained equally far share a unit (one batched learner set), and units are
     halved, largest first, until there is one per worker where the variants allow."""
-    if not runner.batch:
+    if not runner.batch or not todo:
         return [[v] for v in todo]
     from flexrl_core.agents.shared import batch_key
 
