@@ -312,7 +312,9 @@ def test_plan_units_groups_equal_variants_and_shares_them_out_among_workers(tmp_
     sweep = [v for v in todo if v != "fast-critic"]
     assert len(sweep) == 3
     assert plan_units(runner, todo) == [sweep, ["fast-critic"]]
-    assert plan_units(runner, todo, workers=3) == [["fast-critic"], sweep[:2], sweep[2:]]
+    # a worker's share is 2 of the 4 variants: the sweep is cut into 2 + 1
+    assert plan_units(runner, todo, workers=2) == [sweep[:2], sweep[2:], ["fast-critic"]]
+    assert plan_units(runner, todo, workers=4) == [[v] for v in sweep] + [["fast-critic"]]
     runner.batch = False
     assert plan_units(runner, todo) == [[v] for v in todo]
 

@@ -190,8 +190,10 @@ Unit = list[str]  # variants trained in one turn together (one, unless the study
 def plan_units(runner: TurnRunner, todo: list[str], workers: int = 1) -> list[Unit]:
     """The variants of ``todo`` as units of training. Without ``runner.batch``, one variant
     each. With it, DDPG variants of equal :func:`~flexrl_core.agents.shared.batch_key`
-    that have trained equally far share a unit (one batched learner set), and units are
-    halved, largest first, until there is one per worker where the variants allow."""
+    that have trained equally far share a unit (one batched learner set), and a unit is cut
+    into pieces of at most a worker's share of the variants (``ceil(len(todo) /
+    workers)``): a unit of 7 variants beside 3 single ones would leave one of two workers
+    idle for most of the turn (measured: 0.8x the unbatched study at 5 seeds)."""
     if not runner.batch or not todo:
         return [[v] for v in todo]
     from flexrl_core.agents.shared import batch_key
@@ -202,12 +204,12 @@ def plan_units(runner: TurnRunner, todo: list[str], workers: int = 1) -> list[Un
         batchable = config.algorithm in ("ddpg", "decentralized")
         key = (batch_key(config), _done(runner, v)) if batchable else (v,)
         groups.setdefault(key, []).append(v)
-    units = list(groups.values())
-    while len(units) < workers and max(len(u) for u in units) > 1:
-        largest = max(units, key=len)
-        units.remove(largest)
-        half = (len(largest) + 1) // 2
-        units += [largest[:half], largest[half:]]
+    share = -(-len(todo) // max(1, workers))  # ceil
+    units = []
+    for unit in groups.values():
+        pieces = -(-len(unit) // share)
+        size = -(-len(unit) // pieces)  # pieces of equal size, the last maybe smaller
+        units += [unit[k : k + size] for k in range(0, len(unit), size)]
     return units
 
 
