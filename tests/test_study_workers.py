@@ -3,6 +3,7 @@ same numbers as one trained variant after variant in one process: each run is tr
 exactly as alone, whichever process trains each turn. A study killed with SIGKILL leaves no
 orphan worker training on, and the same command resumes it to the same numbers."""
 
+import json
 import os
 import signal
 import subprocess
@@ -110,6 +111,18 @@ def test_a_killed_study_leaves_no_orphan_and_resumes_to_the_same_numbers(tmp_pat
         runs = {r.name.split("/")[-1]: r.id for r in store.list_runs()}
     for variant, run_id in alone.runs.items():
         assert stored(data, runs[variant]) == stored(tmp_path / "alone", run_id)
+    # the killed session still counts in what the study cost: its wall time up to its
+    # last sign of life, its CPU time where a turn had recorded it
+    (folder,) = (data / "studies").iterdir()
+    record = json.loads((folder / "study.json").read_text())
+    cost = json.loads((folder / "summary.json").read_text())["cost"]
+    assert len(record["sessions"]) == 2 and "ended_at" not in record["sessions"][0]
+    assert cost["sessions_killed"] == 1
+    assert cost["wall_s"] > record["wall_s"] > 0  # the closed session's, plus the killed one's
+    if cost["sessions_cpu_unknown"]:  # killed before its first turn ended: no share claimed
+        assert cost["share_of_sgemm"] is None
+    else:
+        assert cost["cpu_s"] > record["cpu_s"] and cost["share_of_sgemm"] is not None
 
 
 def _cmdline(pid: int) -> str:

@@ -85,6 +85,34 @@ def _open_session_s(record: dict[str, Any]) -> float | None:
     return time.time() - started_at
 
 
+def killed_sessions(data_dir: str | Path, record: dict[str, Any]) -> list[dict[str, Any]]:
+    """The sessions that ended without closing (the study process was killed, as at the
+    end of a working session), each with its wall time up to its last sign of life: the
+    last turn it recorded (``last_turn_at``), else its runs' last stored event before the
+    next session began; and its CPU time where its turns recorded it (``cpu_s_so_far``)."""
+    sessions = record.get("sessions") or []
+    running = _open_session_s(record) is not None
+    out = []
+    for k, session in enumerate(sessions):
+        if "ended_at" in session or (running and k == len(sessions) - 1):
+            continue
+        start = float(session["started_at"])
+        until = float(sessions[k + 1]["started_at"]) if k + 1 < len(sessions) else time.time()
+        end = session.get("last_turn_at")
+        if end is None:
+            end = start
+            with RunStore(data_dir) as store:
+                for run_id in record.get("runs", {}).values():
+                    try:
+                        times = [e.created_at for e in store.events_after(run_id)]
+                    except UnknownRunError:
+                        continue
+                    inside = [t for t in times if start <= t < until]
+                    end = max([end, *inside])
+        out.append({"wall_s": float(end) - start, "cpu_s": session.get("cpu_s_so_far")})
+    return out
+
+
 _SWITCH_IN_LABEL = re.compile(r"\bswitch(?:es)? \d+(?:(?:, | and )\d+)*")
 _SWEPT_NAME = re.compile(r"(.+)-switch=\d+")  # spec.Study.all_variants' member names
 
@@ -431,4 +459,8 @@ def summarize(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
             c.coupling = _coupling_cached(data_dir, record["runs"][variant], mine)
     summary = summarize_curves(record, curves, runs)
     summary["versions"] = versions()
+    # the closed sessions' wall time, and the killed ones' up to their last sign of life
+    killed = killed_sessions(data_dir, record)
+    summary["wall_s"] += sum(k["wall_s"] for k in killed)
+    summary["sessions_killed"] = len(killed)
     return summary

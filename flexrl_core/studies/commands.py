@@ -254,7 +254,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from flexrl_core.studies.analysis import summarize
     from flexrl_core.studies.records import read_study_record
     from flexrl_core.studies.report import write_report
-    from flexrl_core.studies.runner import current_definition
+    from flexrl_core.studies.runner import current_definition, study_cost
 
     try:
         record = current_definition(read_study_record(args.data_dir, args.study_id))
@@ -262,6 +262,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         _err("report", str(exc))
         return EXIT_FAILED
     summary = summarize(args.data_dir, record)
+    summary["cost"] = study_cost(args.data_dir, record)
     out = write_report(summary, Path(args.out))
     if args.summary:
         Path(args.summary).write_text(json.dumps(summary, indent=1) + "\n")

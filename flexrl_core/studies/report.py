@@ -407,6 +407,9 @@ def render_report(summary: dict[str, Any]) -> str:
     title = html.escape(f"{summary['figure']} — {summary['title']}")
     status = html.escape(summary.get("status", ""))
     wall = _fmt_wall(summary.get("wall_s", 0.0))
+    if summary.get("sessions_killed"):
+        n = summary["sessions_killed"]
+        wall += f" ({n} session{'s' if n > 1 else ''} killed, counted to the last stored work)"
     if summary.get("session_running_s") is not None:
         wall += f" + {_fmt_wall(summary['session_running_s'])} in the session still running"
     return f"""<!DOCTYPE html>

@@ -26,7 +26,7 @@ from typing import Any
 
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.store import STARTABLE, RunStore, UnknownRunError
-from flexrl_core.studies.analysis import summarize
+from flexrl_core.studies.analysis import killed_sessions, summarize
 from flexrl_core.studies.builtin import builtin_studies
 from flexrl_core.studies.records import (
     BROKEN,
@@ -266,6 +266,15 @@ class StudyRunner:
     def _run_in_process(self, todo: list[str]) -> None:
         run_turns_here(self, todo)
 
+    def turn_done(self, cpu_s: float) -> None:
+        """A turn ended: the session's CPU time so far and its last sign of life go into
+        ``study.json``, so that a session killed later (the end of a working session) still
+        counts in the study's cost (``analysis.killed_sessions``)."""
+        session = self.record["sessions"][-1]
+        session["cpu_s_so_far"] = session.get("cpu_s_so_far", 0.0) + cpu_s
+        session["last_turn_at"] = time.time()
+        self.save()
+
     def variant_config(self, variant: str) -> ExperimentConfig:
         """``variant``'s config as it trains here (this study's device and torch threads)."""
         return runtime_config(self.configs[variant], self.device, self.threads)
@@ -314,13 +323,19 @@ def study_cost(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
                 per_step[key] = step_flops(config)
             flops += done * config.episode_length() * per_step[key]
     cpu_s = record.get("cpu_s")
+    killed = killed_sessions(data_dir, record)
+    unknown = sum(k["cpu_s"] is None for k in killed)  # killed before turns were recorded
+    if cpu_s is not None:
+        cpu_s += sum(k["cpu_s"] or 0.0 for k in killed)
     ceiling = sgemm_gflops()
-    share = flops / cpu_s / (ceiling * 1e9) if cpu_s else None
+    share = flops / cpu_s / (ceiling * 1e9) if cpu_s and not unknown else None
     return {
         "experiment_steps": steps,
         "flops": flops,
-        "wall_s": record.get("wall_s", 0.0),
+        "wall_s": record.get("wall_s", 0.0) + sum(k["wall_s"] for k in killed),
         "cpu_s": cpu_s,
+        "sessions_killed": len(killed),
+        "sessions_cpu_unknown": unknown,
         "sgemm_gflops": ceiling,
         "share_of_sgemm": share,
         "cpu": cpu_model(),
@@ -330,7 +345,10 @@ def study_cost(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
         "and evaluations not: they act only). Experiment-steps count warm-ups. The share: "
         "FLOPs / CPU time of the training process (in-process studies; Ray workers' CPU "
         "time is not collected) against a 1024² float32 GEMM timed now with the same "
-        "threads. Estimates of other scales: `flexrl studies NAME --estimate`.",
+        "threads; none where a session ended killed before its turns recorded their CPU "
+        "time (cpu_s then counts the others only). A killed session's wall time runs to "
+        "its last recorded turn, else its runs' last stored event. Estimates of other "
+        "scales: `flexrl studies NAME --estimate`.",
     }
 
 

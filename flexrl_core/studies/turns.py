@@ -183,6 +183,8 @@ class TurnRunner(Protocol):
 
     def run_id(self, variant: str) -> str: ...
 
+    def turn_done(self, cpu_s: float) -> None: ...
+
 
 Unit = list[str]  # variants trained in one turn together (one, unless the study batches)
 
@@ -221,6 +223,7 @@ def run_turns_here(runner: TurnRunner, todo: list[str]) -> float:
         for unit in list(pending):
             for turn in _turn(runner, unit):
                 cpu += turn.cpu_s
+                runner.turn_done(turn.cpu_s)
                 if turn.finished:
                     unit.remove(turn.variant)
             if not unit:
@@ -334,6 +337,7 @@ class ProcessBackend:
                     i = running.pop(future)
                     for turn in future.result():  # a turn that raised raises here
                         self.cpu_s += turn.cpu_s
+                        runner.turn_done(turn.cpu_s)
                         if turn.finished:
                             pending[i].remove(turn.variant)
                             runner.log(_ended(runner, turn))
