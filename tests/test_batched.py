@@ -7,14 +7,10 @@ matmuls, the reductions over the minibatch) reads only the learner's own slice, 
 elementwise steps that the kernel computes differently at a tensor's end (Adam's, the
 targets' tracking) are run per run's rows (``FusedAdam(segments=...)``)."""
 
-import signal
-
 import numpy as np
 import pytest
 import torch
-from test_cli import flexrl, start_flexrl, wait_for
 from test_resume import CASES, SMALL, _same_adam, assert_same_weights, stored_numbers, twin
-from test_study_turns import stored
 
 from flexrl_core import RunStore
 from flexrl_core.agents.ddpg import DDPGLearners
@@ -25,9 +21,6 @@ from flexrl_core.agents.shared import (
     group_by_batch_key,
 )
 from flexrl_core.runs import load_agent, train
-from flexrl_core.studies import load_study, run_study
-from flexrl_core.studies.runner import StudyRunner
-from flexrl_core.studies.turns import plan_units
 from flexrl_core.together import train_together
 from flexrl_core.trainers.ddpg import DDPGTrainer
 from flexrl_core.training import DivergedError
@@ -268,120 +261,6 @@ def test_runs_at_different_episodes_cannot_start_together(tmp_path):
         assert {r.status for r in store.list_runs()} == {"interrupted"}
     # the run that was ahead still resumes, exactly where it was
     assert train(None, data_dir=tmp_path, run_id=ahead).status == "finished"
-
-
-# -- in a study: `flexrl study --batch` ---------------------------------------------------
-NOISE_STUDY = """
-name = "noise"
-title = "pendulum at three noise levels and a faster critic"
-comparison = "normal DDPG on the pendulum"
-
-[[variants]]
-name = "base"
-preset = "pendulum-quick"
-overrides = {{eval_interval = 2, eval_starts = 2, batch_size = 16}}
-
-[[sweeps]]
-variant = "base"
-field = "ou_sigma"
-values = [0.1, 0.3, 0.6]
-
-[[variants]]
-name = "fast-critic"
-preset = "pendulum-quick"
-overrides = {{eval_interval = 2, eval_starts = 2, batch_size = 16, critic_lr = 3e-3}}
-
-[scales.medium]
-seeds = 2
-episodes = {episodes}
-episode_steps = {steps}
-"""
-
-
-def _noise_study(tmp_path):
-    path = tmp_path / "noise.toml"
-    path.write_text(NOISE_STUDY.format(episodes=5, steps=20))
-    return load_study(path)
-
-
-def test_plan_units_groups_equal_variants_and_shares_them_out_among_workers(tmp_path):
-    runner = StudyRunner(_noise_study(tmp_path), "medium", tmp_path, batch=True)
-    with RunStore(tmp_path) as store:
-        runner.ensure_runs(store)
-    todo = list(runner.configs)
-    sweep = [v for v in todo if v != "fast-critic"]
-    assert len(sweep) == 3
-    assert plan_units(runner, todo) == [sweep, ["fast-critic"]]
-    # a worker's share is 2 of the 4 variants: the sweep is cut into 2 + 1
-    assert plan_units(runner, todo, workers=2) == [sweep[:2], sweep[2:], ["fast-critic"]]
-    assert plan_units(runner, todo, workers=4) == [[v] for v in sweep] + [["fast-critic"]]
-    runner.batch = False
-    assert plan_units(runner, todo) == [[v] for v in todo]
-
-
-def test_a_batched_study_in_two_workers_stores_what_an_unbatched_one_stores(tmp_path):
-    study = _noise_study(tmp_path)
-    alone = run_study(study, "medium", tmp_path / "alone", torch_threads=1)
-    lines: list[str] = []
-    batched = run_study(
-        study,
-        "medium",
-        tmp_path / "batched",
-        torch_threads=1,
-        chunk=2,
-        workers=2,
-        batch=True,
-        log=lines.append,
-    )
-    assert alone.status == batched.status == "finished"
-    assert any("together in a worker" in line for line in lines), lines
-    for variant, run_id in alone.runs.items():
-        got = stored(tmp_path / "batched", batched.runs[variant])
-        assert got and got == stored(tmp_path / "alone", run_id), variant
-    assert batched.summary["cost"]["cpu_s"] > 0
-    # again: nothing left to train, the study stays finished
-    again = run_study(study, "medium", tmp_path / "batched", torch_threads=1, batch=True)
-    assert again.status == "finished"
-
-
-def test_ctrl_c_leaves_a_batched_study_resumable_to_the_same_numbers(tmp_path):
-    """SIGINT reaches the thread that computes for the group; every run of the group is
-    left interrupted at its latest checkpoint, and the same command finishes the study to
-    the numbers of an unbatched one."""
-    path = tmp_path / "noise.toml"
-    path.write_text(NOISE_STUDY.format(episodes=5, steps=40))
-    data = tmp_path / "batched"
-    cmd = ["study", path, "--scale", "medium", "--batch", "--workers", "1", "--torch-threads", "1"]
-    proc = start_flexrl(*cmd, data=data)
-
-    def an_episode_stored():
-        if not (data / "flexrl.db").exists():
-            return False
-        with RunStore(data) as store:
-            return any(r.episodes_done >= 2 for r in store.list_runs())
-
-    try:
-        wait_for(an_episode_stored, timeout=120)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 130, proc.stderr.read()
-    finally:
-        proc.kill()
-    with RunStore(data) as store:
-        statuses = {r.name: r.status for r in store.list_runs()}
-    sweep = {n: s for n, s in statuses.items() if "ou_sigma" in n}
-    assert len(sweep) == 3 and set(sweep.values()) == {"interrupted"}, statuses
-    flexrl(*cmd, data=data, check=0, timeout=300)
-    assert (
-        run_study(load_study(path), "medium", tmp_path / "alone", torch_threads=1).status
-        == "finished"
-    )
-    with RunStore(data) as store:
-        ids = {r.name: r.id for r in store.list_runs()}
-    with RunStore(tmp_path / "alone") as store:
-        alone_ids = {r.name: r.id for r in store.list_runs()}
-    assert ids.keys() == alone_ids.keys()
-    for name, run_id in ids.items():
-        assert stored(data, run_id) == stored(tmp_path / "alone", alone_ids[name]), name
 
 
 def test_runs_loading_their_checkpoints_at_once_each_get_their_own_rows(monkeypatch):

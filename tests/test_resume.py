@@ -209,7 +209,11 @@ def test_a_checkpoint_written_through_torch_optim_resumes_exactly(case, monkeypa
 
     config = CASES[case]
     with monkeypatch.context() as m:
-        m.setattr(ddpg, "FusedAdam", lambda params, lr: torch.optim.Adam(params, lr, fused=True))
+        m.setattr(
+            ddpg,
+            "FusedAdam",
+            lambda params, lr, segments=None: torch.optim.Adam(params, lr, fused=True),
+        )
         m.setattr(dqn, "Adam", lambda params, lr: torch.optim.Adam(params, lr))  # unfused
         whole, _, done = run_through(config)
         first, state, _ = run_through(config, stop_after=3)

@@ -370,8 +370,11 @@ def test_study_runs_are_tagged_and_listed_by_study(tmp_path):
 
 def test_stores_opened_at_once_on_a_new_folder_all_open(tmp_path):
     """Runs trained together open one new store from several threads at once (as workers
-    of a study may from several processes): one creates the schema, and none may see it
-    half-made ("an SQLite database but not a flexrl one")."""
+    of a study may from several processes) and write to it at once: one creates the
+    schema, none may see it half-made ("an SQLite database but not a flexrl one"), and the
+    switch to WAL, which SQLite refuses at once while another connection writes ("database
+    is locked"), waits its turn."""
+    config = ExperimentConfig(task="pendulum", episodes=2, episode_steps=10, experiments=1)
     for trial in range(40):
         folder = tmp_path / str(trial)
         errors: list[Exception] = []
@@ -380,6 +383,9 @@ def test_stores_opened_at_once_on_a_new_folder_all_open(tmp_path):
         def open_store(folder=folder, errors=errors, go=go):
             go.wait()
             try:
+                with RunStore(folder) as store:
+                    for _ in range(3):
+                        store.create_run(config)
                 with RunStore(folder) as store:
                     store.list_runs()
             except Exception as exc:
@@ -391,3 +397,5 @@ def test_stores_opened_at_once_on_a_new_folder_all_open(tmp_path):
         for t in threads:
             t.join()
         assert not errors, f"trial {trial}: {errors[0]}"
+        with RunStore(folder) as store:
+            assert len(store.list_runs()) == 18 and store.journal_mode == "wal"

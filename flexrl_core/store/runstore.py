@@ -188,8 +188,7 @@ class RunStore(CheckpointsMixin):
                 f"{', '.join(sorted(TABLES - tables))}; it was left untouched."
             )
         # WAL: readers (the web API) never block the writer (a training thread).
-        mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
-        self.journal_mode = str(mode).lower()
+        self.journal_mode = self._wal(conn)
         if version < SCHEMA_VERSION:
             with self._write() as w:
                 # re-read inside the write lock: another process may have migrated it
@@ -197,6 +196,27 @@ class RunStore(CheckpointsMixin):
                 for statement in statements(current):
                     w.execute(statement)
                 w.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+
+    @staticmethod
+    def _wal(conn: sqlite3.Connection) -> str:
+        """Switch a new database to WAL, once: the mode is the file's, so a store opened
+        after another has switched it only reads it. Switching needs the file to itself,
+        and SQLite answers "database is locked" at once, without its busy timeout, while
+        another connection is using it (runs opening a new folder together, then writing):
+        try again for the busy timeout's 30 s."""
+        mode = str(conn.execute("PRAGMA journal_mode").fetchone()[0]).lower()
+        deadline = time.monotonic() + 30.0
+        while mode != "wal":
+            try:
+                mode = str(conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]).lower()
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.01)
+                continue
+            if mode != "wal":  # a file system without shared memory: keep what it allows
+                break
+        return mode
 
     def schema_version(self) -> int:
         return int(self._conn().execute("PRAGMA user_version").fetchone()[0])
