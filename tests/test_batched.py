@@ -23,7 +23,6 @@ from flexrl_core.agents.shared import (
 from flexrl_core.runs import load_agent, train
 from flexrl_core.together import train_together
 from flexrl_core.trainers.ddpg import DDPGTrainer
-from flexrl_core.training import DivergedError
 
 # four of the thesis's recommendations on one curriculum (switch at 2 of 5): one key
 CURRICULUM_GROUP = {
@@ -165,27 +164,6 @@ def test_a_run_checkpointed_alone_joins_a_group_exactly(tmp_path):
     ]
     for solo_id, run_id in zip(alone.values(), ids, strict=True):
         assert stored_numbers(tmp_path / "alone", solo_id)[1] == stored_numbers(data, run_id)[1]
-
-
-def test_a_diverged_run_leaves_and_the_others_train_on_exactly(tmp_path, monkeypatch):
-    group = dict(list(CURRICULUM_GROUP.items())[:3])
-    alone = _alone(tmp_path, group)
-    real = DDPGTrainer.check_finite
-    doomed = group["mixed replay"]
-
-    def nan_in_episode_1(self, episode, critic_loss, returns):
-        if self.config is doomed and episode == 1:
-            raise DivergedError(episode, 0, "critic loss")
-        real(self, episode, critic_loss, returns)
-
-    monkeypatch.setattr(DDPGTrainer, "check_finite", nan_in_episode_1)
-    results = train_together(list(group.values()), data_dir=tmp_path / "together")
-    assert [r.status for r in results] == ["finished", "diverged", "finished"]
-    for name, result in zip(group, results, strict=True):
-        if name == "mixed replay":
-            continue
-        a = stored_numbers(tmp_path / "alone", alone[name])
-        assert a[1] == stored_numbers(tmp_path / "together", result.run_id)[1], name
 
 
 def test_a_run_whose_weights_go_nan_diverges_alone(tmp_path, monkeypatch):

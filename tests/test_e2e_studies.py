@@ -39,7 +39,7 @@ b = "flexible-critic_lr=0.0003"
 [scales.medium]
 seeds = 2
 episodes = 8
-episode_steps = 20
+episode_steps = 100
 eval_interval = 2
 eval_starts = 2
 """
