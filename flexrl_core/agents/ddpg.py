@@ -150,8 +150,19 @@ class DDPGLearners:
         self._frozen: list[tuple[Tensor, Tensor, Tensor]] = []  # (param, keep, frozen part)
         self.distill_actor: torch.nn.Module | None = None  # kickstarting teacher
         self.distill_mask = torch.zeros(P, 1, A, device=device)
-        # a float, or (P,) per learner where learners of several runs share the set
-        self.distill_coef: float | Tensor = 0.0
+        self.distill_coef = 0.0  # a float, or (P,) where several runs share the set
+
+    @property
+    def distill_coef(self) -> float | Tensor:
+        """Kickstarting's weight: a float, or (P,) per learner where learners of several
+        runs share the set. Set once an episode (``DDPGTrainer.schedule``), so whether any
+        learner kickstarts is decided here, not in every update."""
+        return self._distill_coef
+
+    @distill_coef.setter
+    def distill_coef(self, value: float | Tensor) -> None:
+        self._distill_coef = value
+        self._kicking = bool((value > 0).any()) if isinstance(value, Tensor) else value > 0
 
     @torch.no_grad()
     def freeze_critic_columns(self, below: int) -> None:
@@ -251,8 +262,7 @@ class DDPGLearners:
             zf = z.float()
             extra = self.preact_penalty * (zf * am).pow(2).sum(dim=2).mean(dim=1)  # (P,)
         coef = self.distill_coef
-        kicking = coef > 0 if isinstance(coef, float) else bool(coef.any())
-        if self.distill_actor is not None and kicking:
+        if self.distill_actor is not None and self._kicking:
             # Kickstarting (Schmitt et al. 2018): keep the actions learned in earlier
             # stages near the actor frozen at the switch, with a decaying weight.
             with torch.no_grad():

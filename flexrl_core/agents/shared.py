@@ -374,9 +374,14 @@ class LearnerRows:
     def distill_coef(self, value: float) -> None:
         sh = self.shared
         with self.lockstep.state_lock:
-            if not isinstance(sh.distill_coef, Tensor):
-                sh.distill_coef = torch.full((sh.P,), float(sh.distill_coef), device=sh.device)
-            sh.distill_coef[self.rows] = value
+            coef = sh.distill_coef
+            coef = (
+                coef.clone()
+                if isinstance(coef, Tensor)
+                else torch.full((sh.P,), float(coef), device=sh.device)
+            )
+            coef[self.rows] = value
+            sh.distill_coef = coef  # through its setter: whether any row kickstarts
 
     @property
     def distill_actor(self) -> _RowsState | None:

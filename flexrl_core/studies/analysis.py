@@ -93,6 +93,7 @@ def killed_sessions(data_dir: str | Path, record: dict[str, Any]) -> list[dict[s
     sessions = record.get("sessions") or []
     running = _open_session_s(record) is not None
     out = []
+    event_times: list[float] | None = None  # every run's event times, read once if needed
     for k, session in enumerate(sessions):
         if "ended_at" in session or (running and k == len(sessions) - 1):
             continue
@@ -100,17 +101,22 @@ def killed_sessions(data_dir: str | Path, record: dict[str, Any]) -> list[dict[s
         until = float(sessions[k + 1]["started_at"]) if k + 1 < len(sessions) else time.time()
         end = session.get("last_turn_at")
         if end is None:
-            end = start
-            with RunStore(data_dir) as store:
-                for run_id in record.get("runs", {}).values():
-                    try:
-                        times = [e.created_at for e in store.events_after(run_id)]
-                    except UnknownRunError:
-                        continue
-                    inside = [t for t in times if start <= t < until]
-                    end = max([end, *inside])
+            if event_times is None:
+                event_times = _event_times(data_dir, record)
+            end = max([start, *(t for t in event_times if start <= t < until)])
         out.append({"wall_s": float(end) - start, "cpu_s": session.get("cpu_s_so_far")})
     return out
+
+
+def _event_times(data_dir: str | Path, record: dict[str, Any]) -> list[float]:
+    times: list[float] = []
+    with RunStore(data_dir) as store:
+        for run_id in record.get("runs", {}).values():
+            try:
+                times += [e.created_at for e in store.events_after(run_id)]
+            except UnknownRunError:
+                continue
+    return times
 
 
 _SWITCH_IN_LABEL = re.compile(r"\bswitch(?:es)? \d+(?:(?:, | and )\d+)*")
@@ -434,8 +440,13 @@ def coupling_at_last_checkpoint(
     return out
 
 
-def summarize(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
-    """Read the study's runs from the store in ``data_dir`` and summarize them."""
+def summarize(
+    data_dir: str | Path,
+    record: dict[str, Any],
+    killed: list[dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """Read the study's runs from the store in ``data_dir`` and summarize them;
+    ``killed``: :func:`killed_sessions`, when the caller has them already."""
 
     curves: dict[str, CurveData] = {}
     runs: dict[str, dict[str, Any]] = {}
@@ -460,7 +471,7 @@ def summarize(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
     summary = summarize_curves(record, curves, runs)
     summary["versions"] = versions()
     # the closed sessions' wall time, and the killed ones' up to their last sign of life
-    killed = killed_sessions(data_dir, record)
+    killed = killed_sessions(data_dir, record) if killed is None else killed
     summary["wall_s"] += sum(k["wall_s"] for k in killed)
     summary["sessions_killed"] = len(killed)
     return summary

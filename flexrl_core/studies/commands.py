@@ -251,7 +251,7 @@ def add_study(sub: Any) -> None:
 
 # -- flexrl report ------------------------------------------------------------------------
 def cmd_report(args: argparse.Namespace) -> int:
-    from flexrl_core.studies.analysis import summarize
+    from flexrl_core.studies.analysis import killed_sessions, summarize
     from flexrl_core.studies.records import read_study_record
     from flexrl_core.studies.report import write_report
     from flexrl_core.studies.runner import current_definition, study_cost
@@ -261,8 +261,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     except StudyError as exc:
         _err("report", str(exc))
         return EXIT_FAILED
-    summary = summarize(args.data_dir, record)
-    summary["cost"] = study_cost(args.data_dir, record)
+    killed = killed_sessions(args.data_dir, record)
+    summary = summarize(args.data_dir, record, killed)
+    summary["cost"] = study_cost(args.data_dir, record, killed)
     out = write_report(summary, Path(args.out))
     if args.summary:
         Path(args.summary).write_text(json.dumps(summary, indent=1) + "\n")

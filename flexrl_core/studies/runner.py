@@ -285,8 +285,9 @@ class StudyRunner:
 
     def finish(self) -> StudyOutcome:
         """Summary and report from what the store holds now (any time, also mid-study)."""
-        summary = summarize(self.data_dir, self.record)
-        summary["cost"] = study_cost(self.data_dir, self.record)
+        killed = killed_sessions(self.data_dir, self.record)  # read once, used twice
+        summary = summarize(self.data_dir, self.record, killed)
+        summary["cost"] = study_cost(self.data_dir, self.record, killed)
         write_json_atomic(self.folder / SUMMARY_FILE, summary)
         report = write_report(summary, self.folder / REPORT_FILE)
         return StudyOutcome(
@@ -299,7 +300,9 @@ class StudyRunner:
         )
 
 
-def study_cost(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
+def study_cost(
+    data_dir: str | Path, record: dict[str, Any], killed: list[dict[str, Any]] | None = None
+) -> dict[str, Any]:
     """What the study has cost so far (issue 24 §5): experiment-steps trained, their matmul
     FLOPs (counted on one update of each variant's networks), wall and CPU time, and the
     share of this machine's large-SGEMM rate (measured now) that the CPU time ran at."""
@@ -323,7 +326,7 @@ def study_cost(data_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
                 per_step[key] = step_flops(config)
             flops += done * config.episode_length() * per_step[key]
     cpu_s = record.get("cpu_s")
-    killed = killed_sessions(data_dir, record)
+    killed = killed_sessions(data_dir, record) if killed is None else killed
     unknown = sum(k["cpu_s"] is None for k in killed)  # killed before turns were recorded
     if cpu_s is not None:
         cpu_s += sum(k["cpu_s"] or 0.0 for k in killed)
