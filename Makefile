@@ -9,7 +9,7 @@ FLEXRL_DATA ?= ./flexrl-data
 # per core; each test file runs whole on one worker (its module fixtures are built once).
 TEST_WORKERS ?= 2
 
-.PHONY: install run test test-fast lint format chromium bench wheel-check clean
+.PHONY: install run test test-fast coverage lint format chromium bench wheel-check clean
 
 # The venv is rebuilt when pyproject.toml or the tested pins change.
 $(STAMP): pyproject.toml constraints.txt
@@ -32,6 +32,11 @@ run: install
 
 test: install chromium
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=25
+
+# The same suite with line coverage of the library and the backend (slower by about a fifth).
+coverage: install chromium
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder \
+	  --cov=flexrl_core --cov=app --cov-report=term:skip-covered
 
 test-fast: install
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder -m "not slow"
