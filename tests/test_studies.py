@@ -623,7 +623,8 @@ def test_studies_command_lists_every_figure(capsys):
     }
     assert "5 seeds" in by_name["fig7"]["scales"]["medium"]["note"]  # says what was cut
     assert set(by_name["fig7"]["scales"]) == {"smoke", "medium", "horizon", "thesis"}
-    assert "horizon" not in by_name["fig8"]["scales"]  # only where a study defines it
+    assert "horizon" in by_name["fig8"]["scales"]  # issue 25 §3: 300 episodes of 1000 steps
+    assert "horizon" not in by_name["fig2-maze"]["scales"]  # only where a study defines it
 
 
 def test_report_uses_todays_claims_while_the_configs_are_unchanged():

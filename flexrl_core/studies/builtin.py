@@ -151,7 +151,17 @@ FIG8 = Study(
             "(thesis). Measured: ~4.3 s of one core per episode of 5 batched seeds, ~26 min of "
             "CPU for the study (on a machine shared by five processes its wall time is "
             "several times that).",
-        )
+        ),
+        # issue 25 §3: the recovery after the switch, not reproduced at 120 episodes of 250
+        # steps, at the thesis's 300 episodes and the task's 1000-step (20 s) episodes
+        "horizon": Scale(
+            seeds=5,
+            note="the thesis's horizon: 300 episodes of 1000 steps (20 s, the task's; the "
+            "thesis gives no episode length), switches at 50 and 80, evaluation every 10 "
+            "episodes from 10 starts, with 5 seeds (thesis 30). About 3 h of one core here "
+            "(`flexrl studies --estimate`): it runs across sessions, in turns (`--chunk`), "
+            "and resumes exactly (issue 24).",
+        ),
     },
 )
 
