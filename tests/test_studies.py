@@ -505,17 +505,33 @@ def test_killed_study_resumes(tmp_path):
 
 
 def _ray_trial_pids() -> list[int]:
-    """Processes of Ray Tune function trials (their title is ``ray::ImplicitFunc...``)."""
-    pids = []
+    """Processes of this test's Ray Tune function trials (their title is
+    ``ray::ImplicitFunc...``): descendants of this process (its raylet's workers), not
+    another Ray's on the same machine (a search running beside the suite: killing one of
+    its trials left this test's trials unkilled, and that search retrying)."""
+    parent, trials = {}, []
     for proc in Path("/proc").iterdir():
         if proc.name.isdigit():
             try:
+                stat = (proc / "stat").read_text()
                 cmd = (proc / "cmdline").read_bytes()
             except OSError:
                 continue
+            # the fields after the command's name, which may hold spaces and parentheses
+            parent[int(proc.name)] = int(stat.rsplit(")", 1)[1].split()[1])
             if cmd.startswith(b"ray::ImplicitFunc"):
-                pids.append(int(proc.name))
-    return pids
+                trials.append(int(proc.name))
+
+    def ours(pid: int) -> bool:
+        seen = set()
+        while pid > 1 and pid not in seen:
+            seen.add(pid)
+            pid = parent.get(pid, 0)
+            if pid == os.getpid():
+                return True
+        return False
+
+    return [pid for pid in trials if ours(pid)]
 
 
 @pytest.mark.slow
