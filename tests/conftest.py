@@ -144,3 +144,28 @@ def local_ray_turn() -> Iterator[None]:
     """This test's turn to start a local Ray (see ``RAY_MODULES``)."""
     with _ray_turn():
         yield
+
+
+def own_ray_trial_pids() -> list[int]:
+    """Ray Tune trial processes (``ray::ImplicitFunc``) under this test process only (its
+    raylet's workers): a search running beside the suite has trials of its own, and a test
+    that killed one of those left its own trials unkilled."""
+    children: dict[int, list[int]] = {}
+    titles: dict[int, bytes] = {}
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            titles[int(proc.name)] = (proc / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(proc.name))
+    todo, mine = [os.getpid()], []
+    while todo:
+        pid = todo.pop()
+        for c in children.get(pid, []):
+            todo.append(c)
+            if titles.get(c, b"").startswith(b"ray::ImplicitFunc"):
+                mine.append(c)
+    return mine

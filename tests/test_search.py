@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import own_ray_trial_pids  # tests/ is on sys.path (rootdir conftest)
 from test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, Server  # tests/ on sys.path
 
 from flexrl_core import train
@@ -206,30 +207,6 @@ def test_search_api_lists_and_serves_a_search(tiny_search):
         assert missing.status_code == 404 and "no search 'nope'" in missing.json()["detail"]
 
 
-def _own_trial_pids() -> list[int]:
-    """Ray Tune trial processes (``ray::ImplicitFunc``) under this test process only: other
-    sessions on the machine may run Ray trials of their own."""
-    children: dict[int, list[int]] = {}
-    titles: dict[int, bytes] = {}
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
-            continue
-        try:
-            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            titles[int(proc.name)] = (proc / "cmdline").read_bytes()
-        except (OSError, ValueError, IndexError):
-            continue
-        children.setdefault(ppid, []).append(int(proc.name))
-    todo, mine = [os.getpid()], []
-    while todo:
-        pid = todo.pop()
-        for c in children.get(pid, []):
-            todo.append(c)
-            if titles.get(c, b"").startswith(b"ray::ImplicitFunc"):
-                mine.append(c)
-    return mine
-
-
 @pytest.mark.slow
 def test_a_sigkilled_trial_resumes_exactly(local_ray, tmp_path):
     """A trial's worker is SIGKILLed mid-run: Tune retries it from its last checkpoint, the
@@ -257,7 +234,7 @@ def test_a_sigkilled_trial_resumes_exactly(local_ray, tmp_path):
         deadline = time.time() + 150
         while time.time() < deadline and not killed:
             time.sleep(0.05)
-            mine = _own_trial_pids()
+            mine = own_ray_trial_pids()
             for done, pid in running():
                 # mid-run only: one killed as it reports its last episode is not retried
                 if 2 <= done <= 5 and pid in mine:

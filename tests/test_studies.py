@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import own_ray_trial_pids  # tests/ is on sys.path (rootdir conftest)
 
 from flexrl_core.store import RunStore
 from flexrl_core.studies import (
@@ -504,36 +505,6 @@ def test_killed_study_resumes(tmp_path):
     assert p.returncode == 0 and p.stderr.count(": skip") == 2, p.stderr
 
 
-def _ray_trial_pids() -> list[int]:
-    """Processes of this test's Ray Tune function trials (their title is
-    ``ray::ImplicitFunc...``): descendants of this process (its raylet's workers), not
-    another Ray's on the same machine (a search running beside the suite: killing one of
-    its trials left this test's trials unkilled, and that search retrying)."""
-    parent, trials = {}, []
-    for proc in Path("/proc").iterdir():
-        if proc.name.isdigit():
-            try:
-                stat = (proc / "stat").read_text()
-                cmd = (proc / "cmdline").read_bytes()
-            except OSError:
-                continue
-            # the fields after the command's name, which may hold spaces and parentheses
-            parent[int(proc.name)] = int(stat.rsplit(")", 1)[1].split()[1])
-            if cmd.startswith(b"ray::ImplicitFunc"):
-                trials.append(int(proc.name))
-
-    def ours(pid: int) -> bool:
-        seen = set()
-        while pid > 1 and pid not in seen:
-            seen.add(pid)
-            pid = parent.get(pid, 0)
-            if pid == os.getpid():
-                return True
-        return False
-
-    return [pid for pid in trials if ours(pid)]
-
-
 @pytest.mark.slow
 def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path, local_ray_turn):
     """Each variant is a trial; the driver's store gets its events and checkpoints. One
@@ -561,7 +532,7 @@ def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path
                 continue
             # only while no trial is near its end: whichever trial process is killed is then
             # mid-run (killed as it reported its last episode, it was not retried: a race)
-            if done and max(done) >= 2 and max(done) < 5 and (pids := _ray_trial_pids()):
+            if done and max(done) >= 2 and max(done) < 5 and (pids := own_ray_trial_pids()):
                 os.kill(pids[0], signal.SIGKILL)
                 killed.append(pids[0])
 
