@@ -13,6 +13,10 @@ so by a server that crashed (a clean shutdown marks its queued runs ``interrupte
 waiting in the queue of another live server on the same folder. :meth:`JobManager.adopt_queued`
 queues every such run here, oldest first: it trains as if never stopped. Should two servers
 adopt one run, the store's claim (``RunStore.start_run``) lets exactly one of them train it.
+A run of a study or a search is not the server's to adopt or resume: its study creates all
+its runs ``queued`` up front and trains them in turns, in its own process, across sessions
+(a server started on a folder where a study waits would otherwise train the study's runs
+itself, hours of work nobody asked it for, and leave the study finding them busy).
 
 Memory (issue 12.1): every job's estimated memory (``flexrl_core.resources``) counts
 against one budget for the whole server. A run larger than the budget alone is refused
@@ -125,9 +129,12 @@ class JobManager:
 
     def adopt_queued(self) -> list[str]:
         """Queue every run the store has as ``queued`` that is not ours yet, oldest first
-        (at server start: runs stranded by a crash); their ids."""
+        (at server start: runs stranded by a crash), except a study's or a search's; their
+        ids."""
         adopted = []
         for run in reversed(self.store.list_runs("queued")):  # list_runs: newest first
+            if run.study is not None:
+                continue  # waiting its turn in a study or search, which trains it
             try:
                 self.submit(run.id)
             except JobConflictError:  # ours already, or shutting down
@@ -145,6 +152,12 @@ class JobManager:
         its newest good checkpoint."""
         if self.state(run.id) is not None:
             raise JobConflictError(f"run {run.id} is already {self.state(run.id)} here")
+        if run.study is not None:
+            raise JobConflictError(
+                f"run {run.id} belongs to {run.study}; resume that study or search (its "
+                "Resume button, or the same `flexrl study`/`flexrl search` command again), "
+                "which trains its runs in turns"
+            )
         if run.status == "running":
             raise JobConflictError(
                 f"run {run.id} is being trained by another process (pid {run.pid} on "

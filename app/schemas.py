@@ -209,7 +209,10 @@ class RunOut(RunRecordOut):  # type: ignore[valid-type, misc]
     stages: list[StageRow]
     progress: Progress
     job: JobState | None = Field(description="queued or running in this server's job manager")
-    resumable: bool
+    resumable: bool = Field(
+        description="interrupted, cancelled or stranded queued, not training here, and not "
+        "a study's or a search's (resumed through its study)"
+    )
     latest_evaluation: EvaluationOut | None
 
 

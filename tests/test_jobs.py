@@ -226,6 +226,39 @@ def test_a_run_left_queued_by_a_crash_is_picked_up_at_the_next_start(tmp_path):
         jobs.shutdown(timeout=30)
 
 
+def test_a_studys_queued_runs_are_neither_adopted_nor_resumed_by_the_server(tmp_path):
+    """A study creates all its runs `queued` up front and trains them in turns in its own
+    process, across sessions: a server started on that folder leaves them to it (it once
+    adopted them as runs stranded by a crash, and trained hours of a study by itself), and
+    its resume names the study instead of training one of them alone."""
+    from flexrl_app.routes.runs import run_out
+
+    with RunStore(tmp_path) as store:
+        member = store.create_run(config(episodes=2), name="fig7/normal", study="fig7-medium-x")
+        stranded = store.create_run(config(episodes=2), name="stranded")
+        killed = store.create_run(config(episodes=2), name="fig7/flexible", study="fig7-medium-x")
+        store.set_status(killed.id, "interrupted")  # its study was killed mid-turn
+    jobs = JobManager(tmp_path, max_jobs=1)
+    try:
+        assert jobs.adopt_queued() == [stranded.id]
+        assert jobs.wait_idle(timeout=120)
+        assert jobs.store.get_run(member.id).status == "queued"  # left to its study
+        assert jobs.store.get_run(member.id).episodes_done == 0
+        for run_id in (member.id, killed.id):
+            run = jobs.store.get_run(run_id)
+            with pytest.raises(JobConflictError, match="belongs to fig7-medium-x; resume that"):
+                jobs.resume(run)
+            assert jobs.state(run_id) is None
+            assert run_out(run, jobs.store, jobs).resumable is False  # no Resume button
+        assert jobs.store.get_run(killed.id).status == "interrupted"  # untouched
+        other = jobs.store.get_run(stranded.id)
+        assert other.status == "finished"
+        jobs.store.set_status(stranded.id, "cancelled")
+        assert run_out(jobs.store.get_run(stranded.id), jobs.store, jobs).resumable is True
+    finally:
+        jobs.shutdown(timeout=30)
+
+
 def test_jobs_share_one_memory_budget_and_queue_rather_than_overcommit(tmp_path):
     """Two jobs that each fit the budget but not together run one after the other, even
     with a free slot; a run larger than the budget alone is refused at submit."""

@@ -58,7 +58,7 @@ def run_out(run: RunRecord, store: RunStore, jobs: JobManager) -> RunOut:
             eta_s=jobs.progress.eta_s(run),
         ),
         job=job,
-        resumable=job is None and run.status in STARTABLE,
+        resumable=job is None and run.status in STARTABLE and run.study is None,  # see Jobs.resume
         latest_evaluation=(
             EvaluationOut(
                 episode=summary.episode,
