@@ -219,8 +219,9 @@ FIG6_1 = Study(
             seeds=5,
             episodes=150,
             switch_factor=0.5,
-            note="5 seeds (thesis 15) x 150 episodes (thesis 300); switch at 50 (thesis "
-            "100). Estimated ~40 min on 2 cores, not measured.",
+            note="5 seeds (thesis 15) x 150 episodes (thesis 300) of 1000 steps; switch at 50 "
+            "(thesis 100). Measured: 2 h of wall time at nice 19 on a 2-core AMD EPYC shared "
+            "with another study (docs/reproduction/fig6-1-medium.*).",
         ),
         "horizon": Scale(seeds=5, note=_HORIZON_NOTE.format(episodes=300, switch=100)),
     },
