@@ -58,7 +58,8 @@ def run_out(run: RunRecord, store: RunStore, jobs: JobManager) -> RunOut:
             eta_s=jobs.progress.eta_s(run),
         ),
         job=job,
-        resumable=job is None and run.status in STARTABLE and run.study is None,  # see Jobs.resume
+        # a study's or search's run is resumed through it (JobManager.resume)
+        resumable=job is None and run.status in STARTABLE and run.study is None,
         latest_evaluation=(
             EvaluationOut(
                 episode=summary.episode,
