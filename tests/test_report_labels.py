@@ -98,3 +98,23 @@ def test_the_plots_count_episodes_from_1_and_the_switch_line_sits_at_the_switch(
     assert {s.x0 for s in panels.layout.shapes} == {10}
     row = next(r for r in render_markdown(summary).splitlines() if r.startswith("| flexible"))
     assert "| 20 |" in row and "| 10 |" in row  # last evaluation, episodes to 80%
+
+
+def test_variants_that_switch_at_the_same_episode_share_one_labelled_line():
+    """fig5-3 and fig7-1 switch both critics at one episode: one line, one label naming
+    both (two labels were drawn over one another), in grey; a lone switch keeps its
+    variant's colour."""
+    summary = _summary("single-column critic", 10)
+    multi = {**summary["variants"][0], "name": "multi", "label": "multi-column critic"}
+    summary["variants"][1] = multi
+    summary["configs"]["multi"] = summary["configs"]["flexible-switch=50"]
+    fig = learning_curve_figure(summary)
+    (line,) = fig.layout.shapes
+    assert line.x0 == 10 and line.line.color == "#666666"
+    (note,) = fig.layout.annotations
+    assert note.text == "single-column critic; multi-column critic: stage switch after episode 10"
+    multi["switches"] = [20]  # apart: a line and a label each, in their own colours
+    fig = learning_curve_figure(summary)
+    assert sorted(s.x0 for s in fig.layout.shapes) == [10, 20]
+    assert len({s.line.color for s in fig.layout.shapes}) == 2
+    assert len(fig.layout.annotations) == 2

@@ -356,6 +356,17 @@ def test_component_not_learned_and_learns_after_switch():
     claim = {"id": "n", "text": "", "kind": "component_not_learned", "a": "v", "component": "cart2"}
     assert judge(claim, {"v": d})["verdict"] == REPRODUCED
     assert judge({**claim, "component": "cart1"}, {"v": d})["verdict"] == NOT_REPRODUCED
+    # nothing learned at all (fig7-1 at 120 episodes: cart 1 at 0-108, cart 2 at 0-1): cart
+    # 2 is under the threshold only because the threshold is, too -> inconclusive
+    idle1 = np.array([[0, 2, 0, 60.0], [0, 0, 3, 0], [1, 0, 0, 2], [0, 1, 0, 30]])
+    idle2 = np.array([[0, 0, 0, 1.0], [0, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 0]])
+    nothing = CurveData(
+        episodes, idle1 + idle2, np.stack([idle1, idle2], axis=2), ["cart1", "cart2"], [20], True
+    )
+    out = judge(claim, {"v": nothing})
+    assert out["verdict"] == INCONCLUSIVE, out
+    assert out["numbers"]["learned"]["component"] == "cart1"
+    assert "nothing was shown learned" in out["evidence"]
     flat_then_up = np.array([[100, 101, 300, 400.0], [99, 100, 310, 390], [101, 99, 305, 410]])
     w = CurveData(episodes, flat_then_up, flat_then_up[:, :, None], ["cart"], [20], True)
     after = {"id": "w", "text": "", "kind": "learns_after_switch", "a": "v"}

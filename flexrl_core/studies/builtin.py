@@ -259,8 +259,11 @@ FIG7_1 = Study(
             seeds=5,
             episodes=120,
             switch_factor=0.4,
-            note="5 seeds (thesis 15) x 120 episodes (thesis 500); switch at 80 (thesis "
-            "200). Estimated ~50 min on 2 cores, not measured.",
+            note="5 seeds (thesis 15) x 120 episodes (thesis 500) of 1000 steps; switch at 80 "
+            "(thesis 200). Too short for its claims: the sparse reward's cart 1 was barely "
+            "learned in 120 episodes, so cart 2's not being learned says nothing (use "
+            "horizon). Measured: 2.5 h of wall time at nice 19 on a 2-core AMD EPYC shared "
+            "with another study (docs/reproduction/fig7-1-medium.*).",
         ),
         "horizon": Scale(seeds=5, note=_HORIZON_NOTE.format(episodes=500, switch=200)),
     },

@@ -90,20 +90,27 @@ def _band(
 def _switch_lines(
     fig: go.Figure, variants: list[dict[str, Any]], rows_cols: list[tuple[int, int]] | None
 ) -> None:
+    """One dashed line per switch episode, labelled with every variant that switches there
+    (one label each drew them over one another where variants share a switch: fig5-3,
+    fig7-1); in the variant's colour, or grey where several share it."""
+    at: dict[int, list[int]] = {}
     for k, v in enumerate(variants):
-        color = COLORS[k % len(COLORS)]
         for sw in v.get("switches", []):
-            cells: Sequence[tuple[int, int] | None] = rows_cols or [None]
-            for rc in cells:
-                kw: dict[str, Any] = {} if rc is None else {"row": rc[0], "col": rc[1]}
-                if rc in (None, (1, 1)):  # label the line once
-                    kw.update(
-                        annotation_text=f"{v['label']}: stage switch after episode {sw}",
-                        annotation_position="top left",
-                        annotation_font={"size": 10, "color": color},
-                    )
-                # sw episodes trained before the new stage: the policy "after episode sw"
-                fig.add_vline(x=sw, line={"color": color, "dash": "dash", "width": 1.5}, **kw)
+            at.setdefault(sw, []).append(k)
+    for sw, ks in sorted(at.items()):
+        color = COLORS[ks[0] % len(COLORS)] if len(ks) == 1 else "#666666"
+        names = "; ".join(variants[k]["label"] for k in ks)  # labels hold commas
+        cells: Sequence[tuple[int, int] | None] = rows_cols or [None]
+        for rc in cells:
+            kw: dict[str, Any] = {} if rc is None else {"row": rc[0], "col": rc[1]}
+            if rc in (None, (1, 1)):  # label the line once
+                kw.update(
+                    annotation_text=f"{names}: stage switch after episode {sw}",
+                    annotation_position="top left",
+                    annotation_font={"size": 10, "color": color},
+                )
+            # sw episodes trained before the new stage: the policy "after episode sw"
+            fig.add_vline(x=sw, line={"color": color, "dash": "dash", "width": 1.5}, **kw)
 
 
 def _episode_axis(v: dict[str, Any]) -> list[int]:

@@ -48,7 +48,9 @@ difference of two groups skewed differently under-covers too (a lognormal minus 
 group of equal mean 91.5%, an exponential minus three times one 90.2%).
 
 History: ``STATS_VERSION`` 1 (summaries without a ``stats_version``): percentile-bootstrap
-intervals (``scipy.stats.bootstrap``, 5000 resamples) for every statistic.
+intervals (``scipy.stats.bootstrap``, 5000 resamples) for every statistic. 2: the
+t-intervals above. 3: ``component_not_learned`` is reproduced only where another
+component was learned (``verdicts.py``); the intervals are version 2's.
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ from scipy import stats as sps
 # Bumped whenever a rule's meaning changes (an interval's method, a verdict's rule): every
 # summary carries the version that made it, and tests/test_committed_summaries.py fails on
 # a committed summary made under another one.
-STATS_VERSION = 2
+STATS_VERSION = 3
 CONFIDENCE = 0.95
 N_RESAMPLES = 5000
 SEED = 0  # the bootstrap's own generator: a report's CIs are reproducible

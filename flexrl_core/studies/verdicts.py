@@ -23,7 +23,11 @@ common horizon: the end of the run once both finished).
   a CI inside ±m and the gain after the switch a CI above m -> reproduced; a stage-0 gain
   CI above m, or a post-switch gain CI below m, -> not reproduced. m = margin x |final|.
 - ``component_not_learned``: the component's final return has a CI under m = margin x the
-  best component's final mean -> reproduced; above m -> not reproduced.
+  best component's final mean, and another component was learned (its gain from the first
+  evaluation to the last has a CI above m) -> reproduced; above m -> not reproduced. Under
+  m while no other component was learned either -> inconclusive: a run that learned
+  nothing says nothing about one part of the task (stats version 3; before, it counted as
+  reproduced, as fig7-1 at 120 episodes showed).
 - ``retained``: the component at the first evaluation after the switch, minus its value at
   the first evaluation of the run, has a CI above 0 -> reproduced (part of the stage-0
   skill survived), below or at 0 -> not reproduced; inconclusive when stage 0 did not
@@ -228,12 +232,27 @@ def _judge(
             f"final {claim['component']} return {_fmt(f)}; threshold {num(m)} "
             f"({margin:.0%} of the best component's final mean {num(best)})"
         )
-        verdict = REPRODUCED if f.high < m else NOT_REPRODUCED if f.low > m else INCONCLUSIVE
-        return {
-            "verdict": verdict,
-            "evidence": text,
-            "numbers": {"final": f.to_dict(), "threshold": m},
-        }
+        numbers = {"final": f.to_dict(), "threshold": m}
+        others = [c for c in a.component_names if c != claim["component"]]
+        learned = None
+        if others:  # the other component that learned most, by its gain over the run
+            gains = {c: a.component(c)[:, -1] - a.component(c)[:, 0] for c in others}
+            name = max(gains, key=lambda c: float(gains[c].mean()))
+            learned = interval_estimate(gains[name], mean)
+            text += (
+                f"; {name} gained {_fmt(learned)} from episode {episode_number(a.episodes[0])} "
+                f"to {episode_number(a.episodes[-1])}"
+            )
+            numbers["learned"] = {"component": name, **learned.to_dict()}
+        if f.low > m:
+            verdict = NOT_REPRODUCED
+        elif f.high < m and (learned is None or learned.low > m):
+            verdict = REPRODUCED
+        else:
+            verdict = INCONCLUSIVE
+            if f.high < m:
+                text += ": not clearly above the threshold, so nothing was shown learned"
+        return {"verdict": verdict, "evidence": text, "numbers": numbers}
 
     if kind == "retained":
         if not a.switches:
