@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 from test_studies import tiny_study
 
+from flexrl_core.search.resummarize import main as resummarize_main
+from flexrl_core.search.runner import is_search_summary, resummarize_search
 from flexrl_core.studies import stats
 from flexrl_core.studies.analysis import NotRegenerableError, resummarize, summarize_curves
 from flexrl_core.studies.resummarize import is_study_summary, rewrite, study_summaries
@@ -19,6 +21,11 @@ from flexrl_core.studies.verdicts import CurveData
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 FOLDERS = [DOCS / "reproduction", DOCS / "beyond"]  # archive/ below each is not checked
+
+
+def _search_summaries(folder: Path) -> list[Path]:
+    paths = sorted(folder.glob("*.json"))
+    return [p for p in paths if is_search_summary(json.loads(p.read_text()))]
 
 
 def test_committed_study_summaries_are_of_todays_stats_version():
@@ -35,6 +42,51 @@ def test_committed_study_summaries_are_of_todays_stats_version():
         "re-summarize it from its store (`flexrl report`), or move it to archive/ with a word "
         "in archive/README.md"
     )
+
+
+def test_committed_search_summaries_are_of_todays_stats_version():
+    """A search's summary holds its held-out study's, whose verdicts are a study's: it is
+    as stale as that study's statistics (it escaped the check above until stats version
+    3)."""
+    searches = [p for folder in FOLDERS for p in _search_summaries(folder)]
+    assert searches  # docs/beyond/search-reacher.json: the check can fail
+    stale = []
+    for path in searches:
+        data = json.loads(path.read_text())
+        versions = {data.get("stats_version"), data["heldout"]["summary"].get("stats_version")}
+        if versions != {stats.STATS_VERSION}:
+            made = ", ".join(sorted(map(str, versions)))
+            stale.append(f"{path.relative_to(DOCS.parent)} (stats_version {made})")
+    assert not stale, (
+        f"made under another stats version than today's {stats.STATS_VERSION}: "
+        + ", ".join(stale)
+        + ". Rewrite each with `python -m flexrl_core.search.resummarize FILE.json`"
+    )
+
+
+def test_a_search_summary_is_rejudged_from_its_heldout_curves(tmp_path):
+    """``resummarize_search`` re-judges the held-out study from its own per-seed curves and
+    derives the search's verdict columns again; without per-seed curves it refuses."""
+    committed = json.loads((DOCS / "beyond/search-reacher.json").read_text())
+    old = copy.deepcopy(committed)
+    old["stats_version"] = old["heldout"]["summary"]["stats_version"] = 2
+    for claim in old["heldout"]["claims"]:
+        claim["verdict"] = "made up"  # what an older rule said
+    new = resummarize_search(old)
+    assert new["stats_version"] == new["heldout"]["summary"]["stats_version"] == stats.STATS_VERSION
+    got = [c["verdict"] for c in new["heldout"]["claims"]]
+    assert got == [c["verdict"] for c in committed["heldout"]["claims"]]
+    assert "made up" not in got
+    assert new["heldout"]["goal"] == committed["heldout"]["goal"]
+    assert new["trials"] == committed["trials"]  # the trace carries no verdict: kept
+    for v in old["heldout"]["summary"]["variants"]:
+        v.pop("per_seed", None)
+    with pytest.raises(NotRegenerableError, match="no per-seed curves"):
+        resummarize_search(old)
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(old))
+    assert resummarize_main([str(path)]) == 1  # named, left untouched
+    assert json.loads(path.read_text()) == old
 
 
 def test_only_study_summaries_are_checked_and_the_archive_says_what_it_holds():

@@ -20,6 +20,7 @@ run again, and the study runner resumes the held-out study.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections.abc import Callable
@@ -50,6 +51,7 @@ from flexrl_core.search.trial import (
     stored_resume_points,
 )
 from flexrl_core.store import RunStore, UnknownRunError
+from flexrl_core.studies.analysis import resummarize
 from flexrl_core.studies.records import versions, write_json_atomic
 from flexrl_core.studies.runner import StudyRunner
 
@@ -373,8 +375,6 @@ def summarize_search(
     comparison's numbers (which alone carry verdicts)."""
     trial_seeds = {s for t in trials for s in t["seeds"]}
     held = set(record["heldout_seeds"])
-    by_name = {v["name"]: v for v in heldout.get("variants", [])}
-    best = by_name.get("best", {})
     return {
         "search_id": record["search_id"],
         "name": record["name"],
@@ -398,16 +398,58 @@ def summarize_search(
             "seeds": sorted(held),
             "trial_seeds": sorted(trial_seeds),
             "disjoint": not (held & trial_seeds),
-            "variants": [{k: v.get(k) for k in _HELDOUT_KEYS} for v in by_name.values()],
-            "claims": heldout.get("claims", []),
-            "goal": goal_verdict(best.get("episodes_to_threshold_ratio")),
-            "cost": heldout.get("cost"),
-            "summary": heldout,
+            **_heldout_numbers(heldout),
         },
         "stats_version": heldout.get("stats_version"),  # of the held-out statistics
         "versions": versions(),
         "summarized_at": time.time(),
     }
+
+
+def _heldout_numbers(heldout: dict[str, Any]) -> dict[str, Any]:
+    """What a search's summary takes from its held-out study's summary."""
+    by_name = {v["name"]: v for v in heldout.get("variants", [])}
+    best = by_name.get("best", {})
+    return {
+        "variants": [{k: v.get(k) for k in _HELDOUT_KEYS} for v in by_name.values()],
+        "claims": heldout.get("claims", []),
+        "goal": goal_verdict(best.get("episodes_to_threshold_ratio")),
+        "cost": heldout.get("cost"),
+        "summary": heldout,
+    }
+
+
+def is_search_summary(data: object) -> bool:
+    """A search's summary (``summarize_search``): its trials and its held-out study."""
+    return isinstance(data, dict) and "search_id" in data and "heldout" in data
+
+
+def resummarize_search(summary: dict[str, Any]) -> dict[str, Any]:
+    """A search's summary brought to today's statistics without its store: its held-out
+    study's summary re-judged from its own per-seed curves (``studies.analysis
+    .resummarize``, which raises ``NotRegenerableError`` where they are missing), and what
+    the search takes from it derived again. The trials' trace carries no verdict and is
+    kept as it was."""
+    heldout = resummarize(summary["heldout"]["summary"])
+    out = {**summary, "heldout": {**summary["heldout"], **_heldout_numbers(heldout)}}
+    out["stats_version"] = heldout.get("stats_version")
+    out["resummarized"] = {"at": time.time(), "versions": versions()}
+    return out
+
+
+def rewrite_search(path: str | Path) -> list[Path]:
+    """Rewrite a committed search summary by :func:`resummarize_search`, with its ``.md``
+    and ``.html`` siblings where they exist; the files written."""
+    path = Path(path)
+    summary = resummarize_search(json.loads(path.read_text(encoding="utf-8")))
+    write_json_atomic(path, summary)
+    written = [path]
+    md, page = path.with_suffix(".md"), path.with_suffix(".html")
+    if md.exists():
+        written.append(write_markdown(summary, md))
+    if page.exists():
+        written.append(write_report(summary, page))
+    return written
 
 
 def run_search(
