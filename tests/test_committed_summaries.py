@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from test_studies import tiny_study
 
+from flexrl_core.search.report import render_markdown
 from flexrl_core.search.resummarize import main as resummarize_main
-from flexrl_core.search.runner import is_search_summary, resummarize_search
+from flexrl_core.search.runner import is_search_summary, resummarize_search, rewrite_search
 from flexrl_core.studies import stats
 from flexrl_core.studies.analysis import NotRegenerableError, resummarize, summarize_curves
 from flexrl_core.studies.resummarize import is_study_summary, rewrite, study_summaries
@@ -87,6 +88,16 @@ def test_a_search_summary_is_rejudged_from_its_heldout_curves(tmp_path):
     path.write_text(json.dumps(old))
     assert resummarize_main([str(path)]) == 1  # named, left untouched
     assert json.loads(path.read_text()) == old
+    # a .md drawn by the report is redrawn; one with words added by hand is kept
+    plain, noted = tmp_path / "plain", tmp_path / "noted"
+    for folder in (plain, noted):
+        folder.mkdir()
+        (folder / "s.json").write_text(json.dumps(committed))
+        (folder / "s.md").write_text(render_markdown(committed))
+    (noted / "s.md").write_text(render_markdown(committed) + "\nA note by hand.\n")
+    assert rewrite_search(plain / "s.json") == [plain / "s.json", plain / "s.md"]
+    assert rewrite_search(noted / "s.json") == [noted / "s.json"]
+    assert (noted / "s.md").read_text().endswith("A note by hand.\n")
 
 
 def test_only_study_summaries_are_checked_and_the_archive_says_what_it_holds():

@@ -7,7 +7,8 @@ which alone holds verdicts, with the ``stats_version`` that made it. When a rule
     python -m flexrl_core.search.resummarize docs/beyond/search-reacher.json
 
 re-judges the held-out study from its own per-seed curves (``runner.resummarize_search``)
-and rewrites FILE.json, and FILE.md and FILE.html where they exist beside it. A summary
+and rewrites FILE.json, and FILE.md and FILE.html where they exist beside it (a FILE.md
+with words added by hand is kept: ``runner.rewrite_search``). A summary
 whose held-out study holds no per-seed curves is named, with exit status 1, and left
 untouched. The study summaries' counterpart is ``flexrl_core.studies.resummarize``.
 """

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flexrl_core.search.report import write_markdown, write_report
+from flexrl_core.search.report import render_markdown, write_markdown, write_report
 from flexrl_core.search.spec import (
     Search,
     SearchError,
@@ -439,13 +439,16 @@ def resummarize_search(summary: dict[str, Any]) -> dict[str, Any]:
 
 def rewrite_search(path: str | Path) -> list[Path]:
     """Rewrite a committed search summary by :func:`resummarize_search`, with its ``.md``
-    and ``.html`` siblings where they exist; the files written."""
+    and ``.html`` siblings where they exist; the files written. A ``.md`` that is not
+    what ``render_markdown`` draws from the old summary holds words added by hand
+    (docs/beyond/search-reacher.md has a note): it is kept, and not in the list."""
     path = Path(path)
-    summary = resummarize_search(json.loads(path.read_text(encoding="utf-8")))
+    old = json.loads(path.read_text(encoding="utf-8"))
+    summary = resummarize_search(old)
     write_json_atomic(path, summary)
     written = [path]
     md, page = path.with_suffix(".md"), path.with_suffix(".html")
-    if md.exists():
+    if md.exists() and md.read_text(encoding="utf-8") == render_markdown(old):
         written.append(write_markdown(summary, md))
     if page.exists():
         written.append(write_report(summary, page))
