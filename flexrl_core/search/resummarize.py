@@ -40,6 +40,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             failed += 1
             continue
         print(f"{path}: rewritten ({', '.join(map(str, written))})")
+        md = path.with_suffix(".md")
+        if md.exists() and md not in written:
+            print(f"{md}: kept: it holds words added by hand; redraw it by hand", file=sys.stderr)
     return 1 if failed else 0
 
 
