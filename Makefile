@@ -33,7 +33,7 @@ run: install
 test: install chromium
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=25
 
-# The same suite with line coverage of the library and the backend (slower by about a fifth).
+# The same suite with line coverage of the library and the backend (a little slower).
 coverage: install chromium
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder \
 	  --cov=flexrl_core --cov=app --cov-report=term:skip-covered
