@@ -96,6 +96,7 @@ def test_the_plots_count_episodes_from_1_and_the_switch_line_sits_at_the_switch(
     assert panels is not None
     assert {tuple(t.x) for t in panels.data if t.mode == "lines+markers"} == {(10, 20)}
     assert {s.x0 for s in panels.layout.shapes} == {10}
+    assert [a.text for a in panels.layout.annotations if "switch" in a.text] == ["switch 10"]
     row = next(r for r in render_markdown(summary).splitlines() if r.startswith("| flexible"))
     assert "| 20 |" in row and "| 10 |" in row  # last evaluation, episodes to 80%
 

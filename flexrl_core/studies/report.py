@@ -100,12 +100,15 @@ def _switch_lines(
     for sw, ks in sorted(at.items()):
         color = COLORS[ks[0] % len(COLORS)] if len(ks) == 1 else "#666666"
         names = "; ".join(variants[k]["label"] for k in ks)  # labels hold commas
+        # the narrow component panels say only where: a long label there widened the first
+        # panel's axis to fit it (fig5-3's cart 1 panel ran from -300)
+        text = f"{names}: stage switch after episode {sw}" if rows_cols is None else f"switch {sw}"
         cells: Sequence[tuple[int, int] | None] = rows_cols or [None]
         for rc in cells:
             kw: dict[str, Any] = {} if rc is None else {"row": rc[0], "col": rc[1]}
             if rc in (None, (1, 1)):  # label the line once
                 kw.update(
-                    annotation_text=f"{names}: stage switch after episode {sw}",
+                    annotation_text=text,
                     annotation_position="top left",
                     annotation_font={"size": 10, "color": color},
                 )
