@@ -17,6 +17,7 @@ from flexrl_core.search.resummarize import main as resummarize_main
 from flexrl_core.search.runner import is_search_summary, resummarize_search, rewrite_search
 from flexrl_core.studies import stats
 from flexrl_core.studies.analysis import NotRegenerableError, resummarize, summarize_curves
+from flexrl_core.studies.report import render_markdown as render_study_markdown
 from flexrl_core.studies.resummarize import is_study_summary, rewrite, study_summaries
 from flexrl_core.studies.verdicts import CurveData
 
@@ -221,7 +222,8 @@ def test_rewrite_writes_the_summary_and_its_markdown_and_report(tmp_path):
     written["stats_version"] = 1
     path = tmp_path / "study.json"
     path.write_text(json.dumps(written))
-    (tmp_path / "study.md").write_text("old table")
+    drawn = render_study_markdown(written)  # the .md as the report drew it
+    (tmp_path / "study.md").write_text(drawn)
     (tmp_path / "study.html").write_text("old report")
     out = rewrite(path)
     assert out == [path, tmp_path / "study.md", tmp_path / "study.html"]
@@ -229,6 +231,11 @@ def test_rewrite_writes_the_summary_and_its_markdown_and_report(tmp_path):
     assert "| claim | verdict |" in (tmp_path / "study.md").read_text()
     page = (tmp_path / "study.html").read_text()
     assert "statistics recomputed" in page and f"Stats version {stats.STATS_VERSION}" in page
+    # a .md with words by hand is kept, and the file list says so by leaving it out
+    path.write_text(json.dumps(written))
+    (tmp_path / "study.md").write_text("old table, with a note by hand")
+    assert rewrite(path) == [path, tmp_path / "study.html"]
+    assert (tmp_path / "study.md").read_text() == "old table, with a note by hand"
 
 
 def test_a_study_summary_from_the_store_regenerates_to_itself(tmp_path):

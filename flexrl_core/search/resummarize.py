@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from flexrl_core.search.runner import rewrite_search
-from flexrl_core.studies.analysis import NotRegenerableError
+from flexrl_core.studies.resummarize import rewrite_each
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -30,20 +30,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="rewrite search summaries (and their .md/.html) by today's statistics",
     )
     p.add_argument("summaries", nargs="+", type=Path, metavar="FILE.json")
-    args = p.parse_args(argv)
-    failed = 0
-    for path in args.summaries:
-        try:
-            written = rewrite_search(path)
-        except NotRegenerableError as exc:
-            print(f"{path}: not rewritten: {exc}", file=sys.stderr)
-            failed += 1
-            continue
-        print(f"{path}: rewritten ({', '.join(map(str, written))})")
-        md = path.with_suffix(".md")
-        if md.exists() and md not in written:
-            print(f"{md}: kept: it holds words added by hand; redraw it by hand", file=sys.stderr)
-    return 1 if failed else 0
+    return rewrite_each(p.parse_args(argv).summaries, rewrite_search)
 
 
 if __name__ == "__main__":

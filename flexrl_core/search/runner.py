@@ -20,7 +20,6 @@ run again, and the study runner resumes the held-out study.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections.abc import Callable
@@ -53,6 +52,7 @@ from flexrl_core.search.trial import (
 from flexrl_core.store import RunStore, UnknownRunError
 from flexrl_core.studies.analysis import resummarize
 from flexrl_core.studies.records import versions, write_json_atomic
+from flexrl_core.studies.resummarize import rewrite_with
 from flexrl_core.studies.runner import StudyRunner
 
 SEARCH_FILE, SUMMARY_FILE, REPORT_FILE = "search.json", "summary.json", "report.html"
@@ -433,26 +433,15 @@ def resummarize_search(summary: dict[str, Any]) -> dict[str, Any]:
     heldout = resummarize(summary["heldout"]["summary"])
     out = {**summary, "heldout": {**summary["heldout"], **_heldout_numbers(heldout)}}
     out["stats_version"] = heldout.get("stats_version")
-    out["resummarized"] = {"at": time.time(), "versions": versions()}
+    out["resummarized"] = {"at": time.time(), "from_stats_version": summary.get("stats_version")}
     return out
 
 
 def rewrite_search(path: str | Path) -> list[Path]:
     """Rewrite a committed search summary by :func:`resummarize_search`, with its ``.md``
-    and ``.html`` siblings where they exist; the files written. A ``.md`` that is not
-    what ``render_markdown`` draws from the old summary holds words added by hand
-    (docs/beyond/search-reacher.md has a note): it is kept, and not in the list."""
-    path = Path(path)
-    old = json.loads(path.read_text(encoding="utf-8"))
-    summary = resummarize_search(old)
-    write_json_atomic(path, summary)
-    written = [path]
-    md, page = path.with_suffix(".md"), path.with_suffix(".html")
-    if md.exists() and md.read_text(encoding="utf-8") == render_markdown(old):
-        written.append(write_markdown(summary, md))
-    if page.exists():
-        written.append(write_report(summary, page))
-    return written
+    and ``.html`` siblings where they exist (``studies.resummarize.rewrite_with``: a
+    ``.md`` with words added by hand is kept); the files written."""
+    return rewrite_with(path, resummarize_search, render_markdown, write_report)
 
 
 def run_search(

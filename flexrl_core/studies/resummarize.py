@@ -9,8 +9,10 @@ evaluations (``per_seed``, stored from stats version 2 on)::
 
 rewrites FILE.json by ``analysis.resummarize`` and, where they exist beside it, FILE.md
 (``report.render_markdown``) and FILE.html (``report.render_report``): both are drawn from
-the summary alone. A summary without per-seed curves (stats version 1) is left untouched
-and named, with exit status 1: move it to an ``archive/`` folder (docs/*/archive/README.md).
+the summary alone. A FILE.md with words added by hand (not what the renderer draws from the
+old summary) is kept and named. A summary without per-seed curves (stats version 1) is
+left untouched and named, with exit status 1: move it to an ``archive/`` folder
+(docs/*/archive/README.md).
 
 ``--finals`` writes nothing: it prints what today's rules say of the claims that need only
 each variant's final return per seed (``greater`` and ``similar``, when both variants end
@@ -24,7 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -54,22 +56,54 @@ def study_summaries(folder: str | Path) -> list[Path]:
     return out
 
 
-def rewrite(path: str | Path) -> list[Path]:
-    """Resummarize the summary at ``path`` and rewrite it, with its ``.md`` and ``.html``
-    siblings where they exist; returns the files written. Raises
-    ``analysis.NotRegenerableError`` (writing nothing) for a summary without per-seed data."""
+def rewrite_with(
+    path: str | Path,
+    resummarize_fn: Callable[[dict[str, Any]], dict[str, Any]],
+    render_md: Callable[[dict[str, Any]], str],
+    write_html: Callable[[dict[str, Any], Path], Path],
+) -> list[Path]:
+    """Rewrite the summary at ``path`` by ``resummarize_fn``, with its ``.md`` and ``.html``
+    siblings where they exist; returns the files written (a study's summary here, a
+    search's in ``search.runner.rewrite_search``). A ``.md`` that is not what ``render_md``
+    draws from the old summary holds words added by hand (docs/beyond/search-reacher.md
+    has a note): it is kept, and not in the list. Raises ``analysis.NotRegenerableError``
+    (writing nothing) for a summary without per-seed data."""
     path = Path(path)
-    summary = resummarize(json.loads(path.read_text(encoding="utf-8")))
+    old = json.loads(path.read_text(encoding="utf-8"))
+    summary = resummarize_fn(old)
     summary["resummarized"]["versions"] = versions()
     write_json_atomic(path, summary)
     written = [path]
     md, page = path.with_suffix(".md"), path.with_suffix(".html")
-    if md.exists():
-        md.write_text(render_markdown(summary), encoding="utf-8")
+    if md.exists() and md.read_text(encoding="utf-8") == render_md(old):
+        md.write_text(render_md(summary), encoding="utf-8")
         written.append(md)
     if page.exists():
-        written.append(write_report(summary, page))
+        written.append(write_html(summary, page))
     return written
+
+
+def rewrite(path: str | Path) -> list[Path]:
+    """A study summary rewritten by today's statistics (:func:`rewrite_with`)."""
+    return rewrite_with(path, resummarize, render_markdown, write_report)
+
+
+def rewrite_each(paths: Sequence[Path], rewrite_fn: Callable[[Path], list[Path]]) -> int:
+    """The command's loop, for study and search summaries alike: each file rewritten, or
+    named when it cannot be; a hand-written ``.md`` named as kept. The exit status."""
+    failed = 0
+    for path in paths:
+        try:
+            written = rewrite_fn(path)
+        except NotRegenerableError as exc:
+            print(f"{path}: not regenerated: {exc}", file=sys.stderr)
+            failed += 1
+            continue
+        print(f"{path}: rewritten ({', '.join(str(w) for w in written)})")
+        md = path.with_suffix(".md")
+        if md.exists() and md not in written:
+            print(f"{md}: kept: it holds words added by hand; redraw it by hand", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _final_curves(variant: dict[str, Any]) -> CurveData:
@@ -169,19 +203,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="write nothing; print today's verdicts of the claims on final returns alone",
     )
     args = p.parse_args(argv)
-    failed = 0
-    for path in args.summaries:
-        if args.finals:
+    if args.finals:
+        for path in args.summaries:
             print("\n".join(_finals_report(path)))
-            continue
-        try:
-            written = rewrite(path)
-        except NotRegenerableError as exc:
-            print(f"{path}: not regenerated: {exc}", file=sys.stderr)
-            failed += 1
-            continue
-        print(f"{path}: rewritten ({', '.join(str(w) for w in written)})")
-    return 1 if failed else 0
+        return 0
+    return rewrite_each(args.summaries, rewrite)
 
 
 if __name__ == "__main__":
