@@ -32,8 +32,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from flexrl_core.mixed import HalfWeights, bf16_autocast_on, copied
-
 # Final-layer init range: DDPG (Lillicrap et al. 2016, §7), which the thesis builds on;
 # the thesis itself gives no initialisation (its Table 4 lists only the activation).
 OUTPUT_INIT = 3e-3
@@ -51,9 +49,6 @@ class ColumnMLP(nn.Module):
     # buffers (register_buffer), typed here: nn.Module.__getattr__ says Tensor | Module
     connect: Tensor
     zero_init: Tensor
-    # precision = "bf16": the bf16 copies of the weights its matmuls read inside a bf16
-    # autocast region (flexrl_core/mixed.py); set by DDPGLearners, None otherwise
-    half: HalfWeights | None = None
 
     def __init__(
         self,
@@ -162,34 +157,22 @@ class ColumnMLP(nn.Module):
         h = x.unsqueeze(1).expand(P, self.C, B, x.shape[2])
         layers = self._layers()
         last = len(layers) - 1
-        half = self.half if self.half is not None and bf16_autocast_on(x.device.type) else None
         for i, (w, b) in enumerate(layers):
-            copies = None
-            if half is not None and w.shape[-1] != 1:
-                copies = half.of(w), half.of(b)
             if i == 0 and self._structural:
                 w = w * self.connect
-                if copies is not None:  # round(w)·c = round(w·c) for c in {0, 1}
-                    copies = copies[0] * self.connect.to(copies[0].dtype), copies[1]
             slope = None if i == last else self.slope
             if self.lateral and i > 0:
-                z = _affine(h, w, b, copies=copies)
+                z = _affine(h, w, b)
                 lat = self.laterals[i - 1] * getattr(self, f"lateral_mask{i - 1}")
                 flat = h.permute(0, 2, 1, 3).reshape(P, B, -1)  # (P, B, C*H)
                 z = z + torch.bmm(flat, lat).view(P, B, self.C, -1).permute(0, 2, 1, 3)
                 h = z if slope is None else F.leaky_relu(z, slope, inplace=True)
             else:
-                h = _affine(h, w, b, slope, copies)  # (P, C, B, out)
+                h = _affine(h, w, b, slope)  # (P, C, B, out)
         return h
 
 
-def _affine(
-    h: Tensor,
-    w: Tensor,
-    b: Tensor,
-    slope: float | None = None,
-    copies: tuple[Tensor, Tensor] | None = None,
-) -> Tensor:
+def _affine(h: Tensor, w: Tensor, b: Tensor, slope: float | None = None) -> Tensor:
     """(P, C, B, in) @ (P, C, in, out) + (P, C, 1, out), then leaky ReLU unless ``slope``
     is None (thesis eq. 8-6 with a column axis).
 
@@ -201,20 +184,12 @@ def _affine(
     A layer with one output (every critic's last layer, and the actor's when each column
     drives one action) is a batched dot product instead, in float32 even under bf16
     autocast: BLAS's batched GEMM with N = 1 runs at ~2 GFLOP/s here, a ~200 µs call for
-    0.4 MFLOP, in the forward and twice more in the backward.
-
-    ``copies``: bf16 copies of ``w`` and ``b`` (precision = "bf16", flexrl_core/mixed.py),
-    read instead of casting ``w`` and ``b`` again at this use."""
+    0.4 MFLOP, in the forward and twice more in the backward."""
     P, C, B, n_in = h.shape
     out: Tensor
     if w.shape[-1] == 1:
         with torch.autocast(h.device.type, enabled=False):
             out = torch.linalg.vecdot(h.float(), w.transpose(-1, -2)).unsqueeze(-1) + b
-    elif copies is not None:
-        w16, b16 = copied(w, copies[0]), copied(b, copies[1])
-        out = torch.baddbmm(
-            b16.reshape(P * C, 1, -1), h.reshape(P * C, B, n_in), w16.reshape(P * C, n_in, -1)
-        )
     else:
         out = torch.baddbmm(
             b.reshape(P * C, 1, -1), h.reshape(P * C, B, n_in), w.reshape(P * C, n_in, -1)

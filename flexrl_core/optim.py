@@ -25,8 +25,6 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from flexrl_core.mixed import HalfWeights
-
 BETAS = (0.9, 0.999)
 EPS = 1e-8
 
@@ -180,17 +178,10 @@ class FusedAdam(_Adam):
     fused = True
 
     def __init__(
-        self,
-        params: Iterable[Tensor],
-        lr: float,
-        segments: list[slice] | None = None,
-        half: HalfWeights | None = None,
+        self, params: Iterable[Tensor], lr: float, segments: list[slice] | None = None
     ) -> None:
-        """``half``: bf16 copies of the parameters (precision = "bf16"), written by every
-        step for the parameters it stepped, so that the next bf16 matmul casts nothing."""
         super().__init__(params, lr)
         self.segments = segments
-        self.half = half
         # a segment's step count, for every parameter and segment after the first (whose
         # count is the state's own "step", so that state_dict() holds it)
         self._segment_steps: dict[Tensor, list[Tensor]] = {}
@@ -233,12 +224,6 @@ class FusedAdam(_Adam):
             amsgrad=False, lr=self.lr, beta1=BETAS[0], beta2=BETAS[1], weight_decay=0.0,
             eps=EPS, maximize=False, grad_scale=None, found_inf=None,
         )  # fmt: skip
-
-    @torch.no_grad()
-    def step(self) -> None:
-        super().step()
-        if self.half is not None:
-            self.half.write([p for p in self.params if p.grad is not None])
 
 
 class Adam(_Adam):

@@ -22,7 +22,6 @@ from torch import Tensor
 from flexrl_core.agents.base import learner_seed, resolve_device
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.curriculum import Curriculum
-from flexrl_core.mixed import HalfWeights
 from flexrl_core.nets import Actor, Critic
 from flexrl_core.optim import FusedAdam
 from flexrl_core.replay import Batch
@@ -131,20 +130,10 @@ class DDPGLearners:
         self._actor_target_params: list[Tensor] = list(self.actor_target.parameters())
         self._critic_target_params: list[Tensor] = list(self.critic_target.parameters())
         # No weight decay anywhere: it would move the zero weights of closed inputs.
-        # bf16: one bf16 copy of each weight, written by the step that changes it (the
-        # optimisers', the target update's), read by the matmuls instead of a cast at each
-        # use (flexrl_core/mixed.py: the same bits as autocast alone, fewer casts)
-        self.half = HalfWeights() if self._bf16 else None
-        for net in (self.actor, self.critic, self.actor_target, self.critic_target):
-            net.net.half = self.half
         # Adam's elementwise maths in one fused kernel (it was ~40% of an update as a loop),
         # called without torch.optim's import of torch._dynamo (flexrl_core/optim.py)
-        self.actor_opt = FusedAdam(
-            self._actor_params, lr=config.actor_lr, segments=segments, half=self.half
-        )
-        self.critic_opt = FusedAdam(
-            self._critic_params, lr=config.critic_lr, segments=segments, half=self.half
-        )
+        self.actor_opt = FusedAdam(self._actor_params, lr=config.actor_lr, segments=segments)
+        self.critic_opt = FusedAdam(self._critic_params, lr=config.critic_lr, segments=segments)
         # target tracking per run's rows too (segments), for the same reason as Adam's
         cut = segments or [slice(None)]
         self._track = [
@@ -296,10 +285,6 @@ class DDPGLearners:
             else:  # θ' ← τ θ + (1 − τ) θ' (thesis Alg. 2)
                 for targets, params in self._track:
                     torch._foreach_lerp_(targets, params, self.tau)
-            if self.half is not None:
-                self.half.write(
-                    self._actor_target_params + self._critic_target_params, changed=False
-                )
         return UpdateMetrics(critic_loss.detach(), actor_loss.detach())
 
     def _mixed(self) -> torch.autocast:
