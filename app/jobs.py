@@ -184,6 +184,14 @@ class JobManager:
                 self._queue.remove(run.id)
                 del self._jobs[run.id]
                 self._changed.notify_all()
+        if job is None and run.status == "queued" and run.study is not None:
+            # its study trains it when its turn comes, cancelled or not: the study is what
+            # stops (a cancel here would not last)
+            raise JobConflictError(
+                f"run {run.id} is waiting its turn in {run.study}, which trains it; stop "
+                "the study instead (its Cancel on the Studies page, or Ctrl-C where "
+                "`flexrl study` or `flexrl search` runs)"
+            )
         if job is not None or run.status == "queued":  # ours, or stranded by a crash
             self.store.set_status(run.id, "cancelled", "cancelled before it started")
             return "dequeued"

@@ -250,6 +250,10 @@ def test_a_studys_queued_runs_are_neither_adopted_nor_resumed_by_the_server(tmp_
                 jobs.resume(run)
             assert jobs.state(run_id) is None
             assert run_out(run, jobs.store, jobs).resumable is False  # no Resume button
+        # nor is its cancel the server's: the study would train the run anyway
+        with pytest.raises(JobConflictError, match="waiting its turn in fig7-medium-x"):
+            jobs.cancel(jobs.store.get_run(member.id))
+        assert jobs.store.get_run(member.id).status == "queued"
         assert jobs.store.get_run(killed.id).status == "interrupted"  # untouched
         other = jobs.store.get_run(stranded.id)
         assert other.status == "finished"
