@@ -447,6 +447,10 @@ def test_cli_study_json_and_report_open_offline(tmp_path):
     html = Path(out["report"]).read_text()
     assert "<script src=" not in html.replace('src=""', "")
     assert "the larger critic learning rate ends higher" in html
+    # what it cost (issue 24 §5), with the precision it trained in
+    steps = summary["cost"]["experiment_steps"]
+    assert steps > 0 and f"{steps:,} experiment-steps" in html
+    assert "Matmul precision: fp32 in every variant" in html
     # rewrite it elsewhere, then open it from disk in chromium with no network
     again = tmp_path / "again.html"
     p = _cli("report", out["study_id"], "--out", str(again), "--data", str(data))

@@ -378,6 +378,41 @@ def _config_section(summary: dict[str, Any]) -> str:
     )
 
 
+def _cost_section(summary: dict[str, Any]) -> str:
+    """What the study cost (issue 24 §5: ``summary["cost"]``, written by the runner) and in
+    which matmul precision each variant trained."""
+    precisions: dict[str, list[str]] = {}
+    for name, cfg in summary.get("configs", {}).items():
+        precisions.setdefault(str(cfg.get("precision", "fp32")), []).append(name)
+    if len(precisions) == 1:
+        (only,) = precisions
+        precision = f"{only} in every variant"
+    else:
+        precision = "; ".join(f"{p}: {', '.join(names)}" for p, names in precisions.items())
+    cost = summary.get("cost") or {}
+    if not cost:
+        return f'<p class="note">Matmul precision: {html.escape(precision)}.</p>'
+    parts = [f"{cost.get('experiment_steps', 0):,} experiment-steps"]
+    if cost.get("flops"):
+        parts.append(f"{cost['flops'] / 1e12:,.0f} TFLOP of matmuls")
+    parts.append(f"wall {_fmt_wall(cost.get('wall_s') or 0.0)}")
+    if cost.get("cpu_s") is not None:
+        parts.append(f"CPU {_fmt_wall(cost['cpu_s'])}")
+    cpu = html.escape(str(cost.get("cpu", "?")))
+    features = ", ".join(cost.get("cpu_features") or []) or "no AVX-512 or AMX"
+    share = ""
+    if cost.get("share_of_sgemm") is not None:
+        share = (
+            f" The training ran at {100 * cost['share_of_sgemm']:.0f}% of a float32 GEMM's "
+            f"rate on this CPU ({cost.get('sgemm_gflops', 0):.0f} GFLOP/s)."
+        )
+    return (
+        f"<p>{html.escape(', '.join(parts))}, on {cpu} ({html.escape(features)}).{share} "
+        f"Matmul precision: {html.escape(precision)}.</p>"
+        f'<p class="note">{html.escape(str(cost.get("note", "")))}</p>'
+    )
+
+
 def _fmt_wall(seconds: float) -> str:
     s = int(seconds)
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
@@ -446,6 +481,8 @@ written {when}</div>
 the 95% CIs lie (flexrl_core/studies/verdicts.py states each rule); "pending" while a run
 the claim needs has not finished. {html.escape(_evaluation_text(summary))}
 {html.escape(_reuse_text(summary))}</p>
+<h2>Cost</h2>
+{_cost_section(summary)}
 <h2>Config</h2>
 {_config_section(summary)}
 <h2>Versions</h2>
