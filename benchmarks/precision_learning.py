@@ -3,9 +3,18 @@
 Normal DDPG at Table 4's settings (the ExperimentConfig defaults) on the ``cartpole`` task,
 ``--episodes`` episodes of 1000 steps, evaluated every ``--eval-interval`` episodes from 10
 random starts; the same seeds for both precisions. Writes the two evaluation curves (mean
-and standard deviation over experiments of each experiment's mean return) to ``--out``.
+and standard deviation over experiments of each experiment's mean return, and every
+experiment's return) to ``--out``, with the verdict of issue 24 §4 once both are there.
 
-    nice -n 19 .venv/bin/python benchmarks/precision_learning.py --episodes 100 --experiments 3
+The verdict (:func:`parity`): bf16 may stand in for fp32 where the 95 % Welch interval of
+(bf16's mean final return - fp32's) lies inside ±10 % of fp32's mean. The final return is
+each experiment's last evaluation. Welch's interval, not a paired one, because one seed's
+two runs part ways at the first rounding that differs (the paired interval is reported
+beside it). Decided before the 30-seed run was looked at.
+
+    nice -n 19 .venv/bin/python benchmarks/precision_learning.py --episodes 100 --experiments 30
+    # each precision in a process of its own, then:
+    .venv/bin/python benchmarks/precision_learning.py --merge fp32.json bf16.json --out F.json
 """
 
 from __future__ import annotations
@@ -18,7 +27,59 @@ from pathlib import Path
 import numpy as np
 
 from flexrl_core.config import ExperimentConfig
+from flexrl_core.resources import cpu_flags, cpu_model
 from flexrl_core.runs import train
+from flexrl_core.studies.stats import mean_ci, welch_ci
+
+MARGIN = 0.10  # issue 24 §4: within ±10 % of the fp32 mean
+
+
+def parity(fp32: list[float], bf16: list[float], margin: float = MARGIN) -> dict:
+    """Issue 24 §4's test on the experiments' final returns: ``within`` where the 95 %
+    Welch interval of mean(bf16) - mean(fp32) lies inside ±margin·mean(fp32); ``outside``
+    where it lies wholly beyond one end; ``inconclusive`` otherwise."""
+    a, b = np.asarray(bf16, dtype=float), np.asarray(fp32, dtype=float)
+    if len(a) < 2 or len(b) < 2:
+        raise ValueError("parity needs at least 2 experiments of each precision")
+    point, low, high = (float(v) for v in welch_ci(a, b))
+    bound = margin * float(b.mean())
+    if -bound <= low and high <= bound:
+        verdict = "within"
+    elif low > bound or high < -bound:
+        verdict = "outside"
+    else:
+        verdict = "inconclusive"
+    out = {
+        "experiments": {"fp32": len(b), "bf16": len(a)},
+        "fp32_mean": float(b.mean()),
+        "bf16_mean": float(a.mean()),
+        "fp32_ci": [float(v) for v in mean_ci(b)[1:]],
+        "bf16_ci": [float(v) for v in mean_ci(a)[1:]],
+        "difference": point,
+        "difference_ci": [low, high],
+        "margin": [-bound, bound],
+        "verdict": verdict,
+        "interval": "Welch's t, 95 %",
+    }
+    if len(a) == len(b):  # the same seeds: the paired interval, for reference
+        out["paired_difference_ci"] = [float(v) for v in mean_ci(a - b)[1:]]
+    return out
+
+
+def merge(files: list[Path]) -> dict:
+    """One result from one file per precision (or several), with the verdict."""
+    out: dict = {"task": "cartpole", "curves": {}}
+    for f in files:
+        part = json.loads(f.read_text())
+        out["task"] = part.get("task", out["task"])
+        out["curves"].update(part["curves"])
+        if "machine" in part:
+            out["machine"] = part["machine"]
+    finals = {p: c["curve"][-1]["returns"] for p, c in out["curves"].items()}
+    out["experiments"] = max(len(v) for v in finals.values())
+    if {"fp32", "bf16"} <= finals.keys():
+        out["parity"] = parity(finals["fp32"], finals["bf16"])
+    return out
 
 
 def main() -> None:
@@ -31,8 +92,30 @@ def main() -> None:
     parser.add_argument(
         "--out", type=Path, default=Path(__file__).parent / "results" / "precision.json"
     )
+    parser.add_argument(
+        "--merge", nargs="+", type=Path, help="only combine these result files into --out"
+    )
+    parser.add_argument(
+        "--measured-here",
+        action="store_true",
+        help="with --merge: the files were measured on this machine (its CPU is recorded)",
+    )
     args = parser.parse_args()
+    machine = {
+        "cpu": cpu_model(),
+        "bf16_flags": sorted(f for f in cpu_flags() if "bf16" in f or f.startswith("amx")),
+    }
+    if args.merge:
+        out = merge(args.merge)
+        if args.measured_here:
+            out["machine"] = machine
+        args.out.write_text(json.dumps(out, indent=2) + "\n")
+        if "parity" in out:
+            print(json.dumps(out["parity"], indent=2))
+        print(f"wrote {args.out}")
+        return
     out: dict = {"task": "cartpole", "experiments": args.experiments, "curves": {}}
+    out["machine"] = machine
     for precision in args.precisions.split(","):
         config = ExperimentConfig(
             task="cartpole",
@@ -64,6 +147,9 @@ def main() -> None:
         out["curves"][precision] = {"seconds": seconds, "status": result.status, "curve": curve}
         last = curve[-1]
         print(f"{precision}: {last['mean']:.0f} ± {last['std']:.0f} at {last['steps']} steps")
+        if {"fp32", "bf16"} <= out["curves"].keys():
+            finals = {p: c["curve"][-1]["returns"] for p, c in out["curves"].items()}
+            out["parity"] = parity(finals["fp32"], finals["bf16"])
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")

@@ -161,3 +161,31 @@ def test_bf16_ddpg_learns_pendulum_swing_up():
     if not native:
         pytest.skip(f"flexrl refuses bf16 here ({found}); it learns where it runs natively")
     assert_swings_up(SWING_UP.with_overrides(precision="bf16"))
+
+
+def _parity():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "precision_learning.py"
+    spec = importlib.util.spec_from_file_location("precision_learning", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.parity
+
+
+def test_precision_parity_verdict():
+    """Issue 24 §4's rule: bf16 stands in for fp32 only where the Welch interval of the
+    final-return difference lies inside ±10 % of the fp32 mean."""
+    parity = _parity()
+    rng = np.random.default_rng(0)
+    fp32 = 700 + 20 * rng.standard_normal(30)
+    close = parity(fp32, fp32 + 5 + 20 * rng.standard_normal(30))
+    assert close["verdict"] == "within"
+    assert close["margin"] == pytest.approx([-0.1 * fp32.mean(), 0.1 * fp32.mean()])
+    assert close["margin"][0] < close["difference_ci"][0] < close["difference_ci"][1]
+    assert parity(fp32, fp32 - 200 + 20 * rng.standard_normal(30))["verdict"] == "outside"
+    noisy = parity(fp32[:3], fp32[:3] - 80 + 150 * rng.standard_normal(3))  # 3 seeds
+    assert noisy["verdict"] == "inconclusive"
+    with pytest.raises(ValueError, match="at least 2"):
+        parity([700.0], [690.0, 710.0])
