@@ -43,7 +43,11 @@ made the update slower (53-57 ms against 30 ms eager, CPU time); oneDNN's
 here (it ran oneDNN's fp32 kernel) but would silently switch to bf16 on AMX machines;
 larger malloc mmap/trim thresholds (the update page-faults only ~6 times); batching the
 evaluation further (``mujoco.rollout``): evaluation is already one policy call per step for
-all E x eval_starts instances and ~8% of a whole run.
+all E x eval_starts instances and ~8% of a whole run. Tried on 20 December 2026 (same CPU,
+quiet): bf16 copies of the weights written by the optimiser and the target update and read
+by the matmuls in place of autocast's casts (issue 24 §4; bit for bit autocast's update):
+0.91x (26.1 against 23.8 ms at E = 15), the casts moved rather than saved (commit 085366e,
+reverted).
 
     .venv/bin/python benchmarks/throughput.py [--steps 300] [--threads 1] [--repeats 3]
 """
