@@ -211,8 +211,11 @@ def test_a_failing_run_is_failed_and_raised_after_the_others_end(tmp_path, monke
     with pytest.raises(RuntimeError, match="a bug in the trainer"):
         train_together(list(group.values()), data_dir=tmp_path)
     with RunStore(tmp_path) as store:
-        runs = sorted(store.list_runs(), key=lambda r: r.created_at)
-        assert [r.status for r in runs] == ["finished", "failed"]
+        # by config, not by creation time: two runs created within one clock tick sort
+        # either way (this once failed so under a loaded machine)
+        doomed_config = doomed.model_dump(mode="json")
+        statuses = sorted((r.config == doomed_config, r.status) for r in store.list_runs())
+        assert statuses == [(False, "finished"), (True, "failed")]
 
 
 def test_configs_that_cannot_share_are_refused_by_name():
