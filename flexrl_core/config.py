@@ -172,7 +172,9 @@ class ExperimentConfig(BaseModel):
     """Matmul precision of the DDPG updates. ``bf16``: forward and backward matmuls in
     bfloat16 (faster on CPUs with AVX-512 BF16 or AMX, and on GPUs), with float32 weights,
     gradients, Adam moments and losses; acting and evaluation stay float32. Not in the
-    thesis, which trained in float32."""
+    thesis, which trained in float32. It learns as fp32 does (30 seeds of cartpole
+    swing-up, docs/benchmarks/precision.json) but is not the default where the CPU has it:
+    a study must resume on whichever machine comes next (README, Precision)."""
 
     # -- beyond the thesis (issue 15: its recommendations, Part I §9 and ch. 11) ----------
     # Every default below is the thesis's flexible DDPG exactly; ``methods.py`` says how
