@@ -29,40 +29,47 @@ import numpy as np
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.resources import cpu_flags, cpu_model
 from flexrl_core.runs import train
-from flexrl_core.studies.stats import mean_ci, welch_ci
+from flexrl_core.studies.stats import difference_ci, interval_estimate, mean
+from flexrl_core.studies.verdicts import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, equivalence
 
 MARGIN = 0.10  # issue 24 §4: within ±10 % of the fp32 mean
 
 
 def parity(fp32: list[float], bf16: list[float], margin: float = MARGIN) -> dict:
-    """Issue 24 §4's test on the experiments' final returns: ``within`` where the 95 %
-    Welch interval of mean(bf16) - mean(fp32) lies inside ±margin·mean(fp32); ``outside``
-    where it lies wholly beyond one end; ``inconclusive`` otherwise."""
+    """Issue 24 §4's test on the experiments' final returns, the studies' ``similar`` rule
+    (``verdicts.equivalence``) with m = margin·mean(fp32): ``within`` where the 95 % Welch
+    interval of mean(bf16) - mean(fp32) lies inside ±m; ``outside`` where it lies wholly
+    beyond one end; ``inconclusive`` otherwise."""
     a, b = np.asarray(bf16, dtype=float), np.asarray(fp32, dtype=float)
     if len(a) < 2 or len(b) < 2:
         raise ValueError("parity needs at least 2 experiments of each precision")
-    point, low, high = (float(v) for v in welch_ci(a, b))
+    d = difference_ci(a, b)  # Welch's t for the mean
     bound = margin * float(b.mean())
-    if -bound <= low and high <= bound:
-        verdict = "within"
-    elif low > bound or high < -bound:
-        verdict = "outside"
-    else:
-        verdict = "inconclusive"
+    words = {REPRODUCED: "within", NOT_REPRODUCED: "outside", INCONCLUSIVE: "inconclusive"}
+    ia, ib = interval_estimate(a, mean), interval_estimate(b, mean)
     out = {
         "experiments": {"fp32": len(b), "bf16": len(a)},
-        "fp32_mean": float(b.mean()),
-        "bf16_mean": float(a.mean()),
-        "fp32_ci": [float(v) for v in mean_ci(b)[1:]],
-        "bf16_ci": [float(v) for v in mean_ci(a)[1:]],
-        "difference": point,
-        "difference_ci": [low, high],
+        "fp32_mean": ib.point,
+        "bf16_mean": ia.point,
+        "fp32_ci": [ib.low, ib.high],
+        "bf16_ci": [ia.low, ia.high],
+        "difference": d.point,
+        "difference_ci": [d.low, d.high],
         "margin": [-bound, bound],
-        "verdict": verdict,
+        "verdict": words[equivalence(d, bound)],
         "interval": "Welch's t, 95 %",
     }
     if len(a) == len(b):  # the same seeds: the paired interval, for reference
-        out["paired_difference_ci"] = [float(v) for v in mean_ci(a - b)[1:]]
+        paired = interval_estimate(a - b, mean)
+        out["paired_difference_ci"] = [paired.low, paired.high]
+    return out
+
+
+def with_parity(out: dict) -> dict:
+    """``out`` with its verdict, once it holds both precisions' curves."""
+    finals = {p: c["curve"][-1]["returns"] for p, c in out["curves"].items()}
+    if {"fp32", "bf16"} <= finals.keys():
+        out["parity"] = parity(finals["fp32"], finals["bf16"])
     return out
 
 
@@ -75,11 +82,8 @@ def merge(files: list[Path]) -> dict:
         out["curves"].update(part["curves"])
         if "machine" in part:
             out["machine"] = part["machine"]
-    finals = {p: c["curve"][-1]["returns"] for p, c in out["curves"].items()}
-    out["experiments"] = max(len(v) for v in finals.values())
-    if {"fp32", "bf16"} <= finals.keys():
-        out["parity"] = parity(finals["fp32"], finals["bf16"])
-    return out
+    out["experiments"] = max(len(c["curve"][-1]["returns"]) for c in out["curves"].values())
+    return with_parity(out)
 
 
 def main() -> None:
@@ -147,9 +151,7 @@ def main() -> None:
         out["curves"][precision] = {"seconds": seconds, "status": result.status, "curve": curve}
         last = curve[-1]
         print(f"{precision}: {last['mean']:.0f} ± {last['std']:.0f} at {last['steps']} steps")
-        if {"fp32", "bf16"} <= out["curves"].keys():
-            finals = {p: c["curve"][-1]["returns"] for p, c in out["curves"].items()}
-            out["parity"] = parity(finals["fp32"], finals["bf16"])
+        with_parity(out)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")

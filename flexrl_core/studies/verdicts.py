@@ -128,6 +128,17 @@ def _fmt(i: Interval) -> str:
     return f"{num(i.point)} [{num(i.low)}, {num(i.high)}]"
 
 
+def equivalence(d: Interval, m: float) -> str:
+    """The ``similar`` rule: the CI of a difference inside [-m, m] -> reproduced, wholly
+    beyond one end -> not reproduced, else inconclusive (also bf16's learning parity,
+    benchmarks/precision_learning.py)."""
+    if -m <= d.low and d.high <= m:
+        return REPRODUCED
+    if d.low > m or d.high < -m:
+        return NOT_REPRODUCED
+    return INCONCLUSIVE
+
+
 def _ordered(d: Interval, threshold: float = 0.0) -> str:
     if d.low > threshold:
         return REPRODUCED
@@ -186,12 +197,7 @@ def _judge(
             m = margin * max(abs(ia.point), abs(ib.point))
             numbers["margin"] = m
             text += f"; equivalence margin ±{num(m)} ({margin:.0%} of the larger mean)"
-            if -m <= d.low and d.high <= m:
-                verdict = REPRODUCED
-            elif d.low > m or d.high < -m:
-                verdict = NOT_REPRODUCED
-            else:
-                verdict = INCONCLUSIVE
+            verdict = equivalence(d, m)
         else:
             verdict = _ordered(d)
         return {"verdict": verdict, "evidence": text, "numbers": numbers}

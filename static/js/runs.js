@@ -93,11 +93,11 @@ export function renderRuns() {
     parts.error.hidden = !run.error;
     const active = run.status === "running" || run.status === "queued";
     const foreign = active && run.job === null && run.status === "running";
-    const studys = active && run.job === null && run.status === "queued" && run.study;
+    const inStudy = active && run.job === null && run.status === "queued" && run.study;
     parts.cancel.hidden = !active;
-    parts.cancel.disabled = foreign || Boolean(studys);
+    parts.cancel.disabled = foreign || Boolean(inStudy);
     parts.cancel.title = foreign ? `trained by another process (pid ${run.pid}); stop it there`
-      : studys ? `waiting its turn in ${run.study}; stop the study instead`
+      : inStudy ? `waiting its turn in ${run.study}; stop the study instead`
       : "stop at the next episode boundary";
     parts.resume.hidden = !run.resumable;
     parts.resume.title = "continue from the newest checkpoint, bit for bit (its replay memory and generators are in it)";
