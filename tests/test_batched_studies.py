@@ -42,7 +42,9 @@ episode_steps = {steps}
 
 def _noise_study(tmp_path):
     path = tmp_path / "noise.toml"
-    path.write_text(NOISE_STUDY.format(episodes=5, steps=40))
+    # 8 episodes: the Ctrl-C test must find the study still training after its first one
+    # (at 5, a quiet AVX-512 machine finished it before the signal arrived)
+    path.write_text(NOISE_STUDY.format(episodes=8, steps=40))
     return path
 
 
@@ -114,7 +116,7 @@ def test_ctrl_c_leaves_a_batched_study_resumable_to_the_same_numbers(tmp_path, u
         if not (data / "flexrl.db").exists():
             return False
         with RunStore(data) as store:
-            return any(r.episodes_done >= 2 for r in store.list_runs())
+            return any(r.episodes_done >= 1 for r in store.list_runs())
 
     try:
         wait_for(an_episode_stored, timeout=120)
