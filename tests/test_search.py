@@ -10,6 +10,7 @@ import contextlib
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -319,7 +320,10 @@ def test_a_sigkilled_search_driver_resumes_where_it_stopped(local_ray, tmp_path)
     what the command runs; here on the test's Ray, with the three tiny held-out runs in
     process, to spare two Ray start-ups) restores Tune's experiment: the trials go on from
     their checkpoints, none starts over from episode 0, every trial's numbers equal a plain
-    run of its config, and the held-out study runs to its report."""
+    run of its config, and the held-out study runs to its report. The same again from a
+    copy of the killed search's folder whose Tune experiment state is truncated, as a kill
+    during Tune's write leaves it (seen in the suite): the unfinished trials go on from the
+    store's checkpoints under a new Tune experiment, to the same numbers."""
     # ASHA stops none; 12 episodes leave a wide window to kill in on a fast machine
     path = tiny(tmp_path, episodes=12, steps=10, switch_max=4, grace=14)
     data = tmp_path / "data"
@@ -356,30 +360,61 @@ def test_a_sigkilled_search_driver_resumes_where_it_stopped(local_ray, tmp_path)
             driver.wait()
         driver.stderr.close()
 
-    runner = SearchRunner(load_search(path), "smoke", data, seed=3)
-    assert runner.record["status"] == "running" and runner.record["phase"] == "trials"
-    out = runner.run("auto", heldout_in_process=True)
-    assert out.status == "finished" and (out.folder / "report.html").exists()
-    assert len(runner.record["sessions"]) == 2  # one run of the search across two sessions
-    resumed = 0
-    with RunStore(data) as store:
-        trials = runner.trials()
-        assert len(trials) == 2
-        for t in trials:
-            assert t["run_status"] == "finished" and t["episodes"] == 12
-            starts = [e.data["start_episode"] for e in store.events_after(t["run_id"])
-                      if e.kind == "started"]  # fmt: skip
-            assert starts[0] == 0 and all(s > 0 for s in starts[1:]), starts
-            resumed += len(starts) > 1
-            plain = tmp_path / f"plain-{t['trial']}"
-            train(parse_config(runner.configs[t["trial"]]), data_dir=plain)
-            with RunStore(plain) as p:
-                (ref,) = p.list_runs()
-                theirs = [(m.kind, m.episode, m.experiment, m.value) for m in p.metrics(ref.id)]
-            mine = [(m.kind, m.episode, m.experiment, m.value) for m in store.metrics(t["run_id"])]
-            assert mine == theirs  # exact, across the driver's death
-        assert len(store.list_runs(study=runner.search_id)) == 2  # no trial run twice
-    assert resumed >= 1  # at least one trial was cut and went on from a checkpoint
+    broken = tmp_path / "broken"
+    shutil.copytree(data, broken)
+    (state,) = (broken / "searches").glob("*/ray/*/experiment_state-*.json")
+    state.write_text("")  # what a SIGKILL mid-write left
+    plain: dict[int, list[tuple]] = {}
+    for folder in (data, broken):
+        runner = SearchRunner(load_search(path), "smoke", folder, seed=3)
+        assert runner.record["status"] == "running" and runner.record["phase"] == "trials"
+        out = runner.run("auto", heldout_in_process=True)
+        assert out.status == "finished" and (out.folder / "report.html").exists()
+        assert len(runner.record["sessions"]) == 2  # one run of the search across two sessions
+        resumed = 0
+        with RunStore(folder) as store:
+            trials = runner.trials()
+            assert len(trials) == 2
+            for t in trials:
+                assert t["run_status"] == "finished" and t["episodes"] == 12
+                starts = [e.data["start_episode"] for e in store.events_after(t["run_id"])
+                          if e.kind == "started"]  # fmt: skip
+                assert starts[0] == 0 and all(s > 0 for s in starts[1:]), starts
+                resumed += len(starts) > 1
+                if t["trial"] not in plain:
+                    alone = tmp_path / f"plain-{t['trial']}"
+                    train(parse_config(runner.configs[t["trial"]]), data_dir=alone)
+                    with RunStore(alone) as p:
+                        (ref,) = p.list_runs()
+                        plain[t["trial"]] = [
+                            (m.kind, m.episode, m.experiment, m.value) for m in p.metrics(ref.id)
+                        ]
+                mine = [
+                    (m.kind, m.episode, m.experiment, m.value) for m in store.metrics(t["run_id"])
+                ]
+                assert mine == plain[t["trial"]]  # exact, across the driver's death
+            assert len(store.list_runs(study=runner.search_id)) == 2  # no trial run twice
+        assert resumed >= 1  # at least one trial was cut and went on from a checkpoint
+    assert list((broken / "searches").glob("*/ray/*.unreadable-*"))  # the state kept aside
+
+
+def test_the_budget_counts_the_trials_recorded_before_the_driver_started(tmp_path):
+    """Tune restores its stopper as it was pickled when the search began; a trial that ended
+    before the driver died never reports again. The budget still counts its steps, read
+    from the trials file."""
+    pytest.importorskip("ray")
+    from ray import cloudpickle
+
+    from flexrl_core.search.trial import TRIALS_FILE, make_stopper
+
+    ended = {"run_id": "r0", "stopped": None, "experiment_steps": 900}
+    (tmp_path / TRIALS_FILE).write_text(json.dumps({"0": ended}))
+    stopper = cloudpickle.loads(cloudpickle.dumps(make_stopper(1000, tmp_path)))
+    assert stopper("t1", {"trial": 1, "experiment_steps": 60}) is False
+    assert not stopper.stop_all()  # 960 of 1000
+    stopper("t1", {"trial": 1, "experiment_steps": 100})
+    assert stopper.stop_all()  # 1000: trial 0's 900, which never reported here, counted
+    assert make_stopper(None, tmp_path)("t1", {"trial": 1}) is False
 
 
 def test_search_command_refuses_a_bad_file_with_the_field_named(tmp_path, capsys):

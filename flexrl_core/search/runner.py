@@ -42,12 +42,14 @@ from flexrl_core.search.spec import (
     validate,
 )
 from flexrl_core.search.trial import (
+    ended,
     make_callback,
     make_scheduler,
     make_stopper,
     read_trials,
     search_trial,
     stored_resume_points,
+    tune_state_readable,
 )
 from flexrl_core.store import RunStore, UnknownRunError
 from flexrl_core.studies.analysis import resummarize
@@ -190,6 +192,19 @@ class SearchRunner:
         connect_ray(address)
         storage = (self.folder / "ray").resolve()
         experiment = storage / self.search_id
+        restore = tune.Tuner.can_restore(str(experiment))
+        if restore and not tune_state_readable(experiment):
+            aside = experiment.with_name(f"{experiment.name}.unreadable-{int(time.time())}")
+            experiment.rename(aside)
+            self.log(
+                f"{self.search_id}: Tune's experiment state is unreadable (its driver was "
+                f"killed while writing it), kept as {aside}; the unfinished trials go on from "
+                "the store's checkpoints in a new Tune experiment (ASHA's rungs start empty)"
+            )
+            restore = False
+        pending = self.unended_trials()
+        if not restore and not pending:
+            return
         trainable = tune.with_resources(
             tune.with_parameters(
                 search_trial,
@@ -203,7 +218,7 @@ class SearchRunner:
                 )
             ),
         )
-        if tune.Tuner.can_restore(str(experiment)):
+        if restore:
             self.log(f"{self.search_id}: resuming the Tune experiment in {experiment}")
             tuner = tune.Tuner.restore(
                 str(experiment), trainable, resume_unfinished=True, resume_errored=True
@@ -214,7 +229,7 @@ class SearchRunner:
             self.save()
             tuner = tune.Tuner(
                 trainable,
-                param_space={"trial": tune.grid_search(list(range(len(self.configs))))},
+                param_space={"trial": tune.grid_search(pending)},
                 tune_config=tune.TuneConfig(
                     scheduler=make_scheduler(**asha),
                     max_concurrent_trials=max_concurrent,
@@ -224,7 +239,7 @@ class SearchRunner:
                 run_config=tune.RunConfig(
                     name=self.search_id,
                     storage_path=str(storage),
-                    stop=make_stopper(self.budget),
+                    stop=make_stopper(self.budget, self.folder),
                     failure_config=tune.FailureConfig(max_failures=2),
                     checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
                     callbacks=[
@@ -236,6 +251,18 @@ class SearchRunner:
                 ),
             )
         tuner.fit()
+
+    def unended_trials(self) -> list[int]:
+        """The trials still to train: all of them at first; after a driver died, those the
+        trials file does not record as over (``trial.ended``)."""
+        recorded = read_trials(self.folder)
+        with RunStore(self.data_dir) as store:
+            return [
+                i
+                for i in range(len(self.configs))
+                if (entry := recorded.get(str(i))) is None
+                or not ended(entry, store.get_run(entry["run_id"]).status)
+            ]
 
     def trials(self) -> list[dict[str, Any]]:
         """Every sampled trial with its run, objective and how it ended (read now)."""

@@ -177,6 +177,32 @@ def read_trials(folder: Path) -> dict[str, dict[str, Any]]:
     return data
 
 
+def tune_state_readable(experiment: Path) -> bool:
+    """Whether the newest of Tune's experiment-state files in ``experiment`` parses. Tune
+    rewrites it in place, and a driver SIGKILLed mid-write leaves it truncated (seen: an
+    empty file); ``Tuner.restore`` then "restarts the experiment" with trials whose config
+    lacks its keys, and fails (Ray 2.x)."""
+    states = sorted(experiment.glob("experiment_state-*.json"))
+    try:
+        return bool(states) and isinstance(json.loads(states[-1].read_text()), dict)
+    except (OSError, ValueError):
+        return False
+
+
+def spent_steps(folder: Path) -> dict[str, int]:
+    """Each recorded trial's experiment-steps so far (``trials.json``): what the budget has
+    spent before this driver started. Tune restores its stopper and callbacks as they were
+    pickled when the search began, and a trial that ended before a driver died never
+    reports again, so without these the budget would forget it."""
+    return {k: int(v.get("experiment_steps") or 0) for k, v in read_trials(folder).items()}
+
+
+def ended(entry: dict[str, Any], run_status: str) -> bool:
+    """Whether a recorded trial is over: it finished, or ASHA, the budget or its retries
+    stopped it (``run_status``: its run's status in the store)."""
+    return run_status == "finished" or entry.get("stopped") is not None
+
+
 def make_callback(
     data_dir: Path, folder: Path, sid: str, configs: list[dict[str, Any]], budget: int | None
 ) -> Any:
@@ -203,6 +229,7 @@ def make_callback(
         def trials(self) -> dict[str, dict[str, Any]]:
             if self._trials is None:  # the file is the truth (also after a restore)
                 self._trials = read_trials(folder)
+                self.steps = {**spent_steps(folder), **self.steps}
             return self._trials
 
         def _save(self) -> None:
@@ -293,16 +320,24 @@ def make_callback(
     return RecordTrials()
 
 
-def make_stopper(budget: int | None) -> Any:
+def make_stopper(budget: int | None, folder: Path) -> Any:
     """A Tune stopper that ends the whole search once its trials' experiment-steps together
-    reach ``budget`` (each trial reports its own, cumulative; retried ones count once)."""
+    reach ``budget`` (each trial reports its own, cumulative; retried ones count once; the
+    trials recorded in ``folder`` before this driver count from their last record)."""
     from ray.tune.stopper import Stopper
 
     class BudgetStopper(Stopper):
         def __init__(self) -> None:
             self.steps: dict[str, int] = {}
+            self.read = False  # the record is read in the driver that runs, not when pickled
+
+        def __getstate__(self) -> dict[str, Any]:  # Tune pickles its stopper
+            return {"steps": self.steps, "read": False}
 
         def __call__(self, trial_id: str, result: dict[str, Any]) -> bool:
+            if not self.read:
+                self.steps = {**spent_steps(folder), **self.steps}
+                self.read = True
             self.steps[str(result.get("trial", trial_id))] = int(result.get("experiment_steps", 0))
             return False
 
