@@ -495,6 +495,8 @@ def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
             assert reacher in frame.locator("body").inner_text(timeout=120_000)
             time.sleep(4)
             _shot(dash, ARTIFACTS / "viewer-dashboard.png")
+            in_frame = "document.querySelector('#viewer-frame').contentWindow.eval(%r)"
+            dash.evaluate(in_frame % (_VIEW_3D % "none"))  # its core to the server meanwhile
             # the dashboard inspects another run: the same iframe document (not reloaded)
             # shows it, its viewer session updated in place (issue 21.5)
             dash.evaluate("document.querySelector('#viewer-frame').contentWindow.__kept = 1")
@@ -512,6 +514,8 @@ def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
             assert dash.locator("#viewer-frame").get_attribute("src") == src
             kept = "document.querySelector('#viewer-frame').contentWindow.__kept"
             assert dash.evaluate(kept) == 1
+            dash.evaluate(in_frame % (_VIEW_3D % ""))
+            time.sleep(3)  # the followed run's scene drawn again in software
             _shot(dash, ARTIFACTS / "viewer-dashboard-followed.png")
             # the other client kept its own run and its compare view
             tab.evaluate(_VIEW_3D % "")  # shown again: its scene's labels in the text too
