@@ -5,6 +5,7 @@ orphan worker training on, and the same command resumes it to the same numbers."
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -33,15 +34,22 @@ def same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_a_study_in_two_workers_equals_one_trained_in_one_process(tmp_path):
+def test_a_study_in_two_workers_equals_one_trained_in_one_process(tmp_path, monkeypatch):
+    """... and logs where its variants stand as it goes (every 10 minutes; here 0.2 s)."""
     study = load_study(tiny_study(tmp_path, episodes=5, steps=20))
     alone = run_study(study, "medium", tmp_path / "alone", torch_threads=1)
+    monkeypatch.setattr("flexrl_core.studies.turns.PROGRESS_EVERY_S", 0.2)
     lines: list[str] = []
     pooled = run_study(
         study, "medium", tmp_path / "pooled", torch_threads=1, chunk=2, workers=2, log=lines.append
     )
     assert alone.status == pooled.status == "finished"
     assert sum("in a worker" in line for line in lines) == 6  # 2 variants x 3 turns
+    progress = [line for line in lines if re.search(r": base-\S+ [0-5]/5", line)]
+    assert progress, lines
+    # a variant that trained since its turn began has a rate and what it still needs
+    rated = r"base-\S+ [1-4]/5 \([\d.]+ episodes/min, \d+m to go\)"
+    assert any(re.search(rated, line) for line in progress), progress
     for variant, run_id in alone.runs.items():
         got = stored(tmp_path / "pooled", pooled.runs[variant])
         assert got and got == stored(tmp_path / "alone", run_id)

@@ -299,16 +299,59 @@ def _worker_turn(
     return train_unit_turn(data_dir, variants, parsed, run_ids, chunk, sid)
 
 
+PROGRESS_EVERY_S = 600.0
+"""How often a study on workers logs where its training variants stand (a turn of a run at
+the thesis's horizon lasts hours, and its workers print nothing)."""
+
+
+def _fmt_minutes(seconds: float) -> str:
+    minutes = round(seconds / 60)
+    return f"{minutes // 60}h{minutes % 60:02d}m" if minutes >= 60 else f"{minutes}m"
+
+
+class Progress:
+    """Where each variant in training stands, with its rate since its turn began in this
+    session and the time its run still needs at that rate (from the store, every run's
+    truth; read only when a line is due)."""
+
+    def __init__(self, runner: TurnRunner) -> None:
+        self.runner = runner
+        self.since: dict[str, tuple[float, int]] = {}  # variant -> (monotonic, episodes)
+
+    def started(self, unit: Unit) -> None:
+        for v in unit:
+            self.since[v] = (time.monotonic(), _done(self.runner, v))
+
+    def line(self, training: Sequence[str]) -> str:
+        parts = []
+        for v in training:
+            done, total = _done(self.runner, v), self.runner.variant_config(v).episodes
+            t0, d0 = self.since.get(v, (time.monotonic(), done))
+            minutes = (time.monotonic() - t0) / 60
+            part = f"{v} {done}/{total}"
+            if done > d0 and minutes > 0:
+                rate = (done - d0) / minutes
+                left = _fmt_minutes((total - done) / rate * 60)
+                part += f" ({rate:.{1 if rate < 10 else 0}f} episodes/min, {left} to go)"
+            parts.append(part)
+        return f"{self.runner.study_id}: " + ", ".join(parts)
+
+
 class ProcessBackend:
     """Train a study's variants in ``workers`` processes, one variant per process at a time
-    (see the module docstring)."""
+    (see the module docstring). Every ``progress_every`` seconds it logs where the variants
+    in training stand (:class:`Progress`)."""
 
     name = "processes"
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, workers: int, progress_every: float | None = None) -> None:
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
+        progress_every = PROGRESS_EVERY_S if progress_every is None else progress_every
+        if not progress_every > 0:
+            raise ValueError(f"progress_every must be > 0 seconds, got {progress_every}")
         self.workers = workers
+        self.progress_every = progress_every
         self.cpu_s = 0.0  # the workers' CPU time, summed over their turns
 
     def __call__(self, runner: TurnRunner, todo: list[str]) -> None:
@@ -325,6 +368,8 @@ class ProcessBackend:
             initializer=_worker_init,
             initargs=(os.getpid(),),
         )
+        progress = Progress(runner)
+        due = time.monotonic() + self.progress_every
         try:
             while pending:
                 idle = sorted(set(pending) - set(running.values()))
@@ -332,7 +377,13 @@ class ProcessBackend:
                     i = min(idle, key=lambda k: min(_done(runner, v) for v in pending[k]))
                     idle.remove(i)
                     running[self._submit(pool, runner, pending[i])] = i
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                    progress.started(pending[i])
+                done, _ = wait(
+                    running, timeout=max(0.0, due - time.monotonic()), return_when=FIRST_COMPLETED
+                )
+                if time.monotonic() >= due:
+                    runner.log(progress.line([v for i in running.values() for v in pending[i]]))
+                    due = time.monotonic() + self.progress_every
                 for future in done:
                     i = running.pop(future)
                     for turn in future.result():  # a turn that raised raises here
