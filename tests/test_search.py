@@ -417,6 +417,29 @@ def test_the_budget_counts_the_trials_recorded_before_the_driver_started(tmp_pat
     assert make_stopper(None, tmp_path)("t1", {"trial": 1}) is False
 
 
+def test_a_trial_run_created_before_a_driver_died_is_taken_up_not_made_twice(tmp_path):
+    """The driver creates a trial's run in the store, then records it in the trials file;
+    killed in between (seen in the suite, under load), the next driver finds the run by its
+    name and uses it."""
+    pytest.importorskip("ray")
+    from types import SimpleNamespace
+
+    from flexrl_core.search.trial import make_callback, read_trials
+
+    search = load_search(tiny(tmp_path))
+    runner = SearchRunner(search, "smoke", tmp_path / "data", seed=0)
+    sid = runner.search_id
+    with RunStore(tmp_path / "data") as store:
+        made = store.create_run(parse_config(runner.configs[0]), name=f"{sid}/trial-0", study=sid)
+    callback = make_callback(tmp_path / "data", runner.folder, sid, runner.configs, None)
+    trial = SimpleNamespace(config={"trial": 0})
+    assert callback._run(trial) == made.id
+    assert read_trials(runner.folder)["0"]["run_id"] == made.id
+    other = callback._run(SimpleNamespace(config={"trial": 1}))  # never made: made now
+    with RunStore(tmp_path / "data") as store:
+        assert {r.id for r in store.list_runs(study=sid)} == {made.id, other}
+
+
 def test_search_command_refuses_a_bad_file_with_the_field_named(tmp_path, capsys):
     import argparse
 

@@ -238,9 +238,16 @@ def make_callback(
         def _run(self, trial: Any) -> str:
             key = str(trial.config["trial"])
             if key not in self.trials:
-                config = parse_config(configs[int(key)])
-                run = self.store.create_run(config, name=f"{sid}/trial-{key}", study=sid)
-                self.trials[key] = {"run_id": run.id, "stopped": None}
+                name = f"{sid}/trial-{key}"
+                # a driver killed between creating a trial's run and writing this file left
+                # the run in the store only: the store is the truth, so it is taken up again
+                made = [r for r in self.store.list_runs(study=sid) if r.name == name]
+                if made:
+                    found = made[-1].id  # the oldest (newest first)
+                else:
+                    config = parse_config(configs[int(key)])
+                    found = self.store.create_run(config, name=name, study=sid).id
+                self.trials[key] = {"run_id": found, "stopped": None}
                 self._save()
             run_id: str = self.trials[key]["run_id"]
             return run_id
