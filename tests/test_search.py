@@ -440,6 +440,40 @@ def test_a_trial_run_created_before_a_driver_died_is_taken_up_not_made_twice(tmp
         assert {r.id for r in store.list_runs(study=sid)} == {made.id, other}
 
 
+def test_a_trial_phase_cut_short_is_not_taken_for_over(tmp_path, monkeypatch):
+    """On SIGINT Tune ends ``fit()`` quietly with its trials stopped mid-run (seen with
+    ``flexrl search`` at the horizon). The search must then stop as interrupted, its phase
+    still "trials", not go on to the held-out runs with trials that never ended; a record
+    that says "heldout" with trials unended (written before this check) goes back to them.
+    Here ``run_trials`` returns at once, as Tune's ``fit()`` did after the SIGINT."""
+    from flexrl_core.search.trial import TRIALS_FILE
+
+    runner = SearchRunner(load_search(tiny(tmp_path)), "smoke", tmp_path / "data", seed=0)
+    calls: list[str] = []
+    monkeypatch.setattr(runner, "run_trials", lambda address: calls.append(address))
+    with pytest.raises(KeyboardInterrupt, match="trials interrupted"):
+        runner.run("auto", heldout_in_process=True)
+    assert calls == ["auto"]
+    assert runner.record["phase"] == "trials" and runner.record["status"] == "interrupted"
+    assert not runner.trials_complete()
+
+    with RunStore(tmp_path / "data") as store:
+        made = [store.create_run(parse_config(c), name=f"trial-{i}", study=runner.search_id)
+                for i, c in enumerate(runner.configs)]  # fmt: skip
+        store.set_status(made[0].id, "cancelled", "stopped early by ASHA")
+    record = {str(i): {"run_id": r.id, "stopped": None, "experiment_steps": 50}
+              for i, r in enumerate(made)}  # fmt: skip
+    record["0"]["stopped"] = "asha"
+    (runner.folder / TRIALS_FILE).write_text(json.dumps(record))
+    assert not runner.trials_complete()  # trial 1 neither finished nor stopped
+    runner.record["phase"] = "heldout"  # as the version before this check wrote it
+    with pytest.raises(KeyboardInterrupt):
+        runner.run("auto", heldout_in_process=True)
+    assert calls == ["auto", "auto"] and runner.record["phase"] == "trials"
+    runner.budget = 100  # both trials' 50 steps: the budget is spent, the phase over
+    assert runner.trials_complete()
+
+
 def test_search_command_refuses_a_bad_file_with_the_field_named(tmp_path, capsys):
     import argparse
 

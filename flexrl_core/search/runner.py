@@ -48,6 +48,7 @@ from flexrl_core.search.trial import (
     make_stopper,
     read_trials,
     search_trial,
+    spent_steps,
     stored_resume_points,
     tune_state_readable,
 )
@@ -252,6 +253,13 @@ class SearchRunner:
             )
         tuner.fit()
 
+    def trials_complete(self) -> bool:
+        """Whether the trial phase is over: every trial ended, or the budget is spent (the
+        trials it never started then never run)."""
+        if not self.unended_trials():
+            return True
+        return self.budget is not None and sum(spent_steps(self.folder).values()) >= self.budget
+
     def unended_trials(self) -> list[int]:
         """The trials still to train: all of them at first; after a driver died, those the
         trials file does not record as over (``trial.ended``)."""
@@ -302,9 +310,16 @@ class SearchRunner:
         self.record["sessions"].append({"started_at": started, "ray": address, "pid": os.getpid()})
         self.save()
         try:
+            if self.record.get("phase") == "heldout" and not self.trials_complete():
+                # a trial phase cut short by Ctrl-C, recorded as over before this check existed
+                self.log(f"{self.search_id}: its trials had not all ended; they go on")
+                self.record["phase"] = "trials"
             if self.record.get("phase") == "trials":
                 self.log(f"{self.search_id}: {len(self.configs)} trials on Ray Tune ({address})")
                 self.run_trials(address)
+                if not self.trials_complete():
+                    # Tune ends fit() quietly on SIGINT, its trials stopped mid-run
+                    raise KeyboardInterrupt(f"search {self.search_id}: trials interrupted")
                 self.record["phase"] = "heldout"
                 self.save()
             trials = self.trials()
