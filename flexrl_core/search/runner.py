@@ -15,7 +15,12 @@ Running the same command again resumes: Tune restores its experiment, and each u
 trial goes on from its newest checkpoint, Tune's own or, where Tune's is missing (a driver
 SIGKILLed before Tune synced it), the driver's store's resume point, which every trial's
 checkpoints are copied into (``trial.stored_resume_points``); a finished trial phase is not
-run again, and the study runner resumes the held-out study.
+run again, and the study runner resumes the held-out study. Three edges, each seen: a Tune
+state left unreadable by a kill mid-write is kept aside and the unfinished trials go on
+under a new Tune experiment; a trial's run created just before a kill is taken up by its
+name, not made twice; and a trial phase that Ctrl-C cut short (Tune's ``fit()`` then
+returns quietly) is not taken for over: the phase ends only when every trial ended or the
+budget is spent.
 """
 
 from __future__ import annotations
@@ -274,11 +279,11 @@ class SearchRunner:
 
     def trials(self) -> list[dict[str, Any]]:
         """Every sampled trial with its run, objective and how it ended (read now)."""
-        ended = read_trials(self.folder)
+        recorded = read_trials(self.folder)
         out = []
         with RunStore(self.data_dir) as store:
             for i, point in enumerate(self.points):
-                entry = ended.get(str(i), {})
+                entry = recorded.get(str(i), {})
                 row: dict[str, Any] = {
                     "trial": i,
                     "params": point,
