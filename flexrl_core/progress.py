@@ -11,7 +11,8 @@ from typing import Any, TextIO
 from flexrl_core.events import EpisodeEnd, Evaluation, Event, RunEnded, RunStarted, StageSwitch
 
 
-def _fmt_duration(seconds: float | None) -> str:
+def fmt_duration(seconds: float | None) -> str:
+    """``H:MM:SS``; ``-:--:--`` when unknown (``flexrl train``'s bar, a study's progress)."""
     if seconds is None or not math.isfinite(seconds):
         return "-:--:--"
     s = int(seconds)
@@ -57,7 +58,7 @@ class ProgressView:
                 self.say(
                     f"{event.episode + 1}/{self.total} episodes, stage {event.stage}, "
                     f"{self.eval_text} (episode {event.episode + 1}), elapsed "
-                    f"{_fmt_duration(self._elapsed())}, eta {_fmt_duration(self._eta())}"
+                    f"{fmt_duration(self._elapsed())}, eta {fmt_duration(self._eta())}"
                 )
             self._update()
         elif isinstance(event, RunEnded):

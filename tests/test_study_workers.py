@@ -48,7 +48,7 @@ def test_a_study_in_two_workers_equals_one_trained_in_one_process(tmp_path, monk
     progress = [line for line in lines if re.search(r": base-\S+ [0-5]/5", line)]
     assert progress, lines
     # a variant that trained since its turn began has a rate and what it still needs
-    rated = r"base-\S+ [1-4]/5 \([\d.]+ episodes/min, \d+m to go\)"
+    rated = r"base-\S+ [1-4]/5 \([\d.]+ episodes/min, \d+:\d\d:\d\d to go\)"
     assert any(re.search(rated, line) for line in progress), progress
     for variant, run_id in alone.runs.items():
         got = stored(tmp_path / "pooled", pooled.runs[variant])

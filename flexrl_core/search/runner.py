@@ -208,7 +208,7 @@ class SearchRunner:
                 "the store's checkpoints in a new Tune experiment (ASHA's rungs start empty)"
             )
             restore = False
-        pending = self.unended_trials()
+        pending = [] if restore else self.unended_trials()  # a new experiment runs these
         if not restore and not pending:
             return
         trainable = tune.with_resources(

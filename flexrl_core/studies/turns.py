@@ -42,6 +42,7 @@ from typing import Any, Protocol
 
 from flexrl_core.config import ExperimentConfig, parse_config
 from flexrl_core.events import EpisodeEnd, Event, RunStarted
+from flexrl_core.progress import fmt_duration
 from flexrl_core.store import RunStore
 from flexrl_core.training import TrainResult
 
@@ -304,11 +305,6 @@ PROGRESS_EVERY_S = 600.0
 the thesis's horizon lasts hours, and its workers print nothing)."""
 
 
-def _fmt_minutes(seconds: float) -> str:
-    minutes = round(seconds / 60)
-    return f"{minutes // 60}h{minutes % 60:02d}m" if minutes >= 60 else f"{minutes}m"
-
-
 class Progress:
     """Where each variant in training stands, with its rate since its turn began in this
     session and the time its run still needs at that rate (from the store, every run's
@@ -326,12 +322,11 @@ class Progress:
         parts = []
         for v in training:
             done, total = _done(self.runner, v), self.runner.variant_config(v).episodes
-            t0, d0 = self.since.get(v, (time.monotonic(), done))
-            minutes = (time.monotonic() - t0) / 60
+            t0, d0 = self.since[v]
             part = f"{v} {done}/{total}"
-            if done > d0 and minutes > 0:
-                rate = (done - d0) / minutes
-                left = _fmt_minutes((total - done) / rate * 60)
+            if done > d0:
+                rate = (done - d0) / (time.monotonic() - t0) * 60
+                left = fmt_duration((total - done) / rate * 60)
                 part += f" ({rate:.{1 if rate < 10 else 0}f} episodes/min, {left} to go)"
             parts.append(part)
         return f"{self.runner.study_id}: " + ", ".join(parts)
