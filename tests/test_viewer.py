@@ -5,7 +5,6 @@ browser screenshot (slow)."""
 
 from __future__ import annotations
 
-import contextlib
 import io
 import socket
 import threading
@@ -518,6 +517,15 @@ CHROMIUM_ARGS = [
 ]
 
 
+def hide_notices(page) -> None:  # type: ignore[no-untyped-def]
+    """Hide viser's notices (the "software WebGL" one would cover a corner of a screenshot)
+    in the page and its frames with one style rule. Clicking each notice's close button
+    cost 3 s for every notice that had closed itself meanwhile: 15 s of a 60 s test."""
+    rule = "[class*='mantine-Notification'] { display: none !important; }"
+    for frame in page.frames:
+        frame.add_style_tag(content=rule)
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
 def test_viewer_screenshot_in_chromium(flex, viewer, runs):
@@ -525,7 +533,6 @@ def test_viewer_screenshot_in_chromium(flex, viewer, runs):
     ghosts, and cart 2's policy over cart 1's pole angle (thesis Fig. 5-1: does cart 2's
     policy depend on cart 1?); saved to test-artifacts/viewer.png for a person to look at.
     A longer run than the others (12 episodes of 100 steps, ~5 s) so the policy has shape."""
-    from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
     data, _ = runs
@@ -548,13 +555,8 @@ def test_viewer_screenshot_in_chromium(flex, viewer, runs):
             page.wait_for_selector("canvas", timeout=60_000)
             page.get_by_text("flexrl viewer").first.wait_for(timeout=60_000)
             page.get_by_text("return so far").first.wait_for(timeout=60_000)  # the readout
+            hide_notices(page)
             time.sleep(8)  # swiftshader renders the meshes in software
-            for close in page.locator(".mantine-Notification-closeButton").all():
-                # the "software WebGL" notice would hide a corner; a notice that closed
-                # itself meanwhile has nothing left to click (a 30 s wait under load)
-                with contextlib.suppress(PlaywrightError):
-                    close.click(timeout=3_000)
-            time.sleep(1)
             page.screenshot(path=str(out), timeout=120_000)  # software WebGL: slow
         finally:
             browser.close()

@@ -8,7 +8,6 @@ compare layout with colour bars and the difference surface (screenshots under
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import itertools
 import os
 import re
@@ -26,7 +25,7 @@ import numpy as np
 import pytest
 import viser
 import zstandard
-from test_viewer import CHROMIUM, CHROMIUM_ARGS, train_into  # tests/ is on sys.path
+from test_viewer import CHROMIUM, CHROMIUM_ARGS, hide_notices, train_into  # tests/ is on sys.path
 from websockets.asyncio.client import connect
 from websockets.exceptions import InvalidStatus
 
@@ -443,11 +442,8 @@ def _shot(page, path: Path) -> np.ndarray:
     from PIL import Image
 
     page.bring_to_front()  # a background tab draws no frames
+    hide_notices(page)
     time.sleep(2)
-    for close in page.locator(".mantine-Notification-closeButton").all():
-        with contextlib.suppress(Exception):  # the "software WebGL" notice hides a corner
-            close.click(timeout=3000)
-    time.sleep(1)
     page.screenshot(path=str(path), timeout=120_000)  # software WebGL: slow
     return np.asarray(Image.open(path).convert("RGB")).astype(float)
 
