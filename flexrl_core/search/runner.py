@@ -58,6 +58,7 @@ from flexrl_core.search.trial import (
     tune_state_readable,
 )
 from flexrl_core.store import RunStore, UnknownRunError
+from flexrl_core.studies import ray_backend
 from flexrl_core.studies.analysis import resummarize
 from flexrl_core.studies.records import versions, write_json_atomic
 from flexrl_core.studies.resummarize import rewrite_with
@@ -81,21 +82,13 @@ class SearchOutcome:
 
 
 def connect_ray(address: str) -> None:
-    """A local Ray with this machine's cores (``auto`` without ``RAY_ADDRESS``), or the
-    cluster at ``address``; nothing when Ray is already up (a test's, a notebook's)."""
+    """:func:`flexrl_core.studies.ray_backend.connect_ray`, with a clear error when Ray
+    Tune is not installed."""
     try:
-        import ray
+        import ray  # noqa: F401
     except ImportError:
         raise SearchError("flexrl search needs Ray Tune: pip install 'flexrl[ray]'") from None
-    # a checkpoint per episode is the design (exact resume); Tune warns about it
-    os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
-    if ray.is_initialized():
-        return
-    if address == "auto" and not os.environ.get("RAY_ADDRESS"):
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-        ray.init(num_cpus=cores or os.cpu_count(), include_dashboard=False, log_to_driver=False)
-    else:
-        ray.init(address=address, log_to_driver=False)
+    ray_backend.connect_ray(address)
 
 
 class SearchRunner:

@@ -167,6 +167,23 @@ def resources(config: Any) -> dict[str, float]:
     return {"cpu": cpus, "gpu": 1.0 if gpu else 0.0}
 
 
+def connect_ray(address: str) -> None:
+    """A local Ray on this process's cores (``auto`` without ``RAY_ADDRESS``), or the
+    cluster at ``address``; nothing when Ray is already up (a test's, a notebook's). Ray
+    itself is imported here: the caller has checked that it is installed."""
+    import ray
+
+    # a checkpoint per episode is the design (exact resume); Tune warns about it
+    os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
+    if ray.is_initialized():
+        return
+    if address == "auto" and not os.environ.get("RAY_ADDRESS"):
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+        ray.init(num_cpus=cores or os.cpu_count(), include_dashboard=False, log_to_driver=False)
+    else:
+        ray.init(address=address, log_to_driver=False)
+
+
 class RayBackend:
     """``backend(runner, variants)`` for :meth:`flexrl_core.studies.runner.StudyRunner.run`."""
 
@@ -184,24 +201,12 @@ class RayBackend:
             ) from None
         self.address = address
 
-    def _connect(self) -> None:
-        import ray
-
-        # a checkpoint per episode is the design (as in-process); Tune warns about it
-        os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
-        if ray.is_initialized():
-            return
-        if self.address == "auto" and not os.environ.get("RAY_ADDRESS"):
-            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=self.address, log_to_driver=False)
-
     def __call__(self, runner: BackendContext, variants: list[str]) -> None:
         if not variants:
             return
         from ray import tune
 
-        self._connect()
+        connect_ray(self.address)
         configs = {
             v: runtime_config(runner.configs[v], runner.device, runner.threads) for v in variants
         }
