@@ -303,6 +303,13 @@ Starts = Annotated[
     int,
     Query(ge=1, le=MAX_STARTS, description="rollouts from start seeds 0 .. starts-1"),
 ]
+# the coupling index's query (one checkpoint's, and the curve over all of them)
+NetworksOf = Annotated[int, Query(ge=0, description="which experiment's networks")]
+GroupsQuery = Annotated[GroupBy, Query(description="state groups: the columns")]
+NetworkQuery = Annotated[Network, Query(description="actor: ∂π/∂s; critic: ∂²Q/∂a∂s")]
+WeightingQuery = Annotated[
+    Weighting, Query(description="raw derivatives, or times each entry's spread")
+]
 
 
 def _ddpg(loaded: LoadedAgent) -> None:
@@ -336,12 +343,10 @@ def coupling(
     run: RunDep,
     tag: Tag,
     agents: AgentsDep,
-    experiment: Annotated[int, Query(ge=0, description="which experiment's networks")] = 0,
-    groups: Annotated[GroupBy, Query(description="state groups: the columns")] = "curriculum",
-    network: Annotated[Network, Query(description="actor: ∂π/∂s; critic: ∂²Q/∂a∂s")] = "actor",
-    weighting: Annotated[
-        Weighting, Query(description="raw derivatives, or times each entry's spread")
-    ] = "raw",
+    experiment: NetworksOf = 0,
+    groups: GroupsQuery = "curriculum",
+    network: NetworkQuery = "actor",
+    weighting: WeightingQuery = "raw",
     starts: Starts = 3,
 ) -> CouplingOut:
     """How much each action depends on each group of states, averaged over the states
@@ -451,12 +456,10 @@ def coupling_curve(
     run: RunDep,
     store: StoreDep,
     agents: AgentsDep,
-    experiment: Annotated[int, Query(ge=0, description="which experiment's networks")] = 0,
-    groups: Annotated[GroupBy, Query(description="state groups: the columns")] = "curriculum",
-    network: Annotated[Network, Query(description="actor: ∂π/∂s; critic: ∂²Q/∂a∂s")] = "actor",
-    weighting: Annotated[
-        Weighting, Query(description="raw derivatives, or times each entry's spread")
-    ] = "raw",
+    experiment: NetworksOf = 0,
+    groups: GroupsQuery = "curriculum",
+    network: NetworkQuery = "actor",
+    weighting: WeightingQuery = "raw",
     starts: Starts = 3,
 ) -> CouplingCurveOut:
     """The coupling index (as ``…/checkpoints/{tag}/coupling``) of every checkpoint of
