@@ -16,7 +16,6 @@ from __future__ import annotations
 import html
 import json
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -92,28 +91,41 @@ def _switch_lines(
 ) -> None:
     """One dashed line per switch episode, labelled with every variant that switches there
     (one label each drew them over one another where variants share a switch: fig5-3,
-    fig7-1); in the variant's colour, or grey where several share it."""
+    fig7-1); in the variant's colour, or grey where several share it. On the main curve
+    each label sits below the previous one, as the dashboard's (static/js/studies.js): two
+    switches 20 episodes apart wrote their labels over each other (the Reacher search's
+    held-out report, switches 30 and 50); one right of the middle reads leftwards."""
     at: dict[int, list[int]] = {}
     for k, v in enumerate(variants):
         for sw in v.get("switches", []):
             at.setdefault(sw, []).append(k)
-    for sw, ks in sorted(at.items()):
+    xs = [x for v in variants for x in _episode_axis(v)]
+    mid = (min(xs) + max(xs)) / 2 if xs else 0
+    for row, (sw, ks) in enumerate(sorted(at.items())):
         color = COLORS[ks[0] % len(COLORS)] if len(ks) == 1 else "#666666"
-        names = "; ".join(variants[k]["label"] for k in ks)  # labels hold commas
+        line = {"color": color, "dash": "dash", "width": 1.5}
+        if rows_cols is None:
+            # sw episodes trained before the new stage: the policy "after episode sw"
+            fig.add_vline(x=sw, line=line)
+            names = "; ".join(variants[k]["label"] for k in ks)  # labels hold commas
+            fig.add_annotation(
+                x=sw, xref="x", y=1 - 0.07 * row, yref="y domain", yanchor="top",
+                xanchor="right" if sw > mid else "left", showarrow=False,
+                text=f"{names}: stage switch after episode {sw}",
+                font={"size": 10, "color": color}, bgcolor="rgba(255,255,255,0.8)",
+            )  # fmt: skip
+            continue
         # the narrow component panels say only where: a long label there widened the first
         # panel's axis to fit it (fig5-3's cart 1 panel ran from -300)
-        text = f"{names}: stage switch after episode {sw}" if rows_cols is None else f"switch {sw}"
-        cells: Sequence[tuple[int, int] | None] = rows_cols or [None]
-        for rc in cells:
-            kw: dict[str, Any] = {} if rc is None else {"row": rc[0], "col": rc[1]}
-            if rc in (None, (1, 1)):  # label the line once
+        for rc in rows_cols:
+            kw: dict[str, Any] = {"row": rc[0], "col": rc[1]}
+            if rc == (1, 1):  # label the line once
                 kw.update(
-                    annotation_text=text,
+                    annotation_text=f"switch {sw}",
                     annotation_position="top left",
                     annotation_font={"size": 10, "color": color},
                 )
-            # sw episodes trained before the new stage: the policy "after episode sw"
-            fig.add_vline(x=sw, line={"color": color, "dash": "dash", "width": 1.5}, **kw)
+            fig.add_vline(x=sw, line=line, **kw)
 
 
 def _episode_axis(v: dict[str, Any]) -> list[int]:
