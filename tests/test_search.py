@@ -137,6 +137,32 @@ def test_sampling_is_seeded_and_heldout_seeds_are_disjoint(tmp_path):
         assert set(range(config.seed, config.seed + config.experiments)) == held
 
 
+def test_an_asha_rung_before_the_latest_switch_is_named_and_the_default_avoids_it(tmp_path):
+    """The Reacher search at the horizon set its first rung (20) before its latest switch
+    (50): trials still in stage 0 met it at objective 0 and went on or stopped by arrival
+    order. Such a rung is said when the trials start; the default grace period (the
+    latest switch plus one evaluation interval) and any later one are not."""
+    early = SearchRunner(
+        load_search(tiny(tmp_path, episodes=12, switch_max=8, grace=6)), "smoke", tmp_path / "a"
+    )
+    warning = early.early_rung_warning()
+    assert warning and "grace_period 6" in warning and "latest switch (8)" in warning
+    assert "at least 10" in warning  # 8 + the evaluation interval, 2
+    data = _data(tmp_path, episodes=12, switch_max=8)
+    del data["asha"]["grace_period"]
+    default = SearchRunner(search_from_dict(data), "smoke", tmp_path / "b")
+    assert default.asha()["grace_period"] == 10 and default.early_rung_warning() is None
+    late = load_search(tiny(tmp_path, episodes=12, switch_max=8, grace=10))
+    assert SearchRunner(late, "smoke", tmp_path / "c").early_rung_warning() is None
+    logged: list[str] = []
+    runner = SearchRunner(load_search(tiny(tmp_path, episodes=12, switch_max=8, grace=6)),
+                          "smoke", tmp_path / "d", log=logged.append)  # fmt: skip
+    runner.run_trials = lambda *a, **k: None  # type: ignore[method-assign]  # no Ray here
+    with pytest.raises(KeyboardInterrupt):  # the trials "ended" unfinished, as on Ctrl-C
+        runner.run()
+    assert any("ASHA's first rung" in line for line in logged), logged
+
+
 # -- on a local Ray -----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def local_ray():

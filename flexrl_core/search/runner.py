@@ -165,21 +165,44 @@ class SearchRunner:
         write_json_atomic(self.folder / SEARCH_FILE, self.record)
 
     # -- the trials -----------------------------------------------------------------------
+    def latest_switch(self) -> int:
+        """The latest stage switch the search space can draw (0 when none is searched)."""
+        latest = 0
+        for d in self.search.space:
+            if d.name.startswith("switch"):
+                latest = max(latest, int(max(d.corners())))
+        return latest
+
     def asha(self) -> dict[str, Any]:
         """ASHA's settings: the TOML's, else a grace period that lets every trial reach the
         whole task first (the latest possible switch plus one evaluation interval), so no
         trial is stopped for still being in a stage its draw put later."""
         first = trial_config(self.search, self.scale, self.points[0], 0)
-        latest = 0
-        for d in self.search.space:
-            if d.name.startswith("switch"):
-                latest = max(latest, int(max(d.corners())))
-        grace = int(self.search.asha.get("grace_period", latest + first.eval_interval))
+        default = self.latest_switch() + first.eval_interval
+        grace = int(self.search.asha.get("grace_period", default))
         return {
             "grace_period": max(1, min(grace, first.episodes)),
             "reduction_factor": float(self.search.asha.get("reduction_factor", 2)),
             "max_t": first.episodes,
         }
+
+    def early_rung_warning(self) -> str | None:
+        """What is wrong with a first ASHA rung before a trial drawn the latest switch has
+        evaluated the whole task, or None. The objective counts 0 before the last stage, so
+        such trials meet the rung at 0 and which of them go on depends on the order the
+        trials arrive in: seen in the Reacher search at the horizon, rung 20 and switches up
+        to 50 (docs/beyond/search-reacher-horizon.md)."""
+        first = trial_config(self.search, self.scale, self.points[0], 0)
+        grace, latest = self.asha()["grace_period"], self.latest_switch()
+        if latest == 0 or grace >= min(latest + first.eval_interval, first.episodes):
+            return None
+        return (
+            f"{self.search_id}: ASHA's first rung (grace_period {grace}) comes before a trial "
+            f"drawn the latest switch ({latest}) has evaluated the whole task (every "
+            f"{first.eval_interval} episodes); such trials score 0 there and go on or stop by "
+            f"the order they arrive in. A grace_period of at least "
+            f"{latest + first.eval_interval} (the default) avoids it"
+        )
 
     def run_trials(self, address: str, max_concurrent: int | None = None) -> None:
         """The trials on Ray Tune (``max_concurrent``: at most that many at once; default:
@@ -314,6 +337,8 @@ class SearchRunner:
                 self.record["phase"] = "trials"
             if self.record.get("phase") == "trials":
                 self.log(f"{self.search_id}: {len(self.configs)} trials on Ray Tune ({address})")
+                if warning := self.early_rung_warning():
+                    self.log(warning)
                 self.run_trials(address)
                 if not self.trials_complete():
                     # Tune ends fit() quietly on SIGINT, its trials stopped mid-run
