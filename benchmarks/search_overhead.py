@@ -10,6 +10,8 @@ user gets). A large float32 GEMM timed in the same run names the machine's speed
 (STYLE.md #16), beside its CPU. Writes ``docs/benchmarks/search_overhead.json``.
 
     .venv/bin/python benchmarks/search_overhead.py [--trials 3] [--episodes 4] [--steps 20]
+    .venv/bin/python benchmarks/search_overhead.py --trials 2 --episodes 12 --steps 250 \
+        --out docs/benchmarks/search_overhead_250.json   # the Reacher search's horizon episodes
 """
 
 from __future__ import annotations
@@ -91,6 +93,11 @@ def main() -> None:
             "ratio_to_plain": wall / plain_s,
             "overhead_per_trial_s": (wall - plain_s) / args.trials,
             "ray_cpus": cpus,
+            # the largest Tune checkpoint kept: the trainer's state with its replay memory
+            "largest_checkpoint_mb": max(
+                (f.stat().st_size for f in (root / label).rglob("state.pt")), default=0
+            )
+            / 2**20,
         }
         print(f"{label}: {wall:.1f} s, {wall / plain_s:.2f}x the plain runs' {plain_s:.1f} s")
 
@@ -115,11 +122,13 @@ def main() -> None:
         "plain_sequential_s": plain_s,
         "search": runs,
         "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-        "note": "Reacher, smoke-sized episodes, thesis networks, torch_threads 1 per trial. "
-        "one_at_a_time: the overhead alone (Ray start-up, a worker per trial, a Tune "
-        "checkpoint per episode copied into the driver's store); parallel: as many trials "
-        "at once as the machine's CPUs hold. A shared, loaded machine: the load average at "
-        "the end is recorded; at larger scales the fixed start-up cost shrinks in the ratio.",
+        "note": f"Reacher, {args.episodes} episodes of {args.steps} steps per trial, "
+        "thesis networks, torch_threads 1 per trial. one_at_a_time: the overhead alone "
+        "(Ray start-up, a worker per trial, a Tune checkpoint per episode copied into the "
+        "driver's store); parallel: as many trials at once as the machine's CPUs hold. A "
+        "shared, loaded machine: the load average at the end is recorded. The fixed "
+        "start-up cost shrinks in the ratio as a trial's episodes grow; a checkpoint per "
+        "episode does not (it grows with the replay memory).",
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=1) + "\n")
