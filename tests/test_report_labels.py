@@ -51,17 +51,19 @@ def test_a_sweep_member_without_a_label_is_named_with_the_scaled_switch():
 def test_switch_labels_stack_and_one_shared_switch_is_labelled_once():
     """Two curricula switching 20 episodes apart (the Reacher search's held-out report,
     30 and 50) wrote their labels over each other: each switch's label sits below the
-    previous one's; variants sharing a switch share one label."""
-    summary = _summary("flexible DDPG, switch 30", 30)
+    previous one's; variants sharing a switch share one label; a label right of the
+    curve's middle reads leftwards from its line."""
+    summary = _summary("flexible DDPG, switch 12", 12)  # evaluations after 10 and 20
     a, normal = summary["variants"]
-    b = {**a, "name": "other", "label": "other, switch 50", "switches": [50]}
-    c = {**a, "name": "third", "label": "third, switch 50", "switches": [50]}
+    b = {**a, "name": "other", "label": "other, switch 18", "switches": [18]}
+    c = {**a, "name": "third", "label": "third, switch 18", "switches": [18]}
     summary["variants"] = [a, b, c, normal]
     summary["configs"] = {"flexible-switch=50": {}, "other": {}, "third": {}, "normal": {}}
     notes = learning_curve_figure(summary).layout.annotations
-    assert [n.x for n in notes] == [30, 50]
+    assert [n.x for n in notes] == [12, 18]
     assert notes[0].y > notes[1].y  # stacked: the later switch's label below
-    assert "after episode 30" in notes[0].text and "other, switch 50; third" in notes[1].text
+    assert [n.xanchor for n in notes] == ["left", "right"]  # the middle is 15
+    assert "after episode 12" in notes[0].text and "other, switch 18; third" in notes[1].text
 
 
 def test_the_summary_itself_carries_the_scaled_label():

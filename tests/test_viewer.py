@@ -5,12 +5,14 @@ browser screenshot (slow)."""
 
 from __future__ import annotations
 
+import contextlib
 import io
 import socket
 import threading
 import time
 import urllib.request
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -34,6 +36,9 @@ from flexrl_core.config import ExperimentConfig
 from flexrl_core.inspection import rollout_for
 from flexrl_core.runs import train
 from flexrl_core.tasks import task_spec
+
+if TYPE_CHECKING:
+    from playwright.sync_api import Page
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 SMALL = dict(
@@ -517,13 +522,21 @@ CHROMIUM_ARGS = [
 ]
 
 
-def hide_notices(page) -> None:  # type: ignore[no-untyped-def]
+def hide_notices(page: Page) -> None:
     """Hide viser's notices (the "software WebGL" one would cover a corner of a screenshot)
-    in the page and its frames with one style rule. Clicking each notice's close button
-    cost 3 s for every notice that had closed itself meanwhile: 15 s of a 60 s test."""
-    rule = "[class*='mantine-Notification'] { display: none !important; }"
+    in the page and its frames with one style rule, and check that none is left in view.
+    Clicking each notice's close button, as before, waited 3 s for every notice that had
+    closed itself meanwhile: 15 s of the viewer screenshot test, measured."""
+    from playwright.sync_api import Error as PlaywrightError
+
+    notices = "[class*='mantine-Notification']"
     for frame in page.frames:
-        frame.add_style_tag(content=rule)
+        with contextlib.suppress(PlaywrightError):  # a frame detached or navigating meanwhile
+            frame.add_style_tag(content=f"{notices} {{ display: none !important; }}")
+    shown = "els => els.filter(e => e.getClientRects().length > 0).length"
+    for frame in page.frames:
+        with contextlib.suppress(PlaywrightError):
+            assert frame.locator(notices).evaluate_all(shown) == 0, "a notice is still shown"
 
 
 @pytest.mark.slow

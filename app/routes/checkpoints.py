@@ -304,7 +304,7 @@ Starts = Annotated[
     Query(ge=1, le=MAX_STARTS, description="rollouts from start seeds 0 .. starts-1"),
 ]
 # the coupling index's query (one checkpoint's, and the curve over all of them)
-NetworksOf = Annotated[int, Query(ge=0, description="which experiment's networks")]
+ExperimentQuery = Annotated[int, Query(ge=0, description="which experiment's networks")]
 GroupsQuery = Annotated[GroupBy, Query(description="state groups: the columns")]
 NetworkQuery = Annotated[Network, Query(description="actor: ∂π/∂s; critic: ∂²Q/∂a∂s")]
 WeightingQuery = Annotated[
@@ -343,7 +343,7 @@ def coupling(
     run: RunDep,
     tag: Tag,
     agents: AgentsDep,
-    experiment: NetworksOf = 0,
+    experiment: ExperimentQuery = 0,
     groups: GroupsQuery = "curriculum",
     network: NetworkQuery = "actor",
     weighting: WeightingQuery = "raw",
@@ -456,7 +456,7 @@ def coupling_curve(
     run: RunDep,
     store: StoreDep,
     agents: AgentsDep,
-    experiment: NetworksOf = 0,
+    experiment: ExperimentQuery = 0,
     groups: GroupsQuery = "curriculum",
     network: NetworkQuery = "actor",
     weighting: WeightingQuery = "raw",

@@ -173,17 +173,21 @@ class SearchRunner:
                 latest = max(latest, int(max(d.corners())))
         return latest
 
-    def asha(self) -> dict[str, Any]:
-        """ASHA's settings: the TOML's, else a grace period that lets every trial reach the
-        whole task first (the latest possible switch plus one evaluation interval), so no
-        trial is stopped for still being in a stage its draw put later."""
+    def default_grace_period(self) -> int:
+        """The first ASHA rung that lets every trial reach the whole task first: the latest
+        possible switch plus one evaluation interval, at most the run's episodes."""
         first = trial_config(self.search, self.scale, self.points[0], 0)
-        default = self.latest_switch() + first.eval_interval
-        grace = int(self.search.asha.get("grace_period", default))
+        return min(self.latest_switch() + first.eval_interval, first.episodes)
+
+    def asha(self) -> dict[str, Any]:
+        """ASHA's settings: the TOML's, else :meth:`default_grace_period`, so no trial is
+        stopped for still being in a stage its draw put later."""
+        episodes = trial_config(self.search, self.scale, self.points[0], 0).episodes
+        grace = int(self.search.asha.get("grace_period", self.default_grace_period()))
         return {
-            "grace_period": max(1, min(grace, first.episodes)),
+            "grace_period": max(1, min(grace, episodes)),
             "reduction_factor": float(self.search.asha.get("reduction_factor", 2)),
-            "max_t": first.episodes,
+            "max_t": episodes,
         }
 
     def early_rung_warning(self) -> str | None:
@@ -192,24 +196,20 @@ class SearchRunner:
         such trials meet the rung at 0 and which of them go on depends on the order the
         trials arrive in: seen in the Reacher search at the horizon, rung 20 and switches up
         to 50 (docs/beyond/search-reacher-horizon.md)."""
-        first = trial_config(self.search, self.scale, self.points[0], 0)
-        grace, latest = self.asha()["grace_period"], self.latest_switch()
-        if latest == 0 or grace >= min(latest + first.eval_interval, first.episodes):
+        grace, enough = self.asha()["grace_period"], self.default_grace_period()
+        if self.latest_switch() == 0 or grace >= enough:
             return None
         return (
             f"{self.search_id}: ASHA's first rung (grace_period {grace}) comes before a trial "
-            f"drawn the latest switch ({latest}) has evaluated the whole task (every "
-            f"{first.eval_interval} episodes); such trials score 0 there and go on or stop by "
-            f"the order they arrive in. A grace_period of at least "
-            f"{latest + first.eval_interval} (the default) avoids it"
+            f"drawn the latest switch ({self.latest_switch()}) has evaluated the whole task; "
+            f"such trials score 0 there and go on or stop by the order they arrive in. A "
+            f"grace_period of at least {enough} (the default) avoids it"
         )
 
     def run_trials(self, address: str, max_concurrent: int | None = None) -> None:
         """The trials on Ray Tune (``max_concurrent``: at most that many at once; default:
         as many as the cluster's CPUs hold, one per torch thread)."""
         from ray import tune
-
-        from flexrl_core.studies.ray_backend import resources
 
         connect_ray(address)
         storage = (self.folder / "ray").resolve()
@@ -234,7 +234,7 @@ class SearchRunner:
                 kind=self.search.objective,
                 resume=stored_resume_points(self.data_dir, self.folder),
             ),
-            resources(
+            ray_backend.resources(
                 trial_config(self.search, self.scale, self.points[0], 0).with_overrides(
                     torch_threads=self.threads
                 )
@@ -357,9 +357,8 @@ class SearchRunner:
             )
             self.record["heldout_study"] = runner.study_id
             self.save()
-            from flexrl_core.studies.ray_backend import RayBackend
 
-            heldout = runner.run(None if heldout_in_process else RayBackend(address))
+            heldout = runner.run(None if heldout_in_process else ray_backend.RayBackend(address))
             self.record["phase"] = "done"
             status = "finished" if heldout.status == "finished" else heldout.status
         except BaseException:

@@ -92,9 +92,10 @@ def _switch_lines(
     """One dashed line per switch episode, labelled with every variant that switches there
     (one label each drew them over one another where variants share a switch: fig5-3,
     fig7-1); in the variant's colour, or grey where several share it. On the main curve
-    each label sits below the previous one, as the dashboard's (static/js/studies.js): two
-    switches 20 episodes apart wrote their labels over each other (the Reacher search's
-    held-out report, switches 30 and 50); one right of the middle reads leftwards."""
+    each label sits below the previous one and one right of the middle reads leftwards, as
+    in the dashboard's ``switchMarks`` (static/js/studies.js, which steps 0.09 of a smaller
+    plot and puts the names after the episode): two switches 20 episodes apart wrote their
+    labels over each other (the Reacher search's held-out report, switches 30 and 50)."""
     at: dict[int, list[int]] = {}
     for k, v in enumerate(variants):
         for sw in v.get("switches", []):
