@@ -397,6 +397,10 @@ def test_a_sigkilled_search_driver_resumes_where_it_stopped(local_ray, tmp_path)
         out = runner.run("auto", heldout_in_process=True)
         assert out.status == "finished" and (out.folder / "report.html").exists()
         assert len(runner.record["sessions"]) == 2  # one run of the search across two sessions
+        # the killed session's time counted to its trials' last stored event, not dropped
+        closed = runner.record["wall_s"]  # the second session's alone
+        assert out.summary["sessions_killed"] == 1 and out.summary["wall_s"] > closed
+        assert "1 session killed" in (out.folder / "report.html").read_text()
         resumed = 0
         with RunStore(folder) as store:
             trials = runner.trials()

@@ -27,6 +27,15 @@ def _num(x: float | None) -> str:
     return "—" if x is None else num(x)
 
 
+def _wall(summary: dict[str, Any]) -> str:
+    """The search's wall time, and how many of its sessions were killed (each counted to
+    the last work it stored, as a study's)."""
+    text = f"{summary['wall_s'] / 60:.1f} min"
+    if n := summary.get("sessions_killed"):
+        text += f" ({n} session{'s' if n > 1 else ''} killed, counted to the last stored work)"
+    return text
+
+
 def _value_text(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:.3g}"
@@ -215,7 +224,7 @@ def render_report(summary: dict[str, Any]) -> str:
 <div class="meta">search <code>{html.escape(summary["search_id"])}</code> · scale
 <b>{html.escape(summary["scale"])}</b> · seed {summary["seed"]} · budget
 {f"{budget:,} experiment-steps" if budget else "none (all trials)"} · status
-<b>{html.escape(summary["status"])}</b> · wall time {summary["wall_s"] / 60:.1f} min · written
+<b>{html.escape(summary["status"])}</b> · wall time {html.escape(_wall(summary))} · written
 {when}</div>
 <p class="note">Scale: {html.escape(summary.get("scale_note") or "—")}</p>
 <h2>1. Search trace (selection, not evidence)</h2>
@@ -261,7 +270,7 @@ def render_markdown(summary: dict[str, Any]) -> str:
         "",
         f"Search `{summary['search_id']}`, scale **{summary['scale']}** "
         f"({summary.get('scale_note') or '—'}), seed {summary['seed']}, status "
-        f"{summary['status']}, wall time {summary['wall_s'] / 60:.1f} min.",
+        f"{summary['status']}, wall time {_wall(summary)}.",
         "",
         "## Search trace (selection, not evidence)",
         "",

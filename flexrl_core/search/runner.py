@@ -59,7 +59,7 @@ from flexrl_core.search.trial import (
 )
 from flexrl_core.store import RunStore, UnknownRunError
 from flexrl_core.studies import ray_backend
-from flexrl_core.studies.analysis import resummarize
+from flexrl_core.studies.analysis import killed_sessions, resummarize
 from flexrl_core.studies.records import versions, write_json_atomic
 from flexrl_core.studies.resummarize import rewrite_with
 from flexrl_core.studies.runner import StudyRunner
@@ -374,7 +374,17 @@ class SearchRunner:
         self.save()
 
     def finish(self, heldout: dict[str, Any], heldout_report: str | None) -> SearchOutcome:
-        summary = summarize_search(self.record, self.trials(), heldout, heldout_report)
+        trials = self.trials()
+        summary = summarize_search(self.record, trials, heldout, heldout_report)
+        # a driver killed mid-session (as at the end of a working session) never closed
+        # its session: counted, as a study's, to the last event its trials or its held-out
+        # runs stored before the next session began
+        runs = [t["run_id"] for t in trials if t["run_id"]]
+        runs += [v["run_id"] for v in heldout.get("variants", []) if v.get("run_id")]
+        mine = {"status": self.record["status"], "sessions": self.record["sessions"]}
+        killed = killed_sessions(self.data_dir, {**mine, "runs": dict(enumerate(runs))})
+        summary["wall_s"] += sum(k["wall_s"] for k in killed)
+        summary["sessions_killed"] = len(killed)
         write_json_atomic(self.folder / SUMMARY_FILE, summary)
         report = write_report(summary, self.folder / REPORT_FILE)
         write_markdown(summary, self.folder / "summary.md")
