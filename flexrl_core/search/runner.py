@@ -196,12 +196,13 @@ class SearchRunner:
         such trials meet the rung at 0 and which of them go on depends on the order the
         trials arrive in: seen in the Reacher search at the horizon, rung 20 and switches up
         to 50 (docs/beyond/search-reacher-horizon.md)."""
-        grace, enough = self.asha()["grace_period"], self.default_grace_period()
-        if self.latest_switch() == 0 or grace >= enough:
+        latest, grace = self.latest_switch(), self.asha()["grace_period"]
+        enough = self.default_grace_period()
+        if latest == 0 or grace >= enough:
             return None
         return (
             f"{self.search_id}: ASHA's first rung (grace_period {grace}) comes before a trial "
-            f"drawn the latest switch ({self.latest_switch()}) has evaluated the whole task; "
+            f"drawn the latest switch ({latest}) has evaluated the whole task; "
             f"such trials score 0 there and go on or stop by the order they arrive in. A "
             f"grace_period of at least {enough} (the default) avoids it"
         )
@@ -381,8 +382,8 @@ class SearchRunner:
         # runs stored before the next session began
         runs = [t["run_id"] for t in trials if t["run_id"]]
         runs += [v["run_id"] for v in heldout.get("variants", []) if v.get("run_id")]
-        mine = {"status": self.record["status"], "sessions": self.record["sessions"]}
-        killed = killed_sessions(self.data_dir, {**mine, "runs": dict(enumerate(runs))})
+        sessions = {"status": self.record["status"], "sessions": self.record["sessions"]}
+        killed = killed_sessions(self.data_dir, {**sessions, "runs": dict(enumerate(runs))})
         summary["wall_s"] += sum(k["wall_s"] for k in killed)
         summary["sessions_killed"] = len(killed)
         write_json_atomic(self.folder / SUMMARY_FILE, summary)
