@@ -235,6 +235,54 @@ def test_search_api_lists_and_serves_a_search(tiny_search):
 
 
 @pytest.mark.slow
+def test_a_running_search_shows_each_trials_objective_so_far(tiny_search, tmp_path):
+    """While a search runs, a trial that has not ended has no objective yet (the trials
+    file may hold a stale one: the driver writes every trial's latest result whenever one
+    starts or ends); the API reads its progress from its run, and the objective so far it
+    computes from the stored evaluations is the one the trial reported to Tune. Here: the
+    tiny search's folder as a driver killed before its trials' ends were recorded leaves
+    it (runs interrupted, trials file without their ends)."""
+    from fastapi import FastAPI
+    from fastapi.testclient import TestClient
+
+    from flexrl_app.routes import search as search_routes
+    from flexrl_app.settings import Settings
+    from flexrl_core.search.trial import TRIALS_FILE
+
+    runner, out = tiny_search
+    data = tmp_path / "data"
+    shutil.copytree(runner.data_dir, data)
+    folder = data / "searches" / out.search_id
+    (folder / "summary.json").unlink()
+    recorded = json.loads((folder / TRIALS_FILE).read_text())
+    reported = {int(k): v["objective"] for k, v in recorded.items()}  # Tune's, from the trials
+    assert all(v is not None for v in reported.values())
+    for entry in recorded.values():
+        entry.update(objective=-1.0, stopped=None)  # the value of an earlier result
+    (folder / TRIALS_FILE).write_text(json.dumps(recorded))
+    with RunStore(data) as store:
+        for entry in recorded.values():
+            store.set_status(entry["run_id"], "interrupted", "its driver died")
+    app = FastAPI()
+    app.state.settings = Settings(data_dir=data, viewer_port=None, trusted_hosts=None)
+    app.include_router(search_routes.router)
+    with TestClient(app) as client, RunStore(data) as store:
+        trials = client.get(f"/api/searches/{out.search_id}").json()["trials"]
+        assert len(trials) == len(reported)
+        for t in trials:
+            assert t.get("objective") is None
+            assert t["objective_so_far"] == pytest.approx(reported[t["trial"]], rel=1e-9)
+            run = store.get_run(t["run_id"])
+            assert (t["episodes"], t["run_status"]) == (run.episodes_done, "interrupted")
+        ended = recorded["0"]
+        ended["stopped"] = "asha"  # the driver recorded trial 0's end: its objective stands
+        ended["objective"] = reported[0]
+        (folder / TRIALS_FILE).write_text(json.dumps(recorded))
+        (first, *_) = client.get(f"/api/searches/{out.search_id}").json()["trials"]
+        assert first["objective"] == reported[0] and "objective_so_far" not in first
+
+
+@pytest.mark.slow
 def test_a_sigkilled_trial_resumes_exactly(local_ray, tmp_path):
     """A trial's worker is SIGKILLed mid-run: Tune retries it from its last checkpoint, the
     run continues in the store, and every trial's numbers equal a plain run of its config."""
@@ -445,6 +493,64 @@ def test_the_budget_counts_the_trials_recorded_before_the_driver_started(tmp_pat
     stopper("t1", {"trial": 1, "experiment_steps": 100})
     assert stopper.stop_all()  # 1000: trial 0's 900, which never reported here, counted
     assert make_stopper(None, tmp_path)("t1", {"trial": 1}) is False
+
+
+def test_tunes_error_for_a_checkpoint_deleted_before_a_restore_reads_as_one_line(tmp_path):
+    """Ray's own checkpoint manager, left listing a checkpoint already gone from disk (as a
+    driver killed between deleting it and saving Tune's state leaves it), fails on the next
+    one; Tune logs that as an ERROR with a traceback, in the words of Ray 2.61's
+    ``_process_trial_save``. The filter the search installs says one plain line instead;
+    another error of the same logger passes."""
+    import logging
+
+    pytest.importorskip("ray")
+    from ray.train import Checkpoint, CheckpointConfig
+    from ray.train._internal.checkpoint_manager import _CheckpointManager
+    from ray.train._internal.session import _TrainingResult
+
+    from flexrl_core.search.trial import StaleCheckpointNote
+
+    manager = _CheckpointManager(CheckpointConfig(num_to_keep=2))
+    results = []
+    for i in range(3):
+        (tmp_path / f"checkpoint_00000{i}").mkdir()
+        results.append(_TrainingResult(Checkpoint(str(tmp_path / f"checkpoint_00000{i}")), {}))
+    manager.register_checkpoint(results[0])
+    manager.register_checkpoint(results[1])
+    shutil.rmtree(tmp_path / "checkpoint_000000")  # deleted; the state still lists it
+    said: list[str] = []
+    seen: list[logging.LogRecord] = []
+    logger = logging.getLogger("ray.tune.execution.tune_controller")
+    note = StaleCheckpointNote(said.append)
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            seen.append(record)
+
+    keep = Keep()
+    logger.addFilter(note)
+    logger.addHandler(keep)
+    try:
+        try:
+            manager.register_checkpoint(results[2])
+        except FileNotFoundError:
+            logger.exception("Trial %s: Error handling checkpoint %s", "trial-0", results[2])
+        else:
+            pytest.fail("Ray's checkpoint manager no longer fails on a checkpoint gone")
+        assert manager.latest_checkpoint_result is results[2]  # registered all the same
+        assert not seen  # no ERROR, no traceback
+        assert said == [
+            "trial-0: Tune's restored state still listed checkpoint_000000, deleted before its "
+            "driver died; nothing is lost, the trial goes on from its newest checkpoint"
+        ]
+        try:
+            raise FileNotFoundError("the trial's own file")
+        except FileNotFoundError:
+            logger.exception("Trial %s: Error processing result", "trial-1")
+        assert len(seen) == 1 and len(said) == 1  # any other error stands
+    finally:
+        logger.removeFilter(note)
+        logger.removeHandler(keep)
 
 
 def test_a_trial_run_created_before_a_driver_died_is_taken_up_not_made_twice(tmp_path):

@@ -15,7 +15,8 @@ from fastapi import APIRouter, HTTPException, Path
 
 from flexrl_app.deps import SettingsDep
 from flexrl_core.search.runner import SEARCH_FILE, SUMMARY_FILE, searches_dir
-from flexrl_core.search.trial import read_trials
+from flexrl_core.search.trial import objective_so_far, read_trials
+from flexrl_core.store import RunStore, UnknownRunError
 
 router = APIRouter(prefix="/api/searches", tags=["searches"])
 
@@ -33,6 +34,26 @@ def _read(path: Any) -> dict[str, Any] | None:
         return data
     except (OSError, json.JSONDecodeError):
         return None
+
+
+def _progress(store: RunStore, trial: dict[str, Any], kind: str) -> None:
+    """A trial of a running search, as its run stands in the store: its status, episodes
+    and, until it has ended, the objective it has reached so far (``objective_so_far``,
+    which ASHA compares at its rungs) in place of one. The driver writes the trials file
+    when a trial starts or ends, with every trial's latest result: a trial still training
+    may be there with the objective it had then."""
+    if not trial.get("run_id"):
+        trial["run_status"] = "not started"
+        return
+    try:
+        run = store.get_run(trial["run_id"])
+    except UnknownRunError:
+        trial["run_status"] = "missing"
+        return
+    trial["run_status"], trial["episodes"] = run.status, run.episodes_done
+    if trial.get("stopped") is None and run.status != "finished":  # not ended
+        trial["objective"] = None
+        trial["objective_so_far"] = objective_so_far(store, run, kind)
 
 
 @router.get("", summary="curriculum searches in the data folder, newest first")
@@ -67,14 +88,16 @@ def get_search(settings: SettingsDep, search_id: SearchId) -> dict[str, Any]:
     if summary is not None:  # the finished search's trace, as its report shows it
         trials = summary["trials"]
         held = {k: v for k, v in summary["heldout"].items() if k != "summary"}
-    else:  # still running: what the driver has recorded so far
+    else:  # still running: what the driver has recorded so far, and the store's progress
         ended = read_trials(folder)
         trials = [
             {"trial": i, "params": p, "seeds": record["trial_seeds"][i], **ended.get(str(i), {})}
             for i, p in enumerate(record.get("points", []))
         ]
-        for t in trials:
-            t["stopped_early"] = t.get("stopped") == "asha"
+        with RunStore(settings.data_dir) as store:
+            for t in trials:
+                t["stopped_early"] = t.get("stopped") == "asha"
+                _progress(store, t, record.get("objective", "auc"))
         held = {"study_id": record.get("heldout_study"), "seeds": record.get("heldout_seeds")}
     return {**{k: record.get(k) for k in _LIST_KEYS}, "space": record["definition"]["space"],
             "trials": trials, "heldout": held}  # fmt: skip

@@ -25,6 +25,7 @@ budget is spent.
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from collections.abc import Callable
@@ -47,6 +48,7 @@ from flexrl_core.search.spec import (
     validate,
 )
 from flexrl_core.search.trial import (
+    StaleCheckpointNote,
     ended,
     make_callback,
     make_scheduler,
@@ -273,7 +275,13 @@ class SearchRunner:
                     verbose=0,
                 ),
             )
-        tuner.fit()
+        controller = logging.getLogger("ray.tune.execution.tune_controller")
+        note = StaleCheckpointNote(self.log)
+        controller.addFilter(note)
+        try:
+            tuner.fit()
+        finally:
+            controller.removeFilter(note)
 
     def trials_complete(self) -> bool:
         """Whether the trial phase is over: every trial ended, or the budget is spent (the

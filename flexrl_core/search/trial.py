@@ -27,8 +27,10 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +40,7 @@ import torch
 from flexrl_core.config import parse_config
 from flexrl_core.cost import experiment_steps
 from flexrl_core.events import Evaluation, Event, RunEnded, RunStarted
-from flexrl_core.store import RunStore
+from flexrl_core.store import EvalSummary, RunRecord, RunStore
 from flexrl_core.studies import stats
 from flexrl_core.studies.ray_backend import (
     _META_FILE,
@@ -64,9 +66,20 @@ def objective(points: list[tuple[int, float]], kind: str) -> float:
     return float(stats.auc(values, episodes)[0])
 
 
-def _point(evaluation: Evaluation, last_stage: int) -> tuple[int, float]:
+def _point(evaluation: Evaluation | EvalSummary, last_stage: int) -> tuple[int, float]:
     whole = evaluation.stage == last_stage
     return evaluation.episode, float(np.mean(evaluation.returns)) if whole else 0.0
+
+
+def objective_so_far(store: RunStore, run: RunRecord, kind: str) -> float | None:
+    """A trial's objective from its run's stored evaluations: what the trial reported to
+    Tune after its latest evaluation, for a trial that has not ended yet (the trials file
+    holds an objective only once it has). None before its first evaluation."""
+    evaluations = store.evaluations(run.id)
+    if not evaluations:
+        return None
+    last_stage = run.experiment_config().build_curriculum().num_stages - 1
+    return objective([_point(e, last_stage) for e in evaluations], kind)
 
 
 # -- the trainable (runs in a Ray worker) -------------------------------------------------
@@ -325,6 +338,37 @@ def make_callback(
             )
 
     return RecordTrials()
+
+
+class StaleCheckpointNote(logging.Filter):
+    """Tune's log after a restore, put plainly. A driver killed between deleting a trial's
+    older checkpoint (``num_to_keep``) and saving its experiment state leaves that state
+    listing the checkpoint; restored, Tune deletes it again on the trial's next checkpoint,
+    fails, and logs an ERROR with a traceback ("Error handling checkpoint ... Path not
+    found", Ray 2.61). Nothing is lost: the new checkpoint is registered before the
+    deletion, and the trial goes on. This filter puts one line in the error's place
+    (through ``say``); any other record passes unchanged."""
+
+    def __init__(self, say: Callable[[str], None]) -> None:
+        super().__init__()
+        self.say = say
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        error = record.exc_info[1] if record.exc_info else None
+        stale = (
+            isinstance(error, FileNotFoundError)
+            and str(record.msg).startswith("Trial %s: Error handling checkpoint")
+            and "checkpoint_" in str(error)
+        )
+        if stale:
+            path = str(error).rsplit(",", 1)[-1].strip(" )")
+            trial = record.args[0] if isinstance(record.args, tuple) and record.args else "a trial"
+            self.say(
+                f"{trial}: Tune's restored state still "
+                f"listed {Path(path).name}, deleted before its driver died; nothing is lost, "
+                "the trial goes on from its newest checkpoint"
+            )
+        return not stale
 
 
 def make_stopper(budget: int | None, folder: Path) -> Any:

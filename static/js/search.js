@@ -1,7 +1,8 @@
 // Curriculum searches in the Studies tab (issue 22 §4): the searches of the data folder
 // (/api/searches); for the chosen one, each searched parameter against the objective, one
 // panel per parameter and one marker per trial, a trial ASHA stopped early drawn as a
-// cross, the best trial as a star; clicking a trial (in the plot or its row) opens its run
+// cross, the best trial as a star, a trial still training as an open circle at the
+// objective it has reached so far (the API reads it from its run); clicking a trial (in the plot or its row) opens its run
 // in the Learning curves tab; the held-out comparison, an ordinary study, opens in the
 // Studies tab's own study view (studies.js passes `showStudy`).
 // Loaded by studies.js (a classic script) by dynamic import: the same module instances as
@@ -18,6 +19,7 @@ const KINDS = [ // how a trial ended -> its marker (the legend names them)
   { key: "done", name: "ran to the end", symbol: "circle", color: "#2563eb", size: 10 },
   { key: "early", name: "stopped early (ASHA)", symbol: "x", color: "#dc2626", size: 10 },
   { key: "best", name: "best trial", symbol: "star", color: "#f59e0b", size: 18 },
+  { key: "running", name: "not ended: objective so far", symbol: "circle-open", color: "#6b7280", size: 10 },
 ];
 
 let hooks = { showStudy: null };
@@ -29,7 +31,10 @@ let shown = { id: null, key: null };
 const valueText = (v) => (typeof v === "number" ? v : Array.isArray(v) || (v && typeof v === "object") ? JSON.stringify(v) : String(v));
 // The searched parameters, as the search file's [space] declares them ({name, kind, args}).
 const spaceOf = (s) => (Array.isArray(s.space) ? s.space : Object.entries(s.space || {}).map(([name, d]) => ({ name, ...d })));
-const kindOf = (t, best) => (best && t.trial === best.trial ? "best" : t.stopped_early ? "early" : "done");
+const kindOf = (t, best) => (best && t.trial === best.trial ? "best" : t.stopped_early ? "early" : t.objective == null ? "running" : "done");
+// A trial's objective, or, while it trains, the one it has reached so far (the API reads it
+// from its run's stored evaluations; ASHA compares it at each rung).
+const scoreOf = (t) => (t.objective != null ? t.objective : t.objective_so_far);
 
 export function wireSearches(section, { showStudy } = {}) {
   hooks = { showStudy };
@@ -65,7 +70,7 @@ export async function refreshSearches() {
     }
     select.value = searches.some((s) => s.search_id === chosen) ? chosen : searches[0].search_id;
     const s = await api(`/api/searches/${encodeURIComponent(select.value)}`);
-    const key = JSON.stringify([s.status, s.phase, s.best, s.trials.map((t) => [t.run_id, t.objective, t.stopped_early])]);
+    const key = JSON.stringify([s.status, s.phase, s.best, s.trials.map((t) => [t.run_id, t.objective, t.objective_so_far, t.episodes, t.run_status, t.stopped_early])]);
     if (shown.id === s.search_id && shown.key === key) return;
     shown = { id: s.search_id, key };
     draw(s);
@@ -77,9 +82,10 @@ export async function refreshSearches() {
 function draw(s) {
   const best = s.best || null;
   const scored = s.trials.filter((t) => t.objective !== null && t.objective !== undefined);
+  const training = s.trials.filter((t) => t.objective == null && t.objective_so_far != null);
   const early = s.trials.filter((t) => t.stopped_early).length;
   const parts = [`${s.title || s.name}: scale ${s.scale}, ${s.status}${s.phase && s.status !== "finished" ? ` (${s.phase})` : ""}`,
-    `${s.trials.length} trials, ${scored.length} scored, ${early} stopped early by ASHA`,
+    `${s.trials.length} trials, ${scored.length} scored${training.length ? `, ${training.length} training (drawn at their objective so far)` : ""}, ${early} stopped early by ASHA`,
     `objective: ${s.objective}`];
   if (best) parts.push(`best: trial ${best.trial} (objective ${fmt(best.objective)})`);
   $("#search-note").textContent = parts.join(" · ");
@@ -91,7 +97,7 @@ function draw(s) {
   const link = $("#search-report-link");
   link.hidden = !held.report;
   if (held.study_id) link.href = withToken(`/api/studies/${encodeURIComponent(held.study_id)}/report`);
-  drawPlot($("#search-plot"), s, scored, best);
+  drawPlot($("#search-plot"), s, [...scored, ...training], best);
   drawTable($("#search-trials"), s, best);
 }
 
@@ -133,10 +139,10 @@ function drawPlot(node, s, scored, best) {
       traces.push({
         type: "scatter", mode: "markers", name: kind.name, legendgroup: kind.key, showlegend: i === 0,
         xaxis: `x${ax}`, yaxis: `y${ax}`,
-        x: ts.map((t) => valueText(t.params[name])), y: ts.map((t) => t.objective),
-        customdata: ts.map((t) => [t.run_id, t.trial]),
+        x: ts.map((t) => valueText(t.params[name])), y: ts.map(scoreOf),
+        customdata: ts.map((t) => [t.run_id, t.trial, t.episodes == null ? "?" : t.episodes]),
         marker: { symbol: kind.symbol, color: kind.color, size: kind.size, line: { width: kind.key === "best" ? 1 : 0, color: "#7c2d12" } },
-        hovertemplate: `trial %{customdata[1]} (run %{customdata[0]})<br>${name}: %{x}<br>objective %{y:.4g}<extra>${kind.name}</extra>`,
+        hovertemplate: `trial %{customdata[1]} (run %{customdata[0]})<br>${name}: %{x}<br>objective ${kind.key === "running" ? "so far, after %{customdata[2]} episodes, " : ""}%{y:.4g}<extra>${kind.name}</extra>`,
       });
     }
   });
@@ -160,7 +166,7 @@ function drawTable(table, s, best) {
     ...s.trials.map((t) => el("tr", { "data-trial": String(t.trial), class: kindOf(t, best) === "best" ? "search-best" : "" },
       el("td", { text: String(t.trial) + (kindOf(t, best) === "best" ? " ★" : "") }),
       ...names.map((n) => el("td", { text: t.params[n] === undefined ? "–" : String(typeof t.params[n] === "number" ? fmt(t.params[n]) : valueText(t.params[n])) })),
-      el("td", { text: t.objective == null ? "–" : fmt(t.objective) }),
+      el("td", { text: t.objective != null ? fmt(t.objective) : t.objective_so_far != null ? `${fmt(t.objective_so_far)} so far` : "–" }),
       el("td", { text: t.episodes == null ? "–" : String(t.episodes) }),
       el("td", { text: ended(t) }),
       el("td", {}, t.run_id
