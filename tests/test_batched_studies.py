@@ -42,9 +42,10 @@ episode_steps = {steps}
 
 def _noise_study(tmp_path):
     path = tmp_path / "noise.toml"
-    # 8 episodes: the Ctrl-C test must find the study still training after its first one
-    # (at 5, a quiet AVX-512 machine finished it before the signal arrived)
-    path.write_text(NOISE_STUDY.format(episodes=8, steps=40))
+    # 16 episodes: the Ctrl-C test must find the study still training after its first one
+    # (at 5, a quiet AVX-512 machine finished it before the signal arrived; at 8, the
+    # whole suite on a 2-core EPYC, a loaded test process saw the first episode late)
+    path.write_text(NOISE_STUDY.format(episodes=16, steps=40))
     return path
 
 

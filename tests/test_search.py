@@ -677,7 +677,7 @@ def test_a_search_plot_opens_its_trials_runs_and_its_heldout_study(tiny_search):
                 """() => document.getElementById('search-plot').data
                      .filter((t) => t.marker.symbol === 'star').map((t) => t.customdata)"""
             )
-            assert {tuple(c) for s in stars for c in s} == {(trials[best]["run_id"], best)}
+            assert {tuple(c[:2]) for s in stars for c in s} == {(trials[best]["run_id"], best)}
             points = page.locator("#search-plot .scatterlayer .point")
             assert points.count() == len(trials) * len(names)  # drawn, not only in the data
             legend = page.locator("#search-plot .legend .traces")

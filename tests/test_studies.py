@@ -546,8 +546,11 @@ def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path
             except Exception:
                 continue
             # only while no trial is near its end: whichever trial process is killed is then
-            # mid-run (killed as it reported its last episode, it was not retried: a race)
-            if done and max(done) >= 2 and max(done) < 5 and (pids := own_ray_trial_pids()):
+            # mid-run (killed as it reported its last episode, it was not retried: a race);
+            # and once every trial has stored an episode, so that the one killed has a
+            # checkpoint (under load one trial started late and was killed before its first
+            # report: Tune rightly ran it again from episode 0, and there was no resume to see)
+            if done and min(done) >= 1 and max(done) < 5 and (pids := own_ray_trial_pids()):
                 os.kill(pids[0], signal.SIGKILL)
                 killed.append(pids[0])
 
