@@ -25,7 +25,7 @@ import sys
 import threading
 import time
 import tomllib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
@@ -38,12 +38,13 @@ from flexrl_core.commands import (
     EXIT_OK,
     EXIT_USAGE,
     add_data_option,
+    print_table,
 )
 from flexrl_core.config import ExperimentConfig, config_to_toml, parse_config, validation_problems
 from flexrl_core.presets import preset, presets
 from flexrl_core.progress import ProgressView
 from flexrl_core.resources import PrecisionError, TooLargeError, check_fits, check_precision
-from flexrl_core.search.commands import add_search
+from flexrl_core.search.commands import add_search, add_searches
 from flexrl_core.store import RunRecord, RunStore, StoreError, default_data_dir
 from flexrl_core.studies.commands import add_report, add_studies, add_study
 
@@ -310,14 +311,8 @@ def cmd_runs(args: argparse.Namespace) -> int:
             )
             for r in runs
         ]
-    _print_table(("ID", "NAME", "TASK", "STATUS", "EPISODES", "E", "EVAL", "CREATED"), rows)
+    print_table(("ID", "NAME", "TASK", "STATUS", "EPISODES", "E", "EVAL", "CREATED"), rows)
     return EXIT_OK
-
-
-def _print_table(header: tuple[str, ...], rows: Sequence[tuple[str, ...]]) -> None:
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)] if rows else []
-    for line in (header, *rows):
-        print("  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)).rstrip())
 
 
 def cmd_show(args: argparse.Namespace) -> int:
@@ -530,7 +525,7 @@ def _add_export(sub: Any) -> None:
 COMMANDS: list[Callable[[Any], None]] = [
     *(_add_presets, _add_train, _add_runs, _add_show, _add_resume, _add_export),
     *(add_studies, add_study, add_report),  # flexrl_core/studies/commands.py
-    add_search,  # flexrl_core/search/commands.py
+    *(add_search, add_searches),  # flexrl_core/search/commands.py
 ]
 """The library's own commands: each adds its subparser, whose ``func(args)`` returns the
 exit code."""

@@ -247,7 +247,7 @@ def test_a_running_search_shows_each_trials_objective_so_far(tiny_search, tmp_pa
 
     from flexrl_app.routes import search as search_routes
     from flexrl_app.settings import Settings
-    from flexrl_core.search.trial import TRIALS_FILE
+    from flexrl_core.search.records import TRIALS_FILE
 
     runner, out = tiny_search
     data = tmp_path / "data"
@@ -280,6 +280,50 @@ def test_a_running_search_shows_each_trials_objective_so_far(tiny_search, tmp_pa
         (folder / TRIALS_FILE).write_text(json.dumps(recorded))
         (first, *_) = client.get(f"/api/searches/{out.search_id}").json()["trials"]
         assert first["objective"] == reported[0] and "objective_so_far" not in first
+    # the terminal's view of the same: `flexrl searches ID`
+    code, text = _searches_command(data, out.search_id)
+    rows = {int(line.split()[0]): line for line in text.splitlines()[2:] if line[:1].isdigit()}
+    assert code == 0 and sorted(rows) == sorted(reported)
+    assert f"{reported[0]:.4g}" in rows[0] and "stopped early (ASHA)" in rows[0]
+    for i in sorted(reported)[1:]:
+        assert f"{reported[i]:.4g} so far" in rows[i] and "interrupted" in rows[i]
+
+
+def _searches_command(data: Path, *argv: str) -> tuple[int, str]:
+    """``flexrl searches ARGV`` as the CLI parses and runs it: (exit code, stdout + stderr)."""
+    import io
+    from contextlib import redirect_stderr, redirect_stdout
+
+    from flexrl_core.cli import build_parser
+
+    args = build_parser().parse_args(["--data", str(data), "searches", *argv])
+    args.data_dir = data
+    buffer = io.StringIO()
+    with redirect_stdout(buffer), redirect_stderr(buffer):
+        code = args.func(args)
+    return code, buffer.getvalue()
+
+
+@pytest.mark.slow
+def test_searches_command_lists_shows_and_names_what_is_missing(tiny_search, tmp_path):
+    runner, out = tiny_search
+    code, text = _searches_command(runner.data_dir)
+    assert code == 0 and out.search_id in text and "finished" in text
+    best = out.summary["best"]
+    assert f"trial {best['trial']} ({best['objective']:.4g})" in text
+    code, text = _searches_command(runner.data_dir, "--json", out.search_id)
+    shown = json.loads(text)
+    assert code == 0 and [t["run_id"] for t in shown["trials"]] == [
+        t["run_id"] for t in out.summary["trials"]
+    ]
+    code, text = _searches_command(runner.data_dir, out.search_id)
+    assert code == 0 and all(t["run_id"] in text for t in out.summary["trials"])
+    held = out.summary["heldout"]
+    assert f"held-out study {held['study_id']}" in text and f"its report: {held['report']}" in text
+    code, text = _searches_command(runner.data_dir, "nope")
+    assert code == 1 and f"no search 'nope' in the data folder (searches: {out.search_id})" in text
+    code, text = _searches_command(tmp_path)
+    assert code == 0 and "no curriculum search in" in text
 
 
 @pytest.mark.slow
@@ -483,7 +527,8 @@ def test_the_budget_counts_the_trials_recorded_before_the_driver_started(tmp_pat
     pytest.importorskip("ray")
     from ray import cloudpickle
 
-    from flexrl_core.search.trial import TRIALS_FILE, make_stopper
+    from flexrl_core.search.records import TRIALS_FILE
+    from flexrl_core.search.trial import make_stopper
 
     ended = {"run_id": "r0", "stopped": None, "experiment_steps": 900}
     (tmp_path / TRIALS_FILE).write_text(json.dumps({"0": ended}))
@@ -560,7 +605,8 @@ def test_a_trial_run_created_before_a_driver_died_is_taken_up_not_made_twice(tmp
     pytest.importorskip("ray")
     from types import SimpleNamespace
 
-    from flexrl_core.search.trial import make_callback, read_trials
+    from flexrl_core.search.records import read_trials
+    from flexrl_core.search.trial import make_callback
 
     search = load_search(tiny(tmp_path))
     runner = SearchRunner(search, "smoke", tmp_path / "data", seed=0)
@@ -582,7 +628,7 @@ def test_a_trial_phase_cut_short_is_not_taken_for_over(tmp_path, monkeypatch):
     still "trials", not go on to the held-out runs with trials that never ended; a record
     that says "heldout" with trials unended (written before this check) goes back to them.
     Here ``run_trials`` returns at once, as Tune's ``fit()`` did after the SIGINT."""
-    from flexrl_core.search.trial import TRIALS_FILE
+    from flexrl_core.search.records import TRIALS_FILE
 
     runner = SearchRunner(load_search(tiny(tmp_path)), "smoke", tmp_path / "data", seed=0)
     calls: list[str] = []

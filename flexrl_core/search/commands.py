@@ -1,7 +1,8 @@
-"""``flexrl search FILE.toml``: parse, call, print. The work is in ``runner.py``.
+"""``flexrl search FILE.toml`` and ``flexrl searches [SEARCH_ID]``: parse, call, print.
+The work is in ``runner.py`` and ``listing.py``.
 
 Registered like the study commands, in ``flexrl_core/cli.py``'s ``COMMANDS``
-(``add_search``)."""
+(``add_search``, ``add_searches``)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,14 @@ import json
 import sys
 from typing import Any
 
-from flexrl_core.commands import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, add_data_option
+from flexrl_core.commands import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USAGE,
+    add_data_option,
+    print_table,
+)
 from flexrl_core.search.spec import SearchError, load_search
 from flexrl_core.studies.spec import SCALES, StudyError
 
@@ -96,4 +104,88 @@ def add_search(sub: Any) -> None:
     p.set_defaults(func=cmd_search)
 
 
-__all__ = ["add_search", "cmd_search"]
+def cmd_searches(args: argparse.Namespace) -> int:
+    from flexrl_core.search import listing
+
+    if args.search_id is None:
+        found = listing.list_searches(args.data_dir)
+        if args.json:
+            print(json.dumps(found))
+        elif not found:
+            print(f"no curriculum search in {args.data_dir}", file=sys.stderr)
+        else:
+            rows = [
+                (s["search_id"], _status(s), str(s["scale"]), str(s["seed"]),
+                 str(s["objective"]), _best(s["best"]))
+                for s in found
+            ]  # fmt: skip
+            print_table(("SEARCH", "STATUS", "SCALE", "SEED", "OBJECTIVE", "BEST"), rows)
+        return EXIT_OK
+    try:
+        view = listing.search_view(args.data_dir, args.search_id)
+    except listing.UnknownSearchError as exc:
+        print(f"flexrl searches: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    if args.json:
+        print(json.dumps(view))
+        return EXIT_OK
+    print(f"{view['search_id']}: {view['title'] or view['name']}; {_status(view)}; "
+          f"objective {view['objective']}; best {_best(view['best'])}")  # fmt: skip
+    names = [d["name"] for d in view["space"]]
+    print_table(
+        ("TRIAL", *(n.upper() for n in names), "OBJECTIVE", "EPISODES", "ENDED", "RUN"),
+        [_trial_row(t, names) for t in view["trials"]],
+    )
+    held = view["heldout"]
+    if held.get("study_id"):
+        seeds = ", ".join(map(str, held.get("seeds") or []))
+        study = held["study_id"]
+        print(f"held-out study {study} (seeds {seeds}); its report: {held.get('report') or '-'}")
+    return EXIT_OK
+
+
+def _status(s: dict[str, Any]) -> str:
+    phase = s.get("phase")
+    return f"{s['status']} ({phase})" if phase and s["status"] != "finished" else str(s["status"])
+
+
+def _best(best: dict[str, Any] | None) -> str:
+    return f"trial {best['trial']} ({best['objective']:.4g})" if best else "-"
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return value if isinstance(value, str) else json.dumps(value)
+
+
+def _trial_row(t: dict[str, Any], names: list[str]) -> tuple[str, ...]:
+    if t.get("objective") is not None:
+        score = f"{t['objective']:.4g}"
+    elif t.get("objective_so_far") is not None:
+        score = f"{t['objective_so_far']:.4g} so far"
+    else:
+        score = "-"
+    stopped = {"asha": "stopped early (ASHA)", "budget": "stopped (budget)", "error": "error"}
+    ended = stopped.get(t.get("stopped") or "", t.get("run_status") or "finished")
+    episodes = t.get("episodes")
+    return (str(t["trial"]), *(_cell(t["params"].get(n)) for n in names), score,
+            "-" if episodes is None else str(episodes), ended, t.get("run_id") or "-")  # fmt: skip
+
+
+def add_searches(sub: Any) -> None:
+    p = sub.add_parser(
+        "searches",
+        help="list the curriculum searches in the data folder, or one search's trials",
+        description="Without SEARCH_ID: every search in the data folder, newest first. With "
+        "it: its trials (parameters, objective, or while a trial trains its objective so far, "
+        "episodes, how it ended, run id) and its held-out study. Read only: a running "
+        "search is not disturbed.",
+    )
+    p.add_argument("search_id", nargs="?", metavar="SEARCH_ID", help="a search's id")
+    p.add_argument("--json", action="store_true", help="print JSON (what /api/searches serves)")
+    add_data_option(p)
+    p.set_defaults(func=cmd_searches)
+
+
+__all__ = ["add_search", "add_searches", "cmd_search", "cmd_searches"]

@@ -33,6 +33,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from flexrl_core.search.records import (
+    REPORT_FILE,
+    SEARCH_FILE,
+    SUMMARY_FILE,
+    read_trials,
+    searches_dir,
+)
 from flexrl_core.search.report import render_markdown, write_markdown, write_report
 from flexrl_core.search.spec import (
     Search,
@@ -53,7 +60,6 @@ from flexrl_core.search.trial import (
     make_callback,
     make_scheduler,
     make_stopper,
-    read_trials,
     search_trial,
     spent_steps,
     stored_resume_points,
@@ -66,12 +72,7 @@ from flexrl_core.studies.records import versions, write_json_atomic
 from flexrl_core.studies.resummarize import rewrite_with
 from flexrl_core.studies.runner import StudyRunner
 
-SEARCH_FILE, SUMMARY_FILE, REPORT_FILE = "search.json", "summary.json", "report.html"
 GOAL_RATIO = 0.7  # issue 22 §3: <= 0.7x normal DDPG's episodes, the CI's upper end < 1.0
-
-
-def searches_dir(data_dir: str | Path) -> Path:
-    return Path(data_dir) / "searches"
 
 
 @dataclass

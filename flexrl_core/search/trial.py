@@ -40,8 +40,9 @@ import torch
 from flexrl_core.config import parse_config
 from flexrl_core.cost import experiment_steps
 from flexrl_core.events import Evaluation, Event, RunEnded, RunStarted
-from flexrl_core.store import EvalSummary, RunRecord, RunStore
-from flexrl_core.studies import stats
+from flexrl_core.search.objective import objective, whole_task_point
+from flexrl_core.search.records import TRIALS_FILE, read_trials
+from flexrl_core.store import RunStore
 from flexrl_core.studies.ray_backend import (
     _META_FILE,
     _STATE_FILE,
@@ -51,35 +52,6 @@ from flexrl_core.studies.ray_backend import (
     store_tune_checkpoint,
 )
 from flexrl_core.studies.records import write_json_atomic
-
-TRIALS_FILE = "trials.json"
-
-
-def objective(points: list[tuple[int, float]], kind: str) -> float:
-    """The search's objective from ``(episode, whole-task mean return or 0)`` points."""
-    if not points:
-        return 0.0
-    if kind == "last":
-        return float(points[-1][1])
-    episodes = np.array([p[0] for p in points])
-    values = np.array([[p[1] for p in points]])  # (1 seed: the mean curve, points)
-    return float(stats.auc(values, episodes)[0])
-
-
-def _point(evaluation: Evaluation | EvalSummary, last_stage: int) -> tuple[int, float]:
-    whole = evaluation.stage == last_stage
-    return evaluation.episode, float(np.mean(evaluation.returns)) if whole else 0.0
-
-
-def objective_so_far(store: RunStore, run: RunRecord, kind: str) -> float | None:
-    """A trial's objective from its run's stored evaluations: what the trial reported to
-    Tune after its latest evaluation, for a trial that has not ended yet (the trials file
-    holds an objective only once it has). None before its first evaluation."""
-    evaluations = store.evaluations(run.id)
-    if not evaluations:
-        return None
-    last_stage = run.experiment_config().build_curriculum().num_stages - 1
-    return objective([_point(e, last_stage) for e in evaluations], kind)
 
 
 # -- the trainable (runs in a Ray worker) -------------------------------------------------
@@ -134,7 +106,7 @@ def search_trial(
     def after_episode(tr: DDPGTrainer, evaluation: Evaluation | None) -> None:
         done = tr.episode
         if evaluation is not None:
-            points.append(_point(evaluation, last_stage))
+            points.append(whole_task_point(evaluation, last_stage))
         tags = checkpoint_tags(done, evaluation is not None, tr.config.episodes, tr.curriculum)
         with tempfile.TemporaryDirectory() as folder:
             torch.save(tr.state_dict(), Path(folder) / _STATE_FILE)
@@ -173,21 +145,12 @@ def stored_resume_points(data_dir: Path, folder: Path) -> dict[str, dict[str, An
             buffer = io.BytesIO()
             torch.save(state, buffer)
             points = [
-                (e.episode, e.stage, float(np.mean(e.returns)))  # as _point takes it
+                (e.episode, e.stage, float(np.mean(e.returns)))  # as whole_task_point takes it
                 for e in store.evaluations(run.id)
                 if e.episode <= record.episode
             ]
             out[key] = {"state": buffer.getvalue(), "points": points}
     return out
-
-
-def read_trials(folder: Path) -> dict[str, dict[str, Any]]:
-    """``trials.json``: trial index (as a string) -> its run id and how it ended."""
-    path = folder / TRIALS_FILE
-    if not path.exists():
-        return {}
-    data: dict[str, dict[str, Any]] = json.loads(path.read_text())
-    return data
 
 
 def tune_state_readable(experiment: Path) -> bool:

@@ -1,0 +1,89 @@
+"""The curriculum searches of a data folder as they stand now, read only: what ``flexrl
+searches`` prints and ``/api/searches`` serves.
+
+A finished search is read from its summary (the trace its report shows). A running one
+from what its driver has recorded (``trials.json``) and from the store: each trial's run
+status and episodes, and, for a trial that has not ended, the objective it has reached so
+far (``objective_so_far``, the number ASHA compares at its rungs) in place of one. The
+driver writes the trials file whenever a trial starts or ends, with every trial's latest
+result: a trial still training may be there with the objective it had then, which is not
+taken for its end."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from flexrl_core.search.objective import objective_so_far
+from flexrl_core.search.records import (
+    SEARCH_FILE,
+    SUMMARY_FILE,
+    read_json,
+    read_trials,
+    searches_dir,
+)
+from flexrl_core.search.spec import SearchError
+from flexrl_core.store import RunStore, UnknownRunError
+
+LIST_KEYS = ("search_id", "name", "title", "scale", "seed", "budget", "objective", "status",
+             "phase", "wall_s", "heldout_study", "best", "created_at", "updated_at")  # fmt: skip
+
+
+class UnknownSearchError(SearchError, LookupError):
+    """No search of that id in the data folder; the message names those there are."""
+
+
+def list_searches(data_dir: str | Path) -> list[dict[str, Any]]:
+    """Every search's record (``LIST_KEYS``), the most recently updated first."""
+    records = [
+        r
+        for p in sorted(searches_dir(data_dir).glob(f"*/{SEARCH_FILE}"))
+        if (r := read_json(p)) is not None
+    ]
+    records.sort(key=lambda r: -r.get("updated_at", 0))
+    return [{k: r.get(k) for k in LIST_KEYS} for r in records]
+
+
+def search_view(data_dir: str | Path, search_id: str) -> dict[str, Any]:
+    """One search: its record, its searched space, every trial (parameters, seeds, run,
+    objective or objective so far, episodes, how it ended) and its held-out comparison."""
+    folder = searches_dir(data_dir) / search_id
+    record = read_json(folder / SEARCH_FILE)
+    if record is None:
+        known = sorted(p.parent.name for p in searches_dir(data_dir).glob(f"*/{SEARCH_FILE}"))
+        raise UnknownSearchError(
+            f"no search {search_id!r} in the data folder (searches: {', '.join(known) or 'none'})"
+        )
+    summary = read_json(folder / SUMMARY_FILE)
+    if summary is not None:  # the finished search's trace, as its report shows it
+        trials = summary["trials"]
+        held = {k: v for k, v in summary["heldout"].items() if k != "summary"}
+    else:
+        ended = read_trials(folder)
+        trials = [
+            {"trial": i, "params": p, "seeds": record["trial_seeds"][i], **ended.get(str(i), {})}
+            for i, p in enumerate(record.get("points", []))
+        ]
+        with RunStore(data_dir) as store:
+            for t in trials:
+                t["stopped_early"] = t.get("stopped") == "asha"
+                _progress(store, t, record.get("objective", "auc"))
+        held = {"study_id": record.get("heldout_study"), "seeds": record.get("heldout_seeds")}
+    return {**{k: record.get(k) for k in LIST_KEYS}, "space": record["definition"]["space"],
+            "trials": trials, "heldout": held}  # fmt: skip
+
+
+def _progress(store: RunStore, trial: dict[str, Any], kind: str) -> None:
+    """A trial of a running search as its run stands in the store (module note)."""
+    if not trial.get("run_id"):
+        trial["run_status"] = "not started"
+        return
+    try:
+        run = store.get_run(trial["run_id"])
+    except UnknownRunError:
+        trial["run_status"] = "missing"
+        return
+    trial["run_status"], trial["episodes"] = run.status, run.episodes_done
+    if trial.get("stopped") is None and run.status != "finished":  # not ended
+        trial["objective"] = None
+        trial["objective_so_far"] = objective_so_far(store, run, kind)
