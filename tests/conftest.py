@@ -6,6 +6,7 @@ decentralized agents and masks can be tested in milliseconds."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 
 # One intra-op thread per process, set before torch is imported, inherited by the CLI
@@ -16,7 +17,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -144,6 +145,22 @@ def local_ray_turn() -> Iterator[None]:
     """This test's turn to start a local Ray (see ``RAY_MODULES``)."""
     with _ray_turn():
         yield
+
+
+def tune_trial_progress(trials: Iterable[Path]) -> list[tuple[int, int]]:
+    """(checkpoints written, worker pid) of each of Tune's trial folders ``trials``: the
+    trials' own progress (the driver's store lags them by several episodes on a loaded
+    machine) and the pid their latest result names; a trial yet to report is left out."""
+    out = []
+    for trial in trials:
+        numbers = [int(c.name.rsplit("_", 1)[1]) for c in trial.glob("checkpoint_*")]
+        try:
+            lines = (trial / "result.json").read_text().splitlines()
+            pid = json.loads(lines[-1])["pid"]
+        except (OSError, IndexError, KeyError, ValueError):
+            continue
+        out.append((max(numbers, default=-1) + 1, pid))
+    return out
 
 
 def own_ray_trial_pids() -> list[int]:

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import own_ray_trial_pids  # tests/ is on sys.path (rootdir conftest)
+from conftest import own_ray_trial_pids, tune_trial_progress  # tests/ on sys.path
 from test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, Server  # tests/ on sys.path
 
 from flexrl_core import train
@@ -278,8 +278,14 @@ def test_a_running_search_shows_each_trials_objective_so_far(tiny_search, tmp_pa
         ended["stopped"] = "asha"  # the driver recorded trial 0's end: its objective stands
         ended["objective"] = reported[0]
         (folder / TRIALS_FILE).write_text(json.dumps(recorded))
-        (first, *_) = client.get(f"/api/searches/{out.search_id}").json()["trials"]
+        # trial 1's run finished, its end not yet in the trials file (the driver died
+        # between the two): its objective is its last, from the store, not the stale one
+        store.set_status(recorded["1"]["run_id"], "finished")
+        first, second = client.get(f"/api/searches/{out.search_id}").json()["trials"]
         assert first["objective"] == reported[0] and "objective_so_far" not in first
+        assert second["objective"] == pytest.approx(reported[1], rel=1e-9)
+        assert "objective_so_far" not in second and second["run_status"] == "finished"
+        store.set_status(recorded["1"]["run_id"], "interrupted", "its driver died")
     # the terminal's view of the same: `flexrl searches ID`
     code, text = _searches_command(data, out.search_id)
     rows = {int(line.split()[0]): line for line in text.splitlines()[2:] if line[:1].isdigit()}
@@ -334,27 +340,13 @@ def test_a_sigkilled_trial_resumes_exactly(local_ray, tmp_path):
     runner = SearchRunner(search, "smoke", tmp_path / "data", seed=1)
     killed: list[int] = []
 
-    def running() -> list[tuple[int, int]]:
-        """(checkpoints written, worker pid) of each trial, from Tune's folders: the trials'
-        own progress (the driver's store lags them by several episodes on a loaded machine)
-        and the pid its results name."""
-        out = []
-        for trial in (runner.folder / "ray" / runner.search_id).glob("trial-*"):
-            numbers = [int(c.name.rsplit("_", 1)[1]) for c in trial.glob("checkpoint_*")]
-            try:
-                lines = (trial / "result.json").read_text().splitlines()
-                pid = json.loads(lines[-1])["pid"]
-            except (OSError, IndexError, KeyError, ValueError):
-                continue
-            out.append((max(numbers, default=-1) + 1, pid))
-        return out
-
     def kill_one() -> None:
         deadline = time.time() + 150
         while time.time() < deadline and not killed:
             time.sleep(0.05)
             mine = own_ray_trial_pids()
-            for done, pid in running():
+            trials = (runner.folder / "ray" / runner.search_id).glob("trial-*")
+            for done, pid in tune_trial_progress(trials):
                 # mid-run only: one killed as it reports its last episode is not retried
                 if 2 <= done <= 5 and pid in mine:
                     os.kill(pid, signal.SIGKILL)
@@ -540,62 +532,46 @@ def test_the_budget_counts_the_trials_recorded_before_the_driver_started(tmp_pat
     assert make_stopper(None, tmp_path)("t1", {"trial": 1}) is False
 
 
-def test_tunes_error_for_a_checkpoint_deleted_before_a_restore_reads_as_one_line(tmp_path):
+def test_a_checkpoint_deleted_before_a_restore_is_forgotten_before_tune_trips_on_it(tmp_path):
     """Ray's own checkpoint manager, left listing a checkpoint already gone from disk (as a
     driver killed between deleting it and saving Tune's state leaves it), fails on the next
-    one; Tune logs that as an ERROR with a traceback, in the words of Ray 2.61's
-    ``_process_trial_save``. The filter the search installs says one plain line instead;
-    another error of the same logger passes."""
-    import logging
-
+    checkpoint (Tune logs an ERROR and skips its bookkeeping). Forgotten first, as the
+    search's callback does when a trial's actor starts, the next checkpoints register and
+    the oldest are deleted as ``num_to_keep`` says."""
     pytest.importorskip("ray")
+    from types import SimpleNamespace
+
     from ray.train import Checkpoint, CheckpointConfig
     from ray.train._internal.checkpoint_manager import _CheckpointManager
     from ray.train._internal.session import _TrainingResult
 
-    from flexrl_core.search.trial import StaleCheckpointNote
+    from flexrl_core.search.trial import forget_deleted_checkpoints
 
-    manager = _CheckpointManager(CheckpointConfig(num_to_keep=2))
-    results = []
-    for i in range(3):
-        (tmp_path / f"checkpoint_00000{i}").mkdir()
-        results.append(_TrainingResult(Checkpoint(str(tmp_path / f"checkpoint_00000{i}")), {}))
-    manager.register_checkpoint(results[0])
-    manager.register_checkpoint(results[1])
-    shutil.rmtree(tmp_path / "checkpoint_000000")  # deleted; the state still lists it
-    said: list[str] = []
-    seen: list[logging.LogRecord] = []
-    logger = logging.getLogger("ray.tune.execution.tune_controller")
-    note = StaleCheckpointNote(said.append)
+    def left_by_a_killed_driver() -> tuple[_CheckpointManager, list[_TrainingResult]]:
+        manager = _CheckpointManager(CheckpointConfig(num_to_keep=2))
+        made = []
+        for i in range(4):
+            folder = tmp_path / f"run-{id(manager)}" / f"checkpoint_00000{i}"
+            folder.mkdir(parents=True)
+            made.append(_TrainingResult(Checkpoint(str(folder)), {}))
+        manager.register_checkpoint(made[0])
+        manager.register_checkpoint(made[1])
+        shutil.rmtree(made[0].checkpoint.path)  # deleted; the state still lists it
+        return manager, made
 
-    class Keep(logging.Handler):
-        def emit(self, record: logging.LogRecord) -> None:
-            seen.append(record)
+    manager, made = left_by_a_killed_driver()
+    with pytest.raises(FileNotFoundError, match="checkpoint_000000"):
+        manager.register_checkpoint(made[2])  # what Tune trips on, unmended
 
-    keep = Keep()
-    logger.addFilter(note)
-    logger.addHandler(keep)
-    try:
-        try:
-            manager.register_checkpoint(results[2])
-        except FileNotFoundError:
-            logger.exception("Trial %s: Error handling checkpoint %s", "trial-0", results[2])
-        else:
-            pytest.fail("Ray's checkpoint manager no longer fails on a checkpoint gone")
-        assert manager.latest_checkpoint_result is results[2]  # registered all the same
-        assert not seen  # no ERROR, no traceback
-        assert said == [
-            "trial-0: Tune's restored state still listed checkpoint_000000, deleted before its "
-            "driver died; nothing is lost, the trial goes on from its newest checkpoint"
-        ]
-        try:
-            raise FileNotFoundError("the trial's own file")
-        except FileNotFoundError:
-            logger.exception("Trial %s: Error processing result", "trial-1")
-        assert len(seen) == 1 and len(said) == 1  # any other error stands
-    finally:
-        logger.removeFilter(note)
-        logger.removeHandler(keep)
+    manager, made = left_by_a_killed_driver()
+    trial = SimpleNamespace(run_metadata=SimpleNamespace(checkpoint_manager=manager))
+    assert forget_deleted_checkpoints(trial) == ["checkpoint_000000"]
+    assert forget_deleted_checkpoints(trial) == []  # nothing else is touched
+    manager.register_checkpoint(made[2])
+    manager.register_checkpoint(made[3])  # checkpoint_000001 deleted: two kept
+    assert [Path(r.checkpoint.path).exists() for r in made] == [False, False, True, True]
+    assert manager.latest_checkpoint_result is made[3]
+    assert forget_deleted_checkpoints(SimpleNamespace()) == []  # not a Tune trial: left alone
 
 
 def test_a_trial_run_created_before_a_driver_died_is_taken_up_not_made_twice(tmp_path):
@@ -620,6 +596,37 @@ def test_a_trial_run_created_before_a_driver_died_is_taken_up_not_made_twice(tmp
     other = callback._run(SimpleNamespace(config={"trial": 1}))  # never made: made now
     with RunStore(tmp_path / "data") as store:
         assert {r.id for r in store.list_runs(study=sid)} == {made.id, other}
+
+
+def test_a_trial_that_diverged_is_said_so_not_called_stopped_by_asha(tmp_path):
+    """A trial whose run diverged ends before its last episode by itself; the driver's
+    callback records that (not "stopped early by ASHA", as it did), the run keeps its
+    status, the trial is over, and ``flexrl searches`` says so."""
+    pytest.importorskip("ray")
+    from types import SimpleNamespace
+
+    from flexrl_core.events import RunEnded
+    from flexrl_core.search.records import read_trials
+    from flexrl_core.search.trial import ended, make_callback
+
+    search = load_search(tiny(tmp_path))
+    runner = SearchRunner(search, "smoke", tmp_path / "data", seed=0)
+    runner.save()  # as the search does when it starts
+    sid, data = runner.search_id, tmp_path / "data"
+    callback = make_callback(data, runner.folder, sid, runner.configs, None)
+    trial = SimpleNamespace(config={"trial": 0})
+    run_id = callback._run(trial)
+    with RunStore(tmp_path / "data") as store:
+        store.start_run(run_id)
+        store.record(run_id, RunEnded("diverged", 1, "NaN in the critic's loss at episode 1"))
+    callback.on_trial_complete(0, [], trial)
+    entry = read_trials(runner.folder)["0"]
+    with RunStore(tmp_path / "data") as store:
+        status = store.get_run(run_id).status
+    assert entry["stopped"] == "diverged" and status == "diverged" and ended(entry, status)
+    code, text = _searches_command(tmp_path / "data", runner.search_id)
+    (row,) = [line for line in text.splitlines() if line.startswith("0 ")]
+    assert code == 0 and "diverged" in row and "ASHA" not in row
 
 
 def test_a_trial_phase_cut_short_is_not_taken_for_over(tmp_path, monkeypatch):

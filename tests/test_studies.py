@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import own_ray_trial_pids  # tests/ is on sys.path (rootdir conftest)
+from conftest import own_ray_trial_pids, tune_trial_progress  # tests/ on sys.path
 
 from flexrl_core.store import RunStore
 from flexrl_core.studies import (
@@ -529,9 +529,9 @@ def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path
     ray = pytest.importorskip("ray")
     import threading
 
-    # 10 episodes, killed while no run has 5 recorded: the store lags the trials by an
-    # episode or two, so the victim still has several left (with 6 episodes a kill could
-    # land as a trial reported its last one, and it was not retried: seen under load)
+    # 10 episodes, one trial killed with 2 to 6 checkpoints written: it still has several
+    # episodes left (with 6 episodes a kill could land as a trial reported its last one,
+    # and it was not retried: seen under load)
     study = load_study(tiny_study(tmp_path, episodes=10, steps=60))
     local = run_study(study, "medium", tmp_path / "local", torch_threads=1)
     killed: list[int] = []
@@ -539,20 +539,18 @@ def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path
     def kill_one_trial() -> None:
         deadline = time.time() + 240
         while time.time() < deadline and not killed:
-            time.sleep(0.1)
-            try:
-                with RunStore(tmp_path / "ray") as store:
-                    done = [r.episodes_done for r in store.list_runs()]
-            except Exception:
-                continue
-            # only while no trial is near its end: whichever trial process is killed is then
-            # mid-run (killed as it reported its last episode, it was not retried: a race);
-            # and once every trial has stored an episode, so that the one killed has a
-            # checkpoint (under load one trial started late and was killed before its first
-            # report: Tune rightly ran it again from episode 0, and there was no resume to see)
-            if done and min(done) >= 1 and max(done) < 5 and (pids := own_ray_trial_pids()):
-                os.kill(pids[0], signal.SIGKILL)
-                killed.append(pids[0])
+            time.sleep(0.05)
+            mine = own_ray_trial_pids()
+            trials = (tmp_path / "ray" / "studies").glob("*/ray/*/*/result.json")
+            for done, pid in tune_trial_progress(t.parent for t in trials):
+                # a trial that has written a checkpoint, by its own folder, and is mid-run
+                # (killed as it reported its last episode, it was not retried: a race; by
+                # the store, which lags, one trial started late was killed before its first
+                # report, and Tune rightly ran it again from episode 0)
+                if 2 <= done <= 6 and pid in mine:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+                    break
 
     killer = threading.Thread(target=kill_one_trial, daemon=True)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)

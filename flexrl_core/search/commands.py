@@ -133,7 +133,7 @@ def cmd_searches(args: argparse.Namespace) -> int:
           f"objective {view['objective']}; best {_best(view['best'])}")  # fmt: skip
     names = [d["name"] for d in view["space"]]
     print_table(
-        ("TRIAL", *(n.upper() for n in names), "OBJECTIVE", "EPISODES", "ENDED", "RUN"),
+        ("TRIAL", *(n.upper() for n in names), "OBJECTIVE", "EPISODES", "STATUS", "RUN"),
         [_trial_row(t, names) for t in view["trials"]],
     )
     held = view["heldout"]
@@ -166,8 +166,9 @@ def _trial_row(t: dict[str, Any], names: list[str]) -> tuple[str, ...]:
         score = f"{t['objective_so_far']:.4g} so far"
     else:
         score = "-"
-    stopped = {"asha": "stopped early (ASHA)", "budget": "stopped (budget)", "error": "error"}
-    ended = stopped.get(t.get("stopped") or "", t.get("run_status") or "finished")
+    stopped = {"asha": "stopped early (ASHA)", "budget": "stopped (budget)"}
+    by = t.get("stopped") or ""
+    ended = stopped.get(by) or by or t.get("run_status") or "finished"
     episodes = t.get("episodes")
     return (str(t["trial"]), *(_cell(t["params"].get(n)) for n in names), score,
             "-" if episodes is None else str(episodes), ended, t.get("run_id") or "-")  # fmt: skip
@@ -179,8 +180,9 @@ def add_searches(sub: Any) -> None:
         help="list the curriculum searches in the data folder, or one search's trials",
         description="Without SEARCH_ID: every search in the data folder, newest first. With "
         "it: its trials (parameters, objective, or while a trial trains its objective so far, "
-        "episodes, how it ended, run id) and its held-out study. Read only: a running "
-        "search is not disturbed.",
+        "episodes, status, run id) and its held-out study. It changes none of a search's "
+        "files (opening the store marks runs whose process died interrupted, as `flexrl "
+        "runs` does).",
     )
     p.add_argument("search_id", nargs="?", metavar="SEARCH_ID", help="a search's id")
     p.add_argument("--json", action="store_true", help="print JSON (what /api/searches serves)")

@@ -7,7 +7,8 @@ status and episodes, and, for a trial that has not ended, the objective it has r
 far (``objective_so_far``, the number ASHA compares at its rungs) in place of one. The
 driver writes the trials file whenever a trial starts or ends, with every trial's latest
 result: a trial still training may be there with the objective it had then, which is not
-taken for its end."""
+taken for its end; and a trial's run is marked finished in the store before the file
+records its end, so a trial that ran to the end has its objective from the store."""
 
 from __future__ import annotations
 
@@ -84,6 +85,10 @@ def _progress(store: RunStore, trial: dict[str, Any], kind: str) -> None:
         trial["run_status"] = "missing"
         return
     trial["run_status"], trial["episodes"] = run.status, run.episodes_done
-    if trial.get("stopped") is None and run.status != "finished":  # not ended
-        trial["objective"] = None
-        trial["objective_so_far"] = objective_so_far(store, run, kind)
+    if trial.get("stopped") is not None:  # ASHA, the budget or an error ended it: recorded
+        return
+    score = objective_so_far(store, run, kind)
+    if run.status == "finished":  # ran to the end, recorded or not (a driver killed between)
+        trial["objective"] = score
+    else:
+        trial["objective"], trial["objective_so_far"] = None, score

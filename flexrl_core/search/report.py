@@ -22,6 +22,11 @@ from plotly.subplots import make_subplots
 from flexrl_core.studies.report import CSS, learning_curve_figure
 from flexrl_core.studies.verdicts import num
 
+STOPPED_BY = {"asha": "ASHA", "budget": "budget", "error": "error",
+              "diverged": "diverged", "failed": "failed"}  # fmt: skip
+"""A trial's ``stopped`` as the report's "stopped by" column says it (Tune stopped it, or
+it ended by itself before its last episode)."""
+
 
 def _num(x: float | None) -> str:
     return "—" if x is None else num(x)
@@ -132,7 +137,7 @@ def _trials_table(summary: dict[str, Any]) -> str:
     rows = []
     for t in summary["trials"]:
         cells = "".join(f"<td>{html.escape(_value_text(t['params'][n]))}</td>" for n in names)
-        stopped = {"asha": "ASHA", "budget": "budget", "error": "error"}.get(t["stopped"], "—")
+        stopped = STOPPED_BY.get(t["stopped"] or "", "—")
         seeds = t["seeds"]
         mark = " <b>best</b>" if t["trial"] == best else ""
         rows.append(

@@ -25,7 +25,6 @@ budget is spent.
 
 from __future__ import annotations
 
-import logging
 import os
 import time
 from collections.abc import Callable
@@ -55,7 +54,6 @@ from flexrl_core.search.spec import (
     validate,
 )
 from flexrl_core.search.trial import (
-    StaleCheckpointNote,
     ended,
     make_callback,
     make_scheduler,
@@ -276,13 +274,7 @@ class SearchRunner:
                     verbose=0,
                 ),
             )
-        controller = logging.getLogger("ray.tune.execution.tune_controller")
-        note = StaleCheckpointNote(self.log)
-        controller.addFilter(note)
-        try:
-            tuner.fit()
-        finally:
-            controller.removeFilter(note)
+        tuner.fit()
 
     def trials_complete(self) -> bool:
         """Whether the trial phase is over: every trial ended, or the budget is spent (the
@@ -318,7 +310,7 @@ class SearchRunner:
                     "objective": entry.get("objective"),
                     "episodes": entry.get("episodes", 0),
                     "experiment_steps": entry.get("experiment_steps", 0),
-                    "stopped": entry.get("stopped"),  # None, "asha", "budget", "error"
+                    "stopped": entry.get("stopped"),  # None, asha, budget, error, diverged, failed
                     "stopped_early": entry.get("stopped") == "asha",
                     "run_status": "not started",
                 }

@@ -30,7 +30,6 @@ import json
 import logging
 import os
 import tempfile
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -175,7 +174,7 @@ def spent_steps(folder: Path) -> dict[str, int]:
 
 def ended(entry: dict[str, Any], run_status: str) -> bool:
     """Whether a recorded trial is over: it finished, or ASHA, the budget or its retries
-    stopped it (``run_status``: its run's status in the store)."""
+    stopped it, or it diverged (``run_status``: its run's status in the store)."""
     return run_status == "finished" or entry.get("stopped") is not None
 
 
@@ -232,6 +231,13 @@ def make_callback(
             self, iteration: int, trials: list[Any], trial: Any, **info: Any
         ) -> None:
             self._run(trial)
+            if gone := forget_deleted_checkpoints(trial):
+                logging.getLogger("flexrl.search").warning(
+                    "%s: Tune's restored state listed %s, deleted before its driver died; "
+                    "forgotten, so that its bookkeeping stays whole",
+                    trial,
+                    ", ".join(gone),
+                )
 
         def on_trial_result(
             self, iteration: int, trials: list[Any], trial: Any, result: dict[str, Any], **info: Any
@@ -278,6 +284,8 @@ def make_callback(
                 run = self.store.get_run(run_id)
             if run.status == "finished":
                 entry["stopped"] = None
+            elif run.status in ("diverged", "failed"):  # its own end, not Tune's: kept
+                entry["stopped"] = run.status
             else:  # Tune stopped it before its last episode
                 by_budget = budget is not None and sum(self.steps.values()) >= budget
                 entry["stopped"] = "budget" if by_budget else "asha"
@@ -303,35 +311,33 @@ def make_callback(
     return RecordTrials()
 
 
-class StaleCheckpointNote(logging.Filter):
-    """Tune's log after a restore, put plainly. A driver killed between deleting a trial's
-    older checkpoint (``num_to_keep``) and saving its experiment state leaves that state
-    listing the checkpoint; restored, Tune deletes it again on the trial's next checkpoint,
-    fails, and logs an ERROR with a traceback ("Error handling checkpoint ... Path not
-    found", Ray 2.61). Nothing is lost: the new checkpoint is registered before the
-    deletion, and the trial goes on. This filter puts one line in the error's place
-    (through ``say``); any other record passes unchanged."""
+def forget_deleted_checkpoints(trial: Any) -> list[str]:
+    """Drop from a trial's Tune checkpoint list the checkpoints no longer on its storage;
+    their names. A driver killed between deleting a trial's older checkpoint
+    (``num_to_keep``) and saving its experiment state leaves that state listing it.
+    Restored so, Tune deletes it again at the trial's next checkpoint, fails ("Error
+    handling checkpoint ... Path not found", an ERROR with a traceback, Ray 2.61) and skips
+    the rest of its bookkeeping, its checkpoint index among it: the trial's next restore
+    would then number its checkpoints from one behind, into a directory still in use.
+    Called as each trial's actor starts, before it restores or trains. Reads Ray's
+    checkpoint manager's list (private; pinned Ray); anything else it leaves alone."""
+    from pyarrow.fs import FileType
 
-    def __init__(self, say: Callable[[str], None]) -> None:
-        super().__init__()
-        self.say = say
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        error = record.exc_info[1] if record.exc_info else None
-        stale = (
-            isinstance(error, FileNotFoundError)
-            and str(record.msg).startswith("Trial %s: Error handling checkpoint")
-            and "checkpoint_" in str(error)
-        )
-        if stale:
-            path = str(error).rsplit(",", 1)[-1].strip(" )")
-            trial = record.args[0] if isinstance(record.args, tuple) and record.args else "a trial"
-            self.say(
-                f"{trial}: Tune's restored state still "
-                f"listed {Path(path).name}, deleted before its driver died; nothing is lost, "
-                "the trial goes on from its newest checkpoint"
-            )
-        return not stale
+    manager = getattr(getattr(trial, "run_metadata", None), "checkpoint_manager", None)
+    listed = getattr(manager, "_checkpoint_results", None)
+    if not isinstance(listed, list):
+        return []
+    gone = []
+    for result in listed:
+        checkpoint = getattr(result, "checkpoint", None)
+        if checkpoint is None:
+            continue
+        info = checkpoint.filesystem.get_file_info(checkpoint.path)
+        if info.type == FileType.NotFound:
+            gone.append(result)
+    if gone:
+        manager._checkpoint_results = [r for r in listed if r not in gone]
+    return [Path(r.checkpoint.path).name for r in gone]
 
 
 def make_stopper(budget: int | None, folder: Path) -> Any:

@@ -2,7 +2,8 @@
 // (/api/searches); for the chosen one, each searched parameter against the objective, one
 // panel per parameter and one marker per trial, a trial ASHA stopped early drawn as a
 // cross, the best trial as a star, a trial still training as an open circle at the
-// objective it has reached so far (the API reads it from its run); clicking a trial (in the plot or its row) opens its run
+// objective it has reached so far (the API reads it from its run), one that ended
+// otherwise (the budget, a divergence, an error) as a diamond; clicking a trial (in the plot or its row) opens its run
 // in the Learning curves tab; the held-out comparison, an ordinary study, opens in the
 // Studies tab's own study view (studies.js passes `showStudy`).
 // Loaded by studies.js (a classic script) by dynamic import: the same module instances as
@@ -20,6 +21,7 @@ const KINDS = [ // how a trial ended -> its marker (the legend names them)
   { key: "early", name: "stopped early (ASHA)", symbol: "x", color: "#dc2626", size: 10 },
   { key: "best", name: "best trial", symbol: "star", color: "#f59e0b", size: 18 },
   { key: "running", name: "not ended: objective so far", symbol: "circle-open", color: "#6b7280", size: 10 },
+  { key: "other", name: "ended otherwise (budget, diverged, error)", symbol: "diamond", color: "#7c3aed", size: 10 },
 ];
 
 let hooks = { showStudy: null };
@@ -31,7 +33,7 @@ let shown = { id: null, key: null };
 const valueText = (v) => (typeof v === "number" ? v : Array.isArray(v) || (v && typeof v === "object") ? JSON.stringify(v) : String(v));
 // The searched parameters, as the search file's [space] declares them ({name, kind, args}).
 const spaceOf = (s) => (Array.isArray(s.space) ? s.space : Object.entries(s.space || {}).map(([name, d]) => ({ name, ...d })));
-const kindOf = (t, best) => (best && t.trial === best.trial ? "best" : t.stopped_early ? "early" : t.objective == null ? "running" : "done");
+const kindOf = (t, best) => (best && t.trial === best.trial ? "best" : t.stopped_early ? "early" : t.stopped ? "other" : t.objective == null ? "running" : "done");
 // A trial's objective, or, while it trains, the one it has reached so far (the API reads it
 // from its run's stored evaluations; ASHA compares it at each rung).
 const scoreOf = (t) => (t.objective != null ? t.objective : t.objective_so_far);
@@ -159,10 +161,10 @@ function drawPlot(node, s, scored, best) {
 function drawTable(table, s, best) {
   const names = spaceOf(s).map((d) => d.name);
   table.hidden = !s.trials.length;
-  const STOPPED = { asha: "stopped early (ASHA)", budget: "stopped (budget spent)", error: "error" };
+  const STOPPED = { asha: "stopped early (ASHA)", budget: "stopped (budget spent)", error: "error", diverged: "diverged", failed: "failed" };
   const ended = (t) => STOPPED[t.stopped] || t.run_status || "–";
   table.replaceChildren(
-    el("tr", {}, ...["trial", ...names, "objective", "episodes", "ended", "run"].map((h) => el("th", { text: h }))),
+    el("tr", {}, ...["trial", ...names, "objective", "episodes", "status", "run"].map((h) => el("th", { text: h }))),
     ...s.trials.map((t) => el("tr", { "data-trial": String(t.trial), class: kindOf(t, best) === "best" ? "search-best" : "" },
       el("td", { text: String(t.trial) + (kindOf(t, best) === "best" ? " ★" : "") }),
       ...names.map((n) => el("td", { text: t.params[n] === undefined ? "–" : String(typeof t.params[n] === "number" ? fmt(t.params[n]) : valueText(t.params[n])) })),
