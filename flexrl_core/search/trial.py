@@ -321,9 +321,9 @@ def forget_deleted_checkpoints(trial: Any) -> list[str]:
     would then number its checkpoints from one behind, into a directory still in use.
     Called as each trial's actor starts, before it restores or trains. Reads Ray's
     checkpoint manager's list (private; pinned Ray); anything else it leaves alone."""
-    from pyarrow.fs import FileType
+    from pyarrow.fs import FileType  # type: ignore[import-untyped]
 
-    manager = getattr(getattr(trial, "run_metadata", None), "checkpoint_manager", None)
+    manager: Any = getattr(getattr(trial, "run_metadata", None), "checkpoint_manager", None)
     listed = getattr(manager, "_checkpoint_results", None)
     if not isinstance(listed, list):
         return []
