@@ -254,6 +254,9 @@ def test_a_running_search_shows_each_trials_objective_so_far(tiny_search, tmp_pa
     shutil.copytree(runner.data_dir, data)
     folder = data / "searches" / out.search_id
     (folder / "summary.json").unlink()
+    record = json.loads((folder / "search.json").read_text())
+    record.update(status="running", phase="trials")
+    (folder / "search.json").write_text(json.dumps(record))
     recorded = json.loads((folder / TRIALS_FILE).read_text())
     reported = {int(k): v["objective"] for k, v in recorded.items()}  # Tune's, from the trials
     assert all(v is not None for v in reported.values())
@@ -286,7 +289,9 @@ def test_a_running_search_shows_each_trials_objective_so_far(tiny_search, tmp_pa
         assert second["objective"] == pytest.approx(reported[1], rel=1e-9)
         assert "objective_so_far" not in second and second["run_status"] == "finished"
         store.set_status(recorded["1"]["run_id"], "interrupted", "its driver died")
-    # the terminal's view of the same: `flexrl searches ID`
+    # the terminal's view of the same: `flexrl searches` and `flexrl searches ID`
+    code, text = _searches_command(data)
+    assert code == 0 and "running (trials)  1/2 ended, 2 started" in text  # trial 0 ended
     code, text = _searches_command(data, out.search_id)
     rows = {int(line.split()[0]): line for line in text.splitlines()[2:] if line[:1].isdigit()}
     assert code == 0 and sorted(rows) == sorted(reported)
@@ -314,7 +319,7 @@ def _searches_command(data: Path, *argv: str) -> tuple[int, str]:
 def test_searches_command_lists_shows_and_names_what_is_missing(tiny_search, tmp_path):
     runner, out = tiny_search
     code, text = _searches_command(runner.data_dir)
-    assert code == 0 and out.search_id in text and "finished" in text
+    assert code == 0 and out.search_id in text and "finished  2/2 ended, 2 started" in text
     best = out.summary["best"]
     assert f"trial {best['trial']} ({best['objective']:.4g})" in text
     code, text = _searches_command(runner.data_dir, "--json", out.search_id)
@@ -606,8 +611,8 @@ def test_a_trial_that_diverged_is_said_so_not_called_stopped_by_asha(tmp_path):
     from types import SimpleNamespace
 
     from flexrl_core.events import RunEnded
-    from flexrl_core.search.records import read_trials
-    from flexrl_core.search.trial import ended, make_callback
+    from flexrl_core.search.records import ended, read_trials
+    from flexrl_core.search.trial import make_callback
 
     search = load_search(tiny(tmp_path))
     runner = SearchRunner(search, "smoke", tmp_path / "data", seed=0)

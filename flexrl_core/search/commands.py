@@ -115,11 +115,12 @@ def cmd_searches(args: argparse.Namespace) -> int:
             print(f"no curriculum search in {args.data_dir}", file=sys.stderr)
         else:
             rows = [
-                (s["search_id"], _status(s), str(s["scale"]), str(s["seed"]),
-                 str(s["objective"]), _best(s["best"]))
+                (s["search_id"], _status(s), _trials(s["trials"]), str(s["scale"]),
+                 str(s["seed"]), str(s["objective"]), _best(s["best"]))
                 for s in found
             ]  # fmt: skip
-            print_table(("SEARCH", "STATUS", "SCALE", "SEED", "OBJECTIVE", "BEST"), rows)
+            header = ("SEARCH", "STATUS", "TRIALS", "SCALE", "SEED", "OBJECTIVE", "BEST")
+            print_table(header, rows)
         return EXIT_OK
     try:
         view = listing.search_view(args.data_dir, args.search_id)
@@ -147,6 +148,10 @@ def cmd_searches(args: argparse.Namespace) -> int:
 def _status(s: dict[str, Any]) -> str:
     phase = s.get("phase")
     return f"{s['status']} ({phase})" if phase and s["status"] != "finished" else str(s["status"])
+
+
+def _trials(counts: dict[str, int]) -> str:
+    return f"{counts['ended']}/{counts['total']} ended, {counts['started']} started"
 
 
 def _best(best: dict[str, Any] | None) -> str:

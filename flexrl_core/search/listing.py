@@ -19,6 +19,7 @@ from flexrl_core.search.objective import objective_so_far
 from flexrl_core.search.records import (
     SEARCH_FILE,
     SUMMARY_FILE,
+    ended,
     read_json,
     read_trials,
     searches_dir,
@@ -35,14 +36,36 @@ class UnknownSearchError(SearchError, LookupError):
 
 
 def list_searches(data_dir: str | Path) -> list[dict[str, Any]]:
-    """Every search's record (``LIST_KEYS``), the most recently updated first."""
+    """Every search's record (``LIST_KEYS``), the most recently updated first, with how
+    many of its trials there are, have started and have ended (``trials``)."""
     records = [
-        r
+        (p.parent, r)
         for p in sorted(searches_dir(data_dir).glob(f"*/{SEARCH_FILE}"))
         if (r := read_json(p)) is not None
     ]
-    records.sort(key=lambda r: -r.get("updated_at", 0))
-    return [{k: r.get(k) for k in LIST_KEYS} for r in records]
+    records.sort(key=lambda fr: -fr[1].get("updated_at", 0))
+    return [
+        {**{k: r.get(k) for k in LIST_KEYS}, "trials": _counts(data_dir, folder, r)}
+        for folder, r in records
+    ]
+
+
+def _counts(data_dir: str | Path, folder: Path, record: dict[str, Any]) -> dict[str, int]:
+    recorded = read_trials(folder)
+    counts = {"total": len(record.get("points", [])), "started": len(recorded), "ended": 0}
+    if record.get("phase") in ("heldout", "done"):  # the trial phase is over
+        counts["ended"] = len(recorded)
+    elif recorded:
+        with RunStore(data_dir) as store:
+            counts["ended"] = sum(_ended(store, entry) for entry in recorded.values())
+    return counts
+
+
+def _ended(store: RunStore, entry: dict[str, Any]) -> bool:
+    try:
+        return ended(entry, store.get_run(entry["run_id"]).status)
+    except (UnknownRunError, KeyError):
+        return False
 
 
 def search_view(data_dir: str | Path, search_id: str) -> dict[str, Any]:

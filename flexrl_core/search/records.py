@@ -26,6 +26,12 @@ def read_trials(folder: Path) -> dict[str, dict[str, Any]]:
     return data
 
 
+def ended(entry: dict[str, Any], run_status: str) -> bool:
+    """Whether a recorded trial is over: it finished, or ASHA, the budget or its retries
+    stopped it, or it diverged (``run_status``: its run's status in the store)."""
+    return run_status == "finished" or entry.get("stopped") is not None
+
+
 def read_json(path: Path) -> dict[str, Any] | None:
     """A record, or None where it is missing or half-written (a reader never fails on it)."""
     try:

@@ -36,6 +36,7 @@ from flexrl_core.search.records import (
     REPORT_FILE,
     SEARCH_FILE,
     SUMMARY_FILE,
+    ended,
     read_trials,
     searches_dir,
 )
@@ -54,7 +55,6 @@ from flexrl_core.search.spec import (
     validate,
 )
 from flexrl_core.search.trial import (
-    ended,
     make_callback,
     make_scheduler,
     make_stopper,

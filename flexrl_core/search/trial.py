@@ -172,12 +172,6 @@ def spent_steps(folder: Path) -> dict[str, int]:
     return {k: int(v.get("experiment_steps") or 0) for k, v in read_trials(folder).items()}
 
 
-def ended(entry: dict[str, Any], run_status: str) -> bool:
-    """Whether a recorded trial is over: it finished, or ASHA, the budget or its retries
-    stopped it, or it diverged (``run_status``: its run's status in the store)."""
-    return run_status == "finished" or entry.get("stopped") is not None
-
-
 def make_callback(
     data_dir: Path, folder: Path, sid: str, configs: list[dict[str, Any]], budget: int | None
 ) -> Any:
