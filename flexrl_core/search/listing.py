@@ -83,9 +83,9 @@ def search_view(data_dir: str | Path, search_id: str) -> dict[str, Any]:
         trials = summary["trials"]
         held = {k: v for k, v in summary["heldout"].items() if k != "summary"}
     else:
-        ended = read_trials(folder)
+        recorded = read_trials(folder)
         trials = [
-            {"trial": i, "params": p, "seeds": record["trial_seeds"][i], **ended.get(str(i), {})}
+            {"trial": i, "params": p, "seeds": record["trial_seeds"][i], **recorded.get(str(i), {})}
             for i, p in enumerate(record.get("points", []))
         ]
         with RunStore(data_dir) as store:

@@ -3,8 +3,8 @@
 // panel per parameter and one marker per trial, a trial ASHA stopped early drawn as a
 // cross, the best trial as a star, a trial still training as an open circle at the
 // objective it has reached so far (the API reads it from its run), one that ended
-// otherwise (the budget, a divergence, an error) as a diamond; clicking a trial (in the plot or its row) opens its run
-// in the Learning curves tab; the held-out comparison, an ordinary study, opens in the
+// otherwise (the budget, a divergence, an error) as a diamond; clicking a trial (in the
+// plot or its row) opens its run in the Learning curves tab; the held-out comparison, an ordinary study, opens in the
 // Studies tab's own study view (studies.js passes `showStudy`).
 // Loaded by studies.js (a classic script) by dynamic import: the same module instances as
 // main.js's, so `dash` and `showTab` are the page's own.
