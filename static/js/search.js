@@ -64,7 +64,8 @@ export async function refreshSearches() {
   try {
     searches = await api("/api/searches");
     const chosen = select.value;
-    select.replaceChildren(...searches.map((s) => el("option", { value: s.search_id, text: `${s.search_id} (${s.status})` })));
+    const counts = (s) => (s.trials && s.status !== "finished" ? `, ${s.trials.ended}/${s.trials.total} trials ended` : "");
+    select.replaceChildren(...searches.map((s) => el("option", { value: s.search_id, text: `${s.search_id} (${s.status}${counts(s)})` })));
     if (!searches.length) {
       note.textContent = "No curriculum search in this data folder yet: `flexrl search FILE.toml --scale smoke`.";
       $("#search-plot").hidden = $("#search-trials").hidden = $("#search-heldout").hidden = true;
