@@ -288,6 +288,9 @@ def test_a_running_search_shows_each_trials_objective_so_far(tiny_search, tmp_pa
         assert first["objective"] == reported[0] and "objective_so_far" not in first
         assert second["objective"] == pytest.approx(reported[1], rel=1e-9)
         assert "objective_so_far" not in second and second["run_status"] == "finished"
+        # the summary a search writes reads its trials the same way
+        summarized = SearchRunner(runner.search, "smoke", data, seed=0).trials()
+        assert summarized[1]["objective"] == pytest.approx(reported[1], rel=1e-9)
         store.set_status(recorded["1"]["run_id"], "interrupted", "its driver died")
     # the terminal's view of the same: `flexrl searches` and `flexrl searches ID`
     code, text = _searches_command(data)

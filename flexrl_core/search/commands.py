@@ -174,7 +174,7 @@ def _trial_row(t: dict[str, Any], names: list[str]) -> tuple[str, ...]:
     stopped = {"asha": "stopped early (ASHA)", "budget": "stopped (budget)"}
     by = t.get("stopped") or ""
     ended = stopped.get(by) or by or t.get("run_status") or "finished"
-    episodes = t.get("episodes")
+    episodes = t.get("episodes") if t.get("run_id") else None  # not started
     return (str(t["trial"]), *(_cell(t["params"].get(n)) for n in names), score,
             "-" if episodes is None else str(episodes), ended, t.get("run_id") or "-")  # fmt: skip
 

@@ -83,24 +83,43 @@ def search_view(data_dir: str | Path, search_id: str) -> dict[str, Any]:
         trials = summary["trials"]
         held = {k: v for k, v in summary["heldout"].items() if k != "summary"}
     else:
-        recorded = read_trials(folder)
-        trials = [
-            {"trial": i, "params": p, "seeds": record["trial_seeds"][i], **recorded.get(str(i), {})}
-            for i, p in enumerate(record.get("points", []))
-        ]
-        with RunStore(data_dir) as store:
-            for t in trials:
-                t["stopped_early"] = t.get("stopped") == "asha"
-                _progress(store, t, record.get("objective", "auc"))
+        trials = trial_rows(data_dir, folder, record)
         held = {"study_id": record.get("heldout_study"), "seeds": record.get("heldout_seeds")}
     return {**{k: record.get(k) for k in LIST_KEYS}, "space": record["definition"]["space"],
             "trials": trials, "heldout": held}  # fmt: skip
 
 
+def trial_rows(data_dir: str | Path, folder: Path, record: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every sampled trial of the search in ``folder`` (its record ``record``) as it stands
+    now: parameters, seeds, run, objective (or objective so far), episodes, how it ended.
+    What a running search shows and what a finished one's summary is made of
+    (``SearchRunner.trials``)."""
+    recorded = read_trials(folder)
+    kind = record.get("objective", "auc")
+    rows = []
+    with RunStore(data_dir) as store:
+        for i, point in enumerate(record.get("points", [])):
+            entry = recorded.get(str(i), {})
+            row: dict[str, Any] = {
+                "trial": i,
+                "params": point,
+                "seeds": record["trial_seeds"][i],
+                "run_id": entry.get("run_id"),
+                "objective": entry.get("objective"),
+                "episodes": entry.get("episodes", 0),
+                "experiment_steps": entry.get("experiment_steps", 0),
+                "stopped": entry.get("stopped"),  # None, asha, budget, error, diverged, failed
+                "stopped_early": entry.get("stopped") == "asha",
+                "run_status": "not started",
+            }
+            _progress(store, row, kind)
+            rows.append(row)
+    return rows
+
+
 def _progress(store: RunStore, trial: dict[str, Any], kind: str) -> None:
-    """A trial of a running search as its run stands in the store (module note)."""
-    if not trial.get("run_id"):
-        trial["run_status"] = "not started"
+    """A trial as its run stands in the store (module note)."""
+    if not trial["run_id"]:
         return
     try:
         run = store.get_run(trial["run_id"])
@@ -108,7 +127,7 @@ def _progress(store: RunStore, trial: dict[str, Any], kind: str) -> None:
         trial["run_status"] = "missing"
         return
     trial["run_status"], trial["episodes"] = run.status, run.episodes_done
-    if trial.get("stopped") is not None:  # ASHA, the budget or an error ended it: recorded
+    if trial["stopped"] is not None:  # ASHA, the budget or an error ended it: recorded
         return
     score = objective_so_far(store, run, kind)
     if run.status == "finished":  # ran to the end, recorded or not (a driver killed between)

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from flexrl_core.search.listing import trial_rows
 from flexrl_core.search.records import (
     REPORT_FILE,
     SEARCH_FILE,
@@ -63,7 +64,7 @@ from flexrl_core.search.trial import (
     stored_resume_points,
     tune_state_readable,
 )
-from flexrl_core.store import RunStore, UnknownRunError
+from flexrl_core.store import RunStore
 from flexrl_core.studies import ray_backend
 from flexrl_core.studies.analysis import killed_sessions, resummarize
 from flexrl_core.studies.records import versions, write_json_atomic
@@ -296,33 +297,9 @@ class SearchRunner:
             ]
 
     def trials(self) -> list[dict[str, Any]]:
-        """Every sampled trial with its run, objective and how it ended (read now)."""
-        recorded = read_trials(self.folder)
-        out = []
-        with RunStore(self.data_dir) as store:
-            for i, point in enumerate(self.points):
-                entry = recorded.get(str(i), {})
-                row: dict[str, Any] = {
-                    "trial": i,
-                    "params": point,
-                    "seeds": self.record["trial_seeds"][i],
-                    "run_id": entry.get("run_id"),
-                    "objective": entry.get("objective"),
-                    "episodes": entry.get("episodes", 0),
-                    "experiment_steps": entry.get("experiment_steps", 0),
-                    "stopped": entry.get("stopped"),  # None, asha, budget, error, diverged, failed
-                    "stopped_early": entry.get("stopped") == "asha",
-                    "run_status": "not started",
-                }
-                if row["run_id"]:
-                    try:
-                        run = store.get_run(row["run_id"])
-                        row["run_status"] = run.status
-                        row["episodes"] = run.episodes_done
-                    except UnknownRunError:
-                        row["run_status"] = "missing"
-                out.append(row)
-        return out
+        """Every sampled trial with its run, objective and how it ended (read now;
+        ``listing.trial_rows``, which a running search's view shows too)."""
+        return trial_rows(self.data_dir, self.folder, self.record)
 
     # -- the whole search -----------------------------------------------------------------
     def run(self, address: str = "auto", heldout_in_process: bool = False) -> SearchOutcome:

@@ -170,7 +170,7 @@ function drawTable(table, s, best) {
       el("td", { text: String(t.trial) + (kindOf(t, best) === "best" ? " ★" : "") }),
       ...names.map((n) => el("td", { text: t.params[n] === undefined ? "–" : String(typeof t.params[n] === "number" ? fmt(t.params[n]) : valueText(t.params[n])) })),
       el("td", { text: t.objective != null ? fmt(t.objective) : t.objective_so_far != null ? `${fmt(t.objective_so_far)} so far` : "–" }),
-      el("td", { text: t.episodes == null ? "–" : String(t.episodes) }),
+      el("td", { text: !t.run_id || t.episodes == null ? "–" : String(t.episodes) }),
       el("td", { text: ended(t) }),
       el("td", {}, t.run_id
         ? el("button", { type: "button", class: "small", "data-run": t.run_id, title: "open this trial's run in the Learning curves tab", onclick: () => openRun(t.run_id) }, t.run_id)
