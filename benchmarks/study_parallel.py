@@ -4,7 +4,11 @@
 - ``one-process-2-threads``: variant after variant, two torch threads (the matmuls share
   the cores; stepping MuJoCo and the Python loop do not);
 - ``two-processes-1-thread``: two worker processes of one thread each
-  (``flexrl study --workers 2``, ``flexrl_core/studies/turns.py``), a variant each at a time.
+  (``flexrl study --workers 2``, ``flexrl_core/studies/turns.py``), a variant each at a
+  time, in turns of a tenth of a run (three variants outnumber two workers: the default);
+- ``two-processes-1-thread-whole-runs``: the same, each run to its end in one turn
+  (``--chunk whole``; the default before turns): two variants at once, then the third
+  alone beside an idle core.
 
 Every setup trains the same runs (fig7's presets, ``--experiments`` seeds, ``--episodes``
 episodes of ``--steps`` steps, switch at episode 1): the same experiment-steps. Wall time,
@@ -13,6 +17,7 @@ measured in the same run. The load average before each setup is recorded: these 
 mean something only on a quiet machine. Writes ``docs/benchmarks/study_parallel.json``.
 
     .venv/bin/python benchmarks/study_parallel.py [--experiments 5 --episodes 3 --steps 400]
+        [--setups NAME ...] [--out FILE]
 """
 
 from __future__ import annotations
@@ -32,21 +37,28 @@ from flexrl_core.resources import cpu_flags, cpu_model
 from flexrl_core.studies import builtin_study, expand, run_study
 from flexrl_core.studies.spec import Scale
 
-SETUPS = {  # name -> (workers, torch threads per process)
-    "one-process-1-thread": (1, 1),
-    "one-process-2-threads": (1, 2),
-    "two-processes-1-thread": (2, 1),
+SETUPS = {  # name -> (workers, torch threads per process, in turns where workers are few)
+    "one-process-1-thread": (1, 1, True),
+    "one-process-2-threads": (1, 2, True),
+    "two-processes-1-thread": (2, 1, True),
+    "two-processes-1-thread-whole-runs": (2, 1, False),
 }
 
 
-def measure(scale: Scale, workers: int, threads: int) -> dict[str, float]:
+def measure(scale: Scale, workers: int, threads: int, balance: bool) -> dict[str, float]:
     study = replace(builtin_study("fig7"), scales={"medium": scale})
     with tempfile.TemporaryDirectory() as data:
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         load = os.getloadavg()[0]
         w, c = time.perf_counter(), time.process_time()
         outcome = run_study(
-            study, "medium", data, torch_threads=threads, workers=workers, reuse=False
+            study,
+            "medium",
+            data,
+            torch_threads=threads,
+            workers=workers,
+            reuse=False,
+            balance=balance,
         )
         wall, cpu = time.perf_counter() - w, time.process_time() - c
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -60,6 +72,7 @@ def main() -> None:
     parser.add_argument("--experiments", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--setups", nargs="+", choices=list(SETUPS), default=list(SETUPS))
     parser.add_argument("--out", default="docs/benchmarks/study_parallel.json")
     args = parser.parse_args()
     scale = Scale(
@@ -74,11 +87,16 @@ def main() -> None:
     configs = expand(replace(builtin_study("fig7"), scales={"medium": scale}), "medium")
     steps = sum(experiment_steps(c) for c in configs.values())
     results: dict[str, dict[str, float]] = {}
-    for name, (workers, threads) in SETUPS.items():
-        results[name] = measure(scale, workers, threads)
+    for name in args.setups:
+        results[name] = measure(scale, *SETUPS[name])
         results[name]["experiment_steps_per_s"] = steps / results[name]["wall_s"]
         print(name, json.dumps(results[name]), flush=True)
-    ref = results["one-process-1-thread"]["wall_s"]
+
+    def ratio(a: str, b: str) -> float | None:  # how many times faster a is than b
+        return (
+            results[b]["wall_s"] / results[a]["wall_s"] if a in results and b in results else None
+        )
+
     out = {
         "cpu": cpu_model(),
         "cpu_features": sorted(f for f in cpu_flags() if f.startswith(("avx512", "amx"))),
@@ -90,14 +108,16 @@ def main() -> None:
         "episode_steps": args.steps,
         "experiment_steps": steps,
         "setups": results,
-        "speedup_vs_one_process_1_thread": {k: ref / v["wall_s"] for k, v in results.items()},
-        "two_processes_vs_one_process_2_threads": results["one-process-2-threads"]["wall_s"]
-        / results["two-processes-1-thread"]["wall_s"],
+        "speedup_vs_one_process_1_thread": {k: ratio(k, "one-process-1-thread") for k in results},
+        "two_processes_vs_one_process_2_threads": ratio(
+            "two-processes-1-thread", "one-process-2-threads"
+        ),
+        "turns_vs_whole_runs": ratio("two-processes-1-thread", "two-processes-1-thread-whole-runs"),
         "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
-    print(json.dumps(out["speedup_vs_one_process_1_thread"]))
+    print(json.dumps(out["speedup_vs_one_process_1_thread"]), out["turns_vs_whole_runs"])
 
 
 if __name__ == "__main__":

@@ -25,9 +25,12 @@ from test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, Server  # te
 from flexrl_core import train
 from flexrl_core.config import parse_config
 from flexrl_core.search import SearchError, SearchRunner, load_search, search_from_dict
+from flexrl_core.search.runner import heldout_backend
 from flexrl_core.search.spec import heldout_study, sample_points, trial_seeds
 from flexrl_core.store import RunStore
+from flexrl_core.studies.ray_backend import RayBackend
 from flexrl_core.studies.spec import expand
+from flexrl_core.studies.turns import ProcessBackend, usable_cores
 
 BIN = Path(sys.executable).parent
 
@@ -167,7 +170,7 @@ def test_an_asha_rung_before_the_latest_switch_is_named_and_the_default_avoids_i
 @pytest.fixture(scope="module")
 def local_ray():
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray
     ray.shutdown()
 
@@ -177,7 +180,7 @@ def tiny_search(local_ray, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("search")
     search = load_search(tiny(tmp))
     runner = SearchRunner(search, "smoke", tmp / "data", seed=0)
-    return runner, runner.run("auto", heldout_in_process=True)  # no Ray start-ups for 3 tiny runs
+    return runner, runner.run("auto")  # the held-out study on this machine's worker processes
 
 
 @pytest.mark.slow
@@ -210,6 +213,22 @@ def test_tiny_search_completes_and_writes_its_report(tiny_search):
     assert ratio["normal"]["point"] == 1.0 and "high" in ratio["best"]
     assert held["goal"]["verdict"] in ("reached", "not reached", "inconclusive")
     assert (out.folder / "summary.md").read_text().startswith("# Curriculum search")
+    study = json.loads((runner.data_dir / "studies" / held["study_id"] / "study.json").read_text())
+    assert [s["backend"] for s in study["sessions"]] == ["processes"]  # not Ray: see below
+
+
+def test_the_heldout_study_trains_on_this_machines_workers_unless_ray_is_a_cluster(monkeypatch):
+    """On this machine, worker processes in turns (3 runs on 2 cores: no core idles while the
+    third trains; Ray would run two, then one alone); on a cluster, Ray's trials."""
+    pytest.importorskip("ray")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    here = heldout_backend("auto", False, 3)
+    assert isinstance(here, ProcessBackend) and here.balance
+    assert here.workers == min(3, usable_cores())
+    assert heldout_backend("auto", True, 3) is None
+    assert isinstance(heldout_backend("10.0.0.5:6379", False, 3), RayBackend)
+    monkeypatch.setenv("RAY_ADDRESS", "10.0.0.5:6379")
+    assert isinstance(heldout_backend("auto", False, 3), RayBackend)
 
 
 @pytest.mark.slow

@@ -553,7 +553,7 @@ def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path
                     break
 
     killer = threading.Thread(target=kill_one_trial, daemon=True)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         killer.start()
         remote = run_study(study, "medium", tmp_path / "ray", ray="auto", torch_threads=1)

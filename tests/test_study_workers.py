@@ -19,8 +19,9 @@ from test_study_turns import stored
 
 from flexrl_core.store import RunStore
 from flexrl_core.studies import load_study, run_study
+from flexrl_core.studies.runner import StudyRunner
 from flexrl_core.studies.spec import StudyError
-from flexrl_core.studies.turns import ProcessBackend, default_workers
+from flexrl_core.studies.turns import ProcessBackend, default_workers, turn_length
 
 
 def final_weights(data: Path, run_id: str) -> dict[str, torch.Tensor]:
@@ -148,3 +149,58 @@ def _episodes(data: Path) -> int:
             return sum(1 for r in store.list_runs() if r.episodes_done > 0)
     except Exception:  # the store is being created by the study process
         return 0
+
+
+def _three_variants(tmp_path: Path, episodes: int) -> Path:
+    path = tiny_study(tmp_path, episodes=episodes, steps=10)
+    path.write_text(path.read_text().replace("[1e-3, 3e-4]", "[1e-3, 3e-4, 1e-4]"))
+    return path
+
+
+def test_turn_length_is_a_tenth_of_a_run_where_the_variants_outnumber_the_workers(tmp_path):
+    runner = StudyRunner(load_study(_three_variants(tmp_path, episodes=25)), "medium", tmp_path)
+    with RunStore(tmp_path) as store:
+        runner.ensure_runs(store)
+    units = [[v] for v in runner.configs]
+    assert len(units) == 3
+    assert turn_length(runner, units, 2) == 3  # ceil(25 / 10)
+    assert turn_length(runner, units, 3) is None  # a worker each: whole runs
+    runner.chunk = 7
+    assert turn_length(runner, units, 2) == turn_length(runner, units, 3) == 7  # --chunk 7
+
+
+def test_three_variants_on_two_workers_train_in_turns_to_the_numbers_of_one_process(tmp_path):
+    """Without ``--chunk``, more variants than workers train in turns (here 1 episode of 4,
+    the free worker taking the variant least far), so that neither worker idles while the
+    other trains the last variant alone; the stored numbers are one process's. With
+    ``balance=False`` (``--chunk whole``) each run trains to its end in one turn."""
+    study = load_study(_three_variants(tmp_path, episodes=4))
+    alone = run_study(study, "medium", tmp_path / "alone", torch_threads=1)
+    for balance, turns in ((True, 12), (False, 3)):
+        lines: list[str] = []
+        data = tmp_path / f"pooled-{balance}"
+        pooled = run_study(
+            study, "medium", data, torch_threads=1, workers=2, balance=balance, log=lines.append
+        )
+        assert pooled.status == "finished"
+        assert sum("in a worker" in line for line in lines) == turns, lines
+        said = [line for line in lines if "in turns of 1 episode," in line]
+        assert len(said) == balance, lines
+        for variant, run_id in alone.runs.items():
+            got = stored(data, pooled.runs[variant])
+            assert got and got == stored(tmp_path / "alone", run_id), variant
+
+
+@pytest.mark.parametrize(
+    ("text", "parsed"), [("auto", "auto"), ("whole", "whole"), ("3", 3), ("0", None), ("x", None)]
+)
+def test_the_chunk_option_takes_a_number_auto_or_whole(text, parsed):
+    import argparse
+
+    from flexrl_core.studies.commands import _chunk_arg
+
+    if parsed is None:
+        with pytest.raises(argparse.ArgumentTypeError, match="auto, whole or a whole number"):
+            _chunk_arg(text)
+    else:
+        assert _chunk_arg(text) == parsed

@@ -70,6 +70,7 @@ from flexrl_core.studies.analysis import killed_sessions, resummarize
 from flexrl_core.studies.records import versions, write_json_atomic
 from flexrl_core.studies.resummarize import rewrite_with
 from flexrl_core.studies.runner import StudyRunner
+from flexrl_core.studies.turns import ProcessBackend, default_workers
 
 GOAL_RATIO = 0.7  # issue 22 §3: <= 0.7x normal DDPG's episodes, the CI's upper end < 1.0
 
@@ -91,6 +92,20 @@ def connect_ray(address: str) -> None:
     except ImportError:
         raise SearchError("flexrl search needs Ray Tune: pip install 'flexrl[ray]'") from None
     ray_backend.connect_ray(address)
+
+
+def heldout_backend(
+    address: str, in_process: bool, variants: int
+) -> ray_backend.RayBackend | ProcessBackend | None:
+    """What trains the held-out study. On this machine (``auto`` without ``RAY_ADDRESS``),
+    worker processes rather than Ray trials: Ray runs its trials at once, so three runs on
+    two cores trained two, then one beside an idle core (2x a run's time); the workers
+    train in turns and keep both cores busy to the end (1.5x). On a cluster, Ray's trials."""
+    if in_process:
+        return None
+    if address == "auto" and not os.environ.get("RAY_ADDRESS"):
+        return ProcessBackend(default_workers(variants))
+    return ray_backend.RayBackend(address)
 
 
 class SearchRunner:
@@ -303,8 +318,11 @@ class SearchRunner:
 
     # -- the whole search -----------------------------------------------------------------
     def run(self, address: str = "auto", heldout_in_process: bool = False) -> SearchOutcome:
-        """The trials, then the held-out study (on Ray's cores too, unless
-        ``heldout_in_process``: one run after another in this process)."""
+        """The trials, then the held-out study: on a cluster (``address``, or
+        ``RAY_ADDRESS``) as Ray trials; on this machine in worker processes, one per core,
+        in turns so that no core idles while the third run trains alone
+        (``studies.turns.turn_length``); with ``heldout_in_process``, one run after another
+        in this process."""
         started = time.time()
         self.record["status"] = "running"
         self.record["sessions"].append({"started_at": started, "ray": address, "pid": os.getpid()})
@@ -337,7 +355,7 @@ class SearchRunner:
             self.record["heldout_study"] = runner.study_id
             self.save()
 
-            heldout = runner.run(None if heldout_in_process else ray_backend.RayBackend(address))
+            heldout = runner.run(heldout_backend(address, heldout_in_process, len(study.variants)))
             self.record["phase"] = "done"
             status = "finished" if heldout.status == "finished" else heldout.status
         except BaseException:

@@ -155,9 +155,10 @@ def cmd_study(args: argparse.Namespace) -> int:
             torch_threads=args.torch_threads,
             log=log,
             reuse=not args.no_reuse,
-            chunk=args.chunk,
+            chunk=args.chunk if isinstance(args.chunk, int) else None,
             workers=_workers(args.workers, study, args.ray),
             batch=args.batch,
+            balance=args.chunk != "whole",
         )
     except StudyError as exc:
         _err("study", str(exc))
@@ -187,6 +188,14 @@ def _workers(text: str, study: Study, ray: str | None) -> int:
     if text == "auto":
         return 1 if ray is not None else default_workers(len(study.all_variants()))
     return int(text)
+
+
+def _chunk_arg(text: str) -> int | str:
+    if text in ("auto", "whole"):
+        return text
+    if text.isdigit() and int(text) >= 1:
+        return int(text)
+    raise argparse.ArgumentTypeError(f"expected auto, whole or a whole number >= 1, got {text!r}")
 
 
 def _workers_arg(text: str) -> str:
@@ -221,10 +230,14 @@ def add_study(sub: Any) -> None:
     p.add_argument("--torch-threads", type=int, metavar="N", help="torch threads per run")
     p.add_argument(
         "--chunk",
-        type=int,
-        metavar="N",
+        type=_chunk_arg,
+        default="auto",
+        metavar="N|auto|whole",
         help="train the variants in turns of N episodes, so a study stopped early has them "
-        "all at about the same episode (exact resume: the numbers are those of one go)",
+        "all at about the same episode (exact resume: the numbers are those of one go); "
+        "default auto: on workers that the variants outnumber, turns of a tenth of a run, "
+        "so that no worker idles while another trains the last variant, else whole runs; "
+        "whole: each run to its end in one turn",
     )
     p.add_argument(
         "--workers",

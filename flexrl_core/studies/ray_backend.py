@@ -168,9 +168,11 @@ def resources(config: Any) -> dict[str, float]:
 
 
 def connect_ray(address: str) -> None:
-    """A local Ray on this process's cores (``auto`` without ``RAY_ADDRESS``), or the
+    """A new local Ray on this process's cores (``auto`` without ``RAY_ADDRESS``), or the
     cluster at ``address``; nothing when Ray is already up (a test's, a notebook's). Ray
-    itself is imported here: the caller has checked that it is installed."""
+    itself is imported here: the caller has checked that it is installed. The local one is
+    new even where a Ray head runs on this machine (``ray start --head``): Ray's own
+    default would join it and refuse the core count."""
     import ray
 
     # a checkpoint per episode is the design (exact resume); Tune warns about it
@@ -179,7 +181,12 @@ def connect_ray(address: str) -> None:
         return
     if address == "auto" and not os.environ.get("RAY_ADDRESS"):
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-        ray.init(num_cpus=cores or os.cpu_count(), include_dashboard=False, log_to_driver=False)
+        ray.init(
+            address="local",
+            num_cpus=cores or os.cpu_count(),
+            include_dashboard=False,
+            log_to_driver=False,
+        )
     else:
         ray.init(address=address, log_to_driver=False)
 

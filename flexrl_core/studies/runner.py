@@ -368,12 +368,15 @@ def run_study(
     chunk: int | None = None,
     workers: int = 1,
     batch: bool = False,
+    balance: bool = True,
 ) -> StudyOutcome:
     """Run (or resume) ``study`` at ``scale`` in ``data_dir``; ``ray`` is ``None`` (on this
     machine), ``"auto"`` (a local Ray, or the cluster ``RAY_ADDRESS`` names) or an address.
     ``chunk``: train the variants in turns of that many episodes. ``workers`` > 1: in that
     many processes (``turns.ProcessBackend``), each with ``torch_threads`` threads (default:
-    the cores shared out among the workers). ``batch``: variants whose networks and
+    the cores shared out among the workers); with more variants than workers and no
+    ``chunk``, in turns of a tenth of a run (``turns.turn_length``) unless ``balance`` is
+    false. ``batch``: variants whose networks and
     schedules are equal train together as one batched learner set, each storing what it
     stores alone (``turns.plan_units``; issue 24 §2)."""
     if batch and ray is not None:
@@ -399,7 +402,7 @@ def run_study(
     )
     backend: Callable[[StudyRunner, list[str]], None] | None = None
     if workers > 1:
-        backend = ProcessBackend(workers)
+        backend = ProcessBackend(workers, balance=balance)
     elif ray is not None:
         from flexrl_core.studies.ray_backend import RayBackend
 

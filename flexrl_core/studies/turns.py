@@ -8,7 +8,10 @@ bit, to one trained in one go, whichever process trains each turn.
 
 :class:`ProcessBackend` keeps ``workers`` processes busy, each training one variant at a
 time; a variant is never in two turns at once, and the free worker takes the variant that
-has the fewest episodes done, so a study stopped early has its variants level. Each run is
+has the fewest episodes done, so a study stopped early has its variants level. Where the
+variants outnumber the workers it trains in turns even without ``chunk``
+(:func:`turn_length`: a tenth of a run): in whole runs, three variants on two workers
+took twice one run's time, the last alone beside an idle core; in turns, 1.5 times. Each run is
 trained exactly as it would be alone (same config, same seeds, same torch threads): a study
 on two workers stores the same numbers as on one (``tests/test_study_workers.py``).
 
@@ -233,7 +236,7 @@ def run_turns_here(runner: TurnRunner, todo: list[str]) -> float:
 
 
 def _turn(runner: TurnRunner, unit: Unit) -> list[TurnResult]:
-    runner.log(f"{runner.study_id}: training {_unit_label(runner, unit)}")
+    runner.log(f"{runner.study_id}: training {_unit_label(runner, unit, runner.chunk)}")
     turns = train_unit_turn(
         runner.data_dir,
         unit,
@@ -248,10 +251,10 @@ def _turn(runner: TurnRunner, unit: Unit) -> list[TurnResult]:
     return turns
 
 
-def _unit_label(runner: TurnRunner, unit: Unit) -> str:
+def _unit_label(runner: TurnRunner, unit: Unit, chunk: int | None) -> str:
     """``flexible (ab12cd34) to 40``, or ``a (..), b (..) to 40 together``."""
     runs = ", ".join(f"{v} ({runner.run_id(v)})" for v in unit)
-    target = min(_target(runner, v, runner.variant_config(v)) for v in unit)
+    target = min(_target(runner, v, runner.variant_config(v), chunk) for v in unit)
     return f"{runs} to {target}" + (" together" if len(unit) > 1 else "")
 
 
@@ -263,10 +266,31 @@ def _done(runner: TurnRunner, variant: str) -> int:
     return episodes_done(runner.data_dir, runner.run_id(variant))
 
 
-def _target(runner: TurnRunner, variant: str, config: ExperimentConfig) -> int:
-    if runner.chunk is None:
+def _target(runner: TurnRunner, variant: str, config: ExperimentConfig, chunk: int | None) -> int:
+    if chunk is None:
         return config.episodes
-    return min(_done(runner, variant) + runner.chunk, config.episodes)
+    return min(_done(runner, variant) + chunk, config.episodes)
+
+
+TURNS_PER_RUN = 10
+"""With more units than workers, a run trains in turns of a tenth of what it has left
+(:func:`turn_length`)."""
+
+
+def turn_length(runner: TurnRunner, units: Sequence[Unit], workers: int) -> int | None:
+    """The episodes of a turn on ``workers`` processes: the study's ``chunk`` if it set one;
+    else, when its units outnumber the workers, a tenth of the most episodes a unit's run has
+    left (at least 1); else ``None``, each run to its end in one turn.
+
+    Whole runs leave cores idle when the units do not share out evenly: three variants on
+    two workers train two at once, then the third alone, 2x one run's time instead of 1.5x.
+    In turns the free worker takes the variant with the fewest episodes done, so every
+    worker trains until the study's last turn, and its variants stay level. Turns are
+    exact resumes: the numbers are those of one go (``tests/test_study_workers.py``)."""
+    if runner.chunk is not None or len(units) <= workers:
+        return runner.chunk
+    left = max(runner.variant_config(v).episodes - _done(runner, v) for u in units for v in u)
+    return max(1, -(-left // TURNS_PER_RUN))
 
 
 # -- worker processes ---------------------------------------------------------------------
@@ -339,7 +363,11 @@ class ProcessBackend:
 
     name = "processes"
 
-    def __init__(self, workers: int, progress_every: float | None = None) -> None:
+    def __init__(
+        self, workers: int, progress_every: float | None = None, balance: bool = True
+    ) -> None:
+        """``balance``: with more units than workers and no ``chunk``, train in turns
+        (:func:`turn_length`); ``False``: each run to its end in one turn."""
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         progress_every = PROGRESS_EVERY_S if progress_every is None else progress_every
@@ -347,6 +375,7 @@ class ProcessBackend:
             raise ValueError(f"progress_every must be > 0 seconds, got {progress_every}")
         self.workers = workers
         self.progress_every = progress_every
+        self.balance = balance
         self.cpu_s = 0.0  # the workers' CPU time, summed over their turns
 
     def __call__(self, runner: TurnRunner, todo: list[str]) -> None:
@@ -355,6 +384,13 @@ class ProcessBackend:
         if n <= 1:
             self.cpu_s += run_turns_here(runner, todo)
             return
+        chunk = turn_length(runner, units, n) if self.balance else runner.chunk
+        if chunk != runner.chunk:
+            runner.log(
+                f"{runner.study_id}: {len(units)} to train on {n} workers: in turns of "
+                f"{chunk} episode{'s' * (chunk != 1)}, so that no worker idles while "
+                "another trains the last"
+            )
         pending = {i: u for i, u in enumerate(units)}
         running: dict[Future[list[TurnResult]], int] = {}
         pool = ProcessPoolExecutor(
@@ -371,7 +407,7 @@ class ProcessBackend:
                 while idle and len(running) < n:
                     i = min(idle, key=lambda k: min(_done(runner, v) for v in pending[k]))
                     idle.remove(i)
-                    running[self._submit(pool, runner, pending[i])] = i
+                    running[self._submit(pool, runner, pending[i], chunk)] = i
                     progress.started(pending[i])
                 done, _ = wait(
                     running, timeout=max(0.0, due - time.monotonic()), return_when=FIRST_COMPLETED
@@ -397,16 +433,17 @@ class ProcessBackend:
         pool.shutdown(wait=True)
 
     def _submit(
-        self, pool: ProcessPoolExecutor, runner: TurnRunner, unit: Unit
+        self, pool: ProcessPoolExecutor, runner: TurnRunner, unit: Unit, chunk: int | None
     ) -> Future[list[TurnResult]]:
-        runner.log(f"{runner.study_id}: training {_unit_label(runner, unit)} in a worker")
+        label = _unit_label(runner, unit, chunk)
+        runner.log(f"{runner.study_id}: training {label} in a worker")
         return pool.submit(
             _worker_turn,
             str(runner.data_dir),
             list(unit),
             [runner.variant_config(v).model_dump(mode="json") for v in unit],
             [runner.run_id(v) for v in unit],
-            runner.chunk,
+            chunk,
             runner.study_id,
         )
 
