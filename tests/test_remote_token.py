@@ -218,7 +218,9 @@ def test_the_token_reaches_no_log_line_nor_error_body(remote):
             client = await viser_client(url, **extra)
             try:
                 assert client.subprotocol == PROTOCOL
-                got += await read_for(client, 4.0)
+                part = await read_for(client, 60.0, until=(run.encode(),))
+                assert run.encode() in part  # each way in: viser got the run and loaded it
+                got += part
             finally:
                 await client.close()
         with pytest.raises(InvalidStatus, match="403"):

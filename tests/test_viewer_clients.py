@@ -89,14 +89,17 @@ async def viser_client(url: str, **kwargs):
     return ws
 
 
-async def read_for(ws, seconds: float) -> bytes:
-    """The msgpack payloads a viser websocket sends for ``seconds``, decompressed (each
-    frame: 8 bytes size, 8 bytes compressed size, zstd-compressed msgpack, raw buffers;
-    strings in msgpack are plain UTF-8, so the panel's texts can be searched for)."""
+async def read_for(ws, seconds: float, until: tuple[bytes, ...] = ()) -> bytes:
+    """The msgpack payloads a viser websocket sends for ``seconds``, or until every one of
+    ``until`` has come, decompressed (each frame: 8 bytes size, 8 bytes compressed size,
+    zstd-compressed msgpack, raw buffers; strings in msgpack are plain UTF-8, so the panel's
+    texts can be searched for)."""
     got = bytearray()
     unzstd = zstandard.ZstdDecompressor()
     deadline = time.monotonic() + seconds
-    while (left := deadline - time.monotonic()) > 0:
+    while (left := deadline - time.monotonic()) > 0 and not (
+        until and all(text in got for text in until)
+    ):
         try:
             frame = await asyncio.wait_for(ws.recv(), timeout=left)
         except TimeoutError:
@@ -420,7 +423,8 @@ def test_viewer_through_the_dashboards_port_and_token(public_server, store):
         ws = await viser_client(f"{ws_url}?token={token}&run={cartpoles}&checkpoint=stage-0-end")
         try:
             assert ws.subprotocol == PROTOCOL
-            got = await read_for(ws, 12.0)
+            wanted = (cartpoles.encode(), b"end of stage 0", b"return so far")
+            got = await read_for(ws, 120.0, until=wanted)
         finally:
             await ws.close()
         # the relayed stream carries this client's panel: its run and checkpoint loaded
@@ -436,6 +440,11 @@ _VIEW_3D = "document.querySelectorAll('canvas').forEach(c => c.parentElement.sty
 about 4 frames a second, in software WebGL a whole core (measured on a 2-core EPYC:
 chromium's GPU process at 100 % beside one idle tab, 0 % with its 3D view hidden); its
 panel, the DOM, goes on following the server meanwhile."""
+
+
+LOOK = os.environ.get("FLEXRL_LOOK") == "1"
+"""Also the screenshots no assertion reads, for a person to look at (``FLEXRL_LOOK=1``): in
+software WebGL each costs seconds of both cores."""
 
 
 def _shot(page, path: Path) -> np.ndarray:
@@ -454,8 +463,9 @@ def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
     """Through the public address, two browser clients at once: a viewer tab on the
     cartpoles (compare mode: colour bars, surfaces side by side, carts on the first
     frame), and the dashboard's viewer tab, which follows the inspected run (the reacher)
-    while the first tab keeps its own. Screenshots: test-artifacts/viewer-tab.png,
-    viewer-dashboard.png."""
+    while the first tab keeps its own. Screenshots: test-artifacts/viewer-tab.png (its
+    pixels asserted), and with ``FLEXRL_LOOK=1`` viewer-dashboard.png and
+    viewer-dashboard-followed.png."""
     from playwright.sync_api import sync_playwright
 
     url, _, token = public_server
@@ -489,8 +499,9 @@ def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
             assert src.startswith("/viewer/?") and f"run%3D{reacher}" in src
             # a page busy drawing in software WebGL answers slowly (both cores may be at it)
             assert reacher in frame.locator("body").inner_text(timeout=120_000)
-            time.sleep(4)
-            _shot(dash, ARTIFACTS / "viewer-dashboard.png")
+            if LOOK:
+                time.sleep(4)
+                _shot(dash, ARTIFACTS / "viewer-dashboard.png")
             in_frame = "document.querySelector('#viewer-frame').contentWindow.eval(%r)"
             dash.evaluate(in_frame % (_VIEW_3D % "none"))  # its core to the server meanwhile
             # the dashboard inspects another run: the same iframe document (not reloaded)
@@ -510,9 +521,10 @@ def test_a_tab_and_the_dashboard_iframe_in_chromium(public_server, store):
             assert dash.locator("#viewer-frame").get_attribute("src") == src
             kept = "document.querySelector('#viewer-frame').contentWindow.__kept"
             assert dash.evaluate(kept) == 1
-            dash.evaluate(in_frame % (_VIEW_3D % ""))
-            time.sleep(3)  # the followed run's scene drawn again in software
-            _shot(dash, ARTIFACTS / "viewer-dashboard-followed.png")
+            if LOOK:
+                dash.evaluate(in_frame % (_VIEW_3D % ""))
+                time.sleep(3)  # the followed run's scene drawn again in software
+                _shot(dash, ARTIFACTS / "viewer-dashboard-followed.png")
             # the other client kept its own run and its compare view
             tab.evaluate(_VIEW_3D % "")  # shown again: its scene's labels in the text too
             text = tab.locator("body").inner_text(timeout=120_000)
