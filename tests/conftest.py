@@ -5,7 +5,6 @@ decentralized agents and masks can be tested in milliseconds."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 
@@ -17,7 +16,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 from collections import Counter
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -109,42 +108,12 @@ def twin_curriculum() -> list[dict]:
     return [dict(s) for s in TWIN_CURRICULUM]
 
 
-# Test files that start a local Ray. Two local Rays started at once by the suite's two
-# workers can find each other (a driver joins the cluster already running), and one's
-# shutdown then breaks the other's trials: seen as two failures when test_search.py and
-# test_studies.py ran side by side, each passing alone. They take turns: these modules
-# (Ray in a module fixture) for the whole module; a single test that starts Ray asks for
-# the ``local_ray_turn`` fixture, so that the rest of its file runs meanwhile.
-RAY_MODULES = {"test_search"}
-
-
-@contextlib.contextmanager
-def _ray_turn() -> Iterator[None]:
-    import fcntl
-    import tempfile
-
-    with open(Path(tempfile.gettempdir()) / "flexrl-tests-ray.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_local_ray_at_a_time(request: pytest.FixtureRequest) -> Iterator[None]:
-    if request.module.__name__.rsplit(".", 1)[-1] not in RAY_MODULES:
-        yield
-        return
-    with _ray_turn():
-        yield
-
-
-@pytest.fixture
-def local_ray_turn() -> Iterator[None]:
-    """This test's turn to start a local Ray (see ``RAY_MODULES``)."""
-    with _ray_turn():
-        yield
+# Test files that start a local Ray run side by side on the suite's two workers: every
+# local Ray is started with ``address="local"`` (the tests' fixtures and
+# ``ray_backend.connect_ray``), a new cluster of its own. Ray's default joined a cluster
+# already running on the machine, and one's shutdown then broke the other's trials (seen as
+# two failures when test_search.py and test_studies.py ran side by side); they took turns
+# under a file lock until that was mended at its cause.
 
 
 def tune_trial_progress(trials: Iterable[Path]) -> list[tuple[int, int]]:

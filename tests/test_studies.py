@@ -521,7 +521,7 @@ def test_killed_study_resumes(tmp_path):
 
 
 @pytest.mark.slow
-def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path, local_ray_turn):
+def test_ray_tune_path_records_in_the_driver_and_retries_a_killed_trial(tmp_path):
     """Each variant is a trial; the driver's store gets its events and checkpoints. One
     trial's worker is SIGKILLed mid-run: Tune retries it from its last checkpoint. Every
     variant then either equals the in-process run number for number (same seeds), or is
