@@ -189,8 +189,7 @@ def test_a_task_without_mujoco_declares_a_drawing_of_its_qpos(name: str) -> None
 @pytest.mark.parametrize("name", [n for n in ALL_TASKS if task_spec(n).uses_mujoco])
 def test_model_xml_replays_recorded_qpos(name: str) -> None:
     task = make_task(name, 2)
-    if not hasattr(task, "body_positions"):
-        pytest.skip(f"{name} exposes no body_positions to compare a replay with")
+    assert hasattr(task, "body_positions"), f"{name}: no body_positions to check a replay by"
     r = rollout(name, [0, 1], steps=30, task=task)
     model = mujoco.MjModel.from_xml_string(task.model_xml())  # self-contained MJCF
     data = mujoco.MjData(model)

@@ -109,5 +109,18 @@ class DmcReacher(Task):
     def qpos(self) -> np.ndarray:
         return np.stack([env.physics.data.qpos.copy() for env in self._envs])
 
+    def body_positions(self) -> np.ndarray:
+        """World positions of every body, (N, nbody, 3), from the current ``qpos`` (after a
+        step dm_control's ``xpos`` still holds the step's start): what a replay must
+        reproduce."""
+        import mujoco
+
+        out = []
+        for env in self._envs:
+            physics = env.physics
+            mujoco.mj_kinematics(physics.model.ptr, physics.data.ptr)
+            out.append(physics.data.xpos.copy())
+        return np.stack(out)
+
     def model_xml(self) -> str:
         return self._xml
