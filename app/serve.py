@@ -123,6 +123,17 @@ def run_serve(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"flexrl serve: error: {exc}", file=sys.stderr)
         return 2
+    # The port first: a server that cannot listen must not start its lifespan, which takes
+    # up the store's queued runs (another server's, on that port) and marks them at exit.
+    try:
+        sock = listen_socket(settings.host, settings.port)
+    except OSError as exc:
+        print(
+            f"flexrl serve: error: cannot listen on {settings.host}:{settings.port}: "
+            f"{exc.strerror or exc} (another server there?); nothing was started",
+            file=sys.stderr,
+        )
+        return 1
     app = create_app(settings)
 
     class Server(uvicorn.Server):
@@ -150,8 +161,25 @@ def run_serve(args: argparse.Namespace) -> int:
     # uvicorn re-raises the Ctrl-C it handled once it has shut down (jobs stopped and
     # marked, viewer closed): a normal stop, not an error
     with contextlib.suppress(KeyboardInterrupt):
-        Server(config).run()
+        Server(config).run(sockets=[sock])
     return 0
+
+
+def listen_socket(host: str, port: int) -> Any:
+    """A socket bound to ``host:port`` for uvicorn to serve on (as uvicorn binds its own);
+    ``OSError`` if the address is taken or not this machine's."""
+    import socket
+
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family=family)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError:
+        sock.close()
+        raise
+    sock.set_inheritable(True)
+    return sock
 
 
 WILDCARDS = ("0.0.0.0", "::", "")

@@ -291,3 +291,23 @@ def test_set_values_are_toml_or_json_literals(tmp_path):
     )
     assert got == expected
     assert not (tmp_path / "flexrl.db").exists()  # a dry run creates no run
+
+
+def test_a_server_that_cannot_listen_leaves_the_stores_queued_runs_alone(tmp_path):
+    """A second ``flexrl serve`` on a taken port (another server's, which keeps its own
+    queue) says so and exits 1 before it takes up the store's queued runs: it used to take
+    them up, fail to bind, and mark them interrupted on its way out."""
+    import socket
+
+    data = tmp_path / "data"
+    with RunStore(data) as store:
+        queued = store.create_run(preset("pendulum-quick")).id
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        p = flexrl("serve", "--port", port, "--no-viewer", data=data, timeout=120)
+    assert p.returncode == 1, p.stderr
+    assert f"cannot listen on 127.0.0.1:{port}" in p.stderr and "Traceback" not in p.stderr
+    with RunStore(data) as store:
+        assert store.get_run(queued).status == "queued"
