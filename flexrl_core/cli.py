@@ -274,6 +274,8 @@ def cmd_resume(args: argparse.Namespace) -> int:
         config = run.experiment_config()
         if args.device:
             config = config.with_overrides(device=args.device)
+        # the latest checkpoint continues it bit for bit; train() warns where it cannot
+        # (that checkpoint damaged, or one without the replay memory)
         print(f"resuming run {run.id} ({run.status}). {REPLAY_NOTE}", file=sys.stderr)
     return _run_training(args, run, config if args.device else None)
 

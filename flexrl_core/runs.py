@@ -9,6 +9,7 @@ without a data folder.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from contextlib import suppress
 from pathlib import Path
@@ -24,6 +25,12 @@ from flexrl_core.resources import check_fits, check_precision
 from flexrl_core.store import CheckpointError, CheckpointRecord, RunRecord, RunStore
 from flexrl_core.trainers import RunnableTrainer, make_agent, make_trainer
 from flexrl_core.training import StopSignal, TrainResult
+
+log = logging.getLogger("flexrl")
+
+
+def _tags(records: list[CheckpointRecord]) -> str:
+    return ", ".join(f"{r.tag} (episode {r.episode + 1})" for r in records)
 
 
 def train(
@@ -112,14 +119,30 @@ def train_with(
             check_precision(config)
             check_fits(config, memory_budget)
         trainer = build(config)
-        found = store.latest_good_checkpoint(run.id, map_location=trainer.agent.device)
+        damaged: list[CheckpointRecord] = []
+        found = store.latest_good_checkpoint(run.id, trainer.agent.device, damaged)
+        if damaged and found is None and run.episodes_done > 0:
+            raise CheckpointError(
+                f"run {run.id}: every checkpoint is damaged ({_tags(damaged)}); resuming "
+                f"would train it from episode 0 and drop its {run.episodes_done} stored "
+                "episodes, so it is left as it is (delete it to train it anew)"
+            )
         if found:
             trainer.load_state_dict(found[1])
-        store.start_run(
-            run.id,
-            resume_after=found[0].episode if found else None,
-            exact=getattr(trainer, "resumes_exactly", True),
-        )
+        exact = getattr(trainer, "resumes_exactly", True)
+        if found and (damaged or not exact):
+            log.warning(
+                "run %s: %sresuming from %s (episode %d)%s",
+                run.id,
+                f"checkpoint {_tags(damaged)} damaged; " if damaged else "",
+                found[0].tag,
+                found[0].episode + 1,
+                ""
+                if exact
+                else ", which holds no replay memory: its stage warms up again, and the "
+                "numbers from here differ from an uninterrupted run's",
+            )
+        store.start_run(run.id, resume_after=found[0].episode if found else None, exact=exact)
         recorder = RunRecorder(store, run.id, on_event, checkpoint_every, keep_resume)
         error: BaseException | None = None
         try:

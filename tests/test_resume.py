@@ -19,7 +19,7 @@ from flexrl_core import RunStore
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.faults import EnvironmentFaultError, environment_fault
 from flexrl_core.runs import load_agent, train
-from flexrl_core.store import files
+from flexrl_core.store import CheckpointError, files
 from flexrl_core.trainers import make_trainer
 
 SMALL = dict(actor_hidden=16, critic_hidden=24, critic_column_hidden=12, batch_size=16)
@@ -235,9 +235,10 @@ def test_a_checkpoint_written_through_torch_optim_resumes_exactly(case, monkeypa
     _same_adam(a, b, case)
 
 
-def test_a_checkpoint_without_its_replay_resumes_with_warm_up_and_says_so(tmp_path):
+def test_a_checkpoint_without_its_replay_resumes_with_warm_up_and_says_so(tmp_path, caplog):
     """Evaluation and stage-end checkpoints are written without the replay memory; a
-    resume from one (the latest damaged) re-enters the stage and records exact=False."""
+    resume from one (the latest damaged) re-enters the stage, records exact=False and
+    warns, naming the damaged checkpoints and what it resumes from."""
     config = twin(episodes=4)
     run_id = train(config, data_dir=tmp_path).run_id
     with RunStore(tmp_path) as store:
@@ -253,10 +254,32 @@ def test_a_checkpoint_without_its_replay_resumes_with_warm_up_and_says_so(tmp_pa
         for c in store.checkpoints(run_id):
             if c.episode >= 2:
                 c.path.write_bytes(b"damaged")
-    train(None, data_dir=tmp_path, run_id=run_id)
+    with caplog.at_level("WARNING", logger="flexrl"):
+        train(None, data_dir=tmp_path, run_id=run_id)
     with RunStore(tmp_path) as store:
         resumed = [e for e in store.events_after(run_id) if e.kind == "resumed"][-1]
         assert resumed.data["exact"] is False and resumed.data["from_episode"] == 2
+    (warning,) = [r.getMessage() for r in caplog.records if r.name == "flexrl"]
+    assert f"run {run_id}: checkpoint latest (episode 4)" in warning and "damaged" in warning
+    assert "; resuming from " in warning and warning.count("(episode 2)") == 1, warning
+    assert "no replay memory" in warning, warning
+
+
+def test_a_run_whose_checkpoints_are_all_damaged_is_not_started_over(tmp_path):
+    """Resuming it would train from episode 0 and drop its stored episodes: refused, the
+    run and its numbers left as they were."""
+    config = twin(episodes=4)
+    run_id = train(config, data_dir=tmp_path).run_id
+    with RunStore(tmp_path) as store:
+        store.set_status(run_id, "cancelled")
+        before = list(store.metrics(run_id))
+        for c in store.checkpoints(run_id):
+            c.path.write_bytes(b"damaged")
+    with pytest.raises(CheckpointError, match="every checkpoint is damaged.*drop its 4 stored"):
+        train(None, data_dir=tmp_path, run_id=run_id)
+    with RunStore(tmp_path) as store:
+        assert store.get_run(run_id).status == "cancelled"
+        assert before and list(store.metrics(run_id)) == before
 
 
 def test_keep_resume_keeps_older_resume_points(tmp_path):

@@ -158,10 +158,14 @@ class CheckpointsMixin:
             raise CheckpointError(f"{what} cannot be read: {exc}") from None
 
     def latest_good_checkpoint(
-        self, run_id: str, map_location: Any = "cpu"
+        self,
+        run_id: str,
+        map_location: Any = "cpu",
+        damaged: list[CheckpointRecord] | None = None,
     ) -> tuple[CheckpointRecord, dict[str, Any]] | None:
-        """The newest checkpoint that verifies, with its state; damaged ones are skipped.
-        Of two at one episode the resume point wins (it carries the replay memory)."""
+        """The newest checkpoint that verifies, with its state; damaged ones are skipped
+        (and appended to ``damaged`` if given). Of two at one episode the resume point wins
+        (it carries the replay memory)."""
         seen: set[Path] = set()
         ordered = sorted(
             self.checkpoints(run_id),
@@ -174,6 +178,8 @@ class CheckpointsMixin:
             try:
                 return record, self.load_checkpoint(record, map_location)
             except CheckpointError:
+                if damaged is not None:
+                    damaged.append(record)
                 continue
         return None
 
