@@ -28,10 +28,13 @@ def _positive(text: str) -> int:
     return value
 
 
+MAX_GIB = 2.0**20  # a pebibyte: past any machine's memory, and well inside a float
+
+
 def _gib(text: str) -> int:
     value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0 GiB, got {text}")
+    if not 0 < value <= MAX_GIB:
+        raise argparse.ArgumentTypeError(f"must be > 0 and <= {MAX_GIB:.0f} GiB, got {text}")
     return int(value * 2**30)
 
 

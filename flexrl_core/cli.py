@@ -40,7 +40,13 @@ from flexrl_core.commands import (
     add_data_option,
     print_table,
 )
-from flexrl_core.config import ExperimentConfig, config_to_toml, parse_config, validation_problems
+from flexrl_core.config import (
+    ExperimentConfig,
+    config_to_toml,
+    parse_config,
+    read_toml,
+    validation_problems,
+)
 from flexrl_core.presets import preset, presets
 from flexrl_core.progress import ProgressView
 from flexrl_core.resources import PrecisionError, TooLargeError, check_fits, check_precision
@@ -115,11 +121,9 @@ def build_config(args: argparse.Namespace) -> ExperimentConfig:
     else:
         path = Path(args.config)
         try:
-            base = tomllib.loads(path.read_text())
-        except OSError as exc:
-            raise UsageError(f"--config {path}: {exc.strerror or exc}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise UsageError(f"{path}: not valid TOML: {exc}") from None
+            base = read_toml(path)
+        except ValueError as exc:
+            raise UsageError(f"--config {exc}") from None
         source = str(path)
     flags = {
         "experiments": args.experiments,
@@ -399,8 +403,11 @@ def cmd_export(args: argparse.Namespace) -> int:
         for m in rows
     ]
     if args.output:
-        with open(args.output, "w", newline="") as f:
-            _write_export(f, args.format, run, components, records)
+        try:
+            with open(args.output, "w", newline="") as f:
+                _write_export(f, args.format, run, components, records)
+        except OSError as exc:
+            raise UsageError(f"--output {args.output}: {exc.strerror or exc}") from None
     else:
         _write_export(sys.stdout, args.format, run, components, records)
     return EXIT_OK

@@ -389,14 +389,24 @@ def parse_config(data: dict[str, Any]) -> ExperimentConfig:
     return ExperimentConfig.model_validate(data)
 
 
-def load_config(path: str | Path) -> ExperimentConfig:
-    """Read and validate a TOML config file."""
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file's tables; ``ValueError`` naming the file and what is wrong: unreadable,
+    not UTF-8 text, or not valid TOML (its line and column)."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ValueError(f"{path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        where = f"{exc.reason} at byte {exc.start}"
+        raise ValueError(f"{path}: not UTF-8 text, as TOML is ({where})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
-    return parse_config(data)
+
+
+def load_config(path: str | Path) -> ExperimentConfig:
+    """Read and validate a TOML config file."""
+    return parse_config(read_toml(path))
 
 
 class Problem(NamedTuple):

@@ -105,6 +105,9 @@ def test_train_json_line_runs_show_and_export(tmp_path):
     assert dumped["reward_components"] == ["upright"]
     assert len(dumped["metrics"]) == len(rows)
     assert dumped["metrics"][0].keys() >= {"episode", "stage", "experiment", "return"}
+    nowhere = flexrl("export", run_id, "-o", tmp_path / "no" / "such.csv", data=tmp_path)
+    assert nowhere.returncode == 2 and "Traceback" not in nowhere.stderr
+    assert "--output" in nowhere.stderr and "No such file or directory" in nowhere.stderr
 
 
 @pytest.mark.parametrize(
@@ -148,6 +151,23 @@ def test_invalid_toml_exits_2(tmp_path):
     extra.write_text('task = "pendulum"\nlearning_rate = 0.1\n')
     proc = flexrl("train", "--config", extra, data=tmp_path)
     assert proc.returncode == 2 and "learning_rate" in proc.stderr and "actor_lr" in proc.stderr
+
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"\xff\xfetask = 1")
+    proc = flexrl("train", "--config", binary, data=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert f"{binary}: not UTF-8 text" in proc.stderr
+
+
+def test_a_memory_budget_past_any_machine_is_refused_by_the_parser():
+    import argparse
+
+    from flexrl_app.serve import _gib
+
+    assert _gib("1.5") == int(1.5 * 2**30)
+    for bad in ("inf", "1e300", "nan", "0", "-1"):
+        with pytest.raises(argparse.ArgumentTypeError, match="must be > 0 and <= 1048576 GiB"):
+            _gib(bad)
 
 
 @pytest.mark.parametrize("command", ["show", "resume", "export"])

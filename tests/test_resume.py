@@ -275,7 +275,7 @@ def test_a_run_whose_checkpoints_are_all_damaged_is_not_started_over(tmp_path):
         before = list(store.metrics(run_id))
         for c in store.checkpoints(run_id):
             c.path.write_bytes(b"damaged")
-    with pytest.raises(CheckpointError, match="every checkpoint is damaged.*drop its 4 stored"):
+    with pytest.raises(CheckpointError, match=r"every checkpoint is damaged.*drop its 4 stored"):
         train(None, data_dir=tmp_path, run_id=run_id)
     with RunStore(tmp_path) as store:
         assert store.get_run(run_id).status == "cancelled"

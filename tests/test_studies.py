@@ -181,6 +181,13 @@ def test_toml_study_with_a_sweep(tmp_path):
         ({"name": "x"}, "at least one [[variants]]"),
         ({"name": "x", "variants": [{"name": "a", "preset": "pendulum"}], "scales": {"huge": {}}},
          "unknown scale"),
+        *[({"name": "x", "variants": [{"name": "a", "preset": "pendulum"}],
+            "scales": {"thesis": {"switch_factor": bad}}},
+           "scales.thesis.switch_factor: a number in 0..1e+06")
+          for bad in (float("nan"), float("inf"), 1e308, -1, "abc", True)],
+        ({"name": "x", "variants": [{"name": "a", "preset": "pendulum"}],
+          "sweeps": [{"variant": "a", "field": "critic_lr", "values": []}]},
+         "sweeps[0].values: at least one value"),
     ],
 )  # fmt: skip
 def test_bad_study_definitions_name_the_problem(data, message):
@@ -455,6 +462,12 @@ def test_cli_study_json_and_report_open_offline(tmp_path):
     again = tmp_path / "again.html"
     p = _cli("report", out["study_id"], "--out", str(again), "--data", str(data))
     assert p.returncode == 0, p.stderr
+    # a folder for --out: the report goes in it, named by the study, nothing left beside
+    folder = tmp_path / "reports"
+    folder.mkdir()
+    p = _cli("report", out["study_id"], "--out", str(folder), "--data", str(data))
+    assert p.returncode == 0, p.stderr
+    assert [f.name for f in folder.iterdir()] == [f"{out['study_id']}.html"]
     if not Path(CHROMIUM).exists():
         pytest.skip("Debian's chromium is not installed (make chromium)")
     dom = _dom_after_js(again)

@@ -39,14 +39,13 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from flexrl_core.config import ExperimentConfig
+from flexrl_core.config import ExperimentConfig, read_toml
 from flexrl_core.presets import preset
 from flexrl_core.studies.spec import (
     SCALES,
@@ -269,11 +268,9 @@ def search_from_dict(data: dict[str, Any], source: str = "search") -> Search:
 def load_search(path: str | Path) -> Search:
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise SearchError(f"{path}: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SearchError(f"{path}: not valid TOML: {exc}") from None
+        data = read_toml(path)
+    except ValueError as exc:
+        raise SearchError(str(exc)) from None
     return search_from_dict(data, str(path))
 
 

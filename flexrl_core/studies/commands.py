@@ -277,13 +277,20 @@ def cmd_report(args: argparse.Namespace) -> int:
     killed = killed_sessions(args.data_dir, record)
     summary = summarize(args.data_dir, record, killed)
     summary["cost"] = study_cost(args.data_dir, record, killed)
-    out = write_report(summary, Path(args.out))
-    if args.summary:
-        Path(args.summary).write_text(json.dumps(summary, indent=1) + "\n")
-    if args.markdown:
-        from flexrl_core.studies.report import render_markdown
+    out = Path(args.out)
+    if out.is_dir():  # a folder: the report goes in it, named by the study
+        out = out / f"{args.study_id}.html"
+    try:
+        write_report(summary, out)
+        if args.summary:
+            Path(args.summary).write_text(json.dumps(summary, indent=1) + "\n")
+        if args.markdown:
+            from flexrl_core.studies.report import render_markdown
 
-        Path(args.markdown).write_text(render_markdown(summary))
+            Path(args.markdown).write_text(render_markdown(summary))
+    except OSError as exc:
+        _err("report", f"cannot write {exc.filename}: {exc.strerror or exc}")
+        return EXIT_FAILED
     print(f"report {out}", file=sys.stderr)
     return EXIT_OK
 

@@ -575,6 +575,10 @@ def write_report(summary: dict[str, Any], path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     temp = path.with_name(f".{path.name}.partial")
-    temp.write_text(render_report(summary), encoding="utf-8")
-    temp.replace(path)
+    try:
+        temp.write_text(render_report(summary), encoding="utf-8")
+        temp.replace(path)
+    except BaseException:
+        temp.unlink(missing_ok=True)  # no partial file left beside a failed write
+        raise
     return path

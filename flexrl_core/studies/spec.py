@@ -12,14 +12,13 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from pydantic import ValidationError
 
-from flexrl_core.config import ExperimentConfig
+from flexrl_core.config import ExperimentConfig, read_toml
 from flexrl_core.presets import preset
 
 if TYPE_CHECKING:
@@ -85,6 +84,9 @@ class Claim:
     network: str = ""
     action: str = ""
     group: str = ""
+
+
+MAX_SWITCH_FACTOR = 1e6  # a factor stretches the switches; past the run's end it is clamped
 
 
 @dataclass(frozen=True)
@@ -338,12 +340,25 @@ def study_from_dict(data: dict[str, Any], source: str = "study") -> Study:
         Sweep(s.variant, s.field, tuple(s.values))
         for s in build(Sweep, data.get("sweeps", []), "sweeps")
     )
+    for i, sweep in enumerate(sweeps):
+        if not sweep.values:  # it would take its variant away, and the study run nothing
+            raise StudyError(f"{source}: sweeps[{i}].values: at least one value is needed")
     claims = build(Claim, data.get("claims", []), "claims")
     scales: dict[str, Scale] = {}
     for name, table in (data.get("scales") or {}).items():
         if name not in SCALES:
             raise StudyError(f"{source}: scales.{name}: unknown scale; scales: {', '.join(SCALES)}")
         (scales[name],) = build(Scale, [table], f"scales.{name}")
+        factor = scales[name].switch_factor
+        if factor is not None and not (
+            isinstance(factor, int | float)
+            and not isinstance(factor, bool)
+            and 0 <= factor <= MAX_SWITCH_FACTOR
+        ):
+            raise StudyError(
+                f"{source}: scales.{name}.switch_factor: a number in 0..{MAX_SWITCH_FACTOR:g}, "
+                f"got {factor!r}"
+            )
     for sweep in sweeps:
         if sweep.variant not in {v.name for v in variants}:
             raise StudyError(f"{source}: sweep over {sweep.field!r}: no variant {sweep.variant!r}")
@@ -362,9 +377,7 @@ def study_from_dict(data: dict[str, Any], source: str = "study") -> Study:
 def load_study(path: str | Path) -> Study:
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise StudyError(f"{path}: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{path}: not valid TOML: {exc}") from None
+        data = read_toml(path)
+    except ValueError as exc:
+        raise StudyError(str(exc)) from None
     return study_from_dict(data, str(path))
