@@ -468,6 +468,9 @@ def test_a_queued_run_can_be_cancelled_or_deleted(client):
     assert (h["running"], h["queued"]) == (1, 2)
     r = client.post(f"/api/runs/{second['id']}/cancel")
     assert r.json()["action"] == "dequeued" and r.json()["run"]["status"] == "cancelled"
+    whole = client.delete(f"/api/runs/{third['id'][:5]}")  # a prefix reads, never deletes
+    assert whole.status_code == 400 and third["id"] in whole.json()["detail"]
+    assert client.get(f"/api/runs/{third['id']}").status_code == 200
     assert client.delete(f"/api/runs/{third['id']}").status_code == 204
     client.post(f"/api/runs/{first['id']}/cancel")
     wait_status(client, first["id"], ("cancelled",), timeout=10)
@@ -1011,3 +1014,7 @@ def test_a_run_too_large_for_the_server_is_refused_with_the_fields_named(client)
     assert ("body", "config", "eval_starts") in named and ("body", "config", "experiments") in named
     assert "GiB" in r.json()["detail"][0]["msg"] or "TiB" in r.json()["detail"][0]["msg"]
     assert client.get("/api/runs").json() == []
+    # the form's validator says so too, at the same fields (it said 200 before)
+    v = client.post("/api/config/validate", json=body["config"])
+    assert v.status_code == 422, v.text
+    assert {tuple(d["loc"][1:]) for d in v.json()["detail"]} == {loc[2:] for loc in named}

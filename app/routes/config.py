@@ -11,7 +11,8 @@ from typing import Any
 from fastapi import APIRouter, HTTPException
 from pydantic import ValidationError
 
-from flexrl_app.deps import describe_errors
+from flexrl_app.deps import JobsDep, describe_errors
+from flexrl_app.routes.runs import check_runnable
 from flexrl_core.config import ExperimentConfig, parse_config
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.tasks import task_names, task_spec
@@ -47,15 +48,19 @@ def get_schema() -> dict[str, Any]:
         }
     },
 )
-def validate_config(body: dict[str, Any]) -> ExperimentConfig:
+def validate_config(body: dict[str, Any], jobs: JobsDep) -> ExperimentConfig:
     """Validate a config without creating a run; 422 names every offending field, all at
     once: the config's own checks (curriculum stages, task, algorithm) are reported even
     where a field (e.g. ``experiments = 0``) fails too, and every stage's problem at its
-    stage (see :func:`config_problems`)."""
+    stage (see :func:`config_problems`). A valid config this server would not train is a
+    422 as launching it would be (``runs.check_runnable``: too large for its memory
+    budget, at the fields that make it large; CUDA absent; bf16 emulated)."""
     try:
-        return parse_config(body)
+        config = parse_config(body)
     except ValidationError:
         raise HTTPException(status_code=422, detail=config_problems(body)) from None
+    check_runnable(config, ["body"], jobs)
+    return config
 
 
 _STAGE_MSG = re.compile(r"^curriculum stage (\d+)")

@@ -16,6 +16,7 @@ from flexrl_app.deps import (
     AgentsDep,
     JobsDep,
     RunDep,
+    RunId,
     StoreDep,
     conflict,
     field_error,
@@ -33,6 +34,7 @@ from flexrl_core.store import STARTABLE, RunRecord, RunStatus, RunStore, StoreEr
 router = APIRouter(prefix="/api/runs", tags=["runs"])
 
 NOT_FOUND = {404: {"description": "no such run"}}
+WHOLE_ID = {400: {"description": "a prefix where the run's whole id is needed"}}
 CONFLICT = {409: {"description": "the run's state does not allow it"}}
 
 
@@ -78,7 +80,7 @@ def _finite(x: float | None) -> float | None:
     return x if x is not None and math.isfinite(x) else None
 
 
-def _check_runnable(config: ExperimentConfig, loc: list[str | int], jobs: JobManager) -> None:
+def check_runnable(config: ExperimentConfig, loc: list[str | int], jobs: JobManager) -> None:
     """422 for a run this server cannot train: CUDA asked for and absent, bf16 where the
     hardware only emulates it, or more memory than the server's budget (naming the fields
     that make it large)."""
@@ -117,7 +119,7 @@ def create_run(body: RunCreate, response: Response, store: StoreDep, jobs: JobsD
     else:
         assert body.config is not None  # RunCreate checks that one of them is given
         config, loc = body.config, ["body", "config"]
-    _check_runnable(config, loc, jobs)
+    check_runnable(config, loc, jobs)
     run = store.create_run(config, name=body.name or config.name or body.preset)
     try:
         jobs.submit(run.id)
@@ -178,10 +180,18 @@ def resume_run(run: RunDep, store: StoreDep, jobs: JobsDep) -> JobAction:
 
 
 @router.delete(
-    "/{run_id}", status_code=204, response_class=Response, responses={**NOT_FOUND, **CONFLICT}
+    "/{run_id}",
+    status_code=204,
+    response_class=Response,
+    responses={**NOT_FOUND, **CONFLICT, **WHOLE_ID},
 )
-def delete_run(run: RunDep, store: StoreDep, jobs: JobsDep, agents: AgentsDep) -> Response:
-    """Remove a run that is not training, with its metrics, events and checkpoint files."""
+def delete_run(
+    run_id: RunId, run: RunDep, store: StoreDep, jobs: JobsDep, agents: AgentsDep
+) -> Response:
+    """Remove a run that is not training, with its metrics, events and checkpoint files.
+    Only by its whole id: a prefix, which reads a run everywhere else, deletes nothing."""
+    if run_id != run.id:
+        raise HTTPException(400, f"deleting needs the run's whole id ({run.id!r}), not {run_id!r}")
     state = jobs.state(run.id)
     if state == "queued":
         jobs.cancel(run)
