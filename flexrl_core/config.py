@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal, NamedTuple, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from flexrl_core.config_sections import SECTION_OF, unread_fields
 from flexrl_core.curriculum import Curriculum
@@ -30,10 +30,25 @@ CHAPTER_2: tuple[str, ...] = (*TABULAR, "dqn", "mlac")
 """Chapter 2's learners: none of them takes a curriculum."""
 
 
+def _no_boolean_numbers(model: type[BaseModel], value: Any, info: ValidationInfo) -> Any:
+    """pydantic takes ``true`` for 1 in a number field (``episodes = true`` trained one
+    episode): a boolean only where the field is one."""
+    if isinstance(value, bool) and info.field_name is not None:
+        kind = str(model.model_fields[info.field_name].annotation)  # e.g. "int | None"
+        if "bool" not in kind and ("int" in kind or "float" in kind):
+            raise ValueError(f"a number, not a boolean ({str(value).lower()})")
+    return value
+
+
 class StageConfig(BaseModel):
     """One curriculum stage (thesis Tables 2, 3, 6-1 are lists of these)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True)
+
+    @field_validator("start_episode", mode="before")
+    @classmethod
+    def _start_is_a_number(cls, value: Any, info: ValidationInfo) -> Any:
+        return _no_boolean_numbers(cls, value, info)
 
     start_episode: int = Field(0, ge=0)
     """First training episode of the stage; the first stage starts at 0."""
@@ -54,6 +69,11 @@ class ExperimentConfig(BaseModel):
     model_config = ConfigDict(
         frozen=True, extra="forbid", allow_inf_nan=False, use_attribute_docstrings=True
     )
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _numbers_are_not_booleans(cls, value: Any, info: ValidationInfo) -> Any:
+        return _no_boolean_numbers(cls, value, info)
 
     name: str = ""
     """Free label shown in listings."""
