@@ -620,6 +620,24 @@ def test_studies_api_serves_list_summary_and_report(tmp_path):
         assert page.status_code == 200 and "the larger critic learning rate" in page.text
         missing = client.get("/api/studies/nope/summary")
         assert missing.status_code == 404 and "no study 'nope'" in missing.json()["detail"]
+        assert client.post(f"/api/studies/{done.study_id}/resume").status_code == 409  # done
+        # one of its runs deleted (the dashboard's Delete): the study has a variant to train
+        # again, and Resume trains it (it answered 409 "finished: nothing to run")
+        deleted = done.runs["base-critic_lr=0.001"]
+        assert client.delete(f"/api/runs/{deleted}").status_code == 204
+        resumed = client.post(f"/api/studies/{done.study_id}/resume")
+        assert resumed.status_code == 202, resumed.text
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline:
+            with RunStore(data) as store:
+                runs = {r.name.split("/")[-1]: r for r in store.list_runs(study=done.study_id)}
+            again = runs.get("base-critic_lr=0.001")
+            if again is not None and again.status == "finished":
+                break
+            time.sleep(0.5)
+        assert again is not None and again.id != deleted and again.status == "finished"
+        progress = client.get(f"/api/studies/{done.study_id}/progress").json()
+        assert progress["status"] in ("running", "finished")  # its job writes the end last
 
 
 def test_studies_command_lists_every_figure(capsys):

@@ -29,6 +29,7 @@ from flexrl_app.study_jobs import (
     study_progress,
 )
 from flexrl_core.resources import PrecisionError, TooLargeError
+from flexrl_core.store import RunStore, UnknownRunError
 from flexrl_core.studies.analysis import summarize
 from flexrl_core.studies.builtin import builtin_studies
 from flexrl_core.studies.records import list_study_records, read_study_record
@@ -241,6 +242,18 @@ def cancel_study(
     return _progress(settings, studies, jobs, store, study_id)
 
 
+def _every_run_finished(store: RunStore, record: dict[str, Any]) -> bool:
+    """Whether each of the study's runs is in the store and finished: a run deleted since
+    (in the dashboard) leaves a finished study with a variant to train again."""
+    for run_id in record.get("runs", {}).values():
+        try:
+            if store.get_run(run_id).status != "finished":
+                return False
+        except UnknownRunError:
+            return False
+    return True
+
+
 @router.post(
     "/{study_id}/resume",
     status_code=202,
@@ -256,7 +269,7 @@ def resume_study(
     body: StudyResume | None = None,
 ) -> dict[str, Any]:
     record = _record(settings, study_id)
-    if record.get("status") == "finished":
+    if record.get("status") == "finished" and _every_run_finished(store, record):
         raise HTTPException(status_code=409, detail=f"study {study_id} is finished: nothing to run")
     spec = studies.spec(study_id)
     if spec is not None:  # launched here: the same source
