@@ -51,7 +51,14 @@ from flexrl_core.presets import preset, presets
 from flexrl_core.progress import ProgressView
 from flexrl_core.resources import PrecisionError, TooLargeError, check_fits, check_precision
 from flexrl_core.search.commands import add_search, add_searches
-from flexrl_core.store import RunRecord, RunStore, StoreError, default_data_dir
+from flexrl_core.store import (
+    RUN_STATUSES,
+    STARTABLE,
+    RunRecord,
+    RunStore,
+    StoreError,
+    default_data_dir,
+)
 from flexrl_core.studies.commands import add_report, add_studies, add_study
 
 REPLAY_NOTE = (
@@ -275,6 +282,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_resume(args: argparse.Namespace) -> int:
     with _open_store(args) as store:
         run = store.get_run(args.run)
+        if run.status not in (*STARTABLE, "running"):  # before a banner that promises one
+            raise StoreError(
+                f"run {run.id} is {run.status}; only {', '.join(STARTABLE)} runs can be resumed"
+            )
         config = run.experiment_config()
         if args.device:
             config = config.with_overrides(device=args.device)
@@ -473,7 +484,7 @@ def _add_train(sub: Any) -> None:
 
 def _add_runs(sub: Any) -> None:
     p = sub.add_parser("runs", help="list runs (marks dead 'running' runs interrupted)")
-    p.add_argument("--status", help="only runs with this status")
+    p.add_argument("--status", choices=RUN_STATUSES, help="only runs with this status")
     p.add_argument("--json", action="store_true", help="print JSON to stdout")
     add_data_option(p)
     p.set_defaults(func=cmd_runs)

@@ -105,6 +105,11 @@ def test_train_json_line_runs_show_and_export(tmp_path):
     assert dumped["reward_components"] == ["upright"]
     assert len(dumped["metrics"]) == len(rows)
     assert dumped["metrics"][0].keys() >= {"episode", "stage", "experiment", "return"}
+    done = flexrl("resume", run_id, data=tmp_path)  # finished: refused before any banner
+    assert done.returncode == 1 and "resuming" not in done.stderr
+    assert "is finished; only queued, interrupted, cancelled runs can be resumed" in done.stderr
+    typo = flexrl("runs", "--status", "Finished", data=tmp_path)  # said "no runs", exit 0
+    assert typo.returncode == 2 and "invalid choice: 'Finished'" in typo.stderr
     nowhere = flexrl("export", run_id, "-o", tmp_path / "no" / "such.csv", data=tmp_path)
     assert nowhere.returncode == 2 and "Traceback" not in nowhere.stderr
     assert "--output" in nowhere.stderr and "No such file or directory" in nowhere.stderr
