@@ -44,7 +44,14 @@ from flexrl_core.config import ExperimentConfig
 from flexrl_core.events import EpisodeEnd, RunStarted
 from flexrl_core.resources import TooLargeError, check_fits, default_budget
 from flexrl_core.runs import train
-from flexrl_core.store import STARTABLE, RunRecord, RunStore, StoreError, UnknownRunError
+from flexrl_core.store import (
+    STARTABLE,
+    CheckpointError,
+    RunRecord,
+    RunStore,
+    StoreError,
+    UnknownRunError,
+)
 
 log = logging.getLogger("flexrl.jobs")
 
@@ -268,6 +275,9 @@ class JobManager:
                 self._set_status_quietly(job.run_id, "cancelled", "cancelled before it started")
         except UnknownRunError:
             log.info("run %s was deleted before it started", job.run_id)
+        except CheckpointError as exc:  # no checkpoint to go on from: left as it was
+            log.warning("run %s not resumed: %s", job.run_id, exc)
+            self._set_status_quietly(job.run_id, "interrupted", str(exc))
         except Exception as exc:  # the job dies, never the server
             log.exception("run %s failed", job.run_id)
             self._mark_failed(job.run_id, exc)

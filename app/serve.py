@@ -178,10 +178,10 @@ def listen_socket(host: str, port: int) -> Any:
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         sock.bind((host, port))
+        sock.listen(2048)  # bound alone, a second SO_REUSEADDR socket could bind it too
     except OSError:
         sock.close()
         raise
-    sock.set_inheritable(True)
     return sock
 
 

@@ -421,7 +421,11 @@ def study_progress(
         "job": job.state if active and job is not None else None,
         "estimating": active and est is None,  # the child times the networks first
         "job_error": job.error if job is not None and not active else None,
-        "resumable": not active and status not in ("finished", "running") and record is not None,
+        # a finished study one of whose runs was deleted since has a variant to train again
+        "resumable": not active
+        and record is not None
+        and status != "running"
+        and (status != "finished" or any(r["run_status"] != DONE for r in rows)),
         "cancellable": active,
         "scale": (record or {}).get("scale") or (job.plan.scale if job else None),
         "chunk": job.chunk if job is not None else (spec or {}).get("chunk"),

@@ -89,8 +89,16 @@ def measure_study(scale: Scale, batch: bool) -> dict[str, float]:
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         load = os.getloadavg()[0]
         w, c = time.perf_counter(), time.process_time()
+        # whole runs, as measured before turns were the default (docs/benchmarks/...json)
         outcome = run_study(
-            study, "medium", data, torch_threads=1, workers=2, batch=batch, reuse=False
+            study,
+            "medium",
+            data,
+            torch_threads=1,
+            workers=2,
+            batch=batch,
+            reuse=False,
+            balance=False,
         )
         wall, cpu = time.perf_counter() - w, time.process_time() - c
         after = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -5,7 +5,9 @@
   the cores; stepping MuJoCo and the Python loop do not);
 - ``two-processes-1-thread``: two worker processes of one thread each
   (``flexrl study --workers 2``, ``flexrl_core/studies/turns.py``), a variant each at a
-  time, in turns of a tenth of a run (three variants outnumber two workers: the default);
+  time, in turns of a tenth of a run (three variants outnumber two workers: the default
+  since 21 December 2026; ``docs/benchmarks/study_parallel.json``, of 16 December, measured
+  this setup in whole runs);
 - ``two-processes-1-thread-whole-runs``: the same, each run to its end in one turn
   (``--chunk whole``; the default before turns): two variants at once, then the third
   alone beside an idle core.

@@ -11,7 +11,7 @@ import re
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal, NamedTuple, Protocol
+from typing import Any, Literal, NamedTuple, Protocol, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
@@ -30,13 +30,30 @@ CHAPTER_2: tuple[str, ...] = (*TABULAR, "dqn", "mlac")
 """Chapter 2's learners: none of them takes a curriculum."""
 
 
+def _leaf_types(annotation: Any) -> set[Any]:
+    """The types a field's values are made of: ``list[list[float]] | None`` -> float, None."""
+    args = get_args(annotation)
+    if get_origin(annotation) is Literal or not args:
+        return {annotation}
+    return set().union(*(_leaf_types(a) for a in args))
+
+
+def _holds_a_boolean(value: Any) -> bool:
+    if isinstance(value, bool):
+        return True
+    return isinstance(value, list | tuple) and any(_holds_a_boolean(v) for v in value)
+
+
 def _no_boolean_numbers(model: type[BaseModel], value: Any, info: ValidationInfo) -> Any:
     """pydantic takes ``true`` for 1 in a number field (``episodes = true`` trained one
-    episode): a boolean only where the field is one."""
-    if isinstance(value, bool) and info.field_name is not None:
-        kind = str(model.model_fields[info.field_name].annotation)  # e.g. "int | None"
-        if "bool" not in kind and ("int" in kind or "float" in kind):
-            raise ValueError(f"a number, not a boolean ({str(value).lower()})")
+    episode): in a field made of numbers only (``episodes``, ``noise_sigmas``' table), a
+    boolean is refused. A stage's 0/1 mask may say ``true``/``false``: it means that."""
+    if info.field_name is None or not _holds_a_boolean(value):
+        return value
+    leaves = _leaf_types(model.model_fields[info.field_name].annotation) - {type(None)}
+    if leaves and leaves <= {int, float}:
+        what = "a number, not a boolean" if isinstance(value, bool) else "numbers, not booleans"
+        raise ValueError(f"{what} (got {json.dumps(value)})")
     return value
 
 

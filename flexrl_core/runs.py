@@ -125,7 +125,8 @@ def train_with(
             raise CheckpointError(
                 f"run {run.id}: every checkpoint is damaged ({_tags(damaged)}); resuming "
                 f"would train it from episode 0 and drop its {run.episodes_done} stored "
-                "episodes, so it is left as it is (delete it to train it anew)"
+                "episodes, so it is left as it is (delete it, in the dashboard or with "
+                "DELETE /api/runs/ID, to train it anew)"
             )
         if found:
             trainer.load_state_dict(found[1])
@@ -134,7 +135,9 @@ def train_with(
             log.warning(
                 "run %s: %sresuming from %s (episode %d)%s",
                 run.id,
-                f"checkpoint {_tags(damaged)} damaged; " if damaged else "",
+                f"checkpoint{'s' * (len(damaged) > 1)} {_tags(damaged)} damaged; "
+                if damaged
+                else "",
                 found[0].tag,
                 found[0].episode + 1,
                 ""

@@ -155,6 +155,10 @@ def test_config_validate_names_the_field(client):
     assert bad.status_code == 422 and locs(bad) == [["body", "gamma"]]
     bad = client.post("/api/config/validate", json={**TINY, "episodes": True})  # was 1 episode
     assert locs(bad) == [["body", "episodes"]] and "not a boolean" in bad.json()["detail"][0]["msg"]
+    bad = client.post("/api/config/validate", json={**TINY, "noise_sigmas": [[True]]})
+    assert (
+        locs(bad) == [["body", "noise_sigmas"]] and "not booleans" in bad.json()["detail"][0]["msg"]
+    )
     bad = client.post("/api/config/validate", json={**TINY, "task": "nope"})
     assert locs(bad) == [["body", "task"]]
     assert "known tasks" in bad.json()["detail"][0]["msg"]

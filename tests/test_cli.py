@@ -123,7 +123,7 @@ def test_train_json_line_runs_show_and_export(tmp_path):
         (["--set", "actor_lrr=1e-3"], ["actor_lrr", "did you mean actor_lr"]),
         (["--set", "task=cartpol"], ["unknown task 'cartpol'", "two_cartpoles"]),
         (["--set", "noequals"], ["key=value"]),
-        (["--set", "episodes=true"], ["episodes", "a number, not a boolean (true)"]),
+        (["--set", "episodes=true"], ["episodes", "a number, not a boolean (got true)"]),
     ],
 )
 def test_invalid_set_exits_2_naming_the_field(tmp_path, args, names):

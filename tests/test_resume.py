@@ -260,7 +260,7 @@ def test_a_checkpoint_without_its_replay_resumes_with_warm_up_and_says_so(tmp_pa
         resumed = [e for e in store.events_after(run_id) if e.kind == "resumed"][-1]
         assert resumed.data["exact"] is False and resumed.data["from_episode"] == 2
     (warning,) = [r.getMessage() for r in caplog.records if r.name == "flexrl"]
-    assert f"run {run_id}: checkpoint latest (episode 4)" in warning and "damaged" in warning
+    assert f"run {run_id}: checkpoints latest (episode 4)" in warning and "damaged" in warning
     assert "; resuming from " in warning and warning.count("(episode 2)") == 1, warning
     assert "no replay memory" in warning, warning
 

@@ -621,10 +621,15 @@ def test_studies_api_serves_list_summary_and_report(tmp_path):
         missing = client.get("/api/studies/nope/summary")
         assert missing.status_code == 404 and "no study 'nope'" in missing.json()["detail"]
         assert client.post(f"/api/studies/{done.study_id}/resume").status_code == 409  # done
+        progress = client.get(f"/api/studies/{done.study_id}/progress").json()
+        assert progress["resumable"] is False
         # one of its runs deleted (the dashboard's Delete): the study has a variant to train
-        # again, and Resume trains it (it answered 409 "finished: nothing to run")
+        # again, its Resume button shows, and Resume trains it (it answered 409 "finished:
+        # nothing to run")
         deleted = done.runs["base-critic_lr=0.001"]
         assert client.delete(f"/api/runs/{deleted}").status_code == 204
+        progress = client.get(f"/api/studies/{done.study_id}/progress").json()
+        assert progress["resumable"] is True
         resumed = client.post(f"/api/studies/{done.study_id}/resume")
         assert resumed.status_code == 202, resumed.text
         deadline = time.monotonic() + 180

@@ -197,10 +197,13 @@ def test_three_variants_on_two_workers_train_in_turns_to_the_numbers_of_one_proc
 def test_the_chunk_option_takes_a_number_auto_or_whole(text, parsed):
     import argparse
 
-    from flexrl_core.studies.commands import _chunk_arg
+    from flexrl_core.studies.commands import _chunk_arg, _turns
 
     if parsed is None:
         with pytest.raises(argparse.ArgumentTypeError, match="auto, whole or a whole number"):
             _chunk_arg(text)
-    else:
-        assert _chunk_arg(text) == parsed
+        return
+    assert _chunk_arg(text) == parsed
+    # what run_study is given: a number is the turns' length; whole: no turns at all
+    want = {"auto": (None, True), "whole": (None, False), 3: (3, True)}[parsed]
+    assert tuple(_turns(parsed).values()) == want

@@ -198,10 +198,12 @@ def _launch(studies: StudyJobs, plan: Plan, chunk: int | None) -> None:
 def launch_study(
     body: StudyLaunch, settings: SettingsDep, studies: StudyJobsDep, jobs: JobsDep, store: StoreDep
 ) -> dict[str, Any]:
-    """One study at a time; a finished study is not run again (its report is ready)."""
+    """One study at a time; a finished study is not run again (its report is ready) unless
+    a run of it was deleted since."""
     plan = _plan(body)
     try:
-        if read_study_record(settings.data_dir, plan.study_id).get("status") == "finished":
+        record = read_study_record(settings.data_dir, plan.study_id)
+        if record.get("status") == "finished" and _every_run_finished(store, record):
             raise HTTPException(
                 status_code=409,
                 detail=f"study {plan.study_id} is finished already: see its report",

@@ -70,7 +70,7 @@ from flexrl_core.studies.analysis import killed_sessions, resummarize
 from flexrl_core.studies.records import versions, write_json_atomic
 from flexrl_core.studies.resummarize import rewrite_with
 from flexrl_core.studies.runner import StudyRunner
-from flexrl_core.studies.turns import ProcessBackend, default_workers
+from flexrl_core.studies.turns import ProcessBackend, usable_cores
 
 GOAL_RATIO = 0.7  # issue 22 §3: <= 0.7x normal DDPG's episodes, the CI's upper end < 1.0
 
@@ -95,16 +95,18 @@ def connect_ray(address: str) -> None:
 
 
 def heldout_backend(
-    address: str, in_process: bool, variants: int
+    address: str, in_process: bool, variants: int, threads: int | None = 1
 ) -> ray_backend.RayBackend | ProcessBackend | None:
     """What trains the held-out study. On this machine (``auto`` without ``RAY_ADDRESS``),
-    worker processes rather than Ray trials: Ray runs its trials at once, so three runs on
-    two cores trained two, then one beside an idle core (2x a run's time); the workers
-    train in turns and keep both cores busy to the end (1.5x). On a cluster, Ray's trials."""
+    worker processes rather than Ray trials, as many as the cores hold runs of ``threads``
+    torch threads (at most one per variant): Ray runs its trials at once, so three runs on
+    two cores trained two, then one beside an idle core (2x a run's time); workers that
+    the variants outnumber train in turns and keep every core busy to the end (1.5x). On a
+    cluster, Ray's trials."""
     if in_process:
         return None
     if address == "auto" and not os.environ.get("RAY_ADDRESS"):
-        return ProcessBackend(default_workers(variants))
+        return ProcessBackend(max(1, min(variants, usable_cores() // (threads or 1))))
     return ray_backend.RayBackend(address)
 
 
@@ -355,7 +357,10 @@ class SearchRunner:
             self.record["heldout_study"] = runner.study_id
             self.save()
 
-            heldout = runner.run(heldout_backend(address, heldout_in_process, len(study.variants)))
+            backend = heldout_backend(
+                address, heldout_in_process, len(study.variants), self.threads
+            )
+            heldout = runner.run(backend)
             self.record["phase"] = "done"
             status = "finished" if heldout.status == "finished" else heldout.status
         except BaseException:

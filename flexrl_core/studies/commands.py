@@ -155,10 +155,9 @@ def cmd_study(args: argparse.Namespace) -> int:
             torch_threads=args.torch_threads,
             log=log,
             reuse=not args.no_reuse,
-            chunk=args.chunk if isinstance(args.chunk, int) else None,
+            **_turns(args.chunk),
             workers=_workers(args.workers, study, args.ray),
             batch=args.batch,
-            balance=args.chunk != "whole",
         )
     except StudyError as exc:
         _err("study", str(exc))
@@ -188,6 +187,13 @@ def _workers(text: str, study: Study, ray: str | None) -> int:
     if text == "auto":
         return 1 if ray is not None else default_workers(len(study.all_variants()))
     return int(text)
+
+
+def _turns(chunk: int | str) -> dict[str, Any]:
+    """``run_study``'s ``chunk`` and ``balance`` from ``--chunk N|auto|whole``."""
+    if isinstance(chunk, int):
+        return {"chunk": chunk, "balance": True}
+    return {"chunk": None, "balance": chunk == "auto"}
 
 
 def _chunk_arg(text: str) -> int | str:
@@ -235,7 +241,8 @@ def add_study(sub: Any) -> None:
         metavar="N|auto|whole",
         help="train the variants in turns of N episodes, so a study stopped early has them "
         "all at about the same episode (exact resume: the numbers are those of one go); "
-        "default auto: on workers that the variants outnumber, turns of a tenth of a run, "
+        "default auto: on workers that the variants outnumber, turns of a tenth of what a "
+        "run has left, "
         "so that no worker idles while another trains the last variant, else whole runs; "
         "whole: each run to its end in one turn",
     )
@@ -298,7 +305,13 @@ def cmd_report(args: argparse.Namespace) -> int:
 def add_report(sub: Any) -> None:
     p = sub.add_parser("report", help="write a study's HTML report (self-contained, offline)")
     p.add_argument("study_id", help="a study id (`<data>/studies/` lists them)")
-    p.add_argument("--out", "-o", metavar="FILE.html", required=True)
+    p.add_argument(
+        "--out",
+        "-o",
+        metavar="FILE.html|DIR",
+        required=True,
+        help="a file, or a folder for <study_id>.html",
+    )
     p.add_argument("--summary", metavar="FILE.json", help="also write the JSON summary here")
     p.add_argument("--markdown", metavar="FILE.md", help="also write claims + table as Markdown")
     add_data_option(p)

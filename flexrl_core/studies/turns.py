@@ -10,7 +10,7 @@ bit, to one trained in one go, whichever process trains each turn.
 time; a variant is never in two turns at once, and the free worker takes the variant that
 has the fewest episodes done, so a study stopped early has its variants level. Where the
 variants outnumber the workers it trains in turns even without ``chunk``
-(:func:`turn_length`: a tenth of a run): in whole runs, three variants on two workers
+(:func:`turn_length`: a tenth of what a run has left): in whole runs, three variants on two workers
 took twice one run's time, the last alone beside an idle core; in turns, 1.5 times. Each run is
 trained exactly as it would be alone (same config, same seeds, same torch threads): a study
 on two workers stores the same numbers as on one (``tests/test_study_workers.py``).

@@ -110,8 +110,16 @@ class EpisodeLoop(abc.ABC):
             for g, st in zip(rngs, state["rngs"][key], strict=True):
                 g.bit_generator.state = st
         self.episode = int(state["episode"])
+        self._resumed_with_memory = "resume" in state
         if "resume" in state:
             self.load_resume_state(state["resume"])
+
+    @property
+    def resumes_exactly(self) -> bool:
+        """Whether the loaded state continues the run bit for bit: from the start, with the
+        resume part (a replay memory) loaded, or for a learner that keeps none."""
+        loaded = getattr(self, "_resumed_with_memory", False)
+        return self.episode == 0 or loaded or not self.resume_state()
 
     # -- evaluation -----------------------------------------------------------------------
     def evaluate_now(self, episode: int) -> Evaluation:
