@@ -297,7 +297,8 @@ def cmd_resume(args: argparse.Namespace) -> int:
 
 def _eval_cell(store: RunStore, run: RunRecord) -> str:
     s = store.latest_evaluation(run.id)
-    return "" if s is None else f"{s.mean:.1f} ± {s.std:.1f} (ep {s.episode})"
+    # counted from 1, as train's last line and the dashboard count (show and tags: from 0)
+    return "" if s is None else f"{s.mean:.1f} ± {s.std:.1f} (episode {s.episode + 1})"
 
 
 def cmd_runs(args: argparse.Namespace) -> int:

@@ -84,6 +84,7 @@ def test_train_json_line_runs_show_and_export(tmp_path):
     assert runs[0]["latest_evaluation"]["mean"] == pytest.approx(out["final_eval_mean"])
     table = flexrl("runs", data=tmp_path, check=0).stdout
     assert run_id in table and "finished" in table
+    assert "(episode 4)" in table  # its last evaluation, after episode 3 counted from 0
 
     shown = flexrl("show", run_id, data=tmp_path, check=0).stdout
     assert "stage 0 from episode 0" in shown and "latest" in shown and "episode     3" in shown

@@ -332,10 +332,12 @@ the thesis's horizon lasts hours, and its workers print nothing)."""
 class Progress:
     """Where each variant in training stands, with its rate since its turn began in this
     session and the time its run still needs at that rate (from the store, every run's
-    truth; read only when a line is due)."""
+    truth; read only when a line is due). ``share``: the part of the time a variant trains
+    (in turns, units among fewer workers: workers / units), which stretches that time."""
 
-    def __init__(self, runner: TurnRunner) -> None:
+    def __init__(self, runner: TurnRunner, share: float = 1.0) -> None:
         self.runner = runner
+        self.share = share
         self.since: dict[str, tuple[float, int]] = {}  # variant -> (monotonic, episodes)
 
     def started(self, unit: Unit) -> None:
@@ -350,7 +352,7 @@ class Progress:
             part = f"{v} {done}/{total}"
             if done > d0:
                 rate = (done - d0) / (time.monotonic() - t0) * 60
-                left = fmt_duration((total - done) / rate * 60)
+                left = fmt_duration((total - done) / rate * 60 / self.share)
                 part += f" ({rate:.{1 if rate < 10 else 0}f} episodes/min, {left} to go)"
             parts.append(part)
         return f"{self.runner.study_id}: " + ", ".join(parts)
@@ -399,7 +401,8 @@ class ProcessBackend:
             initializer=_worker_init,
             initargs=(os.getpid(),),
         )
-        progress = Progress(runner)
+        # in turns, each unit trains n / len(units) of the time: its time to go is longer
+        progress = Progress(runner, n / len(units) if chunk is not None else 1.0)
         due = time.monotonic() + self.progress_every
         try:
             while pending:
