@@ -17,7 +17,6 @@ serve``, by the web dashboard) registers in the :data:`COMMAND_GROUP` entry-poin
 from __future__ import annotations
 
 import argparse
-import csv
 import difflib
 import json
 import signal
@@ -28,7 +27,7 @@ import tomllib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from pydantic import ValidationError
 
@@ -37,6 +36,7 @@ from flexrl_core.commands import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_USAGE,
+    UsageError,
     add_data_option,
     print_table,
 )
@@ -47,6 +47,7 @@ from flexrl_core.config import (
     read_toml,
     validation_problems,
 )
+from flexrl_core.export import add_export
 from flexrl_core.presets import preset, presets
 from flexrl_core.progress import ProgressView
 from flexrl_core.resources import PrecisionError, TooLargeError, check_fits, check_precision
@@ -66,10 +67,6 @@ REPLAY_NOTE = (
     "optimiser moments, every generator), so a resumed run continues bit for bit as if it "
     "had never stopped, whether it was stopped by Ctrl-C, a kill or a full disk."
 )
-
-
-class UsageError(Exception):
-    """Invalid command line or config: exit code 2, no traceback."""
 
 
 # -- configs from presets, files and flags ------------------------------------------------
@@ -395,50 +392,6 @@ def _local(t: float | None) -> str:
     return "—" if t is None else time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t))
 
 
-def cmd_export(args: argparse.Namespace) -> int:
-    with _open_store(args) as store:
-        run = store.get_run(args.run)
-        rows = store.metrics(run.id, args.kind)
-    components = list(run.experiment_config().task_spec().reward_components)
-    records = [
-        {
-            "run_id": m.run_id,
-            "kind": m.kind,
-            "episode": m.episode,
-            "stage": m.stage,
-            "experiment": m.experiment,
-            "return": m.value,
-            "return_std": m.std,
-            **{f"return/{c}": v for c, v in zip(components, m.components, strict=True)},
-            "critic_loss": m.critic_loss,
-        }
-        for m in rows
-    ]
-    if args.output:
-        try:
-            with open(args.output, "w", newline="") as f:
-                _write_export(f, args.format, run, components, records)
-        except OSError as exc:
-            raise UsageError(f"--output {args.output}: {exc.strerror or exc}") from None
-    else:
-        _write_export(sys.stdout, args.format, run, components, records)
-    return EXIT_OK
-
-
-def _write_export(
-    out: TextIO, fmt: str, run: RunRecord, components: list[str], records: list[dict[str, Any]]
-) -> None:
-    if fmt == "json":
-        json.dump({"run": run.to_dict(), "reward_components": components, "metrics": records}, out)
-        out.write("\n")
-        return
-    fields = ["run_id", "kind", "episode", "stage", "experiment", "return", "return_std"]
-    fields += [f"return/{c}" for c in components] + ["critic_loss"]
-    writer = csv.DictWriter(out, fieldnames=fields, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(records)
-
-
 # -- the parser ---------------------------------------------------------------------------
 
 
@@ -533,18 +486,8 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _add_export(sub: Any) -> None:
-    p = sub.add_parser("export", help="metrics per episode and experiment, with the stage")
-    p.add_argument("run", help="run id (or a unique prefix)")
-    p.add_argument("--format", choices=("csv", "json"), default="csv")
-    p.add_argument("--kind", choices=("train", "eval"), help="only training or evaluation rows")
-    p.add_argument("--output", "-o", metavar="FILE", help="write here instead of stdout")
-    add_data_option(p)
-    p.set_defaults(func=cmd_export)
-
-
 COMMANDS: list[Callable[[Any], None]] = [
-    *(_add_presets, _add_train, _add_runs, _add_show, _add_resume, _add_export),
+    *(_add_presets, _add_train, _add_runs, _add_show, _add_resume, add_export),
     *(add_studies, add_study, add_report),  # flexrl_core/studies/commands.py
     *(add_search, add_searches),  # flexrl_core/search/commands.py
 ]

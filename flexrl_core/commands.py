@@ -11,6 +11,10 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 config or command line; 130 stopped by Ctrl-C (resumable)."""
 
 
+class UsageError(Exception):
+    """Invalid command line or config: exit code 2, no traceback (``flexrl_core.cli.main``)."""
+
+
 def add_data_option(parser: argparse.ArgumentParser) -> None:
     """``--data DIR`` on a subcommand (also accepted before it, on ``flexrl`` itself); the
     CLI resolves it into ``args.data_dir``."""

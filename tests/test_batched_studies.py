@@ -2,7 +2,9 @@
 train together in one unit per turn, and every run stores what it stores alone
 (``tests/test_batched.py`` tests the sharing itself)."""
 
+import contextlib
 import signal
+import threading
 
 import pytest
 from test_cli import flexrl, start_flexrl, wait_for
@@ -112,17 +114,23 @@ def test_ctrl_c_leaves_a_batched_study_resumable_to_the_same_numbers(tmp_path, u
     data = tmp_path / "batched"
     cmd = ["study", path, "--scale", "medium", "--batch", "--workers", "1", "--torch-threads", "1"]
     proc = start_flexrl(*cmd, data=data)
+    said: list[str] = []  # the study's log, read as it comes: it says when the group trains
+    reader = threading.Thread(target=lambda: said.extend(proc.stderr), daemon=True)
+    reader.start()
 
     def an_episode_stored():
-        if not (data / "flexrl.db").exists():
-            return False
         with RunStore(data) as store:
             return any(r.episodes_done >= 1 for r in store.list_runs())
 
     try:
-        wait_for(an_episode_stored, timeout=120)
+        # SIGINT while the group trains: once its turn has begun, and after its first
+        # episode if the store shows one within 3 s (waiting on the store alone, a loaded
+        # machine once saw the whole study end first)
+        wait_for(lambda: any("together" in line for line in said), timeout=120)
+        with contextlib.suppress(AssertionError):
+            wait_for(an_episode_stored, timeout=3)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 130, proc.stderr.read()
+        assert proc.wait(timeout=60) == 130, "".join(said)
     finally:
         proc.kill()
     with RunStore(data) as store:
