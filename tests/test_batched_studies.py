@@ -4,6 +4,7 @@ train together in one unit per turn, and every run stores what it stores alone
 
 import contextlib
 import signal
+import sqlite3
 import threading
 
 import pytest
@@ -118,17 +119,25 @@ def test_ctrl_c_leaves_a_batched_study_resumable_to_the_same_numbers(tmp_path, u
     reader = threading.Thread(target=lambda: said.extend(proc.stderr), daemon=True)
     reader.start()
 
-    def an_episode_stored():
-        with RunStore(data) as store:
-            return any(r.episodes_done >= 1 for r in store.list_runs())
+    def group() -> list[tuple[str, int]]:
+        # read-only, straight from SQLite: opening a RunStore per poll (it reaps and tidies)
+        # was slow enough under load that the whole 16-episode study ended unseen
+        uri = f"file:{data / 'flexrl.db'}?mode=ro"
+        with contextlib.closing(sqlite3.connect(uri, uri=True, timeout=5)) as db:
+            query = "SELECT status, episodes_done FROM runs WHERE name LIKE '%ou_sigma%'"
+            return db.execute(query).fetchall()
+
+    def training() -> bool:  # the group's runs claimed (or already past it: the test fails)
+        rows = group()
+        return len(rows) == 3 and all(s != "queued" for s, _ in rows)
 
     try:
-        # SIGINT while the group trains: once its turn has begun, and after its first
-        # episode if the store shows one within 3 s (waiting on the store alone, a loaded
-        # machine once saw the whole study end first)
+        # SIGINT while the group trains: once its runs are claimed for it, after its first
+        # episode if the store shows one within 3 s
         wait_for(lambda: any("together" in line for line in said), timeout=120)
+        wait_for(training, timeout=60, every=0.01)
         with contextlib.suppress(AssertionError):
-            wait_for(an_episode_stored, timeout=3)
+            wait_for(lambda: any(done >= 1 for _, done in group()), timeout=3, every=0.01)
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=60) == 130, "".join(said)
     finally:
