@@ -338,3 +338,18 @@ def test_a_server_that_cannot_listen_leaves_the_stores_queued_runs_alone(tmp_pat
     assert f"cannot listen on 127.0.0.1:{port}" in p.stderr and "Traceback" not in p.stderr
     with RunStore(data) as store:
         assert store.get_run(queued).status == "queued"
+
+
+def test_the_servers_socket_is_tcp_so_its_answers_are_not_held_back():
+    """asyncio sets TCP_NODELAY only on sockets whose proto says TCP; a socket made with
+    proto 0 held each keep-alive answer ~40 ms (Nagle against delayed ACKs): the API
+    fuzzing test took 190 s instead of 68."""
+    import socket
+
+    from flexrl_app.serve import listen_socket
+
+    sock = listen_socket("127.0.0.1", 0)
+    try:
+        assert sock.proto == socket.IPPROTO_TCP and sock.type == socket.SOCK_STREAM
+    finally:
+        sock.close()
