@@ -70,7 +70,7 @@ from flexrl_core.studies.analysis import killed_sessions, resummarize
 from flexrl_core.studies.records import versions, write_json_atomic
 from flexrl_core.studies.resummarize import rewrite_with
 from flexrl_core.studies.runner import StudyRunner
-from flexrl_core.studies.turns import ProcessBackend, usable_cores
+from flexrl_core.studies.turns import ProcessBackend, default_workers
 
 GOAL_RATIO = 0.7  # issue 22 §3: <= 0.7x normal DDPG's episodes, the CI's upper end < 1.0
 
@@ -106,7 +106,7 @@ def heldout_backend(
     if in_process:
         return None
     if address == "auto" and not os.environ.get("RAY_ADDRESS"):
-        return ProcessBackend(max(1, min(variants, usable_cores() // (threads or 1))))
+        return ProcessBackend(default_workers(variants, threads))
     return ray_backend.RayBackend(address)
 
 

@@ -458,7 +458,8 @@ def usable_cores() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-def default_workers(variants: int) -> int:
-    """``flexrl study``'s default: one worker per core this process may use, at most one per
-    variant (measured faster than one process with a thread per core; module docstring)."""
-    return max(1, min(variants, usable_cores()))
+def default_workers(variants: int, threads: int | None = 1) -> int:
+    """``flexrl study``'s default: as many workers as the cores this process may use hold
+    runs of ``threads`` torch threads, at most one per variant (one thread each measured
+    faster than one process with a thread per core; module docstring)."""
+    return max(1, min(variants, usable_cores() // (threads or 1)))
