@@ -38,7 +38,14 @@ from flexrl_core.resources import check_fits, check_precision
 from flexrl_core.store import RunStore, UnknownRunError
 from flexrl_core.studies.builtin import builtin_studies, builtin_study
 from flexrl_core.studies.records import BROKEN, DONE, write_json_atomic
-from flexrl_core.studies.spec import Study, StudyError, expand, study_from_dict, study_id
+from flexrl_core.studies.spec import (
+    Study,
+    StudyError,
+    expand,
+    scale_catalog,
+    study_from_dict,
+    study_id,
+)
 
 log = logging.getLogger("flexrl.studies")
 
@@ -441,25 +448,9 @@ def study_progress(
 
 def builtin_catalog() -> list[dict[str, Any]]:
     """The built-in studies and the scales each defines, for the launch form."""
-    from flexrl_core.cost import experiment_steps
-    from flexrl_core.studies.spec import SCALES
-
     out = []
     for s in builtin_studies().values():
-        scales = {}
-        for scale in SCALES:
-            try:
-                configs = expand(s, scale)
-            except StudyError:
-                continue
-            first = next(iter(configs.values()))
-            scales[scale] = {
-                "seeds": first.experiments,
-                "episodes": first.episodes,
-                "episode_steps": first.episode_length(),
-                "experiment_steps": sum(experiment_steps(c) for c in configs.values()),
-                "note": s.scale(scale).note,
-            }
+        scales = {scale: info for scale, (_, info) in scale_catalog(s).items()}
         variants = [v.name for v in s.all_variants()]
         out.append(
             {"name": s.name, "figure": s.figure, "title": s.title, "variants": variants,

@@ -665,6 +665,13 @@ def test_studies_command_lists_every_figure(capsys):
     assert "horizon" in by_name["fig8"]["scales"]  # issue 25 §3: 300 episodes of 1000 steps
     assert "horizon" not in by_name["fig2-maze"]["scales"]  # only where a study defines it
 
+    from app.study_jobs import builtin_catalog
+
+    # the dashboard's launch form lists the same scales, from the same code
+    assert {s["name"]: s["scales"] for s in builtin_catalog()} == {
+        name: r["scales"] for name, r in by_name.items()
+    }
+
 
 def test_report_uses_todays_claims_while_the_configs_are_unchanged():
     from flexrl_core.studies.runner import current_definition

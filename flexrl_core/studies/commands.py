@@ -20,7 +20,7 @@ from flexrl_core.commands import (
     add_data_option,
 )
 from flexrl_core.studies.builtin import builtin_studies, builtin_study
-from flexrl_core.studies.spec import SCALES, Study, StudyError, expand, load_study
+from flexrl_core.studies.spec import SCALES, Study, StudyError, expand, load_study, scale_catalog
 
 
 def resolve_study(what: str) -> Study:
@@ -36,7 +36,7 @@ def _err(command: str, msg: str) -> None:
 
 # -- flexrl studies -----------------------------------------------------------------------
 def cmd_studies(args: argparse.Namespace) -> int:
-    from flexrl_core.cost import calibrate, estimate_seconds, experiment_steps, shape_key
+    from flexrl_core.cost import calibrate, estimate_seconds, shape_key
 
     rows: list[dict[str, Any]] = []
     calibrations: dict[str, Any] = {}
@@ -46,19 +46,8 @@ def cmd_studies(args: argparse.Namespace) -> int:
         if args.study and s.name not in args.study:
             continue
         scales = {}
-        for scale in SCALES:
-            try:
-                configs = expand(s, scale)
-            except StudyError:  # a scale this study does not define
-                continue
-            first = next(iter(configs.values()))
-            scales[scale] = {
-                "seeds": first.experiments,
-                "episodes": first.episodes,
-                "episode_steps": first.episode_length(),
-                "experiment_steps": sum(experiment_steps(c) for c in configs.values()),
-                "note": s.scale(scale).note,
-            }
+        for scale, (configs, info) in scale_catalog(s).items():
+            scales[scale] = info
             if args.estimate:
                 total = 0.0
                 for c in configs.values():

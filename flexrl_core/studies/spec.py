@@ -261,6 +261,33 @@ def expand(study: Study, scale: str) -> dict[str, ExperimentConfig]:
     return configs
 
 
+def scale_catalog(study: Study) -> dict[str, tuple[dict[str, ExperimentConfig], dict[str, Any]]]:
+    """Each scale the study defines -> (its configs, what a catalog shows of it: seeds,
+    episodes, steps per episode, experiment-steps of all variants, the scale's note). A
+    scale the study does not define is left out. ``flexrl studies`` and the dashboard's
+    launch form both list these."""
+    from flexrl_core.cost import experiment_steps  # torch: only when a catalog is asked for
+
+    out = {}
+    for scale in SCALES:
+        try:
+            configs = expand(study, scale)
+        except StudyError:  # a scale this study does not define
+            continue
+        first = next(iter(configs.values()))
+        out[scale] = (
+            configs,
+            {
+                "seeds": first.experiments,
+                "episodes": first.episodes,
+                "episode_steps": first.episode_length(),
+                "experiment_steps": sum(experiment_steps(c) for c in configs.values()),
+                "note": study.scale(scale).note,
+            },
+        )
+    return out
+
+
 def _check_coupling_claim(study: Study, claim: Claim, configs: dict[str, ExperimentConfig]) -> None:
     """A ``couples_more`` claim names a network, one of the task's actions and sub-tasks."""
     where = f"study {study.name!r}, claim {claim.id!r}"
