@@ -83,6 +83,10 @@ TAG_PATTERN = r"^[A-Za-z0-9_.-]{1,64}$"
 RunId = Annotated[
     str, Path(pattern=RUN_ID_PATTERN, description="run id, or a unique prefix of one")
 ]
+WholeRunId = Annotated[
+    str,
+    Path(pattern=RUN_ID_PATTERN, description="the run's whole id (deleting takes no prefix)"),
+]
 Tag = Annotated[
     str,
     Path(

@@ -478,6 +478,11 @@ def test_a_queued_run_can_be_cancelled_or_deleted(client):
     assert whole.status_code == 400 and third["id"] in whole.json()["detail"]
     assert client.get(f"/api/runs/{third['id']}").status_code == 200
     assert client.delete(f"/api/runs/{third['id']}").status_code == 204
+    assert client.delete(f"/api/runs/{third['id']}").status_code == 404  # gone
+    # and /docs says so, where the reading routes say a prefix will do
+    paths = client.get("/openapi.json").json()["paths"]["/api/runs/{run_id}"]
+    said = {m: paths[m]["parameters"][0]["description"] for m in ("get", "delete")}
+    assert "prefix" in said["get"] and "whole id" in said["delete"]
     client.post(f"/api/runs/{first['id']}/cancel")
     wait_status(client, first["id"], ("cancelled",), timeout=10)
     assert client.get(f"/api/runs/{second['id']}").json()["episodes_done"] == 0

@@ -16,10 +16,11 @@ from flexrl_app.deps import (
     AgentsDep,
     JobsDep,
     RunDep,
-    RunId,
     StoreDep,
+    WholeRunId,
     conflict,
     field_error,
+    find_run,
     invalid,
 )
 from flexrl_app.jobs import JobConflictError, JobManager
@@ -186,10 +187,11 @@ def resume_run(run: RunDep, store: StoreDep, jobs: JobsDep) -> JobAction:
     responses={**NOT_FOUND, **CONFLICT, **WHOLE_ID},
 )
 def delete_run(
-    run_id: RunId, run: RunDep, store: StoreDep, jobs: JobsDep, agents: AgentsDep
+    run_id: WholeRunId, store: StoreDep, jobs: JobsDep, agents: AgentsDep
 ) -> Response:
     """Remove a run that is not training, with its metrics, events and checkpoint files.
     Only by its whole id: a prefix, which reads a run everywhere else, deletes nothing."""
+    run = find_run(run_id, store)  # not RunDep, whose path parameter says "or a prefix"
     if run_id != run.id:
         raise HTTPException(400, f"deleting needs the run's whole id ({run.id!r}), not {run_id!r}")
     state = jobs.state(run.id)
