@@ -186,9 +186,7 @@ def resume_run(run: RunDep, store: StoreDep, jobs: JobsDep) -> JobAction:
     response_class=Response,
     responses={**NOT_FOUND, **CONFLICT, **WHOLE_ID},
 )
-def delete_run(
-    run_id: WholeRunId, store: StoreDep, jobs: JobsDep, agents: AgentsDep
-) -> Response:
+def delete_run(run_id: WholeRunId, store: StoreDep, jobs: JobsDep, agents: AgentsDep) -> Response:
     """Remove a run that is not training, with its metrics, events and checkpoint files.
     Only by its whole id: a prefix, which reads a run everywhere else, deletes nothing."""
     run = find_run(run_id, store)  # not RunDep, whose path parameter says "or a prefix"
