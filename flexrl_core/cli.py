@@ -177,10 +177,6 @@ def _stop_on_signals(stop: threading.Event, say: Callable[[str], None]) -> Itera
 
 
 # -- commands -----------------------------------------------------------------------------
-def _open_store(args: argparse.Namespace) -> RunStore:
-    return RunStore(args.data or default_data_dir())
-
-
 def _run_training(args: argparse.Namespace, run: RunRecord, config: ExperimentConfig | None) -> int:
     """Train ``run`` (new or resumed) with progress and Ctrl-C handling; the exit code."""
     from flexrl_core.runs import train
@@ -271,13 +267,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         check_fits(config)
     except (TooLargeError, PrecisionError) as exc:
         raise UsageError(str(exc)) from None
-    with _open_store(args) as store:
+    with RunStore(args.data_dir) as store:
         run = store.create_run(config, name=args.name or config.name or args.preset)
     return _run_training(args, run, config)
 
 
 def cmd_resume(args: argparse.Namespace) -> int:
-    with _open_store(args) as store:
+    with RunStore(args.data_dir) as store:
         run = store.get_run(args.run)
         if run.status not in (*STARTABLE, "running"):  # before a banner that promises one
             raise StoreError(
@@ -299,7 +295,7 @@ def _eval_cell(store: RunStore, run: RunRecord) -> str:
 
 
 def cmd_runs(args: argparse.Namespace) -> int:
-    with _open_store(args) as store:
+    with RunStore(args.data_dir) as store:
         runs = store.list_runs(args.status)
         if args.json:
             out = []
@@ -331,7 +327,7 @@ def cmd_runs(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    with _open_store(args) as store:
+    with RunStore(args.data_dir) as store:
         run = store.get_run(args.run)
         evals = store.evaluations(run.id)
         checkpoints = store.checkpoints(run.id)

@@ -665,7 +665,7 @@ def test_studies_command_lists_every_figure(capsys):
     assert "horizon" in by_name["fig8"]["scales"]  # issue 25 §3: 300 episodes of 1000 steps
     assert "horizon" not in by_name["fig2-maze"]["scales"]  # only where a study defines it
 
-    from app.study_jobs import builtin_catalog
+    from flexrl_app.study_jobs import builtin_catalog
 
     # the dashboard's launch form lists the same scales, from the same code
     assert {s["name"]: s["scales"] for s in builtin_catalog()} == {
