@@ -5,6 +5,7 @@ from flexrl_core.tasks import (
     dmc_reacher,  # noqa: F401  (registers "dmc_reacher_easy")
     maze,  # noqa: F401  (registers "maze")
     pendulum,  # noqa: F401  (registers "pendulum")
+    quadcopter,  # noqa: F401  (registers "quadcopter2d")
     reacher,  # noqa: F401  (registers "reacher")
 )
 from flexrl_core.tasks.base import (

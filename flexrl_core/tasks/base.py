@@ -7,8 +7,10 @@ evaluation starts) in lockstep (thesis ch. 8). Randomness is always passed in: e
 draws its start state from its own ``numpy.random.Generator``, so the same seed gives the
 same trajectory whatever else runs beside it.
 
-All tasks here end only by their time limit (``spec.episode_steps``): episode ends are
-truncations, never terminal states, and the learner bootstraps through them.
+Episodes end by their time limit (``spec.episode_steps``), a truncation that the learner
+bootstraps through. A task with a true terminal state (the quadcopter's crash) says which
+instances have reached one in :meth:`Task.terminated`; those stand absorbing until the next
+reset, so that all instances keep stepping in lockstep.
 """
 
 from __future__ import annotations
@@ -130,6 +132,13 @@ class Task(abc.ABC):
     @abc.abstractmethod
     def qpos(self) -> np.ndarray:
         """Generalised positions of every instance, (N, nq): replayed with ``mj_forward``."""
+
+    def terminated(self) -> np.ndarray | None:
+        """(N,) bool: instances whose episode reached a true terminal state (a crash) and
+        stand absorbing until the next ``reset`` (no motion, reward 0). The learner must not
+        bootstrap from a terminal state. ``None`` for tasks that end only by their time
+        limit (a truncation, bootstrapped through)."""
+        return None
 
     def model_xml(self) -> str | None:
         """MJCF of the current stage's model (``None`` for tasks without MuJoCo)."""

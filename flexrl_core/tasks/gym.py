@@ -83,8 +83,10 @@ class TaskEnv(gymnasium.Env):
             ),
             "step": self._t,
         }
-        truncated = self._t >= self.task.spec.episode_steps
-        return obs[0].astype(np.float32), float(reward[0]), False, truncated, info
+        ended = self.task.terminated()
+        terminated = bool(ended is not None and ended[0])  # a crash, not the time limit
+        truncated = not terminated and self._t >= self.task.spec.episode_steps
+        return obs[0].astype(np.float32), float(reward[0]), terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         """An RGB frame of the current state from the model's first camera (``rgb_array``).

@@ -56,10 +56,13 @@ class MujocoBatch:
         self.qpos[i] = d.qpos
         self.qvel[i] = d.qvel
 
-    def step(self, ctrl: np.ndarray) -> None:
-        """Apply ``ctrl`` (N, nu) for ``n_substeps`` physics steps in every instance."""
+    def step(self, ctrl: np.ndarray, only: np.ndarray | None = None) -> None:
+        """Apply ``ctrl`` (N, nu) for ``n_substeps`` physics steps in every instance, or in
+        those where the boolean mask ``only`` (N,) is set (the others stand still)."""
         m, n = self.model, self.n_substeps
         for i, (d, d_ctrl, d_qpos, d_qvel) in enumerate(self._views):
+            if only is not None and not only[i]:
+                continue
             d_ctrl[:] = ctrl[i]
             mujoco.mj_step(m, d, n)
             self.qpos[i] = d_qpos

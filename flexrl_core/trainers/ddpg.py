@@ -229,10 +229,17 @@ class DDPGTrainer:
             s2 = raw2 * s_mask_t
             s2_l = agent.to_learners(s2) * l_smask
             r_l = torch.from_numpy(agent.learner_rewards(reward, components).astype(np.float32))
+            # a true terminal (the quadcopter's crash) is not bootstrapped through; an ended
+            # instance stands absorbing (reward 0), so its later transitions teach Q = 0 there
+            ended = self.task.terminated()  # (E,) or None: time limits only
+            not_done = None
+            if ended is not None:
+                alive = torch.from_numpy((~ended).astype(np.float32)).to(dev)[:, None]
+                not_done = agent.to_learners(alive)[:, 0]  # (P,)
             if unmasked:  # executed action, unmasked states (see __init__)
-                self.replay.add(raw, a_e, r_l.to(dev), raw2)
+                self.replay.add(raw, a_e, r_l.to(dev), raw2, not_done)
             else:
-                self.replay.add(s_l, a_l, r_l.to(dev), s2_l)  # masked (thesis Alg. 3)
+                self.replay.add(s_l, a_l, r_l.to(dev), s2_l, not_done)  # masked (Alg. 3)
             if learn and len(self.replay) >= cfg.batch_size:
                 for _ in range(cfg.updates_per_step):
                     metrics = learners.update(self.replay.sample(cfg.batch_size, self.old_fraction))
