@@ -48,6 +48,7 @@ truncation as in every other task.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import ClassVar
 
 import numpy as np
 
@@ -153,11 +154,18 @@ class Quadcopter2D(MujocoTask):
     spec = _SPEC
 
     # crash bound on (z − target, θ, x), as |value| > bound
-    _CRASH = {"z": 1.4, "theta": np.pi / 2, "x": 2.0}
+    _CRASH: ClassVar[dict[str, float]] = {"z": 1.4, "theta": np.pi / 2, "x": 2.0}
     # start: every entry uniform within ± this, around the target (still, level, centred)
-    _START = {"z": 0.5, "z_dot": 0.5, "theta": 0.1, "theta_dot": 0.1, "x": 0.5, "x_dot": 0.1}
+    _START: ClassVar[dict[str, float]] = {
+        "z": 0.5,
+        "z_dot": 0.5,
+        "theta": 0.1,
+        "theta_dot": 0.1,
+        "x": 0.5,
+        "x_dot": 0.1,
+    }
     # error scales of the reward: e_g = Σ (entry / scale)²; 1 is where a term reaches 0
-    _ERROR_SCALE = {
+    _ERROR_SCALE: ClassVar[dict[str, float]] = {
         "z": 1.0,
         "z_dot": 2.0,
         "theta": np.pi / 4,
