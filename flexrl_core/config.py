@@ -289,6 +289,17 @@ class ExperimentConfig(BaseModel):
                     f"algorithm 'decentralized' needs a task whose reward splits into "
                     f"sub-tasks; {self.task!r} has none"
                 )
+            idle = [
+                name
+                for name, patterns in spec.subtasks.items()
+                if not {n for p in patterns for n in spec.match(p)} & set(spec.action_names)
+            ]
+            if idle:
+                raise ValueError(
+                    f"algorithm 'decentralized' gives each sub-task a learner of its own, but "
+                    f"{self.task!r}'s sub-task {', '.join(map(repr, idle))} owns no action (its "
+                    "sub-tasks are coupled)"
+                )
             if self.curriculum is not None:
                 raise ValueError("algorithm 'decentralized' takes no curriculum")
             if self.critic != "single":

@@ -71,6 +71,9 @@ def _table_6_1(switch: int) -> list[dict[str, Any]]:
 _QUICK = {"experiments": 2, "actor_lr": 1e-3, "critic_lr": 1e-3, "eval_interval": 5}
 
 _PRESETS: dict[str, Preset] = {}
+# the quadcopter's length and switches (issue 40): see studies/builtin.py for how the
+# length was found
+QC_EPISODES, QC_SWITCH, QC_SWITCH_3 = 300, 40, 80
 
 
 def _add(name: str, description: str, **fields: Any) -> None:
@@ -193,6 +196,63 @@ _add_pair(
     {**_SP, "curriculum": _table_2(200), "critic": "multi_column"},
     {"episodes": 40, "curriculum": _table_2(25)},
     learns=False,
+)
+
+
+# -- Helmer et al.'s planar quadcopter (issue 40; the thesis's starting point) -------------
+def _helmer(switch: int) -> list[dict[str, Any]]:
+    """Helmer et al.'s curriculum: altitude (its two states, the thrust) first, then the
+    rest. Their stage 1 adds pitch to a task without a horizontal part; here the task has
+    one, and a run that never opened it would be judged on states it cannot see, so stage 1
+    opens pitch and horizontal together and ends on the whole task, as normal DDPG sees it."""
+    return [
+        {"start_episode": 0, "states": ["altitude/*"], "actions": ["altitude/thrust"]},
+        {"start_episode": switch, "states": ["*"], "actions": ["*"]},
+    ]
+
+
+def _helmer_3(pitch: int, horizontal: int) -> list[dict[str, Any]]:
+    """One step beyond Helmer: altitude, then + pitch (Helmer's stage 1), then + horizontal."""
+    return [
+        {"start_episode": 0, "states": ["altitude/*"], "actions": ["altitude/thrust"]},
+        {
+            "start_episode": pitch,
+            "states": ["altitude/*", "pitch/*"],
+            "actions": ["altitude/thrust", "pitch/moment"],
+        },
+        {"start_episode": horizontal, "states": ["*"], "actions": ["*"]},
+    ]
+
+
+# 1e-3 learning rates: Table 4's 1e-4 learned a quarter as fast in the scale probe
+# (studies/builtin.py, QC_SCALE_NOTE); 10 experiments; every variant the same episodes
+_QC = {
+    "task": "quadcopter2d",
+    "experiments": 10,
+    "episodes": QC_EPISODES,
+    "actor_lr": 1e-3,
+    "critic_lr": 1e-3,
+}
+_QC_QUICK = {"episodes": 30}
+_add_pair(
+    "quadcopter2d-ddpg",
+    "normal DDPG on Helmer et al.'s planar quadcopter (beyond the thesis: its summary, §1)",
+    _QC,
+    _QC_QUICK,
+)
+_add_pair(
+    "quadcopter2d-flexible",
+    "flexible DDPG on the quadcopter, Helmer's curriculum: altitude, then everything at "
+    f"episode {QC_SWITCH} (beyond the thesis: its summary, §1)",
+    {**_QC, "curriculum": _helmer(QC_SWITCH)},
+    {**_QC_QUICK, "curriculum": _helmer(10)},
+)
+_add_pair(
+    "quadcopter2d-flexible-3",
+    f"flexible DDPG on the quadcopter in three stages: altitude, + pitch at {QC_SWITCH}, + "
+    f"horizontal at {QC_SWITCH_3} (beyond the thesis and Helmer)",
+    {**_QC, "curriculum": _helmer_3(QC_SWITCH, QC_SWITCH_3)},
+    {**_QC_QUICK, "curriculum": _helmer_3(8, 16)},
 )
 
 # -- the pendulum of Part II, Example 2.6 -------------------------------------------------

@@ -119,3 +119,31 @@ def test_the_learner_does_not_bootstrap_through_a_crash() -> None:
         assert (row[:first] == 1).all() and (row[first:] == 0).all()
         # the stored reward is 0 after the crash step: nothing is earned while absorbing
         assert (trainer.replay.rewards[p, first + 1 : n] == 0).all()
+
+
+def test_the_pitch_is_held_level_until_the_moment_is_controlled() -> None:
+    """Stage 0 (altitude alone): starts are level and stay level under any thrust (the
+    symmetric rotors give no moment; MuJoCo's sums leave ~1e-14 rad of rounding); the
+    altitude start is the one the whole task draws from the same seed."""
+    rngs = lambda: [np.random.default_rng(s) for s in range(3)]  # noqa: E731
+    full = make_task("quadcopter2d", num_instances=3)
+    full_obs = full.reset(rngs())
+    task = make_task("quadcopter2d", num_instances=3)
+    altitude_only = np.array([1.0, 0.0])
+    task.set_stage(0, np.array([1, 1, 0, 0, 0, 0.0]), altitude_only)
+    obs = task.reset(rngs())
+    np.testing.assert_array_equal(obs[:, 2:4], 0.0)
+    np.testing.assert_array_equal(obs[:, :2], full_obs[:, :2])
+    assert np.abs(full_obs[:, 2:4]).max() > 0  # the whole task's starts are not level
+    for _ in range(100):
+        obs = task.step(np.array([[0.3, 0.0], [-0.2, 0.0], [0.1, 0.0]])).observation
+    np.testing.assert_allclose(obs[:, 2:4], 0.0, atol=1e-9)  # level to rounding (~1e-14)
+    task.set_stage(1, np.ones(6), np.ones(2))
+    np.testing.assert_array_equal(task.reset(rngs()), full_obs)
+
+
+def test_decentralized_ddpg_is_refused_naming_the_sub_task_without_an_action() -> None:
+    from flexrl_core.config import ExperimentConfig
+
+    with pytest.raises(ValueError, match="'horizontal' owns no action"):
+        ExperimentConfig(task="quadcopter2d", algorithm="decentralized")

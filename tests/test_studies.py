@@ -85,6 +85,7 @@ def test_builtin_studies_expand_at_every_scale():
         "fig2-pendulum",
         "beyond-twocartpoles",
         "beyond-reacher",
+        "helmer-quadcopter",
     }
     for study in builtin_studies().values():
         for scale in ("smoke", "medium", "thesis"):
@@ -333,6 +334,43 @@ def test_greater_and_similar_verdicts_follow_the_cis():
     close = _curves([101, 103, 99, 100, 100])
     assert judge(similar, {"h": high, "h2": close})["verdict"] == REPRODUCED
     assert judge({**similar, "b": "l"}, data)["verdict"] == NOT_REPRODUCED
+
+
+def test_not_below_counts_ending_higher_and_refuses_clearly_lower():
+    high = _curves([100, 104, 98, 101, 99])
+    close = _curves([97, 99, 95, 98, 96])  # a little lower: within a 15% margin
+    low = _curves([50, 52, 49, 51, 48])
+    mixed = _curves([0, 200, 10, 150, 90])
+    claim = {"id": "n", "text": "", "kind": "not_below", "a": "a", "b": "b", "margin": 0.15}
+    assert judge(claim, {"a": high, "b": low})["verdict"] == REPRODUCED  # higher counts
+    assert judge(claim, {"a": close, "b": high})["verdict"] == REPRODUCED
+    assert judge(claim, {"a": low, "b": high})["verdict"] == NOT_REPRODUCED
+    assert judge(claim, {"a": mixed, "b": high})["verdict"] == INCONCLUSIVE
+
+
+def test_reaches_sooner_is_the_ratio_goal_with_its_ci():
+    """a reaches 80% of b's final return at episode 20 of b's 80: reproduced; a curve that
+    never gets there is not; against a b that stood at its final level from the start
+    (it learned nothing) the ratio says nothing."""
+    episodes = np.arange(9, 100, 10)  # evaluations after 10, 20, ..., 100 episodes
+    rng = np.random.default_rng(0)
+    b_curve = np.clip((episodes + 1) / 80.0, 0, 1) * 100  # at 80 by episode 64, 100 at 80
+    b = b_curve[None] + rng.normal(0, 1, (5, len(episodes)))
+    fast = np.clip((episodes + 1) / 20.0, 0, 1)[None] * 100 + rng.normal(0, 1, (5, 10))
+    never = np.full((5, 10), 30.0) + rng.normal(0, 1, (5, 10))
+    flat = np.full((5, 10), 100.0) + rng.normal(0, 1, (5, 10))
+
+    def data(x):
+        return CurveData(episodes, x, x[:, :, None], ["c"], [], True)
+
+    claim = {"id": "r", "text": "", "kind": "reaches_sooner", "a": "a", "b": "b", "margin": 0.7}
+    out = judge(claim, {"a": data(fast), "b": data(b)})
+    assert out["verdict"] == REPRODUCED, out["evidence"]
+    assert out["numbers"]["ratio"]["point"] == pytest.approx(20 / 70)  # first hit at 20 vs 70
+    assert judge(claim, {"a": data(never), "b": data(b)})["verdict"] == NOT_REPRODUCED
+    assert judge(claim, {"a": data(b), "b": data(b)})["verdict"] == NOT_REPRODUCED  # ratio 1
+    flat_out = judge(claim, {"a": data(fast), "b": data(flat)})
+    assert flat_out["verdict"] == INCONCLUSIVE and "did not learn" in flat_out["evidence"]
 
 
 def test_retained_and_drop_and_recover_verdicts():

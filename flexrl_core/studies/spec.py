@@ -38,6 +38,8 @@ ClaimKind = Literal[
     "retained",  # a component after the switch stays above its untrained level
     "drop_and_recover",  # the return drops at the switch and recovers within the run
     "couples_more",  # a's network couples an action to a state group more than b's
+    "not_below",  # a ends as high as b: the CI of the difference lies above -margin
+    "reaches_sooner",  # a reaches 80% of b's final return in <= margin x b's episodes
 ]
 CLAIM_KINDS: tuple[str, ...] = ClaimKind.__args__  # type: ignore[attr-defined]
 
@@ -258,6 +260,9 @@ def expand(study: Study, scale: str) -> dict[str, ExperimentConfig]:
             )
         if claim.kind == "couples_more":
             _check_coupling_claim(study, claim, configs)
+        if claim.kind in ("greater", "similar", "faster", "not_below", "reaches_sooner"):
+            if not claim.b:
+                raise StudyError(f"claim {claim.id!r}: {claim.kind} compares a with b; no b")
     return configs
 
 

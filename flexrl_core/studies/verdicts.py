@@ -35,6 +35,17 @@ common horizon: the end of the run once both finished).
 - ``drop_and_recover``: the drop at the switch has a CI above 0 and the mean curve regains
   its pre-switch level within the run -> reproduced; a drop CI below 0 (no drop) or no
   recovery -> not reproduced.
+- ``not_below`` (a ends as high as b; issue 40): with m as in ``similar``, the CI of the
+  final difference above -m -> reproduced, below -m -> not reproduced (non-inferiority:
+  ending higher also counts).
+- ``reaches_sooner`` (issue 40, Helmer et al.'s claim; the goal of issues 15 and 22): a's
+  mean curve reaches 80% of b's final mean return, counted from a's last stage on, in at
+  most ``margin`` x the episodes b's needs (``stats.episodes_to_threshold_ratio``): ratio
+  <= margin with its CI's upper end below 1 -> reproduced; the CI's lower end above margin,
+  or a never reaching it -> not reproduced; inconclusive where b did not learn (it stood
+  at 80% at its first evaluation). The one verdict that rests on a percentile bootstrap
+  (a ratio of first crossings has no t-form), which under-covers at 5 seeds: its evidence
+  says so.
 - ``couples_more`` (issue 21 §1; thesis Fig. 5-4, ch. 7): the coupling index's cell
   (``action`` row, sub-task ``group`` column, row-normalised) of a's network at its last
   checkpoint, minus b's: the same rule as ``greater``.
@@ -51,10 +62,13 @@ from flexrl_core.studies.stats import (
     Interval,
     auc,
     difference_ci,
+    episodes_to_threshold_ratio,
     interval_estimate,
     mean,
     switch_effect,
 )
+
+THRESHOLD_FRACTION = 0.8  # reaches_sooner: the fraction of b's final mean return
 
 REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE, PENDING = (
     "reproduced",
@@ -171,7 +185,10 @@ def judge(claim: dict[str, Any], data: dict[str, CurveData]) -> dict[str, Any]:
 def _judge(
     kind: str, margin: float, claim: dict[str, Any], a: CurveData, b: CurveData | None
 ) -> dict[str, Any]:
-    if kind in ("greater", "similar", "faster"):
+    if kind == "reaches_sooner":
+        assert b is not None
+        return _reaches_sooner(margin, claim, a, b)
+    if kind in ("greater", "similar", "faster", "not_below"):
         assert b is not None
         horizon = common_horizon(a, b)  # a run still training is compared where both are
         a, b = a.until(horizon), b.until(horizon)
@@ -198,6 +215,11 @@ def _judge(
             numbers["margin"] = m
             text += f"; equivalence margin ±{num(m)} ({margin:.0%} of the larger mean)"
             verdict = equivalence(d, m)
+        elif kind == "not_below":
+            m = margin * max(abs(ia.point), abs(ib.point))
+            numbers["margin"] = m
+            text += f"; non-inferiority margin -{num(m)} ({margin:.0%} of the larger mean)"
+            verdict = _ordered(d, -m)
         else:
             verdict = _ordered(d)
         return {"verdict": verdict, "evidence": text, "numbers": numbers}
@@ -354,6 +376,47 @@ def _judge(
         return {"verdict": _ordered(d), "evidence": text, "numbers": numbers}
 
     raise ValueError(f"unknown claim kind {kind!r}")
+
+
+def _reaches_sooner(
+    goal: float, claim: dict[str, Any], a: CurveData, b: CurveData
+) -> dict[str, Any]:
+    """The ``reaches_sooner`` rule (module docstring)."""
+    r = episodes_to_threshold_ratio(
+        a.returns,
+        a.episodes,
+        b.returns,
+        b.episodes,
+        fraction=THRESHOLD_FRACTION,
+        from_episode=int(a.switches[-1]) if a.switches else 0,
+    )
+    learned = bool(r.reference_episodes > float(b.episodes[0]) + 1.0)
+    text = (
+        f"episodes to {THRESHOLD_FRACTION:.0%} of {claim['b']}'s final mean return "
+        f"({num(r.threshold)}): {claim['a']} {r.episodes:.0f}"
+        + (" (never reached: a lower bound)" if r.censored else "")
+        + f", {claim['b']} {r.reference_episodes:.0f}; ratio {_fmt(r.ratio)} (percentile "
+        f"bootstrap, a rough range at few seeds); goal <= {goal:g} with the CI below 1"
+    )
+    if not learned:
+        verdict = INCONCLUSIVE
+        text += f"; {claim['b']} did not learn (at the threshold from its first evaluation)"
+    elif r.censored or r.ratio.low > goal:
+        verdict = NOT_REPRODUCED
+    elif r.ratio.point <= goal and r.ratio.high < 1.0:
+        verdict = REPRODUCED
+    else:
+        verdict = INCONCLUSIVE
+    numbers = {
+        "ratio": r.ratio.to_dict(),
+        "goal": goal,
+        "threshold": r.threshold,
+        "episodes": r.episodes,
+        "reference_episodes": r.reference_episodes,
+        "censored": r.censored,
+        "reference_learned": learned,
+    }
+    return {"verdict": verdict, "evidence": text, "numbers": numbers}
 
 
 def variant_verdict(verdicts: list[str]) -> str:

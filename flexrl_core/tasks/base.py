@@ -42,9 +42,10 @@ class TaskSpec:
     """Bounds of each observation entry (``None`` means unbounded)."""
     observation_high: tuple[float, ...] | None = None
     subtasks: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
-    """Reward component -> glob patterns over entry names that belong to it. Decentralized
-    DDPG (thesis §3-3) gives each such sub-task its own agent; empty for tasks whose reward
-    does not split into independent parts."""
+    """Reward component -> glob patterns over entry names that belong to it: the coupling
+    index's state groups. Decentralized DDPG (thesis §3-3) gives each such sub-task its own
+    agent, where every sub-task owns an action; empty for tasks whose reward does not split
+    into parts."""
     reward_range: tuple[float, float] = (0.0, 1.0)
     """Bounds of the per-step reward."""
     uses_mujoco: bool = True

@@ -36,6 +36,9 @@ pays): for each sub-task g, r_g = w_g · (1 − min(1, e_g)) with e_g = Σ (erro
 its entries, scales ``_ERROR_SCALE``; weights altitude 0.5, pitch 0.25, horizontal 0.25.
 The three terms are the reward components ``altitude``, ``pitch``, ``horizontal``.
 
+**Stages.** While a curriculum has not opened ``pitch/moment``, the pitch is held level
+(``set_stage``): Helmer's stage 0 is the altitude sub-task alone.
+
 **Ending.** Starts are drawn around the target (``_START``). Leaving the crash bound
 (|z| > 1.4 m, |x| > 2 m or |θ| > π/2) ends the episode as a *true terminal*: the learner
 must not bootstrap through it (``Task.terminated``). An ended instance is absorbing until
@@ -131,9 +134,11 @@ _SPEC = TaskSpec(
     control_timestep=0.02,
     # no declared observation bounds: the crash bound (|z| 1.4 m, |θ| π/2, |x| 2 m) is where
     # an episode ends, and the crash state itself lies a step beyond it
-    # coupled: no sub-task acts alone (the horizontal one has no action of its own), so
-    # decentralized DDPG does not apply and no split is declared
-    subtasks={},
+    # the reward's three terms by their entries: what the coupling index groups by (pitch
+    # action on altitude states and back). The sub-tasks are coupled, not independent: the
+    # horizontal one owns no action (x moves only by pitching), so decentralized DDPG,
+    # one learner per sub-task, does not apply and is refused (config.py)
+    subtasks={"altitude": ("altitude/*",), "pitch": ("pitch/*",), "horizontal": ("horizontal/*",)},
     units={
         "altitude/z": "m",
         "altitude/z_dot": "m/s",
@@ -181,6 +186,7 @@ class Quadcopter2D(MujocoTask):
         self._physics = MujocoBatch(_XML, num_instances, n_substeps=self._SUBSTEPS)
         self._ended = np.zeros(num_instances, dtype=bool)  # (N,) crashed this episode
         self._rotors = np.zeros((num_instances, 2))  # (N, 2) back, front thrust [N]
+        self._level = False  # pitch held level (stage 0 of a curriculum): set_stage
 
     # -- named accessors, (N,) ------------------------------------------------------------
     def horizontal_position(self) -> np.ndarray:
@@ -246,6 +252,15 @@ class Quadcopter2D(MujocoTask):
         self._rotors[:] = 0.0
         return self.observation()
 
+    def set_stage(self, stage: int, state_mask: np.ndarray, action_mask: np.ndarray) -> None:
+        """While ``pitch/moment`` is not controlled, the pitch is held level: starts have
+        θ = θ̇ = 0, and with no moment the symmetric rotors keep it exactly there. This is
+        Helmer et al.'s stage 0 (the altitude sub-task alone) and the analogue of the
+        Reacher's one-link stage (thesis Fig. 6): an unobserved, uncontrolled pitch drawn
+        around level would tilt the thrust and crash sideways within about 2 s, a task no
+        altitude policy can learn. Takes effect at the next ``reset``."""
+        self._level = not bool(action_mask[self.spec.action_names.index("pitch/moment")])
+
     def reset(self, rngs: Sequence[np.random.Generator]) -> np.ndarray:
         self._check_rngs(rngs)
         n, st = self.num_instances, self._START
@@ -254,6 +269,8 @@ class Quadcopter2D(MujocoTask):
             z, z_dot, theta, theta_dot, x, x_dot = rng.uniform(-1.0, 1.0, size=6) * np.array(
                 [st["z"], st["z_dot"], st["theta"], st["theta_dot"], st["x"], st["x_dot"]]
             )
+            if self._level:  # the same draws, so a seed's altitude start is the same
+                theta = theta_dot = 0.0
             qpos[i] = (x, z, theta)
             qvel[i] = (x_dot, z_dot, theta_dot)
         return self.set_state(qpos, qvel)
