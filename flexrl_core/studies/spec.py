@@ -42,6 +42,7 @@ ClaimKind = Literal[
     "reaches_sooner",  # a reaches 80% of b's final return in <= margin x b's episodes
 ]
 CLAIM_KINDS: tuple[str, ...] = ClaimKind.__args__  # type: ignore[attr-defined]
+_PAIRWISE = ("greater", "similar", "faster", "not_below", "reaches_sooner")  # need a b
 
 
 class StudyError(ValueError):
@@ -260,9 +261,8 @@ def expand(study: Study, scale: str) -> dict[str, ExperimentConfig]:
             )
         if claim.kind == "couples_more":
             _check_coupling_claim(study, claim, configs)
-        if claim.kind in ("greater", "similar", "faster", "not_below", "reaches_sooner"):
-            if not claim.b:
-                raise StudyError(f"claim {claim.id!r}: {claim.kind} compares a with b; no b")
+        if claim.kind in _PAIRWISE and not claim.b:
+            raise StudyError(f"claim {claim.id!r}: {claim.kind} compares a with b; no b")
     return configs
 
 
