@@ -133,8 +133,11 @@ def calibrate(config: ExperimentConfig, steps: int = 40) -> Calibration:
     """Time ``steps`` steps of training, warm-up and evaluation of ``config``'s networks at
     its E, on the CPU, with the torch threads now set (a few seconds at the thesis's
     sizes). Chapter 2's learners: their whole episode, as training steps."""
+    replayed = config.algorithm in ("ddpg", "decentralized", "dqn")  # a replay memory
     short = config.with_overrides(
-        device="cpu", episode_steps=steps, buffer_size=max(config.batch_size, 4 * steps)
+        device="cpu",
+        episode_steps=steps,
+        **({"buffer_size": max(config.batch_size, 4 * steps)} if replayed else {}),
     )
     threads = torch.get_num_threads()
     if config.algorithm not in ("ddpg", "decentralized"):

@@ -910,3 +910,14 @@ def test_a_coupling_claim_is_measured_at_each_runs_last_checkpoint(tmp_path):
         np.testing.assert_allclose(stored, cells, rtol=1e-6)
     again = resummarize(summary)["claims"][0]  # from the stored cells, no store
     assert again["verdict"] == claim["verdict"] and again["numbers"] == claim["numbers"]
+
+
+@pytest.mark.parametrize("name", ["maze-sarsa", "pendulum-dqn", "pendulum-quick"])
+def test_calibrate_times_every_kind_of_learner(name: str) -> None:
+    """`flexrl studies --estimate` times chapter 2's learners too: a tabular one has no
+    replay memory, so the short run sets no replay size (it once refused the maze)."""
+    from flexrl_core.cost import calibrate
+    from flexrl_core.presets import preset
+
+    c = calibrate(preset(name).with_overrides(experiments=2, torch_threads=1), steps=10)
+    assert c.train_step_s > 0 and c.eval_step_s > 0
