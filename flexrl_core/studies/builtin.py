@@ -314,7 +314,18 @@ BEYOND_TWOCARTPOLES = Study(
             episodes=_MEDIUM_TC_EPISODES,
             eval_interval=10,
             note="fig7's medium scale for every variant: " + _MEDIUM_TC_NOTE,
-        )
+        ),
+        # issue 40 §3: the length at which the curriculum search (issue 22) found normal
+        # DDPG learning on TwoCartpoles, so that the ratios measure learning
+        "horizon": Scale(
+            seeds=5,
+            episodes=300,
+            eval_interval=10,
+            note="5 seeds x 300 episodes of 1000 steps, switch at 50, evaluation every 10 "
+            "episodes from 10 starts: the length at which the curriculum search found that "
+            "normal DDPG learns (docs/beyond/search-twocartpoles-horizon.md). Ten variants: "
+            "many hours of both cores; it runs across sessions and resumes exactly.",
+        ),
     },
 )
 
