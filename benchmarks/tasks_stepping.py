@@ -3,10 +3,15 @@
 The trainer steps E experiment instances (and E × 10 evaluation starts, e.g. 150) every
 control step (thesis ch. 8), so both 1 and 150 instances are measured. dm_control's own
 ``Environment`` stepping the cartpole swing-up is measured beside them as the reference the
-tasks replace in the hot loop. Prints a table and writes
+tasks replace in the hot loop.
+
+dm_control's suite by name (issue 38 §1): ``dmc/cartpole-swingup``, ``dmc/walker-walk`` and
+``dmc/humanoid-run`` at N = 1 and 150 instances against N of dm_control's own environments
+stepped in a loop, in the same run; the target is a cost of at most 1.1x (``ratio``, the
+flexrl task's time per control step over dm_control's). Prints a table and writes
 ``benchmarks/results/tasks_stepping.json``.
 
-    .venv/bin/python benchmarks/tasks_stepping.py [--seconds 1.0]
+    .venv/bin/python benchmarks/tasks_stepping.py [--seconds 1.0] [--only-dmc]
 """
 
 from __future__ import annotations
@@ -20,10 +25,12 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from flexrl_core.tasks import make_task, task_names
+from flexrl_core.resources import cpu_model
+from flexrl_core.tasks import builtin_task_names, dmc_suite, make_task
 
 RESULTS = Path(__file__).resolve().parent / "results" / "tasks_stepping.json"
 INSTANCES = (1, 150)
+DMC = ("dmc/cartpole-swingup", "dmc/walker-walk", "dmc/humanoid-run")
 
 
 def measure_task(name: str, n: int, seconds: float) -> dict[str, float]:
@@ -68,15 +75,44 @@ def measure_dm_control(seconds: float) -> dict[str, float]:
     return {"instance_steps_per_s": steps / elapsed, "control_step_ms": elapsed / steps * 1e3}
 
 
+def measure_dm_envs(name: str, n: int, seconds: float) -> dict[str, float]:
+    """n of dm_control's own environments of a suite task, stepped one after another."""
+    domain, task = dmc_suite.split_name(name)
+    envs = [dmc_suite.load(domain, task) for _ in range(n)]
+    for env in envs:
+        env.reset()
+    spec = envs[0].action_spec()
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(spec.minimum, spec.maximum, size=(256, n, *spec.shape))
+    steps = 0
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for _ in range(10):
+            a = actions[steps % len(actions)]
+            for i, env in enumerate(envs):
+                env.step(a[i])
+            steps += 1
+    elapsed = time.perf_counter() - start
+    return {"instance_steps_per_s": steps * n / elapsed, "control_step_ms": elapsed / steps * 1e3}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=1.0, help="time per measurement")
+    parser.add_argument("--only-dmc", action="store_true", help="only the suite tasks")
     args = parser.parse_args()
 
     rows = []
-    for name in task_names():
+    for name in [] if args.only_dmc else builtin_task_names():
         for n in INSTANCES:
             rows.append({"task": name, "instances": n, **measure_task(name, n, args.seconds)})
+    for name in DMC:
+        for n in INSTANCES:
+            ours = measure_task(name, n, args.seconds)
+            theirs = measure_dm_envs(name, n, args.seconds)
+            ratio = ours["control_step_ms"] / theirs["control_step_ms"]
+            rows.append({"task": name, "instances": n, **ours, "ratio": ratio})
+            rows.append({"task": f"{name} (dm_control's own)", "instances": n, **theirs})
     rows.append(
         {
             "task": "dm_control cartpole swingup (reference)",
@@ -89,7 +125,7 @@ def main() -> None:
     for r in rows:
         print(
             f"{r['task']:42s} {r['instances']:4d} {r['instance_steps_per_s']:17,.0f} "
-            f"{r['control_step_ms']:18.3f}"
+            f"{r['control_step_ms']:18.3f}" + (f"  ratio {r['ratio']:.3f}" if "ratio" in r else "")
         )
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     meta = {
@@ -97,6 +133,7 @@ def main() -> None:
         "mujoco": mujoco.__version__,
         "machine": platform.machine(),
         "processor": platform.processor(),
+        "cpu": cpu_model(),
         "seconds_per_measurement": args.seconds,
     }
     RESULTS.write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")

@@ -61,6 +61,7 @@ from flexrl_core.store import (
     default_data_dir,
 )
 from flexrl_core.studies.commands import add_report, add_studies, add_study
+from flexrl_core.task_commands import add_tasks
 
 REPLAY_NOTE = (
     "The latest checkpoint holds everything the next episode depends on (replay memory, "
@@ -483,7 +484,7 @@ def _positive_int(text: str) -> int:
 
 
 COMMANDS: list[Callable[[Any], None]] = [
-    *(_add_presets, _add_train, _add_runs, _add_show, _add_resume, add_export),
+    *(add_tasks, _add_presets, _add_train, _add_runs, _add_show, _add_resume, add_export),
     *(add_studies, add_study, add_report),  # flexrl_core/studies/commands.py
     *(add_search, add_searches),  # flexrl_core/search/commands.py
 ]

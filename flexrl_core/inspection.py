@@ -123,6 +123,8 @@ def _action_scales(task_name: str) -> dict[str, tuple[float, str]]:
     links), so they cannot drift from the physics; motor i takes action i. Any other
     action is in task units already: scale 1, its declared unit."""
     spec = task_spec_of(task_name)
+    if spec.action_scales is not None:
+        return dict(spec.action_scales)
     out = {n: (1.0, spec.units.get(n, "")) for n in spec.action_names}
     if not any(u == "normalised" for _, u in out.values()):
         return out

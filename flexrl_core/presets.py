@@ -250,7 +250,7 @@ _add_pair(
 _add_pair(
     "quadcopter2d-flexible-3",
     f"flexible DDPG on the quadcopter in three stages: altitude, + pitch at {QC_SWITCH}, + "
-    f"horizontal at {QC_SWITCH_3} (beyond the thesis and Helmer)",
+    f"horizontal at {QC_SWITCH_3} (beyond the thesis and Helmer: its summary, §1)",
     {**_QC, "curriculum": _helmer_3(QC_SWITCH, QC_SWITCH_3)},
     {**_QC_QUICK, "curriculum": _helmer_3(8, 16)},
 )

@@ -89,7 +89,9 @@ def estimate_memory(config: ExperimentConfig) -> MemoryEstimate:
     activations = P * config.batch_size * width * 2 * 3 * FLOAT
 
     replay = P * config.buffer_size * (2 * S + A + 2) * FLOAT
-    instance = MUJOCO_INSTANCE_BYTES if spec.uses_mujoco else PLAIN_INSTANCE_BYTES
+    instance = spec.instance_bytes or (
+        MUJOCO_INSTANCE_BYTES if spec.uses_mujoco else PLAIN_INSTANCE_BYTES
+    )
     tasks = config.experiments * instance
     eval_tasks = config.experiments * config.eval_starts * instance
     noise = P * steps * A * 8 * 2  # one episode of float64 draws, and a copy

@@ -353,3 +353,13 @@ def test_the_servers_socket_is_tcp_so_its_answers_are_not_held_back():
         assert sock.proto == socket.IPPROTO_TCP and sock.type == socket.SOCK_STREAM
     finally:
         sock.close()
+
+
+def test_tasks_lists_the_built_in_and_the_suite_tasks_and_names_a_tasks_entries():
+    proc = flexrl("tasks", "--json", check=0)
+    names = {t["name"] for t in json.loads(proc.stdout)}
+    assert {"quadcopter2d", "two_cartpoles", "dmc/walker-walk", "dmc/humanoid-run"} <= names
+    one = flexrl("tasks", "dmc/walker-walk", check=0).stdout
+    assert "velocity/right_hip  [rad/s]" in one and "right_hip" in one
+    bad = flexrl("tasks", "dmc/walker-fly", check=2)
+    assert "Did you mean dmc/walker-walk" in bad.stderr

@@ -18,7 +18,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from flexrl_core.curriculum import Curriculum
-from flexrl_core.tasks import task_names, task_spec
+from flexrl_core.tasks import builtin_task_names, task_spec
 from flexrl_core.tasks.gym import CurriculumMaskWrapper, TaskEnv
 
 TABLE_2 = [  # thesis Appendix A, Table 2 (stage 1 from episode 2 to keep the test short)
@@ -43,7 +43,7 @@ def strict_check_env(env: gymnasium.Env) -> None:
         check_env(env, skip_render_check=True)
 
 
-@pytest.mark.parametrize("name", task_names())
+@pytest.mark.parametrize("name", [*builtin_task_names(), "dmc/walker-walk"])
 def test_task_env_passes_gymnasium_check_env(name: str) -> None:
     env = TaskEnv(name)
     strict_check_env(env)

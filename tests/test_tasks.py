@@ -1,7 +1,8 @@
 """Tasks: invariants over every registered task, dm_control reference checks, the Reacher.
 
-Three groups, each on real MuJoCo: invariants every task must keep (parametrised over
-``task_names()``, like dm_control's ``suite_test.py``); reference checks that the cartpole
+Three groups, each on real MuJoCo: invariants every task must keep (parametrised over the
+built-in tasks and two suite tasks, like dm_control's ``suite_test.py``); reference checks
+that the cartpole
 tasks are dm_control's cartpole (same physics, observations, rewards, timing); and the
 flexible Reacher's stages and reward (thesis §5 Fig. 6, Table 1, eq. 13).
 """
@@ -14,10 +15,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from flexrl_core.tasks import make_task, task_names, task_spec
+from flexrl_core.tasks import builtin_task_names, make_task, task_spec
 from flexrl_core.tasks.base import Task
 
-ALL_TASKS = task_names()
+# the built-in tasks and two of dm_control's suite (tests/test_dmc_suite.py checks every
+# suite task against dm_control itself, step by step)
+DMC_SAMPLES = ["dmc/cartpole-swingup", "dmc/walker-walk"]
+ALL_TASKS = builtin_task_names() + DMC_SAMPLES
 BUILT_IN = [n for n in ALL_TASKS if n != "twin_pendulums"]  # not the tests' own task
 CARTPOLE_TASKS = ["cartpole", "two_cartpoles", "two_cartpoles_sparse"]
 STEPS = 60

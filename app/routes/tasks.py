@@ -8,7 +8,7 @@ from fastapi import APIRouter, HTTPException, Path
 from flexrl_app.schemas import StageMask, TaskOut, task_spec_out
 from flexrl_core.inspection import action_scales, entry_range
 from flexrl_core.tasks import task_names, task_spec
-from flexrl_core.tasks.base import TaskSpec
+from flexrl_core.tasks.base import TaskSpec, unknown_task_message
 
 router = APIRouter(prefix="/api/tasks", tags=["tasks"])
 
@@ -39,8 +39,11 @@ def list_tasks() -> list[TaskOut]:
     return [task_out(task_spec(n)) for n in task_names()]
 
 
-@router.get("/{name}", response_model=TaskOut, responses={404: {"description": "unknown task"}})
+@router.get(
+    "/{name:path}", response_model=TaskOut, responses={404: {"description": "unknown task"}}
+)
 def get_task(name: str = Path(max_length=100)) -> TaskOut:
+    """One task; a family's name holds a slash (``dmc/walker-walk``)."""
     if name not in task_names():
-        raise HTTPException(404, f"unknown task {name!r}; known tasks: {', '.join(task_names())}")
+        raise HTTPException(404, unknown_task_message(name))
     return task_out(task_spec(name))

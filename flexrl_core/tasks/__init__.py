@@ -3,6 +3,7 @@
 from flexrl_core.tasks import (
     cartpole,  # noqa: F401  (registers "cartpole", "two_cartpoles", "two_cartpoles_sparse")
     dmc_reacher,  # noqa: F401  (registers "dmc_reacher_easy")
+    dmc_suite,
     maze,  # noqa: F401  (registers "maze")
     pendulum,  # noqa: F401  (registers "pendulum")
     quadcopter,  # noqa: F401  (registers "quadcopter2d")
@@ -12,10 +13,22 @@ from flexrl_core.tasks.base import (
     StepResult,
     Task,
     TaskSpec,
+    builtin_task_names,
     make_task,
     register,
     task_names,
     task_spec,
 )
 
-__all__ = ["StepResult", "Task", "TaskSpec", "make_task", "register", "task_names", "task_spec"]
+dmc_suite.register_suite()  # "dmc/<domain>-<task>", every task of dm_control's suite
+
+__all__ = [
+    "StepResult",
+    "Task",
+    "TaskSpec",
+    "builtin_task_names",
+    "make_task",
+    "register",
+    "task_names",
+    "task_spec",
+]

@@ -16,6 +16,7 @@ reset, so that all instances keep stepping in lockstep.
 from __future__ import annotations
 
 import abc
+import difflib
 import fnmatch
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -56,6 +57,14 @@ class TaskSpec:
     """Angles observed as a cosine and a sine: angle name -> (cos entry, sin entry). The
     pair is one quantity, so an inspector sets both from one angle (an entry of its own
     for surfaces and sliders, in rad); the names are not observation entries."""
+    action_scales: Mapping[str, tuple[float, str]] | None = field(default=None, repr=False)
+    """Action -> (task units per unit of the network's output, unit), where the spec
+    knows it without building the task (dm_control's suite, from its catalog); ``None``:
+    read from the task's model (``inspection.action_scales``)."""
+    instance_bytes: int | None = None
+    """Memory of one instance (model and data), where known: what memory admission counts
+    for a task whose instances are larger than a cartpole's (a humanoid). ``None``: the
+    estimate for every MuJoCo task (``resources.MUJOCO_INSTANCE_BYTES``)."""
     drawing_xml: str | None = field(default=None, repr=False)
     """For a task without a MuJoCo model: an MJCF drawing whose joints take the task's
     ``qpos``, so the 3D viewer can replay it. ``None`` for MuJoCo tasks (they replay their
@@ -174,16 +183,55 @@ def register(name: str, spec: TaskSpec, **fixed_kwargs: Any) -> Callable[[type[T
     return decorator
 
 
+_LAZY: dict[str, Callable[[], TaskSpec]] = {}  # name -> its spec, built on first use
+_PREFIXES: dict[str, int] = {}  # a family's name prefix (``dmc/``) -> how many tasks
+
+
+def register_lazy(
+    name: str, spec: Callable[[], TaskSpec], cls: type[Task], prefix: str = ""
+) -> None:
+    """Register a task whose spec is built only when first asked for (a family of many
+    tasks, as dm_control's suite, lists without building each)."""
+    if name in _REGISTRY:
+        raise ValueError(f"task {name!r} registered twice")
+
+    def factory(num_instances: int = 1, **kwargs: Any) -> Task:
+        return cls(num_instances=num_instances, spec=task_spec(name), **kwargs)
+
+    _REGISTRY[name] = factory
+    _LAZY[name] = spec
+    if prefix:
+        _PREFIXES[prefix] = _PREFIXES.get(prefix, 0) + 1
+
+
 def task_names() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def builtin_task_names() -> list[str]:
+    """The tasks outside a prefixed family (``dmc/...``)."""
+    return [n for n in task_names() if not any(n.startswith(p) for p in _PREFIXES)]
+
+
+def unknown_task_message(name: str) -> str:
+    """What an unknown name is told: the known tasks, and each family by its prefix."""
+    close = difflib.get_close_matches(name, task_names(), n=3)
+    hint = f" Did you mean {', '.join(close)}?" if close else ""
+    families = "".join(
+        f"; {p}<domain>-<task>: {n} tasks (`flexrl tasks`)" for p, n in _PREFIXES.items()
+    )
+    return f"unknown task {name!r}.{hint} Known tasks: {', '.join(builtin_task_names())}{families}"
+
+
 def task_spec(name: str) -> TaskSpec:
     """The spec of a registered task, without building it."""
-    try:
-        return _SPECS[name]
-    except KeyError:
-        raise ValueError(f"unknown task {name!r}; known tasks: {', '.join(task_names())}") from None
+    spec = _SPECS.get(name)
+    if spec is not None:
+        return spec
+    if name in _LAZY:
+        spec = _SPECS[name] = _LAZY[name]()
+        return spec
+    raise ValueError(unknown_task_message(name))
 
 
 def make_task(name: str, num_instances: int = 1, **kwargs: Any) -> Task:

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from flexrl_core.tasks.base import StepResult, Task, TaskSpec, register
-from flexrl_core.tasks.mujoco import flatten_mjcf
+from flexrl_core.tasks.mujoco import dm_body_positions, flatten_mjcf
 
 _SPEC = TaskSpec(
     name="dmc_reacher_easy",
@@ -110,17 +110,8 @@ class DmcReacher(Task):
         return np.stack([env.physics.data.qpos.copy() for env in self._envs])
 
     def body_positions(self) -> np.ndarray:
-        """World positions of every body, (N, nbody, 3), from the current ``qpos`` (after a
-        step dm_control's ``xpos`` still holds the step's start): what a replay must
-        reproduce."""
-        import mujoco
-
-        out = []
-        for env in self._envs:
-            physics = env.physics
-            mujoco.mj_kinematics(physics.model.ptr, physics.data.ptr)
-            out.append(physics.data.xpos.copy())
-        return np.stack(out)
+        """World positions of every body, (N, nbody, 3), from the current ``qpos``."""
+        return dm_body_positions([env.physics for env in self._envs])
 
     def model_xml(self) -> str:
         return self._xml

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import os
 from functools import lru_cache
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -80,6 +81,17 @@ class MujocoBatch:
 @lru_cache(maxsize=16)
 def _compile(xml: str) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(xml)
+
+
+def dm_body_positions(physics: list[Any]) -> np.ndarray:
+    """World positions of every body, (N, nbody, 3), of dm_control ``Physics`` instances
+    from their current ``qpos`` (after a step dm_control's ``xpos`` still holds the step's
+    start): what a replay of ``qpos`` must reproduce."""
+    out = []
+    for p in physics:
+        mujoco.mj_kinematics(p.model.ptr, p.data.ptr)
+        out.append(p.data.xpos.copy())
+    return np.stack(out)
 
 
 def flatten_mjcf(xml: bytes | str, assets: dict[str, bytes]) -> str:
