@@ -5,9 +5,12 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 CHROMIUM ?= /usr/bin/chromium
 FLEXRL_DATA ?= ./flexrl-data
-# Test processes: the suite is single-threaded per test (OMP_NUM_THREADS=1), so one worker
-# per core; each test file runs whole on one worker (its module fixtures are built once).
-TEST_WORKERS ?= 2
+# Test processes: each test file runs whole on one worker (its module fixtures are built
+# once). Three on two cores: the tests are single-threaded (OMP_NUM_THREADS=1) but wait a
+# quarter of their time (browsers, servers, Ray, subprocesses), so a third worker fills
+# the idle core-time. Measured on a 2-core AVX2 EPYC beside a niced study: 2 workers
+# 14:25 for 673 tests at 65% CPU use, 3 workers 12:01 for 761 tests at 73%.
+TEST_WORKERS ?= 3
 
 .PHONY: install run test test-fast coverage lint format chromium bench wheel-check clean
 

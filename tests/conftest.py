@@ -27,15 +27,41 @@ from flexrl_core.tasks.base import StepResult, Task, TaskSpec, register
 from flexrl_core.tasks.pendulum import Pendulum
 
 # The order xdist hands files out in (``--dist loadfile --no-loadscope-reorder``, the
-# Makefile's): the long single-test files first, then the others by number of tests, as
-# xdist's own reorder would. With that reorder a file of one test goes last, so the A6
+# Makefile's): the longest files first, by their measured time (longest-processing-time
+# first, so no long file starts last and runs alone), then the others by number of tests,
+# as xdist's own reorder would. With that reorder a file of one test goes last, so the A6
 # learning run (100 s) started at the end and ran alone while the other worker idled
 # (issue 23; a 2-core AVX2 EPYC). Within a file the order is the file's own. Without
 # ``--no-loadscope-reorder`` xdist sorts by test count again, which is only slower.
-LONGEST_FIRST = (
-    "test_pendulum_a6_learns.py",
-    "test_pendulum_dqn_learns.py",
-    "test_fuzz_api.py",
+LONGEST_FIRST = (  # seconds of one worker, measured (2-core AVX2 EPYC, 23 Dec 2026)
+    "test_search.py",  # 348
+    "test_studies.py",  # 177
+    "test_e2e_dashboard.py",  # 118
+    "test_viewer_clients.py",  # 109
+    "test_e2e_page.py",  # 94
+    "test_pendulum_a6_learns.py",  # 94
+    "test_batched_studies.py",  # 68
+    "test_fuzz_api.py",  # 67
+    "test_cli.py",  # 66
+    "test_reacher_learning.py",  # 61
+    "test_pendulum_dqn_learns.py",  # 61
+    "test_dmc_suite.py",  # 60
+    "test_viewer.py",  # 60
+    "test_study_workers.py",  # 58
+    "test_resume.py",  # 57
+    "test_remote_token.py",  # 52
+    "test_batched.py",  # 51
+    "test_load.py",  # 48
+    "test_tabular.py",  # 37
+    "test_study_api.py",  # 30
+    "test_e2e_studies.py",  # 29
+    "test_maze.py",  # 23
+    "test_api.py",  # 21
+    "test_jobs.py",  # 15
+    "test_engine.py",  # 15
+    "test_learning.py",  # 13
+    "test_resources.py",  # 11
+    "test_tasks.py",  # 10
 )
 
 

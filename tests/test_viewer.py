@@ -57,6 +57,11 @@ TWO_STAGES = {
     "two_cartpoles": [{"start_episode": 0, "states": ["cart1/*"], "actions": ["cart1/*"]}],
     "reacher": [{"start_episode": 0, "states": ["inner/*"], "actions": ["inner/*"]}],
     "pendulum": [{"start_episode": 0, "states": ["pole/cos", "pole/sin"]}],
+    # issue 38: a dm_control suite task by name, the right leg first; issue 40: Helmer's
+    "dmc/walker-walk": [{"start_episode": 0, "states": ["*"], "actions": ["right_*"]}],
+    "quadcopter2d": [
+        {"start_episode": 0, "states": ["altitude/*"], "actions": ["altitude/thrust"]}
+    ],
 }
 
 
@@ -177,6 +182,25 @@ def test_load_creates_scene_handles_and_frames_follow_recorded_qpos(viewer, runs
     content = viewer.gui.readout.content
     assert f"{replay.rollout.rewards[3]:.3f}" in content
     assert f"{replay.rollout.actions[3][0]:+.3f}" in content and "inner/torque" in content
+
+
+@pytest.mark.parametrize("task", ["dmc/walker-walk", "quadcopter2d"])
+def test_a_suite_task_and_the_quadcopter_replay_each_stage_from_their_own_model(
+    viewer, runs, task
+):
+    """Both checkpoints (stage 0's end and the last) replay on the task's own MJCF: every
+    frame puts each body where the recorded qpos puts it."""
+    _, ids = runs
+    for checkpoint in ("stage-0-end", "latest"):
+        (replay,) = viewer.load(ids[task], checkpoint=checkpoint, seed=1)
+        scene = viewer.replay_scene
+        assert scene is not None and replay.rollout.model_xml
+        last = len(replay.rollout.qpos) - 1
+        for t in (0, last // 2, last):
+            viewer.set_frame(t)
+            want = direct_pose(replay.rollout.model_xml, replay.rollout.qpos[t])
+            np.testing.assert_allclose(scene.data.xpos, want.xpos, atol=1e-12)
+        assert np.ptp(np.asarray(replay.rollout.qpos), axis=0).max() > 0  # it moved
 
 
 def test_each_checkpoint_replays_on_its_own_stage_model(viewer, runs):
