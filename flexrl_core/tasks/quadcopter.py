@@ -92,10 +92,12 @@ _XML = f"""
       <joint name="z" type="slide" axis="0 0 1"/>
       <joint name="pitch" type="hinge" axis="0 1 0"/>
       <inertial pos="0 0 0" mass="{MASS}" diaginertia="{INERTIA_YY} {INERTIA_YY} 2.17e-5"/>
-      <geom name="frame" type="box" size="{ARM} .012 .006" material="frame" mass="0"/>
-      <geom name="rotor_back" type="cylinder" pos="{-ARM} 0 .01" size=".022 .003"
+      <!-- drawn at 3x its size, to show beside the viewer's surfaces: the geoms have no
+           mass and no contacts, so the physics is the inertial's and the sites' alone -->
+      <geom name="frame" type="box" size="{3 * ARM} .036 .018" material="frame" mass="0"/>
+      <geom name="rotor_back" type="cylinder" pos="{-3 * ARM} 0 .03" size=".066 .009"
             material="rotor" mass="0"/>
-      <geom name="rotor_front" type="cylinder" pos="{ARM} 0 .01" size=".022 .003"
+      <geom name="rotor_front" type="cylinder" pos="{3 * ARM} 0 .03" size=".066 .009"
             material="rotor" mass="0"/>
       <site name="back" pos="{-ARM} 0 0"/>
       <site name="front" pos="{ARM} 0 0"/>
