@@ -8,7 +8,9 @@ tasks replace in the hot loop.
 dm_control's suite by name (issue 38 §1): ``dmc/cartpole-swingup``, ``dmc/walker-walk`` and
 ``dmc/humanoid-run`` at N = 1 and 150 instances against N of dm_control's own environments
 stepped in a loop, in the same run; the target is a cost of at most 1.1x (``ratio``, the
-flexrl task's time per control step over dm_control's). Prints a table and writes
+flexrl task's best time per control step over that of dm_control's environments returning a
+flat observation, as a learner needs it; the dict-returning ones are listed beside). Prints
+a table and writes
 ``benchmarks/results/tasks_stepping.json``.
 
     .venv/bin/python benchmarks/tasks_stepping.py [--seconds 1.0] [--only-dmc]
@@ -75,10 +77,19 @@ def measure_dm_control(seconds: float) -> dict[str, float]:
     return {"instance_steps_per_s": steps / elapsed, "control_step_ms": elapsed / steps * 1e3}
 
 
-def measure_dm_envs(name: str, n: int, seconds: float) -> dict[str, float]:
-    """n of dm_control's own environments of a suite task, stepped one after another."""
+def measure_dm_envs(name: str, n: int, seconds: float, flat: bool) -> dict[str, float]:
+    """n of dm_control's own environments of a suite task, stepped one after another;
+    ``flat``: each returns its observation as one vector (dm_control's own
+    ``flat_observation``), as a learner needs it and a flexrl task returns it."""
+    from dm_control import suite
+
     domain, task = dmc_suite.split_name(name)
-    envs = [dmc_suite.load(domain, task) for _ in range(n)]
+    kwargs = {"time_limit": float("inf"), "random": 0}
+    env_kwargs = {"flat_observation": True} if flat else None
+    envs = [
+        suite.load(domain, task, task_kwargs=kwargs, environment_kwargs=env_kwargs)
+        for _ in range(n)
+    ]
     for env in envs:
         env.reset()
     spec = envs[0].action_spec()
@@ -108,11 +119,22 @@ def main() -> None:
             rows.append({"task": name, "instances": n, **measure_task(name, n, args.seconds)})
     for name in DMC:
         for n in INSTANCES:
-            ours = measure_task(name, n, args.seconds)
-            theirs = measure_dm_envs(name, n, args.seconds)
-            ratio = ours["control_step_ms"] / theirs["control_step_ms"]
-            rows.append({"task": name, "instances": n, **ours, "ratio": ratio})
-            rows.append({"task": f"{name} (dm_control's own)", "instances": n, **theirs})
+            # interleaved, twice, so that a change in the machine's load hits both alike
+            ours = [measure_task(name, n, args.seconds / 2) for _ in range(2)]
+            flat = [measure_dm_envs(name, n, args.seconds / 2, True) for _ in range(2)]
+            raw = measure_dm_envs(name, n, args.seconds / 2, False)
+            ms = min(o["control_step_ms"] for o in ours)
+            ref = min(f["control_step_ms"] for f in flat)
+            best = min(ours, key=lambda o: o["control_step_ms"])
+            rows.append({"task": name, "instances": n, **best, "ratio": ms / ref})
+            rows.append(
+                {
+                    "task": f"{name} (dm_control's own, flat)",
+                    "instances": n,
+                    **min(flat, key=lambda f: f["control_step_ms"]),
+                }
+            )
+            rows.append({"task": f"{name} (dm_control's own, dict)", "instances": n, **raw})
     rows.append(
         {
             "task": "dm_control cartpole swingup (reference)",

@@ -185,9 +185,7 @@ def test_load_creates_scene_handles_and_frames_follow_recorded_qpos(viewer, runs
 
 
 @pytest.mark.parametrize("task", ["dmc/walker-walk", "quadcopter2d"])
-def test_a_suite_task_and_the_quadcopter_replay_each_stage_from_their_own_model(
-    viewer, runs, task
-):
+def test_a_suite_task_and_the_quadcopter_replay_each_stage_from_their_own_model(viewer, runs, task):
     """Both checkpoints (stage 0's end and the last) replay on the task's own MJCF: every
     frame puts each body where the recorded qpos puts it."""
     _, ids = runs

@@ -334,6 +334,7 @@ class DmcSuiteTask(Task):
         self._envs = [load(self.domain, self.task) for _ in range(num_instances)]
         self._low = np.asarray(spec.action_low)
         self._high = np.asarray(spec.action_high)
+        self._n_obs = spec.n_observations
         self._needs_reset = True
 
     def reset(self, rngs: Sequence[np.random.Generator]) -> np.ndarray:
@@ -349,14 +350,16 @@ class DmcSuiteTask(Task):
     def step(self, actions: np.ndarray) -> StepResult:
         if self._needs_reset:
             raise RuntimeError(f"{self.spec.name}: reset() is needed after construction")
-        actions = np.clip(actions, self._low, self._high)
-        obs, reward = [], []
-        for env, a in zip(self._envs, actions, strict=True):
-            timestep = env.step(a)
-            obs.append(flat_observation(timestep.observation))
-            reward.append(timestep.reward or 0.0)
-        r = np.asarray(reward, dtype=np.float64)
-        return StepResult(np.stack(obs), r, r[:, None].copy())
+        actions = np.minimum(np.maximum(actions, self._low), self._high)  # np.clip: +2 µs
+        n = self.num_instances
+        obs = np.empty((n, self._n_obs))
+        r = np.empty(n)
+        ravel, concatenate = np.ravel, np.concatenate  # the hot loop: ~220 µs a walker step
+        for i, env in enumerate(self._envs):
+            timestep = env.step(actions[i])
+            obs[i] = concatenate([ravel(v) for v in timestep.observation.values()])
+            r[i] = timestep.reward or 0.0
+        return StepResult(obs, r, r[:, None].copy())
 
     def qpos(self) -> np.ndarray:
         return np.stack([env.physics.data.qpos.copy() for env in self._envs])
