@@ -14,11 +14,15 @@ TEST_WORKERS ?= 3
 
 .PHONY: install run test test-fast coverage lint format chromium bench wheel-check clean
 
-# The venv is rebuilt when pyproject.toml or the tested pins change.
-$(STAMP): pyproject.toml constraints.txt
+EXAMPLE := examples/flexrl-example-task
+# The venv is rebuilt when pyproject.toml, the tested pins or the example plugin change.
+# The example task plugin (README "Your own task") is installed as a user would install
+# theirs, so that the suite finds it through its entry point and trains it.
+$(STAMP): pyproject.toml constraints.txt $(EXAMPLE)/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install -q -c constraints.txt -e $(EXAMPLE)
 	touch $(STAMP)
 
 install: $(STAMP)

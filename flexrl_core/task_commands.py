@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 from flexrl_core.commands import EXIT_OK, UsageError
@@ -30,6 +31,10 @@ def cmd_tasks(args: argparse.Namespace) -> int:
                 unit = spec.units.get(n, "")
                 print(f"  {kind} {i:3d}  {n}" + (f"  [{unit}]" if unit else ""))
         return EXIT_OK
+    from flexrl_core.tasks.plugins import failures
+
+    for failure in failures():  # a broken plugin is named; the others are listed
+        print(f"flexrl tasks: {failure}", file=sys.stderr)
     specs = [task_spec(n) for n in task_names()]
     if args.json:
         print(json.dumps([task_summary(s) for s in specs]))

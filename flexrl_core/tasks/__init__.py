@@ -6,6 +6,7 @@ from flexrl_core.tasks import (
     dmc_suite,
     maze,  # noqa: F401  (registers "maze")
     pendulum,  # noqa: F401  (registers "pendulum")
+    plugins,
     quadcopter,  # noqa: F401  (registers "quadcopter2d")
     reacher,  # noqa: F401  (registers "reacher")
 )
@@ -21,6 +22,7 @@ from flexrl_core.tasks.base import (
 )
 
 dmc_suite.register_suite()  # "dmc/<domain>-<task>", every task of dm_control's suite
+plugins.load_plugins()  # a user's own tasks, from installed packages (group flexrl.tasks)
 
 __all__ = [
     "StepResult",
