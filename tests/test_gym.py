@@ -181,3 +181,45 @@ def test_rgb_array_render_with_egl() -> None:
         pytest.skip(f"no EGL here: {run.stderr.strip().splitlines()[-1]}")
     assert run.returncode == 0, run.stderr
     assert "rendered" in run.stdout
+
+
+# -- any Gymnasium environment by id (issue 38 §2) -----------------------------------------
+def test_a_gymnasium_id_is_a_task_with_its_spaces_bounds_and_time_limit():
+    spec = task_spec("gym/Pendulum-v1")
+    assert spec.observation_names == ("obs/0", "obs/1", "obs/2")
+    assert spec.action_names == ("act/0",) and spec.action_high == (2.0,)
+    assert spec.episode_steps == 200 and not spec.uses_mujoco
+    from flexrl_core.tasks import make_task
+
+    task = make_task("gym/Pendulum-v1", 2)
+    seeds = [np.random.default_rng(5), np.random.default_rng(5)]
+    a = task.reset(seeds)
+    np.testing.assert_array_equal(a[0], a[1])  # each instance from its own generator
+    assert task.model_xml() is None  # the viewer says: no 3D model
+
+
+def test_a_gymnasium_mujoco_env_trains_and_its_fall_is_a_true_terminal(tmp_path):
+    """InvertedDoublePendulum falls under full force within 50 steps: terminated, absorbing;
+    its model replays (the viewer's MJCF); a 2-episode run trains on it."""
+    from flexrl_core.config import ExperimentConfig
+    from flexrl_core.runs import train
+    from flexrl_core.tasks import make_task
+
+    task = make_task("gym/InvertedDoublePendulum-v5", 1)
+    task.reset([np.random.default_rng(0)])
+    for _ in range(50):
+        result = task.step(np.ones((1, 1)))
+    assert task.terminated()[0] and result.reward[0] == 0.0
+    assert "<mujoco" in task.model_xml() and task.qpos().shape == (1, 3)
+    cfg = ExperimentConfig(
+        task="gym/InvertedDoublePendulum-v5", experiments=1, episodes=2, episode_steps=30,
+        batch_size=16, eval_interval=2, eval_starts=1, torch_threads=1,
+    )  # fmt: skip
+    assert train(cfg, data_dir=tmp_path).status == "finished"
+
+
+def test_a_gymnasium_id_that_cannot_be_a_task_says_why():
+    with pytest.raises(ValueError, match="Discrete"):
+        task_spec("gym/CartPole-v1")
+    with pytest.raises(ValueError, match="gym/Nope-v0: NameNotFound"):
+        task_spec("gym/Nope-v0")

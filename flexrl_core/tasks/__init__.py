@@ -4,6 +4,7 @@ from flexrl_core.tasks import (
     cartpole,  # noqa: F401  (registers "cartpole", "two_cartpoles", "two_cartpoles_sparse")
     dmc_reacher,  # noqa: F401  (registers "dmc_reacher_easy")
     dmc_suite,
+    gym_tasks,  # noqa: F401  (resolves "gym/<id>" when first named)
     maze,  # noqa: F401  (registers "maze")
     pendulum,  # noqa: F401  (registers "pendulum")
     plugins,

@@ -204,6 +204,22 @@ def register_lazy(
         _PREFIXES[prefix] = _PREFIXES.get(prefix, 0) + 1
 
 
+_RESOLVERS: dict[str, tuple[str, Callable[[str], None]]] = {}  # prefix -> (what, register)
+
+
+def register_resolver(prefix: str, what: str, resolve: Callable[[str], None]) -> None:
+    """Names under ``prefix`` that are registered when first asked for (an open family, as
+    Gymnasium's ids: ``gym/<id>``). ``resolve(name)`` registers the task or raises a
+    ``ValueError`` that says why it cannot be one; ``what`` describes the family."""
+    _RESOLVERS[prefix] = (what, resolve)
+
+
+def _resolve(name: str) -> None:
+    for prefix, (_, resolve) in _RESOLVERS.items():
+        if name.startswith(prefix) and name not in _REGISTRY:
+            resolve(name)
+
+
 def task_names() -> list[str]:
     return sorted(_REGISTRY)
 
@@ -219,7 +235,7 @@ def unknown_task_message(name: str) -> str:
     hint = f" Did you mean {', '.join(close)}?" if close else ""
     families = "".join(
         f"; {p}<domain>-<task>: {n} tasks (`flexrl tasks`)" for p, n in _PREFIXES.items()
-    )
+    ) + "".join(f"; {p}<id>: {what}" for p, (what, _) in _RESOLVERS.items())
     return f"unknown task {name!r}.{hint} Known tasks: {', '.join(builtin_task_names())}{families}"
 
 
@@ -228,6 +244,9 @@ def task_spec(name: str) -> TaskSpec:
     spec = _SPECS.get(name)
     if spec is not None:
         return spec
+    _resolve(name)  # gym/<id>: registered now, or a ValueError that says why not
+    if name in _SPECS:
+        return _SPECS[name]
     if name in _LAZY:
         spec = _SPECS[name] = _LAZY[name]()
         return spec
