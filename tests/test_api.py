@@ -117,6 +117,15 @@ def test_tasks_name_their_entries_and_reward_components(client):
     assert tc["entry_ranges"]["cart1/pole_cos"] == [-1.0, 1.0]
     assert client.get("/api/tasks/pendulum").json()["units"]["pole/torque"] == "N·m"
     assert client.get("/api/tasks/nope").status_code == 404
+    # issue 38: families by name, a slash in the path
+    walker = client.get("/api/tasks/dmc/walker-walk").json()
+    assert walker["action_scales"]["right_hip"] == [100.0, "N·m"]
+    assert walker["units"]["velocity/right_hip"] == "rad/s"
+    double = client.get("/api/tasks/gym/InvertedDoublePendulum-v5")
+    assert double.status_code == 200, double.text
+    assert double.json()["spec"]["observation_names"][0] == "obs/0"
+    refused = client.get("/api/tasks/gym/CartPole-v1")
+    assert refused.status_code == 404 and "Discrete" in refused.json()["detail"]
 
 
 def test_presets_carry_configs_and_their_curriculum_tables(client):

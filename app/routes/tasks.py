@@ -8,7 +8,7 @@ from fastapi import APIRouter, HTTPException, Path
 from flexrl_app.schemas import StageMask, TaskOut, task_spec_out
 from flexrl_core.inspection import action_scales, entry_range
 from flexrl_core.tasks import task_names, task_spec
-from flexrl_core.tasks.base import TaskSpec, unknown_task_message
+from flexrl_core.tasks.base import TaskSpec
 
 router = APIRouter(prefix="/api/tasks", tags=["tasks"])
 
@@ -43,7 +43,10 @@ def list_tasks() -> list[TaskOut]:
     "/{name:path}", response_model=TaskOut, responses={404: {"description": "unknown task"}}
 )
 def get_task(name: str = Path(max_length=100)) -> TaskOut:
-    """One task; a family's name holds a slash (``dmc/walker-walk``)."""
-    if name not in task_names():
-        raise HTTPException(404, unknown_task_message(name))
-    return task_out(task_spec(name))
+    """One task; a family's name holds a slash (``dmc/walker-walk``, ``gym/Pendulum-v1``:
+    a Gymnasium id is registered when first named)."""
+    try:
+        spec = task_spec(name)
+    except ValueError as exc:  # unknown, or a gym id that cannot be a task: says why
+        raise HTTPException(404, str(exc)) from None
+    return task_out(spec)
