@@ -42,7 +42,10 @@ def test_schemathesis_finds_no_failure_in_the_whole_api(tmp_path):
         )  # fmt: skip
         out = fuzz.stdout + fuzz.stderr
         summary = re.search(r"(\d+) generated, (\d+) passed", out)
-        assert fuzz.returncode == 0 and summary, out[-6000:]
+        failures = out.find("FAILURES")  # the failing cases, before the long summary
+        assert fuzz.returncode == 0 and summary, (
+            out[failures:][:6000] if failures >= 0 else out[-6000:]
+        )
         generated, passed = map(int, summary.groups())
         assert generated == passed > 500, out[-3000:]
     finally:

@@ -223,3 +223,9 @@ def test_a_gymnasium_id_that_cannot_be_a_task_says_why():
         task_spec("gym/CartPole-v1")
     with pytest.raises(ValueError, match="gym/Nope-v0: NameNotFound"):
         task_spec("gym/Nope-v0")
+    # gymnasium's "module:id" would import a module named by the caller: refused first
+    with pytest.raises(ValueError, match="no 'module:' prefix"):
+        task_spec("gym/antigravity:Foo-v0")
+    import sys
+
+    assert "antigravity" not in sys.modules

@@ -15,6 +15,7 @@ replays in the 3D viewer from its own MJCF; any other has no 3D model, as the vi
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -26,9 +27,19 @@ PREFIX = "gym/"
 DEFAULT_EPISODE_STEPS = 1000
 
 
+# Gymnasium's id grammar: [namespace/]name[-vN]. Its "module:id" form imports the module
+# named before the colon: never from a name a user (or an HTTP client) types
+_ID = re.compile(r"[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)?")
+
+
 def _make(env_id: str) -> Any:
     import gymnasium
 
+    if not _ID.fullmatch(env_id):
+        raise ValueError(
+            f"gym/{env_id}: not a Gymnasium id ([namespace/]name-vN: letters, digits, "
+            "'_', '.', '-'; no 'module:' prefix)"
+        )
     try:
         return gymnasium.make(env_id, disable_env_checker=True).unwrapped
     except Exception as exc:
