@@ -9,6 +9,7 @@ import sys
 from typing import Any
 
 from flexrl_core.commands import EXIT_OK, UsageError
+from flexrl_core.tasks.base import TaskSpec
 
 
 def cmd_tasks(args: argparse.Namespace) -> int:
@@ -46,8 +47,9 @@ def cmd_tasks(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def task_summary(spec: Any, entries: bool = False) -> dict[str, Any]:
-    out = {
+def task_summary(spec: TaskSpec, entries: bool = False) -> dict[str, Any]:
+    """What ``--json`` prints of a task: its size and timing, with ``entries`` its names."""
+    out: dict[str, Any] = {
         "name": spec.name,
         "description": spec.description,
         "states": spec.n_observations,

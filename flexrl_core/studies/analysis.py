@@ -294,7 +294,7 @@ def _against_references(
             "censored": r.censored,
             # False: normal DDPG was at 80% of its final return at its first evaluation
             # (it did not learn), so the ratio says nothing about learning speed
-            "reference_learned": bool(r.reference_episodes > float(ref.episodes[0]) + 1.0),
+            "reference_learned": r.reference_learned(ref.episodes),
         }
     out["final_difference"] = {
         other: stats.difference_ci(c.final, curves[other].final).to_dict()

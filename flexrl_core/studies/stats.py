@@ -352,6 +352,12 @@ class ThresholdRatio(NamedTuple):
     reference_episodes: float  # ... the reference's
     censored: bool  # the variant's mean curve never reached it: the ratio is a lower bound
 
+    def reference_learned(self, reference_episodes: np.ndarray) -> bool:
+        """False where the reference stood at the threshold from its first evaluation
+        (``reference_episodes[0]``, 0-based): it did not learn, and the ratio says nothing
+        about learning speed."""
+        return bool(self.reference_episodes > float(reference_episodes[0]) + 1.0)
+
 
 def episodes_to_threshold_ratio(
     curves: np.ndarray,

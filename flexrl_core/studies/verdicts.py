@@ -390,7 +390,7 @@ def _reaches_sooner(
         fraction=THRESHOLD_FRACTION,
         from_episode=int(a.switches[-1]) if a.switches else 0,
     )
-    learned = bool(r.reference_episodes > float(b.episodes[0]) + 1.0)
+    learned = r.reference_learned(b.episodes)
     text = (
         f"episodes to {THRESHOLD_FRACTION:.0%} of {claim['b']}'s final mean return "
         f"({num(r.threshold)}): {claim['a']} {r.episodes:.0f}"

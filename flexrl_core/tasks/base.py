@@ -225,8 +225,9 @@ def task_names() -> list[str]:
 
 
 def builtin_task_names() -> list[str]:
-    """The tasks outside a prefixed family (``dmc/...``)."""
-    return [n for n in task_names() if not any(n.startswith(p) for p in _PREFIXES)]
+    """The tasks outside a family (``dmc/...``, and ``gym/...`` once named)."""
+    families = (*_PREFIXES, *_RESOLVERS)
+    return [n for n in task_names() if not n.startswith(families)]
 
 
 def unknown_task_message(name: str) -> str:

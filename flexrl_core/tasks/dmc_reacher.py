@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from flexrl_core.tasks.base import StepResult, Task, TaskSpec, register
-from flexrl_core.tasks.mujoco import dm_body_positions, flatten_mjcf
+from flexrl_core.tasks.mujoco import body_positions, flatten_mjcf
 
 _SPEC = TaskSpec(
     name="dmc_reacher_easy",
@@ -111,7 +111,7 @@ class DmcReacher(Task):
 
     def body_positions(self) -> np.ndarray:
         """World positions of every body, (N, nbody, 3), from the current ``qpos``."""
-        return dm_body_positions([env.physics for env in self._envs])
+        return body_positions([(e.physics.model.ptr, e.physics.data.ptr) for e in self._envs])
 
     def model_xml(self) -> str:
         return self._xml

@@ -129,7 +129,7 @@ def model_xml(domain: str, task: str) -> str | None:
 def flat_observation(observation: dict[str, Any]) -> np.ndarray:
     """dm_control's observation dict as one vector, in the dict's order (as
     ``dm_control.rl.control.flatten_observation``)."""
-    return np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in observation.values()])
+    return np.concatenate([np.ravel(v) for v in observation.values()])
 
 
 # -- naming by value ------------------------------------------------------------------------
@@ -354,10 +354,9 @@ class DmcSuiteTask(Task):
         n = self.num_instances
         obs = np.empty((n, self._n_obs))
         r = np.empty(n)
-        ravel, concatenate = np.ravel, np.concatenate  # the hot loop: ~220 µs a walker step
-        for i, env in enumerate(self._envs):
+        for i, env in enumerate(self._envs):  # the hot loop: ~220 µs a walker step
             timestep = env.step(actions[i])
-            obs[i] = concatenate([ravel(v) for v in timestep.observation.values()])
+            obs[i] = flat_observation(timestep.observation)
             r[i] = timestep.reward or 0.0
         return StepResult(obs, r, r[:, None].copy())
 
@@ -366,9 +365,9 @@ class DmcSuiteTask(Task):
 
     def body_positions(self) -> np.ndarray:
         """World positions of every body, (N, nbody, 3), from the current ``qpos``."""
-        from flexrl_core.tasks.mujoco import dm_body_positions
+        from flexrl_core.tasks.mujoco import body_positions
 
-        return dm_body_positions(self.physics)
+        return body_positions([(p.model.ptr, p.data.ptr) for p in self.physics])
 
     @property
     def physics(self) -> list[Any]:

@@ -127,13 +127,9 @@ class GymTask(Task):
 
     def body_positions(self) -> np.ndarray:
         """World positions of every body, (N, nbody, 3), from the current ``qpos``."""
-        import mujoco
+        from flexrl_core.tasks.mujoco import body_positions
 
-        out = []
-        for env in self._envs:
-            mujoco.mj_kinematics(env.model, env.data)
-            out.append(np.asarray(env.data.xpos).copy())
-        return np.stack(out)
+        return body_positions([(env.model, env.data) for env in self._envs])
 
     def model_xml(self) -> str | None:
         if not self.spec.uses_mujoco:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import os
+from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any
 
@@ -71,11 +72,7 @@ class MujocoBatch:
 
     def body_positions(self) -> np.ndarray:
         """World positions of every body, (N, nbody, 3), from the current ``qpos``."""
-        out = np.empty((len(self.datas), self.model.nbody, 3))
-        for i, d in enumerate(self.datas):
-            mujoco.mj_kinematics(self.model, d)
-            out[i] = d.xpos
-        return out
+        return body_positions([(self.model, d) for d in self.datas])
 
 
 @lru_cache(maxsize=16)
@@ -83,14 +80,15 @@ def _compile(xml: str) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(xml)
 
 
-def dm_body_positions(physics: list[Any]) -> np.ndarray:
-    """World positions of every body, (N, nbody, 3), of dm_control ``Physics`` instances
-    from their current ``qpos`` (after a step dm_control's ``xpos`` still holds the step's
-    start): what a replay of ``qpos`` must reproduce."""
+def body_positions(instances: Sequence[tuple[Any, Any]]) -> np.ndarray:
+    """World positions of every body, (N, nbody, 3), of (``MjModel``, ``MjData``) pairs from
+    their current ``qpos`` (after a step ``xpos`` still holds the step's start): what a
+    replay of ``qpos`` must reproduce. dm_control's ``Physics`` passes
+    ``(physics.model.ptr, physics.data.ptr)``."""
     out = []
-    for p in physics:
-        mujoco.mj_kinematics(p.model.ptr, p.data.ptr)
-        out.append(p.data.xpos.copy())
+    for m, d in instances:
+        mujoco.mj_kinematics(m, d)
+        out.append(np.array(d.xpos))
     return np.stack(out)
 
 
