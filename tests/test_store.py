@@ -356,6 +356,59 @@ def test_a_version_1_database_is_migrated_and_keeps_its_runs(tmp_path):
         assert [r.id for r in store.list_runs(study="fig7-x")] == [tagged.id]
 
 
+def test_a_version_2_database_is_rebuilt_for_imported_runs_and_loses_nothing(tmp_path):
+    """v3 rebuilds the runs table (SQLite cannot alter its CHECK) to take status
+    'imported'. Foreign keys cascade on delete, so a careless rebuild (DROP TABLE runs with
+    them on) would delete every metric, event and checkpoint row: all are still there."""
+    from flexrl_core.store.schema import MIGRATIONS
+
+    conn = sqlite3.connect(tmp_path / DB_NAME)
+    conn.execute("PRAGMA foreign_keys = ON")
+    for migration in MIGRATIONS[:2]:
+        for statement in migration.split(";"):
+            if statement.strip():
+                conn.execute(statement)
+    conn.execute(
+        "INSERT INTO runs (id, name, config, task, experiments, episodes, status,"
+        " created_at, updated_at, study) VALUES ('abcd0002', 'old', ?, 'pendulum', 1, 4,"
+        " 'finished', 1.0, 2.0, 'fig7-x')",
+        (tiny_config().model_dump_json(),),
+    )
+    with pytest.raises(sqlite3.IntegrityError):  # v2's CHECK refuses the new status
+        conn.execute("UPDATE runs SET status = 'imported' WHERE id = 'abcd0002'")
+    conn.execute(
+        "INSERT INTO metrics VALUES ('abcd0002', 'eval', 1, 0, 0, 7.0, 1.0, '[7.0]', NULL)"
+    )
+    conn.execute("INSERT INTO events VALUES ('abcd0002', 1, 'started', '{}', 1.0)")
+    conn.execute(
+        "INSERT INTO checkpoints VALUES ('abcd0002', 'latest', 3, 0, 'x.pt', 1, 'ab', 1.0)"
+    )
+    conn.execute("PRAGMA user_version = 2")
+    conn.commit()
+    conn.close()
+
+    with RunStore(tmp_path) as store:
+        assert store.schema_version() == SCHEMA_VERSION == 3
+        run = store.get_run("abcd0002")
+        assert (run.name, run.status, run.study) == ("old", "finished", "fig7-x")
+        assert store.evaluations(run.id)[0].returns == (7.0,)
+        db = sqlite3.connect(store.db_path)
+        counts = [
+            db.execute(f"SELECT count(*) FROM {t} WHERE run_id = 'abcd0002'").fetchone()[0]
+            for t in ("metrics", "events", "checkpoints")
+        ]
+        assert counts == [1, 1, 1]
+        assert db.execute("PRAGMA foreign_key_check").fetchall() == []
+        db.close()
+        store.set_status(run.id, "imported")
+        assert store.get_run(run.id).status == "imported"
+        store.delete_run(run.id)  # the cascade still works on the rebuilt table
+        db = sqlite3.connect(store.db_path)
+        db.execute("PRAGMA foreign_keys = ON")
+        assert db.execute("SELECT count(*) FROM metrics").fetchone()[0] == 0
+        db.close()
+
+
 def test_study_runs_are_tagged_and_listed_by_study(tmp_path):
     a = train(tiny_config(episodes=1), data_dir=tmp_path, study="s1", name="a")
     b = train(tiny_config(episodes=1), data_dir=tmp_path, name="b")

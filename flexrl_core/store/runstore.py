@@ -48,6 +48,7 @@ from flexrl_core.store.schema import (
     STARTABLE,
     TABLES,
     RunStatus,
+    rebuilds,
     statements,
 )
 
@@ -190,12 +191,22 @@ class RunStore(CheckpointsMixin):
         # WAL: readers (the web API) never block the writer (a training thread).
         self.journal_mode = self._wal(conn)
         if version < SCHEMA_VERSION:
-            with self._write() as w:
-                # re-read inside the write lock: another process may have migrated it
-                current = w.execute("PRAGMA user_version").fetchone()[0]
-                for statement in statements(current):
-                    w.execute(statement)
-                w.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            rebuild = bool(tables) and rebuilds(version)
+            if rebuild:  # a no-op inside a transaction: set before it
+                conn.execute("PRAGMA foreign_keys = OFF")
+            try:
+                with self._write() as w:
+                    # re-read inside the write lock: another process may have migrated it
+                    current = w.execute("PRAGMA user_version").fetchone()[0]
+                    for statement in statements(current):
+                        w.execute(statement)
+                    broken = w.execute("PRAGMA foreign_key_check").fetchall()
+                    if broken:  # rolled back by _write: the file stays as it was
+                        raise StoreError(f"{where}: migration broke foreign keys: {broken[:3]}")
+                    w.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            finally:
+                if rebuild:
+                    conn.execute("PRAGMA foreign_keys = ON")
 
     @staticmethod
     def _wal(conn: sqlite3.Connection) -> str:

@@ -10,21 +10,22 @@ from __future__ import annotations
 from typing import Literal
 
 RunStatus = Literal[
-    "queued", "running", "finished", "cancelled", "failed", "diverged", "interrupted"
+    "queued", "running", "finished", "cancelled", "failed", "diverged", "interrupted", "imported"
 ]
+"""``imported``: a policy trained elsewhere (``flexrl import``), one checkpoint, never trained."""
 RUN_STATUSES: tuple[str, ...] = RunStatus.__args__  # type: ignore[attr-defined]
+_V1_STATUSES = RUN_STATUSES[:7]  # the statuses version 1's CHECK knew (v3 adds imported)
 STARTABLE: tuple[str, ...] = ("queued", "interrupted", "cancelled")
 """Statuses from which :func:`flexrl_core.train` may (re)start a run."""
 
-_V1 = f"""
-CREATE TABLE IF NOT EXISTS runs (
+_RUN_COLUMNS = """
     id            TEXT PRIMARY KEY,
     name          TEXT NOT NULL,
     config        TEXT NOT NULL,   -- ExperimentConfig as JSON
     task          TEXT NOT NULL,
     experiments   INTEGER NOT NULL,
     episodes      INTEGER NOT NULL,
-    status        TEXT NOT NULL CHECK (status IN ({", ".join(f"'{s}'" for s in RUN_STATUSES)})),
+    status        TEXT NOT NULL CHECK (status IN (STATUSES)),
     episodes_done INTEGER NOT NULL DEFAULT 0,
     created_at    REAL NOT NULL,   -- unix seconds
     started_at    REAL,
@@ -34,7 +35,15 @@ CREATE TABLE IF NOT EXISTS runs (
     pid           INTEGER,         -- the training process, to tell a dead run from a live one
     host          TEXT,
     boot_id       TEXT,
-    proc_start    TEXT             -- start time of pid, against pid reuse
+    proc_start    TEXT             -- start time of pid, against pid reuse"""
+
+
+def _statuses(statuses: tuple[str, ...]) -> str:
+    return ", ".join(f"'{s}'" for s in statuses)
+
+
+_V1 = f"""
+CREATE TABLE IF NOT EXISTS runs ({_RUN_COLUMNS.replace("STATUSES", _statuses(_V1_STATUSES))}
 );
 CREATE TABLE IF NOT EXISTS metrics (
     run_id      TEXT NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
@@ -76,12 +85,38 @@ ALTER TABLE runs ADD COLUMN study TEXT;
 CREATE INDEX IF NOT EXISTS runs_by_study ON runs(study);
 """
 
-MIGRATIONS: tuple[str, ...] = (_V1, _V2)
+# v3: status 'imported' (issue 38 §3). SQLite cannot alter a CHECK, so the runs table is
+# rebuilt (sqlite.org/lang_altertable.html, "making other kinds of table schema changes"),
+# with foreign keys off so that dropping the old table deletes no metrics, events or
+# checkpoints (RunStore._open_schema turns them off for a rebuild, and checks them after).
+_V3 = f"""
+CREATE TABLE runs_v3 ({_RUN_COLUMNS.replace("STATUSES", _statuses(RUN_STATUSES))}
+    ,study        TEXT
+);
+INSERT INTO runs_v3 SELECT id, name, config, task, experiments, episodes, status,
+    episodes_done, created_at, started_at, updated_at, ended_at, error, pid, host, boot_id,
+    proc_start, study FROM runs;
+DROP TABLE runs;
+ALTER TABLE runs_v3 RENAME TO runs;
+CREATE INDEX IF NOT EXISTS runs_by_status ON runs(status);
+CREATE INDEX IF NOT EXISTS runs_by_study ON runs(study)
+"""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3)
 """``MIGRATIONS[k]`` takes a database from version k to k + 1 (statements split on ";",
 so no ";" inside the SQL comments)."""
 SCHEMA_VERSION = len(MIGRATIONS)
 """Kept in ``PRAGMA user_version``; add a migration to change the schema."""
 TABLES = frozenset({"runs", "metrics", "events", "checkpoints"})
+
+
+REBUILDS = frozenset({2})
+"""Migrations (by index) that rebuild a table: run with foreign keys off."""
+
+
+def rebuilds(version: int) -> bool:
+    """Whether bringing a database of ``version`` up to date rebuilds a table."""
+    return any(k >= version for k in REBUILDS)
 
 
 def statements(version: int) -> list[str]:
