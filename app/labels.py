@@ -30,6 +30,8 @@ def checkpoint_label(tag: str, stage: int, episode: int) -> str:
         return f"evaluation at episode {n} (stage {stage})"
     if tag == "latest":
         return f"latest (episode {n}, stage {stage})"
+    if tag == "imported":  # flexrl import: a policy trained elsewhere, no episodes here
+        return "imported policy"
     return f"{tag} (episode {n})"
 
 

@@ -214,6 +214,11 @@ class RunOut(RunRecordOut):  # type: ignore[valid-type, misc]
         "a study's or a search's (resumed through its study)"
     )
     latest_evaluation: EvaluationOut | None
+    source: dict[str, Any] | None = Field(
+        None,
+        description="an imported run's source: its file, format, SHA-256, library and "
+        "networks (the PolicyImported event)",
+    )
 
 
 class JobAction(BaseModel):

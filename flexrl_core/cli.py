@@ -48,6 +48,7 @@ from flexrl_core.config import (
     validation_problems,
 )
 from flexrl_core.export import add_export
+from flexrl_core.policies import add_policy_commands
 from flexrl_core.presets import preset, presets
 from flexrl_core.progress import ProgressView
 from flexrl_core.resources import PrecisionError, TooLargeError, check_fits, check_precision
@@ -485,6 +486,7 @@ def _positive_int(text: str) -> int:
 
 COMMANDS: list[Callable[[Any], None]] = [
     *(add_tasks, _add_presets, _add_train, _add_runs, _add_show, _add_resume, add_export),
+    add_policy_commands,  # flexrl_core/policies.py: import, export-policy
     *(add_studies, add_study, add_report),  # flexrl_core/studies/commands.py
     *(add_search, add_searches),  # flexrl_core/search/commands.py
 ]

@@ -22,7 +22,15 @@ from flexrl_core.tasks.base import TaskSpec
 from flexrl_core.tasks.teachers import teacher_names
 
 Algorithm = Literal[
-    "ddpg", "decentralized", "monte_carlo", "sarsa", "sarsa_lambda", "q_learning", "dqn", "mlac"
+    "ddpg",
+    "decentralized",
+    "monte_carlo",
+    "sarsa",
+    "sarsa_lambda",
+    "q_learning",
+    "dqn",
+    "mlac",
+    "imported",
 ]
 TABULAR: tuple[str, ...] = ("monte_carlo", "sarsa", "sarsa_lambda", "q_learning")
 """The tabular learners of thesis §2-4-1; they need a discrete task."""
@@ -103,7 +111,8 @@ class ExperimentConfig(BaseModel):
     ``monte_carlo`` (Alg. 6), ``sarsa`` (eq. 2-22), ``sarsa_lambda`` (Alg. 3) and
     ``q_learning`` (Alg. 4); on a continuous one ``dqn`` (Alg. 7) and ``mlac`` (Alg. 8,
     the (θ, θ̇) pendulum only). MLAC reads ``actor_lr``, ``critic_lr``, ``model_lr``
-    as its step sizes α and ``ou_sigma`` as its Gaussian exploration's initial σ."""
+    as its step sizes α and ``ou_sigma`` as its Gaussian exploration's initial σ.
+    ``imported``: a policy trained elsewhere (``flexrl import``), inspected, never trained."""
     curriculum: list[StageConfig] | None = Field(None, min_length=1)
     """Stages; ``None`` is normal DDPG (one stage, everything observed and controlled)."""
     critic: Literal["single", "multi_column", "progressive"] = "single"
@@ -265,7 +274,12 @@ class ExperimentConfig(BaseModel):
                 f"curriculum stage {curriculum.num_stages - 1} starts at episode {last} but "
                 f"the run has only {self.episodes} episodes"
             )
-        if (self.algorithm in TABULAR) != spec.discrete:
+        if self.algorithm == "imported":
+            if spec.discrete:
+                raise ValueError(f"an imported policy needs a continuous task, not {self.task!r}")
+            if self.curriculum is not None:
+                raise ValueError("an imported policy has no curriculum (one stage: everything)")
+        elif (self.algorithm in TABULAR) != spec.discrete:
             kind = "a discrete" if spec.discrete else "a continuous"
             raise ValueError(
                 f"algorithm {self.algorithm!r} does not learn {kind} task such as "

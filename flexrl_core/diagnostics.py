@@ -50,6 +50,7 @@ import torch
 from torch import Tensor
 
 from flexrl_core.agents.ddpg import DDPGAgent
+from flexrl_core.agents.imported import ImportedAgent
 from flexrl_core.evaluation import EvalVisits
 from flexrl_core.inspection import Views, _check_experiment, experiment_view
 from flexrl_core.tasks import make_task
@@ -126,7 +127,21 @@ def visit(
     )
 
 
-def require_actor_critic(agent: object) -> DDPGAgent:
+def require_actor_critic(agent: object, critic: Literal["", "value", "q"] = "") -> DDPGAgent:
+    """``agent`` as an actor and critic: DDPG's, or an imported policy's (issue 38 §3),
+    which has an actor always and a critic where its file held one: ``critic="value"``
+    needs Q(s, a) or V(s) (calibration), ``"q"`` needs Q(s, a) (the critic's coupling)."""
+    if isinstance(agent, ImportedAgent):
+        kind = agent.learners.critic_kind
+        source = f"the imported {agent.meta['algorithm']} policy ({agent.meta['source']})"
+        if critic and kind == "none":
+            raise NoActorCriticError(f"{source} has no critic: no critic calibration or coupling")
+        if critic == "q" and kind == "v":
+            raise NoActorCriticError(
+                f"{source} has a state-value network V(s), which does not read the action: "
+                "no critic coupling (its calibration compares V(s) with the return)"
+            )
+        return agent  # type: ignore[return-value]  # DDPGAgent's interface, duck-typed
     if not isinstance(agent, DDPGAgent):
         algorithm = getattr(getattr(agent, "config", None), "algorithm", type(agent).__name__)
         raise NoActorCriticError(
@@ -200,7 +215,7 @@ def coupling_index(
     unmasked observations (a checkpoint's visits), at the agent's stage; at most
     ``max_states`` of them, drawn with ``seed``. See the module docstring for the
     derivatives."""
-    require_actor_critic(agent)
+    require_actor_critic(agent, "q" if network == "critic" else "")
     _check_experiment(agent, experiment)
     if network not in ("actor", "critic"):
         raise ValueError(f"network must be actor or critic, got {network!r}")
@@ -364,7 +379,7 @@ def critic_calibration(
 ) -> Calibration:
     """Q(s_t, π(s_t)) against G_t over ``visits`` (of the agent at its stage); ``tail``:
     see the module docstring."""
-    require_actor_critic(agent)
+    require_actor_critic(agent, "value")
     if tail not in ("drop", "bootstrap"):
         raise ValueError(f"tail must be drop or bootstrap, got {tail!r}")
     if visits.stage != agent.stage:

@@ -123,6 +123,20 @@ class RunResumed(Event):
     exact: bool = True  # False: from a checkpoint without the replay memory (warm-up again)
 
 
+@dataclass(frozen=True)
+class PolicyImported(Event):
+    """A policy trained elsewhere became this run (``flexrl import``, issue 38 §3)."""
+
+    kind: ClassVar[str] = "imported"
+    format: str  # sb3-td3, sb3-sac, sb3-ppo, ..., torch-manifest
+    source: str  # the file's name as it was handed in
+    sha256: str  # of the file's bytes
+    algorithm: str  # as the file names it (TD3, SAC, PPO, ...)
+    library: str  # what wrote it (stable-baselines3 2.x, a PyTorch state dict)
+    critic: str  # q (Q-networks), v (a value network) or none
+    networks: dict[str, list[list[int]]] = field(default_factory=dict)  # (out, in) per layer
+
+
 EVENT_TYPES: tuple[type[Event], ...] = (
     RunStarted,
     StageSwitch,
@@ -132,6 +146,7 @@ EVENT_TYPES: tuple[type[Event], ...] = (
     RunEnded,
     StatusChanged,
     RunResumed,
+    PolicyImported,
 )
 """Every kind of event a run's log holds; the ``kind`` strings are declared only on these
 classes (the API serves them to the page at ``/api/events/kinds``)."""

@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Self
 
 import torch
@@ -172,6 +173,22 @@ class ColumnMLP(nn.Module):
         return h
 
 
+_portable = False  # set by portable(): the operators every exporter knows
+
+
+@contextmanager
+def portable() -> Iterator[None]:
+    """Networks built only of operators that ONNX has (no ``linalg.vecdot``), for an
+    export; a plain module flag, read once per layer (``torch.onnx.is_in_onnx_export``
+    costs 1.6 µs a call)."""
+    global _portable
+    before, _portable = _portable, True
+    try:
+        yield
+    finally:
+        _portable = before
+
+
 def _affine(h: Tensor, w: Tensor, b: Tensor, slope: float | None = None) -> Tensor:
     """(P, C, B, in) @ (P, C, in, out) + (P, C, 1, out), then leaky ReLU unless ``slope``
     is None (thesis eq. 8-6 with a column axis).
@@ -184,10 +201,11 @@ def _affine(h: Tensor, w: Tensor, b: Tensor, slope: float | None = None) -> Tens
     A layer with one output (every critic's last layer, and the actor's when each column
     drives one action) is a batched dot product instead, in float32 even under bf16
     autocast: BLAS's batched GEMM with N = 1 runs at ~2 GFLOP/s here, a ~200 µs call for
-    0.4 MFLOP, in the forward and twice more in the backward."""
+    0.4 MFLOP, in the forward and twice more in the backward. (ONNX has no vecdot: inside
+    :func:`portable`, as ``flexrl export-policy`` exports, the matmul is taken.)"""
     P, C, B, n_in = h.shape
     out: Tensor
-    if w.shape[-1] == 1:
+    if w.shape[-1] == 1 and not _portable:
         with torch.autocast(h.device.type, enabled=False):
             out = torch.linalg.vecdot(h.float(), w.transpose(-1, -2)).unsqueeze(-1) + b
     else:

@@ -23,7 +23,8 @@ from flexrl_core.events import CheckpointSaved, Evaluation, Event, RunEnded, Run
 from flexrl_core.faults import EnvironmentFaultError
 from flexrl_core.resources import check_fits, check_precision
 from flexrl_core.store import CheckpointError, CheckpointRecord, RunRecord, RunStore
-from flexrl_core.trainers import RunnableTrainer, make_agent, make_trainer
+from flexrl_core.trainers import RunnableTrainer, algorithm, make_agent, make_trainer
+from flexrl_core.trainers.imported import NOT_TRAINABLE
 from flexrl_core.training import StopSignal, TrainResult
 
 log = logging.getLogger("flexrl")
@@ -103,6 +104,8 @@ def train_with(
     """:func:`train` with the trainer made by ``build`` from the run's config (the
     runs of :mod:`flexrl_core.together` get trainers that share one learner set)."""
     if config is not None:
+        if config.algorithm == "imported":
+            raise ValueError(NOT_TRAINABLE)
         check_precision(config)
         check_fits(config, memory_budget)
     if data_dir is None:
@@ -298,10 +301,14 @@ def load_agent(
         config = run.experiment_config()
         dev = torch.device(device) if device is not None else resolve_device(config.device)
         state = store.load_checkpoint(record, map_location=dev)
-    agent: DDPGAgent = make_agent(config, dev)  # or a chapter-2 agent, with the same interface
+    load = algorithm(config.algorithm).load
     try:
-        agent.learners.load_state_dict(state["learners"])
-    except (KeyError, RuntimeError) as exc:
+        if load is not None:  # an imported policy: its shapes are in the state
+            agent: DDPGAgent = load(config, state, dev)
+        else:
+            agent = make_agent(config, dev)  # or a chapter-2 agent, with the same interface
+            agent.learners.load_state_dict(state["learners"])
+    except (KeyError, RuntimeError, ValueError) as exc:
         raise CheckpointError(
             f"checkpoint {record.tag} of run {run.id} does not fit its config: {exc}"
         ) from None

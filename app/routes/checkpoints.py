@@ -14,7 +14,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Mapping
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Query
@@ -312,10 +312,11 @@ WeightingQuery = Annotated[
 ]
 
 
-def _ddpg(loaded: LoadedAgent) -> None:
-    """409 for an agent without DDPG's actor and critic, naming its algorithm."""
+def _ddpg(loaded: LoadedAgent, critic: Literal["", "value", "q"] = "") -> None:
+    """409 for an agent without DDPG's actor and critic, naming its algorithm, or (an
+    imported policy) without the critic that ``critic`` asks for."""
     try:
-        require_actor_critic(loaded.agent)
+        require_actor_critic(loaded.agent, critic)
     except NoActorCriticError as exc:
         raise HTTPException(status_code=409, detail=str(exc)) from None
 
@@ -354,7 +355,7 @@ def coupling(
     see ``flexrl_core.diagnostics`` for the derivatives and the masks."""
     _check_experiment(run, experiment, ["query", "experiment"])
     loaded = loaded_agent(agents, run, tag)
-    _ddpg(loaded)
+    _ddpg(loaded, "q" if network == "critic" else "")
     with loaded.lock:  # ms: this request's own computing, not its wait for the lock
         t0 = time.perf_counter()
         v = _visits(run, loaded, experiment, starts)
@@ -406,7 +407,7 @@ def calibration(
     deterministic policy from the same states, over the checkpoint's own rollouts."""
     _check_experiment(run, experiment, ["query", "experiment"])
     loaded = loaded_agent(agents, run, tag)
-    _ddpg(loaded)
+    _ddpg(loaded, "value")
     with loaded.lock:  # ms: this request's own computing, not its wait for the lock
         t0 = time.perf_counter()
         v = _visits(run, loaded, experiment, starts)

@@ -9,7 +9,8 @@ import dataclasses
 import math
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Query, Response
+from fastapi import APIRouter, HTTPException, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
 from flexrl_app.deps import (
@@ -27,12 +28,17 @@ from flexrl_app.jobs import JobConflictError, JobManager
 from flexrl_app.routes.presets import stage_rows
 from flexrl_app.schemas import EvaluationOut, JobAction, Progress, RunCreate, RunOut
 from flexrl_core.agents.base import resolve_device
+from flexrl_core.agents.formats import MAX_FILE_BYTES, PolicyFormatError
 from flexrl_core.config import ExperimentConfig
+from flexrl_core.policies import import_policy, imported_source
 from flexrl_core.presets import preset
 from flexrl_core.resources import PrecisionError, TooLargeError, check_precision
 from flexrl_core.store import STARTABLE, RunRecord, RunStatus, RunStore, StoreError
+from flexrl_core.trainers.imported import NOT_TRAINABLE
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
+# a path of its own: under /api/runs, "import" would read as a run id to GET and DELETE
+imports_router = APIRouter(prefix="/api/imports", tags=["runs"])
 
 NOT_FOUND = {404: {"description": "no such run"}}
 WHOLE_ID = {400: {"description": "a prefix where the run's whole id is needed"}}
@@ -61,6 +67,7 @@ def run_out(run: RunRecord, store: RunStore, jobs: JobManager) -> RunOut:
             eta_s=jobs.progress.eta_s(run),
         ),
         job=job,
+        source=imported_source(store, run.id) if run.status == "imported" else None,
         # a study's or search's run is resumed through it (JobManager.resume)
         resumable=job is None and run.status in STARTABLE and run.study is None,
         latest_evaluation=(
@@ -85,6 +92,8 @@ def check_runnable(config: ExperimentConfig, loc: list[str | int], jobs: JobMana
     """422 for a run this server cannot train: CUDA asked for and absent, bf16 where the
     hardware only emulates it, or more memory than the server's budget (naming the fields
     that make it large)."""
+    if config.algorithm == "imported":
+        raise field_error([*loc, "algorithm"], NOT_TRAINABLE)
     if config.device == "cuda":
         try:
             resolve_device("cuda")
@@ -127,6 +136,53 @@ def create_run(body: RunCreate, response: Response, store: StoreDep, jobs: JobsD
     except JobConflictError as exc:  # shutting down: the run stays queued, resumable later
         raise conflict(exc) from None
     response.headers["Location"] = f"/api/runs/{run.id}"
+    return run_out(store.get_run(run.id), store, jobs)
+
+
+@imports_router.post(
+    "",
+    status_code=201,
+    response_model=RunOut,
+    responses={413: {"description": "over the size limit"}, 422: {"description": "refused"}},
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+            },
+        }
+    },
+)
+async def import_run(
+    request: Request,
+    store: StoreDep,
+    jobs: JobsDep,
+    task: Annotated[str, Query(description="the task the policy acts in")],
+    filename: Annotated[
+        str, Query(min_length=1, max_length=200, description="the file's name (its format)")
+    ],
+    name: Annotated[str | None, Query(max_length=200)] = None,
+) -> RunOut:
+    """Import a policy trained elsewhere (issue 38 §3): the request's body is the file's
+    bytes, a Stable-Baselines3 ``.zip`` or a zip of ``flexrl-policy.toml`` and its state
+    dict; at most 64 MiB. Nothing in it is unpickled. The new run has status
+    ``imported`` and one checkpoint, and is inspected like any run."""
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > MAX_FILE_BYTES:
+            raise HTTPException(
+                413, f"{filename}: over {MAX_FILE_BYTES // 2**20} MiB; policy files up to that"
+            )
+        chunks.append(chunk)
+    if not size:
+        raise field_error(["body"], "empty body: send the policy file's bytes")
+    try:
+        run = await run_in_threadpool(
+            import_policy, store.data_dir, task, data=b"".join(chunks), filename=filename, name=name
+        )
+    except PolicyFormatError as exc:
+        raise field_error(["body"], str(exc)) from None
     return run_out(store.get_run(run.id), store, jobs)
 
 

@@ -59,7 +59,7 @@ def make_agent(config: ExperimentConfig, device: torch.device) -> Any:
 
 # Each learner's module registers itself when imported (``registry.register_algorithm``).
 from flexrl_core.trainers import ddpg as ddpg  # noqa: E402
-from flexrl_core.trainers import dqn, mlac, tabular  # noqa: E402, F401
+from flexrl_core.trainers import dqn, imported, mlac, tabular  # noqa: E402, F401
 
 __all__ = [
     "RunnableTrainer",

@@ -19,6 +19,9 @@ class Algorithm:
     name: str
     trainer: Callable[[ExperimentConfig], Any]  # config -> a RunnableTrainer
     agent: Callable[[ExperimentConfig, torch.device], Any]  # what a checkpoint loads into
+    # an agent built from a checkpoint's whole state, where its shapes live there and not
+    # in the config (an imported policy); None: ``agent`` then ``learners.load_state_dict``
+    load: Callable[[ExperimentConfig, dict[str, Any], torch.device], Any] | None = None
 
 
 _ALGORITHMS: dict[str, Algorithm] = {}
@@ -28,12 +31,13 @@ def register_algorithm(
     *names: str,
     trainer: Callable[[ExperimentConfig], Any],
     agent: Callable[[ExperimentConfig, torch.device], Any],
+    load: Callable[[ExperimentConfig, dict[str, Any], torch.device], Any] | None = None,
 ) -> None:
     """Register ``trainer`` and ``agent`` factories for each of ``names``."""
     for name in names:
         if name in _ALGORITHMS:
             raise ValueError(f"algorithm {name!r} is registered twice")
-        _ALGORITHMS[name] = Algorithm(name, trainer, agent)
+        _ALGORITHMS[name] = Algorithm(name, trainer, agent, load)
 
 
 def algorithm(name: str) -> Algorithm:

@@ -71,6 +71,18 @@ export function saveBlob(blob, filename) {
   setTimeout(() => URL.revokeObjectURL(url), 1000);
 }
 
+// A file's bytes as the request body (an upload: POST /api/imports), with the token.
+export async function apiUpload(path, file) {
+  const headers = { "Content-Type": "application/octet-stream" };
+  if (session.token) headers.Authorization = `Bearer ${session.token}`;
+  const res = await fetch(path, { method: "POST", headers, body: file });
+  checkAuth(res);
+  let data = null;
+  try { data = await res.json(); } catch { data = null; }
+  if (!res.ok) throw new ApiError(res.status, (data && data.detail) || res.statusText);
+  return data;
+}
+
 export async function api(path, { method = "GET", body, signal } = {}) {
   const headers = {};
   if (body !== undefined) headers["Content-Type"] = "application/json";

@@ -47,7 +47,10 @@ function buildField(name, prop) {
   let input;
   if (kind.type === "enum") {
     input = el("select", { "data-field": name });
-    for (const o of kind.options) input.append(el("option", { value: o, text: o }));
+    for (const o of kind.options) {
+      if (name === "algorithm" && o === "imported") continue; // `flexrl import`'s: never trained
+      input.append(el("option", { value: o, text: o }));
+    }
   } else if (kind.type === "boolean") {
     input = el("input", { type: "checkbox", "data-field": name });
   } else if (kind.type === "integer" || kind.type === "number") {

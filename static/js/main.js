@@ -13,7 +13,7 @@ import { buildForm } from "./launch.js";
 import "./maze.js"; // draws when its tab is shown ("tab-shown" on bus.js)
 import "./search.js"; // curriculum searches: studies.js wires them into the Studies tab
 import { wireRollout } from "./rollouts.js";
-import { pollRuns } from "./runs.js";
+import { pollRuns, wireImport } from "./runs.js";
 import { catalog, dash, session } from "./state.js";
 import { wireSurfaces } from "./surfaces.js";
 import { showTab, wireTabs } from "./tabs.js";
@@ -36,6 +36,7 @@ async function init() {
   });
   wireTabs(); // clicks, arrow keys, aria-controls
   $("#new-run").addEventListener("click", () => showTab("launch"));
+  wireImport(); // the Runs panel's policy upload (issue 38 §3)
   wireCurves();
   wireRollout();
   wireSurfaces();

@@ -1,12 +1,12 @@
 // The runs list: cards updated in place, polling, cancel, resume, delete, selection.
 
-import { api, failureText } from "./api.js";
+import { api, apiUpload, failureText } from "./api.js";
 import { on } from "./bus.js";
 import { checkpoints, refreshCheckpoints } from "./checkpoints.js";
 import { closeStream, drawCurves, forgetCurves, syncStreams } from "./curves.js";
 import { $, el } from "./dom.js";
 import { colorOf, episodeNumber, fmt, fmtDuration, runById, runLabel } from "./format.js";
-import { dash } from "./state.js";
+import { catalog, dash } from "./state.js";
 import { showTab } from "./tabs.js";
 import { fromUrl, writeUrlState } from "./url.js";
 
@@ -80,15 +80,24 @@ export function renderRuns() {
     parts.status.className = `status ${run.status}`;
     const cfg = run.config;
     const algo = CHAPTER_2[cfg.algorithm] || (cfg.algorithm === "decentralized" ? "decentralized DDPG" : run.stages.length > 1 ? "flexible DDPG" : "DDPG");
-    parts.meta.textContent = `${run.id} · ${run.task} · ${algo}${cfg.critic !== "single" ? ` (${cfg.critic} critic)` : ""} · ${run.experiments} exp.`;
     const p = run.progress;
+    const src = run.source; // an imported policy: its file and format, no training
+    parts.fill.parentElement.hidden = Boolean(src);
+    if (src) {
+      const critic = { q: "Q-networks", v: "V(s)", none: "no critic" }[src.critic] || src.critic;
+      parts.meta.textContent = `${run.id} · ${run.task} · ${src.algorithm} from ${src.library}`;
+      parts.progress.textContent = `imported from ${src.source} (${src.format}, ${critic})`;
+      parts.progress.title = `SHA-256 ${src.sha256}`;
+    } else {
+      parts.meta.textContent = `${run.id} · ${run.task} · ${algo}${cfg.critic !== "single" ? ` (${cfg.critic} critic)` : ""} · ${run.experiments} exp.`;
+    }
     parts.fill.style.width = `${Math.round(100 * p.fraction)}%`;
     let line = `episode ${p.episodes_done} / ${p.episodes}`;
     if (p.stages > 1) line += ` · stage ${p.stage} (stages 0–${p.stages - 1})`;
     if (p.eta_s !== null && run.status === "running") line += ` · ETA ${fmtDuration(p.eta_s)}`;
     const ev = run.latest_evaluation;
     if (ev) line += ` · last eval ${fmt(ev.mean)} (episode ${episodeNumber(ev.episode)})`;
-    parts.progress.textContent = line;
+    if (!src) parts.progress.textContent = line;
     parts.error.textContent = run.error ? run.error.split("\n")[0] : "";
     parts.error.hidden = !run.error;
     const active = run.status === "running" || run.status === "queued";
@@ -201,6 +210,41 @@ function selectRun(id) {
   drawCurves();
   checkpoints.list = [];
   if (dash.tab === "rollout" || dash.tab === "surfaces") refreshCheckpoints();
+}
+
+// The Runs panel's import form (issue 38 §3): the file's bytes to POST /api/imports.
+export function wireImport() {
+  const form = $("#import-form");
+  const toggle = $("#import-toggle");
+  toggle.addEventListener("click", () => {
+    form.hidden = !form.hidden;
+    toggle.setAttribute("aria-expanded", String(!form.hidden));
+    if (form.hidden) return;
+    const select = $("#import-task");
+    if (!select.options.length) {
+      for (const [name, t] of Object.entries(catalog.tasks)) {
+        if (!t.spec.discrete) select.append(el("option", { value: name, text: name }));
+      }
+    }
+  });
+  form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const file = $("#import-file").files[0];
+    const status = $("#import-status");
+    if (!file) { status.textContent = "choose a policy file"; return; }
+    const q = new URLSearchParams({ task: $("#import-task").value, filename: file.name });
+    if ($("#import-name").value.trim()) q.set("name", $("#import-name").value.trim());
+    status.textContent = `importing ${file.name}…`;
+    try {
+      const run = await apiUpload(`/api/imports?${q}`, file);
+      status.textContent = `imported as run ${run.id}: inspect it in Rollout and Surfaces`;
+      dash.current = run.id;
+      await pollRuns();
+      selectRun(run.id);
+    } catch (err) {
+      status.textContent = `refused: ${err.message}`;
+    }
+  });
 }
 
 on("runs-stale", () => pollRuns());
