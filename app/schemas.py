@@ -475,6 +475,11 @@ class CalibrationOut(BaseModel):
     rmse: float | None
     seeds: list[int] = Field(description="start seeds of the rollouts")
     steps: int = Field(description="steps per rollout (the time limit T)")
+    value: str = Field(
+        "Q",
+        description="what Q is: Q, min(Q1, Q2) for TD3's and SAC's twin critics, V for an "
+        "imported state-value network",
+    )
     points: list[Annotated[list[float], Field(min_length=4, max_length=4)]] = Field(
         description="a fixed sample of [start index, t, Q, G] for a scatter plot"
     )

@@ -41,6 +41,7 @@ from flexrl_core.commands import (
     print_table,
 )
 from flexrl_core.config import (
+    LEARNER_SECTIONS,
     ExperimentConfig,
     config_to_toml,
     parse_config,
@@ -94,6 +95,10 @@ def parse_assignments(items: list[str]) -> dict[str, Any]:
         key = key.strip().replace("-", "_")
         if not sep or not key:
             raise UsageError(f"--set {item!r}: write key=value, e.g. --set critic_lr=1e-3")
+        section, dot, sub = key.partition(".")
+        if dot and section in LEARNER_SECTIONS:  # --set td3.policy_delay=3
+            out.setdefault(section, {})[sub] = parse_literal(raw.strip())
+            continue
         if key not in fields:
             close = difflib.get_close_matches(key, fields, n=1)
             hint = f" (did you mean {close[0]}?)" if close else ""

@@ -15,6 +15,7 @@ from typing import Any, Literal, NamedTuple, Protocol, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
+from flexrl_core.config_learners import SACConfig, TD3Config
 from flexrl_core.config_sections import SECTION_OF, unread_fields
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.tasks import task_names, task_spec
@@ -31,7 +32,12 @@ Algorithm = Literal[
     "dqn",
     "mlac",
     "imported",
+    "td3",
+    "sac",
 ]
+LEARNER_SECTIONS: dict[str, type[BaseModel]] = {"td3": TD3Config, "sac": SACConfig}
+"""Each learner's own fields, a section named after it (``[td3]``, ``[sac]``)."""
+
 TABULAR: tuple[str, ...] = ("monte_carlo", "sarsa", "sarsa_lambda", "q_learning")
 """The tabular learners of thesis §2-4-1; they need a discrete task."""
 CHAPTER_2: tuple[str, ...] = (*TABULAR, "dqn", "mlac")
@@ -112,7 +118,11 @@ class ExperimentConfig(BaseModel):
     ``q_learning`` (Alg. 4); on a continuous one ``dqn`` (Alg. 7) and ``mlac`` (Alg. 8,
     the (θ, θ̇) pendulum only). MLAC reads ``actor_lr``, ``critic_lr``, ``model_lr``
     as its step sizes α and ``ou_sigma`` as its Gaussian exploration's initial σ.
-    ``imported``: a policy trained elsewhere (``flexrl import``), inspected, never trained."""
+    ``imported``: a policy trained elsewhere (``flexrl import``), inspected, never trained.
+    ``td3`` (Fujimoto et al. 2018) and ``sac`` (Haarnoja et al. 2018): today's learners
+    with the thesis's flexible machinery (masks, zero weights from closed entries, the
+    multi-column actor, twin critics in any critic form); normal without a curriculum,
+    flexible with one; their own fields in the ``td3`` and ``sac`` sections."""
     curriculum: list[StageConfig] | None = Field(None, min_length=1)
     """Stages; ``None`` is normal DDPG (one stage, everything observed and controlled)."""
     critic: Literal["single", "multi_column", "progressive"] = "single"
@@ -262,6 +272,12 @@ class ExperimentConfig(BaseModel):
     distill_decay_episodes: int = Field(20, ge=1, le=1_000_000)
     """Time constant (episodes after the switch) of the kickstarting weight's decay."""
 
+    td3: TD3Config | None = None
+    """TD3's own fields (``[td3]`` in TOML, ``--set td3.policy_delay=3``); ``None``: the
+    paper's defaults. Read by algorithm ``td3`` only."""
+    sac: SACConfig | None = None
+    """SAC's own fields (``[sac]``); ``None``: the paper's defaults. Read by ``sac`` only."""
+
     @model_validator(mode="after")
     def _check_against_task(self) -> ExperimentConfig:
         if self.task not in task_names():
@@ -327,6 +343,12 @@ class ExperimentConfig(BaseModel):
             if getattr(self, f) != defaults[f].get_default(call_default_factory=True)
         }
         problems = unread_fields(self.algorithm, changed)
+        for section in LEARNER_SECTIONS:
+            if getattr(self, section) is not None and self.algorithm != section:
+                problems.append(
+                    f"{section}: a section of algorithm {section!r}; algorithm "
+                    f"{self.algorithm!r} does not read it"
+                )
         if problems:
             raise ValueError("; ".join(problems))
         return self
@@ -360,8 +382,9 @@ class ExperimentConfig(BaseModel):
         for name, used in staged.items():
             if not used:
                 continue
-            if self.algorithm != "ddpg":
-                raise ValueError(f"{name}: works with algorithm 'ddpg' only")
+            allowed = ("ddpg",) if name == "critic_freeze_earlier" else ("ddpg", "td3", "sac")
+            if self.algorithm not in allowed:
+                raise ValueError(f"{name}: works with algorithm {' or '.join(allowed)} only")
             if n < 2:
                 raise ValueError(f"{name}: needs a curriculum of at least two stages")
         if self.replay_old_fraction is not None and self.replay_at_switch != "mix":
@@ -419,8 +442,25 @@ class ExperimentConfig(BaseModel):
         return self.episode_steps or self.task_spec().episode_steps
 
     def with_overrides(self, **updates: Any) -> ExperimentConfig:
-        """A validated copy with some fields replaced."""
-        return ExperimentConfig.model_validate({**self.model_dump(), **updates})
+        """A validated copy with some fields replaced; a learner's section given as a
+        dict is merged into the one the config has (``td3={"policy_delay": 3}`` keeps the
+        section's other fields)."""
+        data = self.model_dump()
+        for name in LEARNER_SECTIONS:
+            given, own = updates.get(name), data.get(name)
+            if isinstance(given, dict) and isinstance(own, dict):
+                updates = {**updates, name: {**own, **given}}
+        return ExperimentConfig.model_validate({**data, **updates})
+
+
+def config_json(config: ExperimentConfig) -> dict[str, Any]:
+    """The config as JSON for an id: a learner section left at ``None`` is left out, so
+    every id hashed before the sections existed (issue 39) stays what it was."""
+    data = config.model_dump(mode="json")
+    for name in LEARNER_SECTIONS:
+        if data.get(name) is None:
+            data.pop(name, None)
+    return data
 
 
 def config_to_toml(config: ExperimentConfig) -> str:
@@ -440,7 +480,11 @@ def config_to_toml(config: ExperimentConfig) -> str:
 
     data = config.model_dump()
     stages = data.pop("curriculum")
+    sections = {k: data.pop(k) for k in LEARNER_SECTIONS}
     lines = [f"{k} = {literal(v)}" for k, v in data.items() if v is not None]
+    for name, section in sections.items():
+        if section is not None:
+            lines += ["", f"[{name}]"] + [f"{k} = {literal(v)}" for k, v in section.items()]
     for stage in stages or []:
         lines += ["", "[[curriculum]]"] + [f"{k} = {literal(v)}" for k, v in stage.items()]
     return "\n".join(lines) + "\n"

@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 DDPG = ("ddpg", "decentralized")
+MODERN = ("td3", "sac")  # issue 39: the thesis's machinery on today's learners
 TABULAR = ("monte_carlo", "sarsa", "sarsa_lambda", "q_learning")
 
 
@@ -30,11 +31,16 @@ class Section(NamedTuple):
 
 SECTIONS: tuple[Section, ...] = (
     Section(
+        "ou-noise",
+        (*DDPG, "td3"),
+        ("ou_mu", "ou_theta"),
+        "Ornstein-Uhlenbeck exploration (DDPG; TD3's Gaussian is OU with θ = 1); SAC "
+        "explores by its own stochastic policy",
+    ),
+    Section(
         "ddpg",
-        DDPG,
+        (*DDPG, *MODERN),
         (
-            "ou_mu",
-            "ou_theta",
             "warmup_episodes",
             "actor_hidden",
             "actor_layers",
@@ -43,27 +49,35 @@ SECTIONS: tuple[Section, ...] = (
             "precision",
             "action_columns",
         ),
-        "flexible, normal and decentralized DDPG (thesis Table 4)",
+        "flexible, normal and decentralized DDPG (thesis Table 4), TD3 and SAC",
     ),
     Section(
         "beyond",
-        ("ddpg",),
+        ("ddpg", *MODERN),
         (
-            "noise_sigmas",
-            "noise_schedule",
-            "noise_decay_episodes",
             "teacher",
             "replay_at_switch",
             "replay_old_fraction",
-            "critic_freeze_earlier",
             "distill_weight",
             "distill_decay_episodes",
         ),
-        "the thesis's recommendations for flexible DDPG (Part I §9, issue 15)",
+        "the thesis's recommendations for flexible learners (Part I §9, issue 15)",
+    ),
+    Section(
+        "beyond-noise",
+        ("ddpg", "td3"),
+        ("noise_sigmas", "noise_schedule", "noise_decay_episodes"),
+        "σ per stage and action group, for learners with OU noise (issue 15)",
+    ),
+    Section(
+        "beyond-critic",
+        ("ddpg",),
+        ("critic_freeze_earlier",),
+        "earlier critic columns frozen (issue 15; one critic, not TD3's or SAC's twins)",
     ),
     Section(
         "replay",
-        (*DDPG, "dqn"),
+        (*DDPG, *MODERN, "dqn"),
         (
             "batch_size",
             "buffer_size",
@@ -74,7 +88,7 @@ SECTIONS: tuple[Section, ...] = (
             "leaky_slope",
             "target_update_steps",
         ),
-        "learners with a replay memory and a critic network (DDPG, DQN)",
+        "learners with a replay memory and a critic network (DDPG, TD3, SAC, DQN)",
     ),
     Section("epsilon-greedy", (*TABULAR, "dqn"), ("epsilon",), "ε-greedy exploration"),
     # Monte Carlo control averages its returns (1/N, thesis Alg. 6): no step size

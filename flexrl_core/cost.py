@@ -133,14 +133,14 @@ def calibrate(config: ExperimentConfig, steps: int = 40) -> Calibration:
     """Time ``steps`` steps of training, warm-up and evaluation of ``config``'s networks at
     its E, on the CPU, with the torch threads now set (a few seconds at the thesis's
     sizes). Chapter 2's learners: their whole episode, as training steps."""
-    replayed = config.algorithm in ("ddpg", "decentralized", "dqn")  # a replay memory
+    replayed = config.algorithm in ("ddpg", "decentralized", "td3", "sac", "dqn")  # a replay
     short = config.with_overrides(
         device="cpu",
         episode_steps=steps,
         **({"buffer_size": max(config.batch_size, 4 * steps)} if replayed else {}),
     )
     threads = torch.get_num_threads()
-    if config.algorithm not in ("ddpg", "decentralized"):
+    if config.algorithm not in ("ddpg", "decentralized", "td3", "sac"):
         from flexrl_core.trainers import make_trainer
 
         trainer: Any = make_trainer(short)
@@ -197,7 +197,7 @@ def shape_key(config: ExperimentConfig) -> str:
         "precision",
     )
     d = config.model_dump()
-    ddpg = config.algorithm in ("ddpg", "decentralized")
+    ddpg = config.algorithm in ("ddpg", "decentralized", "td3", "sac")
     columns = len(config.build_action_columns()) if ddpg else 0
     stages = config.build_curriculum().num_stages
     return "|".join(f"{f}={d.get(f)}" for f in fields) + f"|columns={columns}|stages={stages}"

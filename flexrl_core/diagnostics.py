@@ -298,7 +298,7 @@ def _critic_cross(view: DDPGAgent, x: Tensor, h: float) -> Tensor:
         xs = x[None].repeat(A, 1, 1).requires_grad_(True)  # (A, N, S): copy j for action j
         s = torch.cat([xs, xs]).reshape(1, 2 * A * N, S).expand(L.P, 2 * A * N, S)
         acts = torch.cat([a_plus, a_minus]).reshape(1, 2 * A * N, A).expand(L.P, 2 * A * N, A)
-        q = L.critic(s * L.state_mask, acts * L.action_mask).sum(dim=0).view(2, A, N)
+        q = L.q(s * L.state_mask, acts * L.action_mask).sum(dim=0).view(2, A, N)
         width = (plus - minus).T  # (A, N)
         slope = (q[0] - q[1]) / width
         (grad,) = torch.autograd.grad(slope.sum(), xs)

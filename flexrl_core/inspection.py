@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from functools import lru_cache
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import torch
@@ -188,16 +188,14 @@ def experiment_view(agent: DDPGAgent, experiment: int, views: Views | None = Non
     if view is None:
         seed = agent.config.seed + experiment
         config = agent.config.with_overrides(experiments=1, seed=seed)
-        view = DDPGAgent(config, device=agent.device)
+        view = type(agent)(config, device=agent.device)  # TD3's and SAC's too
         if views is not None:
             views[experiment] = view
     G = agent.G
     rows = slice(experiment * G, (experiment + 1) * G)
     with torch.no_grad():
-        for src_module, dst_module in (
-            (agent.learners.actor, view.learners.actor),
-            (agent.learners.critic, view.learners.critic),
-        ):
+        own, theirs = agent.learners.inspected_modules(), view.learners.inspected_modules()
+        for src_module, dst_module in ((own[k], theirs[k]) for k in own):
             dst = dst_module.state_dict(keep_vars=True)
             for key, src in src_module.state_dict(keep_vars=True).items():
                 target = dst[key]
@@ -313,13 +311,16 @@ def critic_surface(
     else:
         actions = chosen
     z = view.q_value(states[None], actions[None])[0]  # (N,)
-    if not held:
-        z_name = f"Q(s, {POLICY})"
+    q = value_name(agent)
+    if q == "V":  # a state-value network (an imported PPO's): the action is not read
+        z_name = "V(s)"
+    elif not held:
+        z_name = f"{q}(s, {POLICY})"
     elif len(held) == spec.n_actions:
-        z_name = "Q(s, a)"
+        z_name = f"{q}(s, a)"
     else:
         free = [spec.action_names[i] for i in range(spec.n_actions) if i not in held]
-        z_name = f"Q(s, a), {', '.join(free)} = {POLICY}"
+        z_name = f"{q}(s, a), {', '.join(free)} = {POLICY}"
     fixed = _others(spec.observation_names, base_s, axis_cols)
     fixed.update(
         {spec.action_names[i]: float(base_a[i]) for i in sorted(held) if i + S not in axis_cols}
@@ -337,6 +338,19 @@ def critic_surface(
         fixed=fixed,
         unobserved=_unobserved(agent, [x, y]),
     )
+
+
+def value_name(agent: Any) -> str:
+    """What the agent's ``q_value`` is, as the views name it: ``Q``; ``min(Q1, Q2)`` for
+    the twin critics of TD3 and SAC (the value their targets trust, issue 39) and for an
+    imported file's twins; ``V`` for an imported state-value network."""
+    learners = getattr(agent, "learners", None)
+    kind = getattr(learners, "critic_kind", None)
+    if kind == "v":
+        return "V"
+    critic = getattr(learners, "critic", None)
+    twins = getattr(learners, "critic2", None) is not None or len(getattr(critic, "nets", ())) > 1
+    return "min(Q1, Q2)" if twins else "Q"
 
 
 def q_bounds(agent: DDPGAgent) -> tuple[float, float]:

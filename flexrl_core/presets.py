@@ -255,6 +255,101 @@ _add_pair(
     {**_QC_QUICK, "curriculum": _helmer_3(8, 16)},
 )
 
+# -- issue 39: flexible TD3 and SAC -------------------------------------------------------
+# On the thesis's tasks only the learner differs from the DDPG presets beside them: Table
+# 4's networks, learning rates and τ, so that normal / flexible / decentralized compare as
+# in Figs. 7 and 8. TD3 explores as its paper does, N(0, 0.1) in normalised actions
+# (Fujimoto et al. 2018 §6.1): flexrl's OU noise with θ = 1. SAC explores by its policy.
+_TD3 = {"algorithm": "td3", "ou_theta": 1.0, "ou_sigma": 0.1}
+_SAC = {"algorithm": "sac"}
+for _learner, _fields, _paper in (
+    ("td3", _TD3, "Fujimoto et al. 2018"),
+    ("sac", _SAC, "Haarnoja et al. 2018"),
+):
+    _name = _learner.upper()
+    _add_pair(
+        f"two-cartpoles-{_learner}",
+        f"normal {_name} ({_paper}) on TwoCartpoles, Table 4's networks (thesis Fig. 7)",
+        {**_TC, **_fields},
+        _TC_QUICK,
+    )
+    _add_pair(
+        f"two-cartpoles-flexible-{_learner}",
+        f"flexible {_name} on TwoCartpoles, Table 2 curriculum, switch at 50 (thesis Fig. 7)",
+        {**_TC, **_fields, "curriculum": _table_2(50)},
+        {**_TC_QUICK, "curriculum": _table_2(15)},
+    )
+    _add_pair(
+        f"reacher-{_learner}",
+        f"normal {_name} ({_paper}) on the two-link Reacher, Table 4's networks (Fig. 8)",
+        {**_RE, **_fields},
+        _RE_QUICK,
+    )
+    _add_pair(
+        f"reacher-flexible-{_learner}-50",
+        f"flexible {_name} on the flexible Reacher, Table 3 curriculum, switch at 50 (Fig. 8)",
+        {**_RE, **_fields, "curriculum": _table_3(50)},
+        {**_RE_QUICK, "curriculum": _table_3(10)},
+    )
+
+# The papers' own settings, for the dm_control suite (issue 38's tasks) and the benchmark
+# against published returns (benchmarks/modern_learners.py): two hidden layers of 256 ReLU
+# units, Adam 3e-4, batch 256, τ = 0.005 (TD3: the authors' code since 2019, which the
+# published dm_control numbers use; SAC: Haarnoja et al. 2018 Table 1); no pre-activation
+# penalty (flexrl's DDPG default, issue 10, is in neither paper).
+_PAPER = {
+    "actor_hidden": 256,
+    "actor_layers": 2,
+    "critic_hidden": 256,
+    "critic_layers": 2,
+    "leaky_slope": 0.0,
+    "actor_lr": 3e-4,
+    "critic_lr": 3e-4,
+    "batch_size": 256,
+    "tau": 0.005,
+    "actor_preact_penalty": 0.0,
+    "buffer_size": 1_000_000,
+}
+_SWING = {"task": "dmc/cartpole-swingup", "experiments": 5, "episodes": 100, "eval_interval": 10}
+_WALK = {"task": "dmc/walker-walk", "experiments": 5, "episodes": 500, "eval_interval": 10}
+
+
+def _right_leg_first(switch: int) -> list[dict[str, Any]]:
+    """Walker: the whole body observed, the right leg's three motors controlled first."""
+    return [
+        {"start_episode": 0, "states": ["*"], "actions": ["right_*"]},
+        {"start_episode": switch, "states": ["*"], "actions": ["*"]},
+    ]
+
+
+_DMC_QUICK = {"experiments": 2, "episodes": 10, "episode_steps": 250}
+for _learner, _fields, _paper in (
+    ("ddpg", {}, "Lillicrap et al. 2016 §7, at the TD3 paper's sizes"),
+    ("td3", _TD3, "Fujimoto et al. 2018 §6.1"),
+    ("sac", _SAC, "Haarnoja et al. 2018 §5"),
+):
+    _name = _learner.upper()
+    _add_pair(
+        f"cartpole-swingup-{_learner}",
+        f"{_name} on dm_control's cartpole swing-up, 100 episodes of 1000 steps, the "
+        f"benchmark against published returns ({_paper})",
+        {**_SWING, **_PAPER, **_fields},
+        _DMC_QUICK,
+    )
+    _add_pair(
+        f"walker-walk-{_learner}",
+        f"normal {_name} on dm_control's walker-walk ({_paper})",
+        {**_WALK, **_PAPER, **_fields},
+        _DMC_QUICK,
+    )
+    _add_pair(
+        f"walker-walk-flexible-{_learner}",
+        f"flexible {_name} on walker-walk, a curriculum of our own: the right leg first, "
+        f"both after episode 100 ({_paper})",
+        {**_WALK, **_PAPER, **_fields, "curriculum": _right_leg_first(100)},
+        {**_DMC_QUICK, "curriculum": _right_leg_first(5)},
+    )
+
 # -- the pendulum of Part II, Example 2.6 -------------------------------------------------
 # 1e-3 learning rates, not Table 4's (which are for the MuJoCo tasks): measured to balance
 # after ~15 episodes; with 1e-4 it does not within 60.

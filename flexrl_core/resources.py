@@ -80,6 +80,10 @@ def estimate_memory(config: ExperimentConfig) -> MemoryEstimate:
     critic = critic_cols * _mlp_params(S + A, critic_h, config.critic_layers, 1)
     if config.critic == "progressive":
         critic += config.critic_layers * (critic_cols * critic_h) ** 2
+    if config.algorithm in ("td3", "sac"):  # twin critics (issue 39)
+        critic *= 2
+    if config.algorithm == "sac":  # a log σ beside each mean
+        actor = actor_cols * _mlp_params(S, config.actor_hidden, config.actor_layers, 2 * A)
     # weights, gradients, two Adam moments, targets: five copies
     networks = P * (actor + critic) * 5 * FLOAT
     # one update: the critic twice (TD and actor loss) and the actor twice (target and

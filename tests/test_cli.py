@@ -146,7 +146,7 @@ def test_invalid_toml_exits_2(tmp_path):
     )
 
     wrong = tmp_path / "wrong.toml"
-    wrong.write_text('task = "pendulum"\nalgorithm = "td3"\ncritic_hidden = "big"\n')
+    wrong.write_text('task = "pendulum"\nalgorithm = "td4"\ncritic_hidden = "big"\n')
     proc = flexrl("train", "--config", wrong, data=tmp_path)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert (

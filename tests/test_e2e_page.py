@@ -176,6 +176,35 @@ def test_the_launch_form_shows_the_fields_the_algorithm_reads(lab, page):
     page.fill('[data-field="episode_steps"]', "77")
     expect(page.locator("#task-desc")).to_contain_text("77 steps of")
 
+    # issue 39: TD3 and SAC show their own sections; SAC has no OU noise; a TD3 launch
+    # sends its section as a table, and a bad value is marked at its input
+    page.select_option("#preset", "two-cartpoles-flexible-td3-quick")
+    for field in ("td3.policy_delay", "td3.target_noise", "ou_sigma", "ou_theta", "critic"):
+        assert visible(page, field), field
+    assert not visible(page, "sac.init_alpha")
+    expect(page.locator("#use-curriculum")).to_be_checked()
+    assert page.input_value('[data-field="ou_theta"]') == "1"
+    page.select_option("#preset", "reacher-sac-quick")
+    for field in ("sac.init_alpha", "sac.target_entropy_per_action", "batch_size"):
+        assert visible(page, field), field
+    for field in ("ou_sigma", "ou_theta", "td3.policy_delay", "noise_schedule"):
+        assert not visible(page, field), field
+    page.select_option("#preset", "two-cartpoles-td3-quick")
+    page.fill('[data-field="td3.policy_delay"]', "0")
+    page.click("#launch")
+    expect(page.locator('[data-error-for="td3.policy_delay"]')).to_contain_text("greater")
+    page.screenshot(path=str(ARTIFACTS / "page-launch-td3.png"), full_page=True)
+    page.fill('[data-field="td3.policy_delay"]', "3")
+    page.fill('[data-field="episodes"]', "1")
+    page.fill('[data-field="episode_steps"]', "20")
+    page.fill('[data-field="experiments"]', "1")
+    page.click("#launch")
+    expect(page.locator("#launch-status")).to_contain_text("launched", timeout=30_000)
+    launched = srv.api("GET", "/api/runs").json()[0]
+    assert launched["config"]["algorithm"] == "td3"
+    assert launched["config"]["td3"]["policy_delay"] == 3
+    assert launched["config"]["td3"]["target_noise"] == 0.2  # the section's defaults with it
+
 
 def test_page_nits_narrow_window_colours_keyboard_header_and_axes(lab, page):
     """§5: the sidebar stacks above the plots at 800 px; a run's colour is the same in

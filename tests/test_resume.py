@@ -134,6 +134,10 @@ CASES = {
     "kickstarting": twin(distill_weight=0.5, distill_decay_episodes=2.0),
     "lower noise on learned actions": twin(noise_sigmas=[[0.3, 0.3], [0.1, 0.3]]),
     "decentralized": twin(algorithm="decentralized", curriculum=None),
+    # issue 39: twin critics, TD3's smoothing noise and SAC's samples and α from generators
+    # a checkpoint carries
+    "flexible td3": twin(algorithm="td3", td3={"policy_delay": 2}),
+    "flexible sac": twin(algorithm="sac"),
     "dqn (chapter 2)": ExperimentConfig(
         task="pendulum",
         algorithm="dqn",

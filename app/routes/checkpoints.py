@@ -52,6 +52,7 @@ from flexrl_core.inspection import (
     q_bounds,
     rollout_for,
     rollout_ranges,
+    value_name,
 )
 from flexrl_core.store import CheckpointError, CheckpointRecord, RunRecord
 from flexrl_core.tasks.base import TaskSpec
@@ -430,6 +431,7 @@ def calibration(
         seeds=list(v.seeds),
         steps=T,
         points=[(int(i), int(t), float(q), float(g)) for i, t, q, g in c.points],
+        value=value_name(loaded.agent),
         note=note,
         ms=(time.perf_counter() - t0) * 1e3,
     )

@@ -23,6 +23,7 @@ from flexrl_core.agents.base import learner_seed, resolve_device
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.nets import Actor, Critic
+from flexrl_core.noise import OUNoise
 from flexrl_core.optim import FusedAdam
 from flexrl_core.replay import Batch
 
@@ -92,30 +93,10 @@ class DDPGLearners:
         column_groups = np.stack(
             [[min(layout.action_groups[p, a] for a in c) for c in cols] for p in range(P)]
         )  # (P, C): a column belongs to the earliest group of its actions
-        self.actor = Actor(
-            P,
-            S,
-            cols,
-            config.actor_hidden,
-            config.actor_layers,
-            slope=config.leaky_slope,
-            zero_init=_zero_init_first_layer(layout.state_groups, column_groups),
+        self.actor = self._new_actor(
+            config, layout, _zero_init_first_layer(layout.state_groups, column_groups)
         )
-        input_groups = np.concatenate([layout.state_groups, layout.action_groups], axis=1)
-        kind = config.critic
-        hidden = critic_hidden or (
-            config.critic_hidden if kind == "single" else config.critic_column_hidden
-        )
-        self.critic = Critic(
-            P,
-            S + A,
-            torch.from_numpy(input_groups[0]),  # column structure is the same for all learners
-            hidden,
-            config.critic_layers,
-            kind=kind,
-            slope=config.leaky_slope,
-            zero_init=_zero_init_first_layer(input_groups, None),
-        )
+        self.critic = self._new_critic(config, layout, critic_hidden)
         # Each learner's weights come from its own seed, whatever P is.
         actor_gens = [torch.Generator().manual_seed(s * 2 + 0) for s in seeds]
         critic_gens = [torch.Generator().manual_seed(s * 2 + 1) for s in seeds]
@@ -134,16 +115,7 @@ class DDPGLearners:
         # called without torch.optim's import of torch._dynamo (flexrl_core/optim.py)
         self.actor_opt = FusedAdam(self._actor_params, lr=config.actor_lr, segments=segments)
         self.critic_opt = FusedAdam(self._critic_params, lr=config.critic_lr, segments=segments)
-        # target tracking per run's rows too (segments), for the same reason as Adam's
-        cut = segments or [slice(None)]
-        self._track = [
-            ([t[c] for t in targets], [p[c] for p in params])
-            for targets, params in (
-                (self._actor_target_params, self._actor_params),
-                (self._critic_target_params, self._critic_params),
-            )
-            for c in cut
-        ]
+        self._track = self._tracked(segments)
         self.state_mask = torch.ones(P, 1, S, device=device)
         self.action_mask = torch.ones(P, 1, A, device=device)
         # issue 15 (none of it acts with the defaults, the thesis's flexible DDPG):
@@ -151,6 +123,70 @@ class DDPGLearners:
         self.distill_actor: torch.nn.Module | None = None  # kickstarting teacher
         self.distill_mask = torch.zeros(P, 1, A, device=device)
         self.distill_coef = 0.0  # a float, or (P,) where several runs share the set
+
+    TRACK_ACTOR = True
+    """Whether the actor has a target network that tracks it (SAC's has none)."""
+
+    def _new_actor(
+        self, config: ExperimentConfig, layout: LearnerLayout, zero_init: Tensor
+    ) -> Actor:
+        return Actor(
+            self.P,
+            self.S,
+            layout.action_columns,
+            config.actor_hidden,
+            config.actor_layers,
+            slope=config.leaky_slope,
+            zero_init=zero_init,
+        )
+
+    def _new_critic(
+        self, config: ExperimentConfig, layout: LearnerLayout, critic_hidden: int | None
+    ) -> Critic:
+        """A critic of ``config.critic``'s form; its weights are drawn by the caller."""
+        input_groups = np.concatenate([layout.state_groups, layout.action_groups], axis=1)
+        kind = config.critic
+        hidden = critic_hidden or (
+            config.critic_hidden if kind == "single" else config.critic_column_hidden
+        )
+        return Critic(
+            self.P,
+            self.S + self.A,
+            torch.from_numpy(input_groups[0]),  # column structure is the same for all learners
+            hidden,
+            config.critic_layers,
+            kind=kind,
+            slope=config.leaky_slope,
+            zero_init=_zero_init_first_layer(input_groups, None),
+        )
+
+    def _tracked(self, segments: list[slice] | None) -> list[tuple[list[Tensor], list[Tensor]]]:
+        """(targets, params) pairs that the targets track, per run's rows too
+        (``segments``), for the same reason as Adam's."""
+        pairs = [(self._critic_target_params, self._critic_params)]
+        if self.TRACK_ACTOR:
+            pairs.insert(0, (self._actor_target_params, self._actor_params))
+        cut = segments or [slice(None)]
+        return [
+            ([t[c] for t in targets], [p[c] for p in params])
+            for targets, params in pairs
+            for c in cut
+        ]
+
+    def inspected_modules(self) -> dict[str, torch.nn.Module]:
+        """The networks an experiment's view copies (``inspection.experiment_view``)."""
+        return {"actor": self.actor, "critic": self.critic}
+
+    def q(self, states: Tensor, actions: Tensor) -> Tensor:
+        """Q of masked states and normalised actions, with gradients (the inspectors')."""
+        out: Tensor = self.critic(states, actions)
+        return out
+
+    @torch.no_grad()
+    def explore(self, states: Tensor, noise: OUNoise) -> Tensor:
+        """The behaviour policy (P, 1, S) -> (P, A): the deterministic action plus one
+        step of each learner's OU noise, clipped to [-1, 1] and masked (thesis Alg. 2)."""
+        return noisy_action(self, states, noise)
 
     @property
     def distill_coef(self) -> float | Tensor:
@@ -231,29 +267,54 @@ class DDPGLearners:
         respects the current stage."""
         sm, am = self.state_mask, self.action_mask
         s, a, s2 = batch.states * sm, batch.actions * am, batch.next_states * sm
-        # Two autocast regions, not one: autocast caches its bf16 copies of the weights
-        # until the region ends, and the actor's loss must see the critic after its step.
+        # Separate autocast regions: autocast caches its bf16 copies of the weights until
+        # the region ends, and the actor's loss must see the critic after its step.
+        with self._mixed(), torch.no_grad():
+            a2 = self.actor_target(s2) * am
+            q2 = self.critic_target(s2, a2).float()
+            y = batch.rewards + self.gamma * batch.not_done * q2
+        critic_loss = self._critic_step(s, a, y)
+        actor_loss = self._actor_step(s, am)
+        self.updates += 1
+        self._targets_step()
+        return UpdateMetrics(critic_loss, actor_loss)
+
+    def _critic_step(self, s: Tensor, a: Tensor, y: Tensor) -> Tensor:
+        """The critic towards the targets ``y`` (P, B); its mean squared TD error (P,)."""
         with self._mixed():
-            with torch.no_grad():
-                a2 = self.actor_target(s2) * am
-                q2 = self.critic_target(s2, a2).float()
-                y = batch.rewards + self.gamma * batch.not_done * q2
             td = self.critic(s, a).float() - y  # (P, B)
-            critic_loss = td.pow(2).mean(dim=1)  # (P,)
+            critic_loss: Tensor = td.pow(2).mean(dim=1)  # (P,)
         self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.sum().backward()
+        torch.autograd.backward(critic_loss.sum())
         self.critic_opt.step()
+        self._restore_frozen()
+        return critic_loss.detach()
+
+    def _restore_frozen(self) -> None:
         if self._frozen:
             with torch.no_grad():
                 for p, keep, frozen in self._frozen:
                     p.mul_(keep).add_(frozen)
 
+    def _actor_step(self, s: Tensor, am: Tensor) -> Tensor:
+        """The deterministic policy gradient step (thesis Alg. 2): −mean Q(s, π(s)) (P,)."""
         with self._mixed():
             z = self.actor.preactivation(s)  # (P, B, A), before the tanh
             q = self.critic(s, torch.tanh(z) * am).float()  # (P, B)
-        actor_loss = -q.mean(dim=1)
+        actor_loss: Tensor = -q.mean(dim=1)
         self.actor_opt.zero_grad(set_to_none=True)
         # Only the actor's gradients are wanted; the critic is not touched here.
+        extra = self._actor_extras(z, am, s)
+        if extra is not None:
+            torch.autograd.backward((actor_loss + extra).sum(), inputs=self._actor_params)
+        else:
+            torch.autograd.backward(actor_loss.sum(), inputs=self._actor_params)
+        self.actor_opt.step()
+        return actor_loss.detach()
+
+    def _actor_extras(self, z: Tensor, am: Tensor, s: Tensor) -> Tensor | None:
+        """The terms the actor's loss adds beyond the thesis (P,), or None: the
+        pre-activation penalty and kickstarting, on the pre-tanh actions ``z``."""
         extra: Tensor | None = None
         if self.preact_penalty:
             # Keeps the actor out of tanh saturation (config.actor_preact_penalty, issue
@@ -270,22 +331,19 @@ class DDPGLearners:
             gap = (torch.tanh(z.float()) - teacher) * self.distill_mask
             kick = coef * gap.pow(2).sum(dim=2).mean(dim=1)  # (P,)
             extra = kick if extra is None else extra + kick
-        if extra is not None:
-            (actor_loss + extra).sum().backward(inputs=self._actor_params)
-        else:
-            actor_loss.sum().backward(inputs=self._actor_params)
-        self.actor_opt.step()
+        return extra
 
-        with torch.no_grad():
-            self.updates += 1
-            if self.copy_every:  # θ' ← θ every N updates (thesis Table A-6: 100)
-                if self.updates % self.copy_every == 0:
+    @torch.no_grad()
+    def _targets_step(self) -> None:
+        """The targets after update number ``self.updates``."""
+        if self.copy_every:  # θ' ← θ every N updates (thesis Table A-6: 100)
+            if self.updates % self.copy_every == 0:
+                if self.TRACK_ACTOR:
                     torch._foreach_copy_(self._actor_target_params, self._actor_params)
-                    torch._foreach_copy_(self._critic_target_params, self._critic_params)
-            else:  # θ' ← τ θ + (1 − τ) θ' (thesis Alg. 2)
-                for targets, params in self._track:
-                    torch._foreach_lerp_(targets, params, self.tau)
-        return UpdateMetrics(critic_loss.detach(), actor_loss.detach())
+                torch._foreach_copy_(self._critic_target_params, self._critic_params)
+        else:  # θ' ← τ θ + (1 − τ) θ' (thesis Alg. 2)
+            for targets, params in self._track:
+                torch._foreach_lerp_(targets, params, self.tau)
 
     def _mixed(self) -> torch.autocast:
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self._bf16)
@@ -330,6 +388,10 @@ class DDPGAgent:
     actions. Both are the same batched DDPG with different masks: composition, not a
     second training loop."""
 
+    LEARNERS: type[DDPGLearners] = DDPGLearners
+    """The learners' class: DDPG's here; TD3's and SAC's agents (``agents/td3.py``,
+    ``agents/sac.py``) are this agent with theirs."""
+
     def __init__(
         self,
         config: ExperimentConfig,
@@ -351,7 +413,7 @@ class DDPGAgent:
         self.plan = learner_plan(config)
         if learners is None:
             plan = self.plan
-            learners = DDPGLearners(
+            learners = type(self).LEARNERS(
                 config, plan.layout, plan.seeds, self.device, plan.critic_hidden
             )
         elif learners.P != P:
@@ -471,6 +533,15 @@ def learner_plan(config: ExperimentConfig) -> LearnerPlan:
     a_groups = np.where(np.tile(sub.actions, (E, 1)) > 0, curriculum.action_groups(), -1)
     layout = LearnerLayout(s_groups, a_groups, config.build_action_columns())
     return LearnerPlan(layout, seeds, sub.critic_hidden)
+
+
+def noisy_action(learners: Any, states: Tensor, noise: OUNoise) -> Tensor:
+    """``learners.act`` on (P, 1, S) plus one step of OU noise, clipped and masked (P, A):
+    DDPG's behaviour policy, for its own learners and a shared set's rows alike."""
+    a: Tensor = learners.act(states)[:, 0]  # (P, A) in [-1, 1]
+    n = torch.from_numpy(noise.sample().astype(np.float32)).to(a.device)
+    out: Tensor = (a + n).clamp_(-1.0, 1.0) * learners.action_mask[:, 0]
+    return out
 
 
 def _clone(module: torch.nn.Module) -> torch.nn.Module:

@@ -226,6 +226,16 @@ class ImportedLearners:
         actions: Tensor = self.actor(states * self.state_mask)
         return actions * self.action_mask
 
+    def q(self, states: Tensor, actions: Tensor) -> Tensor:
+        """The critic's value of masked inputs, with gradients (the inspectors')."""
+        if self.critic is None:
+            raise NoCriticError(f"the imported {self.meta['format']} policy has no critic")
+        out: Tensor = self.critic(states, actions)
+        return out
+
+    def inspected_modules(self) -> dict[str, torch.nn.Module]:
+        return {"actor": self.actor} | ({"critic": self.critic} if self.critic else {})
+
     @torch.no_grad()
     def q_value(self, states: Tensor, actions: Tensor) -> Tensor:
         if self.critic is None:

@@ -48,8 +48,10 @@ from flexrl_core.agents.ddpg import (
     LearnerPlan,
     _clone,
     learner_plan,
+    noisy_action,
 )
 from flexrl_core.config import ExperimentConfig
+from flexrl_core.noise import OUNoise
 
 
 def batch_key(config: ExperimentConfig) -> tuple[Any, ...]:
@@ -329,6 +331,10 @@ class LearnerRows:
     def q_value(self, states: Tensor, actions: Tensor) -> Tensor:
         out: Tensor = self.lockstep.call(self.lane, "q_value", states, actions)
         return out
+
+    def explore(self, states: Tensor, noise: OUNoise) -> Tensor:
+        """DDPG's behaviour policy on the run's rows (its own OU noise, its own masks)."""
+        return noisy_action(self, states, noise)
 
     def saturation(self, states: Tensor) -> tuple[Tensor, Tensor]:
         out: tuple[Tensor, Tensor] = self.lockstep.call(self.lane, "saturation", states)

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from pydantic import ValidationError
 
-from flexrl_core.config import ExperimentConfig, read_toml
+from flexrl_core.config import ExperimentConfig, config_json, read_toml
 from flexrl_core.presets import preset
 
 if TYPE_CHECKING:
@@ -321,7 +321,7 @@ def study_id(study: Study, scale: str, configs: dict[str, ExperimentConfig]) -> 
         {
             "study": study.name,
             "scale": scale,
-            "configs": {k: c.model_dump(mode="json") for k, c in configs.items()},
+            "configs": {k: config_json(c) for k, c in configs.items()},
         },
         sort_keys=True,
     )

@@ -15,6 +15,8 @@ import numpy as np
 import torch
 
 from flexrl_core.agents.ddpg import DDPGAgent
+from flexrl_core.agents.sac import SACAgent
+from flexrl_core.agents.td3 import TD3Agent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.diagnostics import TAIL_TOL, evaluation_calibration, tail_horizon
 from flexrl_core.evaluation import evaluate
@@ -37,7 +39,7 @@ class DDPGTrainer:
         self.config = config
         if config.torch_threads:
             torch.set_num_threads(config.torch_threads)
-        self.agent = agent or DDPGAgent(config)
+        self.agent = agent or AGENTS[config.algorithm](config)
         E, G = self.agent.E, self.agent.G
         spec = self.spec = config.task_spec()
         seeds = [config.seed + e for e in range(E)]
@@ -196,7 +198,6 @@ class DDPGTrainer:
         s_mask_t = torch.as_tensor(s_mask, device=dev)
         a_mask_t = torch.as_tensor(a_mask, device=dev)
         l_smask = learners.state_mask[:, 0]  # (P, S)
-        l_amask = learners.action_mask[:, 0]  # (P, A)
         E = agent.E
         returns = np.zeros(E)
         comps = np.zeros((E, len(self.spec.reward_components)))
@@ -214,9 +215,7 @@ class DDPGTrainer:
         s_l = agent.to_learners(s) * l_smask  # (P, S)
         unmasked = self.store_unmasked  # only with algorithm "ddpg" (config): P == E
         for _ in range(self.steps):
-            a_l = learners.act(s_l[:, None])[:, 0]  # (P, A) in [-1, 1]
-            noise = torch.from_numpy(self.noise.sample().astype(np.float32)).to(dev)
-            a_l = (a_l + noise).clamp_(-1.0, 1.0) * l_amask
+            a_l = learners.explore(s_l[:, None], self.noise)  # (P, A) in [-1, 1], masked
             a_e = agent.to_experiments(a_l[:, None])[:, 0] * a_mask_t  # (E, A)
             if self.teacher is not None:
                 # thesis §9 / ch. 11: a teacher drives the actions not yet controlled
@@ -357,9 +356,21 @@ class DDPGTrainer:
         return drive_episodes(self, self.agent, started, play, emit, stop, after_episode)
 
 
-register_algorithm(
-    "ddpg",
-    "decentralized",
-    trainer=DDPGTrainer,
-    agent=lambda config, device: DDPGAgent(config, device=device),
-)
+AGENTS: dict[str, type[DDPGAgent]] = {
+    "ddpg": DDPGAgent,
+    "decentralized": DDPGAgent,
+    "td3": TD3Agent,  # Fujimoto et al. 2018: DDPG's loop, TD3's learners (agents/td3.py)
+    "sac": SACAgent,  # Haarnoja et al. 2018: explores by its own policy (agents/sac.py)
+}
+"""The agent of each algorithm this trainer trains: the loop is DDPG's for all."""
+
+
+def _agent_of(cls: type[DDPGAgent]) -> Callable[[ExperimentConfig, torch.device], DDPGAgent]:
+    def make(config: ExperimentConfig, device: torch.device) -> DDPGAgent:
+        return cls(config, device=device)
+
+    return make
+
+
+for _name, _agent in AGENTS.items():
+    register_algorithm(_name, trainer=DDPGTrainer, agent=_agent_of(_agent))

@@ -23,9 +23,16 @@ const DDPG = [
   "replay_old_fraction", "critic_freeze_earlier", "distill_weight", "distill_decay_episodes",
 ];
 const TABULAR_TD = ["gamma", "alpha", "epsilon", "exploration_decay", "eval_policy"];
+// issue 39: TD3 (OU with θ = 1 is its Gaussian exploration) and SAC (explores by its own
+// policy: no OU noise, no σ schedule); each also reads its own section (td3.*, sac.*)
+const NOISE = ["ou_mu", "ou_sigma", "ou_theta", "noise_schedule", "noise_decay_episodes"];
+const TD3 = DDPG.filter((f) => f !== "critic_freeze_earlier");
+const SAC = TD3.filter((f) => !NOISE.includes(f));
 const USES = {
   ddpg: DDPG,
   decentralized: DDPG,
+  td3: TD3,
+  sac: SAC,
   // Q-network (critic_hidden x critic_layers), Adam at critic_lr, replay, ε-greedy
   dqn: [
     "device", "batch_size", "buffer_size", "updates_per_step", "gamma", "tau", "target_update_steps",
@@ -44,14 +51,18 @@ const USES = {
 };
 const SPECIFIC = new Set(Object.values(USES).flat());
 
-// Whether the algorithm reads a config field.
+// Whether the algorithm reads a config field; a learner's section field (td3.policy_delay)
+// only its own learner.
 export function usesField(algorithm, name) {
+  if (name.includes(".")) return name.split(".")[0] === algorithm;
   return !SPECIFIC.has(name) || (USES[algorithm] || DDPG).includes(name);
 }
 
-// Only DDPG has a curriculum; only DDPG and decentralized DDPG a tanh actor network.
-export const takesCurriculum = (algorithm) => algorithm === "ddpg";
-export const hasActor = (algorithm) => algorithm === "ddpg" || algorithm === "decentralized";
+// DDPG, TD3 and SAC take a curriculum and have a tanh actor (SAC: tanh of its mean);
+// decentralized DDPG has the actor but takes no curriculum.
+export const FLEXIBLE = ["ddpg", "td3", "sac"];
+export const takesCurriculum = (algorithm) => FLEXIBLE.includes(algorithm);
+export const hasActor = (algorithm) => FLEXIBLE.includes(algorithm) || algorithm === "decentralized";
 export const isTabular = (algorithm) => TABULAR.includes(algorithm);
 
 // Where the evaluation episodes start: the task's evaluation start when its spec has one

@@ -48,7 +48,8 @@ function drawCalibration(k) {
   ], {
     title: { text: `Critic calibration (${k.tail}) · ${stats}`, font: { size: 13 } },
     margin: { l: 60, r: 20, t: 40, b: 50 }, showlegend: false,
-    xaxis: { title: { text: "discounted Monte-Carlo return G" } }, yaxis: { title: { text: "Q(s, π(s))" } },
+    // TD3's and SAC's twin critics: the smaller one, as their targets read them (issue 39)
+    xaxis: { title: { text: "discounted Monte-Carlo return G" } }, yaxis: { title: { text: k.value === "V" ? "V(s)" : `${k.value || "Q"}(s, π(s))` } },
   }, plotConfig("calibration"));
   node.dataset.draws = String(Number(node.dataset.draws || 0) + 1);
 }

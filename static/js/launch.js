@@ -75,11 +75,22 @@ function buildField(name, prop) {
   );
 }
 
+// A learner's own section (td3, sac: issue 39): its schema, or null for a plain field.
+function sectionSchema(prop) {
+  const ref = (prop.anyOf || [prop]).map((v) => v.$ref).find(Boolean);
+  return ref ? catalog.schema.$defs[ref.split("/").pop()] : null;
+}
+
 export function buildForm() {
   const props = catalog.schema.properties;
   const groups = { main: $("#fields-main"), hyper: $("#fields-hyper"), other: $("#fields-other") };
   for (const [name, prop] of Object.entries(props)) {
     if (SPECIAL_FIELDS.includes(name)) continue;
+    const section = sectionSchema(prop);
+    if (section) { // its fields as section.field, shown for their learner only
+      for (const [sub, p] of Object.entries(section.properties)) groups.hyper.append(buildField(`${name}.${sub}`, p));
+      continue;
+    }
     const group = MAIN_FIELDS.includes(name) ? "main" : HYPER_FIELDS.includes(name) ? "hyper" : "other";
     groups[group].append(buildField(name, prop));
   }
@@ -140,7 +151,8 @@ function applyPreset(name) {
   for (const input of document.querySelectorAll("#launch-form [data-field]")) {
     const field = input.dataset.field;
     if (SPECIAL_FIELDS.includes(field)) continue;
-    const v = config[field];
+    const [head, sub] = field.split(".");
+    const v = sub ? (config[head] || {})[sub] ?? sectionSchema(catalog.schema.properties[head]).properties[sub].default : config[field];
     if (input.type === "checkbox") input.checked = Boolean(v);
     else input.value = v === null || v === undefined ? "" : String(v);
   }
@@ -170,6 +182,13 @@ function showAlgorithmFields() {
   const heading = tick.closest("label").previousElementSibling;
   for (const node of [heading, tick.closest("label"), $("#curriculum")]) node.hidden = !curriculum;
   $("#launch-form").dataset.algorithm = algo;
+  for (const span of document.querySelectorAll("#launch-form .learner-name")) span.textContent = learnerName();
+}
+
+// The learner a curriculum makes flexible, as the form names it (issue 39).
+function learnerName() {
+  const select = document.querySelector('#launch-form [data-field="algorithm"]');
+  return { td3: "TD3", sac: "SAC" }[select ? select.value : ""] || "DDPG";
 }
 
 function renderTaskInfo() {
@@ -211,7 +230,7 @@ function renderCurriculum() {
   box.replaceChildren();
   const use = $("#use-curriculum").checked;
   if (!use) {
-    box.append(el("p", { class: "hint", text: "Normal DDPG: one stage that observes every state and controls every action." }));
+    box.append(el("p", { class: "hint", text: `Normal ${learnerName()}: one stage that observes every state and controls every action.` }));
     return;
   }
   const taskName = $("#task").value;
@@ -284,6 +303,12 @@ function readForm() {
     }
   }
   cfg.curriculum = $("#use-curriculum").checked ? form.stages.map((s) => ({ ...s })) : null;
+  for (const key of Object.keys(cfg)) { // td3.policy_delay -> td3: {policy_delay}
+    const [head, sub] = key.split(".");
+    if (!sub) continue;
+    cfg[head] = { ...(cfg[head] || {}), [sub]: cfg[key] };
+    delete cfg[key];
+  }
   return { ...cfg, ...form.extraConfig };
 }
 
@@ -321,7 +346,8 @@ function showErrors(detail) {
   const list = Array.isArray(detail) ? detail : [{ loc: [], msg: String(detail) }];
   for (const err of list) {
     const loc = (err.loc || []).filter((p) => !["body", "config", "overrides"].includes(p));
-    const field = loc[0];
+    // a section's field (td3 › policy_delay) is its input td3.policy_delay
+    const field = loc[0] in { td3: 1, sac: 1 } && typeof loc[1] === "string" ? `${loc[0]}.${loc[1]}` : loc[0];
     if (field === "curriculum" && typeof loc[1] === "number") {
       const row = document.querySelector(`#curriculum [data-stage-error="${loc[1]}"]`);
       if (row) {

@@ -79,7 +79,8 @@ export function renderRuns() {
     parts.status.textContent = run.status;
     parts.status.className = `status ${run.status}`;
     const cfg = run.config;
-    const algo = CHAPTER_2[cfg.algorithm] || (cfg.algorithm === "decentralized" ? "decentralized DDPG" : run.stages.length > 1 ? "flexible DDPG" : "DDPG");
+    const learner = { td3: "TD3", sac: "SAC" }[cfg.algorithm] || "DDPG";
+    const algo = CHAPTER_2[cfg.algorithm] || (cfg.algorithm === "decentralized" ? "decentralized DDPG" : run.stages.length > 1 ? `flexible ${learner}` : learner);
     const p = run.progress;
     const src = run.source; // an imported policy: its file and format, no training
     parts.fill.parentElement.hidden = Boolean(src);
