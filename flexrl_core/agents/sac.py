@@ -19,8 +19,8 @@ Under a curriculum (issue 39, DESIGN's pitfall):
   open against their Q. The target falls by one per newly opened action, whose own σ
   starts at exp(0) = 1 (its log σ weights start at zero), a high entropy, so α is pushed
   down as the policy narrows it, by the same rule that tuned it so far. Resetting α to
-  ``init_alpha`` would instead weight entropy ~10x higher at once and undo the skill
-  learned (measured: α ≈ 0.05–0.2 by the end of a swing-up stage).
+  ``init_alpha`` would instead weight entropy far above what the learned actions were
+  tuned with, at once, and push the learned policy towards its widest.
 """
 
 from __future__ import annotations
