@@ -480,7 +480,13 @@ def test_cli_study_json_and_report_open_offline(tmp_path):
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["scale"] == "smoke"
     assert [v["verdict"] for v in summary["variants"]]  # each variant carries a verdict
-    assert summary["claims"][0]["verdict"] in (REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE)
+    # issue 41 §1: a smoke scale tests the machinery and judges no claim; what the rule
+    # alone would have read is kept beside it
+    claim = summary["claims"][0]
+    assert claim["verdict"] == "not judged"
+    assert claim["provisional"] in (REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE)
+    assert claim["evidence"].startswith("not judged: smoke scale tests the machinery")
+    assert all(v["verdict"] in ("not judged", "no claim") for v in summary["variants"])
     with RunStore(data) as store:  # ordinary runs, tagged with the study
         tagged = store.list_runs(study=out["study_id"])
         assert sorted(r.id for r in tagged) == sorted(out["runs"])
@@ -492,6 +498,7 @@ def test_cli_study_json_and_report_open_offline(tmp_path):
     html = Path(out["report"]).read_text()
     assert "<script src=" not in html.replace('src=""', "")
     assert "the larger critic learning rate ends higher" in html
+    assert "not judged: smoke scale tests the machinery" in html  # no finding-like badge
     # what it cost (issue 24 §5), with the precision it trained in
     steps = summary["cost"]["experiment_steps"]
     assert steps > 0 and f"{steps:,} experiment-steps" in html

@@ -172,7 +172,7 @@ def summarize_curves(
     threshold = THRESHOLD * best if best is not None else None
     claims = []
     for claim in definition.get("claims", []):
-        claims.append({**claim, **judge(claim, curves)})
+        claims.append({**claim, **judge(claim, curves, record.get("scale"))})
     variants = []
     for name in record["configs"]:
         c = curves.get(name)

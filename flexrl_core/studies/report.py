@@ -38,6 +38,7 @@ VERDICT_COLORS = {
     "inconclusive": "#9a6700",
     "pending": "#57606a",
     "no claim": "#57606a",
+    "not judged": "#8c959f",  # issue 41 §1: a scale that cannot judge the claim
 }
 
 

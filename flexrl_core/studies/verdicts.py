@@ -1,5 +1,7 @@
 """The thesis's claims judged from the CIs: ``reproduced``, ``not reproduced`` or
-``inconclusive`` (``pending`` while a run it needs has not finished).
+``inconclusive`` (``pending`` while a run it needs has not finished; ``not judged`` at a
+smoke scale, on one seed, or where a staged claim has fewer than two evaluations in stage
+0: see :func:`unjudgeable`).
 
 Each rule is a plain function of per-seed arrays (see ``stats.py``); a verdict is decided
 only by where a 95% CI lies, never by a point estimate alone. The CIs are t-intervals
@@ -70,12 +72,35 @@ from flexrl_core.studies.stats import (
 
 THRESHOLD_FRACTION = 0.8  # reaches_sooner: the fraction of b's final mean return
 
-REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE, PENDING = (
+REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE, PENDING, NOT_JUDGED = (
     "reproduced",
     "not reproduced",
     "inconclusive",
     "pending",
+    "not judged",
 )
+STAGED = ("learns_after_switch", "retained", "drop_and_recover")
+"""Claims that read a gain or a level within stage 0: they need two evaluations in it."""
+
+
+def unjudgeable(claim: dict[str, Any], needed: list[CurveData], scale: str | None) -> str | None:
+    """Why a claim cannot be judged by its own rule at all, or None (issue 41 §1). A smoke
+    scale runs a few episodes to test the machinery, and its returns (about 0.001 after 4
+    episodes of fig7) say nothing about the thesis; one seed gives no confidence interval;
+    a gain within stage 0 needs two evaluations there. Such a claim gets ``not judged``,
+    with what the rule alone would have read kept as ``provisional``, never a badge that
+    reads as a finding."""
+    if scale == "smoke":
+        return "smoke scale tests the machinery, not the claim"
+    seeds = min(x.returns.shape[0] for x in needed)
+    if seeds < 2:
+        return "one seed: no confidence interval to judge by"
+    if claim["kind"] in STAGED:
+        first_switch = min((s for x in needed for s in x.switches), default=None)
+        before = [int((x.episodes < first_switch).sum()) for x in needed] if first_switch else []
+        if first_switch is None or min(before) < 2:
+            return "fewer than two evaluations before the switch: no gain within stage 0"
+    return None
 
 
 class CurveData:
@@ -161,8 +186,11 @@ def _ordered(d: Interval, threshold: float = 0.0) -> str:
     return INCONCLUSIVE
 
 
-def judge(claim: dict[str, Any], data: dict[str, CurveData]) -> dict[str, Any]:
-    """``{verdict, evidence, numbers}`` for one claim (a ``Claim`` as a dict)."""
+def judge(
+    claim: dict[str, Any], data: dict[str, CurveData], scale: str | None = None
+) -> dict[str, Any]:
+    """``{verdict, evidence, numbers}`` for one claim (a ``Claim`` as a dict); at a
+    ``scale`` or on runs that cannot judge it (:func:`unjudgeable`), ``not judged``."""
     kind, margin = claim["kind"], float(claim.get("margin", 0.15))
     a = data.get(claim["a"])
     b = data.get(claim.get("b") or "")
@@ -178,6 +206,14 @@ def judge(claim: dict[str, Any], data: dict[str, CurveData]) -> dict[str, Any]:
             "verdict": PENDING,
             "provisional": out["verdict"],
             "evidence": "so far (a run it needs has not finished): " + out["evidence"],
+        }
+    elif out["verdict"] != PENDING and (why := unjudgeable(claim, present, scale)):
+        out = {
+            **out,
+            "verdict": NOT_JUDGED,
+            "provisional": out["verdict"],
+            "evidence": f"not judged: {why} (the rule alone would read {out['verdict']}: "
+            f"{out['evidence']})",
         }
     return out
 
@@ -425,6 +461,9 @@ def variant_verdict(verdicts: list[str]) -> str:
         return "no claim"
     if PENDING in verdicts:
         return PENDING
+    verdicts = [v for v in verdicts if v != NOT_JUDGED]
+    if not verdicts:
+        return NOT_JUDGED
     if all(v == REPRODUCED for v in verdicts):
         return REPRODUCED
     if NOT_REPRODUCED in verdicts:
