@@ -761,9 +761,20 @@ def test_page_and_offline_assets(client):
     page = client.get("/")
     assert page.status_code == 200 and "text/html" in page.headers["content-type"]
     assert '<script type="module" src="/static/js/main.js">' in page.text
-    assert "/assets/plotly.min.js" in page.text
-    js = client.get("/assets/plotly.min.js")
+    # issue 41 §16: plotly.js under its version's address, cached for good, sent gzipped
+    from importlib.metadata import version
+
+    versioned = f"/assets/plotly-{version('plotly')}.min.js"
+    assert versioned in page.text and page.headers["cache-control"] == "no-cache"
+    js = client.get(versioned)  # TestClient asks for gzip and inflates it
     assert js.status_code == 200 and js.content.startswith(b"/**\n* plotly.js")
+    assert js.headers["content-encoding"] == "gzip"
+    assert js.headers["cache-control"] == "public, max-age=31536000, immutable"
+    wire = client.get(versioned, headers={"Accept-Encoding": "gzip"})
+    assert int(wire.headers["content-length"]) < len(js.content) / 2  # 4.8 MB -> ~1.4 MB
+    plain = client.get("/assets/plotly.min.js", headers={"Accept-Encoding": "identity"})
+    assert plain.content == js.content and "content-encoding" not in plain.headers
+    assert client.get("/assets/plotly-0.0.1.min.js").status_code == 404
     assert client.get("/static/style.css").status_code == 200
     static = Path(__file__).resolve().parent.parent / "static"
     # the page's scripts (main.js and the classic studies.js), then every ES module they

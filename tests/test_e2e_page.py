@@ -8,6 +8,7 @@ test-artifacts/.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -458,3 +459,53 @@ def test_the_filmstrip_says_its_true_spacing_and_pages_through_its_snapshots(lab
     assert ticks and ticks[0] != "step 0"  # the second page starts further on
     page.locator("#cmp-strips").scroll_into_view_if_needed()
     page.screenshot(path=str(ARTIFACTS / "page-filmstrip.png"), full_page=False)
+
+
+def test_issue_41_nits_study_names_dead_server_maze_experiment_and_coupling_labels(lab, page):
+    """Issue 41 §9, §12, §13, §14: the maze's experiment 9 of a 1-experiment run is refused
+    (not drawn as experiment 0); a study's run reads as its variant; a server that does not
+    answer shows a banner; the coupling matrix names its columns by their entries."""
+    from playwright.sync_api import expect
+
+    from flexrl_core.config import ExperimentConfig
+    from flexrl_core.store import RunStore
+
+    srv, browser, ids = lab
+    with RunStore(srv.data) as store:  # a study's run, as a study names it
+        run = store.create_run(ExperimentConfig(**PENDULUM), name="fig7-smoke-938cac23/normal",
+                               study="fig7-smoke-938cac23")  # fmt: skip
+    try:
+        page.goto(f"{srv.url}/?run={ids['maze']}&tab=maze")
+        page.wait_for_selector(".maze-panel canvas", timeout=30_000)
+        page.fill("#maze-experiment", "9")
+        page.dispatch_event("#maze-experiment", "change")
+        expect(page.locator("#maze-note")).to_contain_text("has experiments 0 to 0")
+        expect(page.locator(".maze-panel")).to_have_count(0)
+        expect(page.locator("#maze-experiment")).to_have_class(re.compile("invalid"))
+
+        card = page.locator(f'.run[data-run="{run.id}"]')
+        expect(card.locator(".run-name")).to_have_text("normal")
+        expect(card).to_contain_text("study fig7-smoke-938cac23")
+
+        page.goto(f"{srv.url}/?run={ids['pend']}&tab=surfaces")
+        page.wait_for_selector("#sf-checkpoint option", state="attached", timeout=30_000)
+        page.click("#cp-compute")
+        page.wait_for_function("Number(document.querySelector('#cp-plot').dataset.draws) >= 1",
+                               timeout=60_000)  # fmt: skip
+        columns = page.evaluate("document.querySelector('#cp-plot').data[0].x")
+        assert columns == ["pole/* (opened in stage 0)"], columns
+
+        # the server gone: a page of its own, whose failed requests are the point
+        gone = browser.new_page(viewport={"width": 1100, "height": 700})
+        gone.goto(f"{srv.url}/?run={ids['pend']}&tab=curves")
+        expect(gone.locator("#server-banner")).to_be_hidden()
+        gone.route("**/api/runs", lambda route: route.abort())
+        expect(gone.locator("#server-banner")).to_be_visible(timeout=10_000)
+        expect(gone.locator("#server-banner")).to_contain_text("does not answer")
+        gone.screenshot(path=str(ARTIFACTS / "page-server-gone.png"))
+        gone.unroute("**/api/runs")
+        expect(gone.locator("#server-banner")).to_be_hidden(timeout=10_000)
+        gone.close()
+    finally:
+        with RunStore(srv.data) as store:
+            store.delete_run(run.id)

@@ -23,18 +23,58 @@ def plotly_js() -> Path:
     return Path(str(files("plotly") / "package_data" / "plotly.min.js"))
 
 
+PLOTLY_PATH = "/assets/plotly.min.js"
+
+
+def plotly_version() -> str:
+    from importlib.metadata import version
+
+    return version("plotly")
+
+
 @router.get("/")
-def index(settings: SettingsDep) -> FileResponse:
-    # no-cache: an upgraded server must not meet yesterday's page in the browser
-    return FileResponse(settings.static_dir / "index.html", headers={"Cache-Control": "no-cache"})
+def index(settings: SettingsDep) -> HTMLResponse:
+    # no-cache: an upgraded server must not meet yesterday's page in the browser. The page
+    # asks for plotly.js under its version's own address, cached for good (issue 41 §16)
+    page = (settings.static_dir / "index.html").read_text()
+    versioned = f"/assets/plotly-{plotly_version()}.min.js"
+    return HTMLResponse(page.replace(PLOTLY_PATH, versioned), headers={"Cache-Control": "no-cache"})
 
 
-@router.get("/assets/plotly.min.js")
-def plotly() -> FileResponse:
+@cache
+def _plotly_bytes() -> tuple[bytes, bytes]:
+    """plotly.min.js as it is and gzipped (4.8 MB -> ~1.4 MB), compressed once."""
+    import gzip
+
     path = plotly_js()
     if not path.is_file():
         raise HTTPException(404, "plotly.min.js is not in the installed plotly package")
-    return FileResponse(path, media_type="text/javascript")
+    raw = path.read_bytes()
+    return raw, gzip.compress(raw, compresslevel=6, mtime=0)
+
+
+def _plotly_response(request: Request, cache_control: str) -> Response:
+    raw, packed = _plotly_bytes()
+    headers = {"Cache-Control": cache_control, "Vary": "Accept-Encoding"}
+    if "gzip" in request.headers.get("accept-encoding", ""):
+        headers["Content-Encoding"] = "gzip"
+        return Response(packed, media_type="text/javascript", headers=headers)
+    return Response(raw, media_type="text/javascript", headers=headers)
+
+
+@router.get(PLOTLY_PATH)
+def plotly(request: Request) -> Response:
+    """The unversioned address (reports and older pages): revalidated, compressed."""
+    return _plotly_response(request, "no-cache")
+
+
+@router.get("/assets/plotly-{version}.min.js")
+def plotly_versioned(version: str, request: Request) -> Response:
+    """plotly.js under its version: the same bytes for as long as that version exists, so
+    a browser keeps it for good (a new plotly is a new address)."""
+    if version != plotly_version():
+        raise HTTPException(404, f"plotly.js {version} is not this server's ({plotly_version()})")
+    return _plotly_response(request, "public, max-age=31536000, immutable")
 
 
 # -- the API docs, offline ------------------------------------------------------------------

@@ -14,10 +14,20 @@ import { dash } from "./state.js";
 
 let seq = 0;
 
+// A column by its entries (issue 41 §14: "stage 0" read as a time): their common prefix
+// as a pattern (cart1/*), else the first two and a count; the stage that opens them after.
+function groupLabel(name, members) {
+  const heads = [...new Set(members.map((m) => m.split("/")[0]))];
+  const what = members.length === 1 ? members[0]
+    : heads.length === 1 && members.every((m) => m.includes("/")) ? `${heads[0]}/*`
+    : `${members.slice(0, 2).join(", ")}${members.length > 2 ? ` +${members.length - 2}` : ""}`;
+  return /^stage \d+$/.test(name) ? `${what} (opened in ${name})` : what === name ? name : `${name}: ${what}`;
+}
+
 function drawCoupling(c) {
   const z = c.index;
   const text = z.map((row, a) => row.map((v) => (c.open_actions[a] ? v.toFixed(2) : "closed")));
-  const groups = c.groups;
+  const groups = c.groups.map((g, i) => groupLabel(g, c.members[i]));
   const node = $("#cp-plot");
   Plotly.react(node, [{
     type: "heatmap", z, x: groups, y: c.action_names, text, texttemplate: "%{text}",
@@ -61,7 +71,8 @@ function drawCurve(curve, shownTag) {
   const x = curve.checkpoints.map((c) => episodeNumber(c.episode));
   const labels = curve.checkpoints.map((c) => c.label);
   const traces = [];
-  first.action_names.forEach((action, a) => first.groups.forEach((group, g) => {
+  first.action_names.forEach((action, a) => first.groups.forEach((name, g) => {
+    const group = groupLabel(name, first.members[g]);
     traces.push({
       type: "scatter", mode: "lines+markers", x, name: `${action} ← ${group}`, text: labels,
       y: curve.coupling.map((k) => (k.open_actions[a] ? k.index[a][g] : null)),

@@ -69,7 +69,16 @@ export async function drawMazes() {
     note.textContent = "Click a maze run (Monte Carlo, SARSA, SARSA(λ) or Q-learning) in the list.";
     return;
   }
-  const experiment = Math.min(Number($("#maze-experiment").value) || 0, run.experiments - 1);
+  // refused, as the Surfaces tab refuses it, not clamped to the last one (issue 41 §9)
+  const field = $("#maze-experiment");
+  const experiment = Number(field.value);
+  const bad = !Number.isInteger(experiment) || experiment < 0 || experiment >= run.experiments;
+  field.classList.toggle("invalid", bad);
+  if (bad) {
+    box.replaceChildren();
+    note.textContent = `experiment ${field.value}: run ${run.id} has experiments 0 to ${run.experiments - 1}`;
+    return;
+  }
   note.textContent = "loading…";
   try {
     const list = await api(`/api/runs/${run.id}/checkpoints`);

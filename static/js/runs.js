@@ -13,6 +13,7 @@ import { fromUrl, writeUrlState } from "./url.js";
 // chapter 2's learners (config.algorithm), as the thesis names them
 const CHAPTER_2 = { monte_carlo: "Monte Carlo control", sarsa: "SARSA", sarsa_lambda: "SARSA(λ)", q_learning: "Q-learning", dqn: "DQN", mlac: "MLAC" };
 
+let lastAnswer = null; // when /api/runs last answered (the dead-server banner says it)
 const runEls = new Map(); // run id -> elements of its card, updated in place (clicks survive)
 
 function runCard(run) {
@@ -74,8 +75,10 @@ export function renderRuns() {
     li.setAttribute("aria-current", String(run.id === dash.current));
     li.dataset.status = run.status;
     parts.plot.checked = dash.plotted.has(run.id);
-    parts.name.textContent = run.name;
-    parts.name.title = runLabel(run);
+    // a study's run reads as its variant (issue 41 §12), the study in its title and meta
+    const variant = run.study && run.name.startsWith(`${run.study}/`) ? run.name.slice(run.study.length + 1) : null;
+    parts.name.textContent = variant || run.name;
+    parts.name.title = variant ? `${runLabel(run)} · variant of study ${run.study}` : runLabel(run);
     parts.status.textContent = run.status;
     parts.status.className = `status ${run.status}`;
     const cfg = run.config;
@@ -90,7 +93,7 @@ export function renderRuns() {
       parts.progress.textContent = `imported from ${src.source} (${src.format}, ${critic})`;
       parts.progress.title = `SHA-256 ${src.sha256}`;
     } else {
-      parts.meta.textContent = `${run.id} · ${run.task} · ${algo}${cfg.critic !== "single" ? ` (${cfg.critic} critic)` : ""} · ${run.experiments} exp.`;
+      parts.meta.textContent = `${run.id} · ${run.task} · ${algo}${cfg.critic !== "single" ? ` (${cfg.critic} critic)` : ""} · ${run.experiments} exp.${run.study ? ` · study ${run.study}` : ""}`;
     }
     parts.fill.style.width = `${Math.round(100 * p.fraction)}%`;
     let line = `episode ${p.episodes_done} / ${p.episodes}`;
@@ -151,8 +154,16 @@ export async function pollRuns() {
     // a view named by the address draws once its run is known
     if (first && fromUrl.tab && fromUrl.tab !== "launch") showTab(fromUrl.tab);
     pollHealth(); // the job counts change with the runs
+    $("#server-banner").hidden = true;
+    lastAnswer = new Date();
   } catch (err) {
     $("#health").textContent = failureText(err);
+    // no answer at all (issue 41 §13): a banner, not only the grey header text
+    if (!err.status) {
+      const since = lastAnswer ? `; its last answer came at ${lastAnswer.toLocaleTimeString()}` : "";
+      $("#server-message").textContent = `(${err.message}${since}).`;
+      $("#server-banner").hidden = false;
+    }
   }
 }
 
