@@ -42,6 +42,8 @@ LONGEST_FIRST = (  # seconds of one worker, measured (2-core AVX2 EPYC, 23 Dec 2
     "test_pendulum_a6_learns.py",  # 94
     "test_batched_studies.py",  # 68
     "test_fuzz_api.py",  # 67
+    "test_e2e_import.py",  # 45 (24 Dec)
+    "test_td3_sac.py",  # 37 (24 Dec)
     "test_cli.py",  # 66
     "test_reacher_learning.py",  # 61
     "test_pendulum_dqn_learns.py",  # 61
@@ -51,6 +53,7 @@ LONGEST_FIRST = (  # seconds of one worker, measured (2-core AVX2 EPYC, 23 Dec 2
     "test_resume.py",  # 57
     "test_remote_token.py",  # 52
     "test_batched.py",  # 51
+    "test_policy_import.py",  # 30 (24 Dec)
     "test_load.py",  # 48
     "test_tabular.py",  # 37
     "test_study_api.py",  # 30
