@@ -1,5 +1,6 @@
 """``flexrl export RUN``: a run's metrics per episode and experiment, with the stage, as CSV
-or JSON (to stdout or a file)."""
+or JSON (to stdout or a file). ``episode`` counts from 1 (the policy after that many
+training episodes, as the page plots it); ``episode_index`` is the stored 0-based index."""
 
 from __future__ import annotations
 
@@ -22,7 +23,9 @@ def cmd_export(args: argparse.Namespace) -> int:
         {
             "run_id": m.run_id,
             "kind": m.kind,
-            "episode": m.episode,
+            # counted from 1, as the page and the reports plot it (issue 41 §15)
+            "episode": m.episode + 1,
+            "episode_index": m.episode,
             "stage": m.stage,
             "experiment": m.experiment,
             "return": m.value,
@@ -50,7 +53,8 @@ def _write_export(
         json.dump({"run": run.to_dict(), "reward_components": components, "metrics": records}, out)
         out.write("\n")
         return
-    fields = ["run_id", "kind", "episode", "stage", "experiment", "return", "return_std"]
+    fields = ["run_id", "kind", "episode", "episode_index", "stage", "experiment", "return"]
+    fields += ["return_std"]
     fields += [f"return/{c}" for c in components] + ["critic_loss"]
     writer = csv.DictWriter(out, fieldnames=fields, lineterminator="\n")
     writer.writeheader()

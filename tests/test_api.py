@@ -377,12 +377,12 @@ def test_a_runs_curves_download_as_csv(trained):
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
     assert f"{run['id']}-eval.csv" in r.headers["content-disposition"]
     table = list(csv.DictReader(io.StringIO(r.text)))
-    assert [int(row["episode"]) for row in table] == sorted({r.episode for r in rows})
+    assert [int(row["episode_index"]) for row in table] == sorted({r.episode for r in rows})
     for row in table:
         mine = sorted(
-            (m for m in rows if m.episode == int(row["episode"])), key=lambda m: m.experiment
+            (m for m in rows if m.episode == int(row["episode_index"])), key=lambda m: m.experiment
         )
-        assert int(row["episodes_trained"]) == int(row["episode"]) + 1  # one numbering: from 1
+        assert int(row["episode"]) == int(row["episode_index"]) + 1  # as the page: from 1
         assert float(row["return_mean"]) == pytest.approx(np.mean([m.value for m in mine]))
         assert float(row["p2_max"]) == pytest.approx(max(m.components[1] for m in mine))
         assert [float(row[f"return_experiment_{k}"]) for k in range(3)] == pytest.approx(

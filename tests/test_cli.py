@@ -99,7 +99,8 @@ def test_train_json_line_runs_show_and_export(tmp_path):
     assert len(train_rows) == 4 * 2 and len(eval_rows) == 2 * 2  # episodes (evals) x E
     assert {"episode", "stage", "experiment", "return", "return/upright"} <= set(rows[0])
     assert {r["stage"] for r in rows} == {"0"}
-    mean = sum(float(r["return"]) for r in eval_rows if r["episode"] == "3") / 2
+    mean = sum(float(r["return"]) for r in eval_rows if r["episode"] == "4") / 2  # from 1
+    assert {r["episode_index"] for r in eval_rows} == {"1", "3"}
     assert mean == pytest.approx(out["final_eval_mean"])
 
     dumped = json.loads(flexrl("export", run_id, "--format", "json", data=tmp_path, check=0).stdout)

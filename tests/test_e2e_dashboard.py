@@ -485,7 +485,7 @@ def test_curves_cards_and_checkpoint_labels_count_episodes_alike(lab, page):
         page.click("[data-tab='curves']")
         page.click("#curve-csv")
     text = Path(dl.value.path()).read_text()
-    assert text.splitlines()[0].startswith("episode,episodes_trained,stage")
+    assert text.splitlines()[0].startswith("episode,episode_index,stage")
     assert len(text.splitlines()) == 1 + 4  # evaluations after episodes 2, 4, 6, 8
     # every plot as SVG (or PNG) from its mode bar, drawn in the page
     page.hover("#curve")

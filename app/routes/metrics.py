@@ -231,8 +231,9 @@ def get_metrics_csv(
     kind: MetricKind = "eval",
 ) -> PlainTextResponse:
     """A run's learning curve as CSV (issue 13 item 9): one row per point, the same numbers
-    as ``/metrics``. ``episode`` is the 0-based index, ``episodes_trained`` the number
-    the page plots (``flexrl_app.labels.episode_number``)."""
+    as ``/metrics``. ``episode`` counts from 1, as the page plots it (the policy after N
+    training episodes, ``flexrl_app.labels.episode_number``; issue 41 §15), and
+    ``episode_index`` is the stored 0-based index."""
     config = run.experiment_config()
     comps = list(config.task_spec().reward_components)
     points = points_from_rows(
@@ -249,7 +250,7 @@ def get_metrics_csv(
         else ["q_ratio_mean", "q_pearson_mean"]
     )
     w.writerow(
-        ["episode", "episodes_trained", "stage", "n"]
+        ["episode", "episode_index", "stage", "n"]
         + [f"return_{s}" for s in stat_names]
         + [f"{c}_{s}" for c in comps for s in stat_names]
         + extra
@@ -260,7 +261,7 @@ def get_metrics_csv(
         return "" if v is None else repr(float(v))
 
     for p in points:
-        row = [p.episode, episode_number(p.episode), p.stage, p.n]
+        row = [episode_number(p.episode), p.episode, p.stage, p.n]
         row += [num(getattr(p.value, s)) for s in stat_names]
         row += [num(getattr(c, s)) for c in p.components for s in stat_names]
         extras = (p.critic_loss, p.preact_abs, p.saturated) if kind == "train" else (
