@@ -247,6 +247,11 @@ class CurvePoint(BaseModel):
     components: list[Stats] = Field(description="per reward component, in the task's order")
     per_experiment: list[float | None]
     critic_loss: Stats | None = None
+    created_at: float | None = Field(
+        None,
+        description="unix seconds the point was recorded (the curves' wall-time axis; a "
+        "resumed run's later episodes carry their new time)",
+    )
     preact_abs: Stats | None = Field(
         None,
         description="train: the actor's mean |pre-tanh| on the episode's states, across "

@@ -496,6 +496,43 @@ def test_curves_cards_and_checkpoint_labels_count_episodes_alike(lab, page):
     assert Path(dl.value.path()).read_text().lstrip().startswith("<svg")
 
 
+def test_curves_over_steps_and_wall_time_log_and_ema_kept_in_the_address(lab, page):
+    """Issue 41 §5: x by episodes, environment steps or wall time; a log y; an EMA beside
+    the window, named in the title; all of it in the address, so a reload keeps it."""
+    from playwright.sync_api import expect
+
+    srv, _, ids = lab
+    flex = ids["flex"]
+    page.goto(f"{srv.url}/?plot={flex}&run={flex}&tab=curves&x=steps&ema=0.6")
+    curve = "document.querySelector('#curve')"
+    page.wait_for_function(f"Number({curve}.dataset.points) >= 4", timeout=20_000)
+    mean = (
+        f"{curve}.data.find(t => t.name && t.name.includes('{flex}') && t.mode.includes('lines'))"
+    )
+    xs = page.evaluate(f"{mean}.x")
+    assert xs == [30 * e for e in (2, 4, 6, 8)], xs  # episodes of 30 steps
+    assert page.evaluate(f"{curve}.layout.xaxis.title.text") == "environment steps of training"
+    assert "EMA 0.60" in page.evaluate(f"{curve}.layout.title.text")
+    assert page.evaluate(f"{curve}.layout.shapes[0].x0") == 4 * 30  # the switch, in steps
+    raw = [p["value"]["mean"] for p in srv.api("GET", f"/api/runs/{flex}/metrics").json()["points"]]
+    ys = page.evaluate(f"{mean}.y")
+    assert ys[0] == pytest.approx(raw[0]) and ys[1] == pytest.approx(
+        (0.6 * 0.4 * raw[0] + 0.4 * raw[1]) / (0.4 * 1.6)
+    )
+    page.check("#curve-log")
+    page.select_option("#curve-x", "wall")
+    page.wait_for_function(f"{curve}.layout.xaxis.title.text.startsWith('wall time')")
+    assert page.evaluate(f"{curve}.layout.yaxis.type") == "log"
+    minutes = page.evaluate(f"{mean}.x")
+    assert all(m is not None and m >= 0 for m in minutes) and minutes == sorted(minutes)
+    assert "x=wall" in page.url and "log=1" in page.url and "ema=0.6" in page.url
+    page.reload()
+    expect(page.locator("#curve-x")).to_have_value("wall", timeout=20_000)
+    expect(page.locator("#curve-log")).to_be_checked()
+    page.wait_for_function(f"Number({curve}.dataset.points) >= 4", timeout=20_000)
+    page.screenshot(path=str(SHOTS / "curves-wall-log-ema.png"))
+
+
 def test_the_form_shows_every_problem_at_once_at_its_field(lab, page):
     """Item 3: experiments = 0 does not hide the stages' problems; each stage's problem is
     under its row, at the input it is about."""

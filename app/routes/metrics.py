@@ -66,6 +66,7 @@ def curve_point(
     saturated: Sequence[float | None] | None = None,
     q_ratio: Sequence[float | None] | None = None,
     q_pearson: Sequence[float | None] | None = None,
+    created_at: float | None = None,
 ) -> CurvePoint:
     """One curve point from per-experiment returns (E,) and component returns (E, C)."""
 
@@ -96,6 +97,7 @@ def curve_point(
         saturated=stats(sat) if sat is not None and sat.size else None,
         q_ratio=across(q_ratio),
         q_pearson=across(q_pearson),
+        created_at=created_at,
     )
 
 
@@ -105,15 +107,27 @@ def _by_episode(
     """Episode index -> (data[first], data[second]) of the run's ``kind`` events that carry
     ``first``. A resumed run trains its later episodes again: the newest event wins."""
     out: dict[int, tuple[list, list]] = {}
-    seq = 0
+    for ev in _events_of(store, run_id, kind):
+        if ev.data.get(first):
+            out[ev.data["episode"]] = (ev.data[first], ev.data.get(second) or [])
+    return out
+
+
+def _events_of(store: RunStore, run_id: str, kind: str) -> list[EventRecord]:
+    out, seq = [], 0
     while True:
         events = store.events_after(run_id, seq, 5_000)
-        for ev in events:
-            if ev.kind == kind and ev.data.get(first):
-                out[ev.data["episode"]] = (ev.data[first], ev.data.get(second) or [])
+        out += [ev for ev in events if ev.kind == kind]
         if len(events) < 5_000:
             return out
         seq = events[-1].seq
+
+
+def times_by_episode(store: RunStore, run_id: str, kind: str) -> dict[int, float]:
+    """Episode index -> when its ``EpisodeEnd`` (train) or ``Evaluation`` (eval) event was
+    recorded (issue 41 §5: curves over wall time); the newest wins, as above."""
+    event = EpisodeEnd.kind if kind == "train" else Evaluation.kind
+    return {ev.data["episode"]: ev.created_at for ev in _events_of(store, run_id, event)}
 
 
 def saturation_by_episode(store: RunStore, run_id: str) -> dict[int, tuple[list, list]]:
@@ -132,9 +146,11 @@ def points_from_rows(
     rows: list[MetricRow],
     saturation: dict[int, tuple[list, list]] | None = None,
     calibration: dict[int, tuple[list, list]] | None = None,
+    times: dict[int, float] | None = None,
 ) -> list[CurvePoint]:
     saturation = saturation or {}
     calibration = calibration or {}
+    times = times or {}
     by_episode: dict[int, list[MetricRow]] = {}
     for r in rows:
         by_episode.setdefault(r.episode, []).append(r)
@@ -155,6 +171,7 @@ def points_from_rows(
                 sat,
                 q_ratio,
                 q_pearson,
+                times.get(episode),
             )
         )
     return out
@@ -167,6 +184,7 @@ def message(ev: EventRecord) -> StreamMessage:
         point = curve_point(
             d["episode"], d["stage"], d["returns"], d["components"], d.get("critic_loss"),
             d.get("preact_abs"), d.get("saturated"), d.get("q_ratio"), d.get("q_pearson"),
+            ev.created_at,
         )  # fmt: skip
     status = d.get("status") if ev.kind in (StatusChanged.kind, RunEnded.kind) else None
     if ev.kind == Evaluation.kind:
@@ -216,6 +234,7 @@ def get_metrics(
             store.metrics(run.id, kind),
             saturation_by_episode(store, run.id) if kind == "train" else None,
             calibration_by_episode(store, run.id) if kind == "eval" else None,
+            times_by_episode(store, run.id, kind),
         ),
     )
 

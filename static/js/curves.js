@@ -10,6 +10,7 @@ import { colorOf, COMPONENT_DASH, episodeNumber, plotConfig, rgba, runById, runL
 
 const MARKER_DASH = ["dash", "dot", "dashdot", "longdash"];
 import { catalog, dash } from "./state.js";
+import { writeUrlState } from "./url.js";
 
 const curveStore = {}; // run id -> {eval: Curve, train: Curve}
 const streams = {}; // run id -> EventSource (or "opening")
@@ -110,7 +111,26 @@ export function syncStreams() {
   for (const id of Object.keys(streams)) if (!dash.plotted.has(id)) closeStream(id);
 }
 
+// The window's mean of the last w points, then (ema > 0) an exponential moving average
+// with weight ema, debiased as TensorBoard's is so that the first points are not pulled to 0.
 function smooth(values, w) {
+  return emaOf(windowed(values, w), view.ema);
+}
+
+function emaOf(values, ema) {
+  if (!(ema > 0)) return values;
+  const out = [];
+  let acc = 0, weight = 0;
+  for (const v of values) {
+    if (v === null || v === undefined) { out.push(null); continue; }
+    acc = ema * acc + (1 - ema) * v;
+    weight = ema * weight + (1 - ema);
+    out.push(acc / weight);
+  }
+  return out;
+}
+
+function windowed(values, w) {
   if (w <= 1) return values;
   const out = [];
   for (let i = 0; i < values.length; i++) {
@@ -151,12 +171,50 @@ function curveTraces(x, stats, { name, color, band, w, dash = "solid", group, ho
   return traces;
 }
 
+let view = dash.curves; // x axis, log y, EMA weight and window (in the address)
+
+// The x of a run's points: episodes trained, environment steps trained, or minutes of wall
+// time since the run started (a resumed run's gap included).
+function xOf(run, pts) {
+  if (view.x === "steps") {
+    const task = catalog.tasks[run.task];
+    const steps = run.config.episode_steps || (task ? task.spec.episode_steps : 1);
+    return pts.map((p) => episodeNumber(p.episode) * steps);
+  }
+  if (view.x === "wall") {
+    const t0 = run.started_at || run.created_at;
+    return pts.map((p) => (p.created_at ? (p.created_at - t0) / 60 : null));
+  }
+  return pts.map((p) => episodeNumber(p.episode));
+}
+
+// Where a stage that starts after `start` episodes sits on the x axis: its episode, its
+// steps, or (wall time) the time of the first point recorded in it.
+function stageX(run, start, pts, x) {
+  if (view.x === "episode") return start;
+  if (view.x === "steps") return xOf(run, [{ episode: start - 1 }])[0];
+  const i = pts.findIndex((p) => episodeNumber(p.episode) >= start); // the end of the stage before
+  return i < 0 ? null : x[i];
+}
+
+const X_TITLES = { episode: "training episodes completed", steps: "environment steps of training", wall: "wall time since the run started [min]" };
+
+function readView() {
+  view = dash.curves;
+  view.x = $("#curve-x").value;
+  view.log = $("#curve-log").checked;
+  view.ema = Number($("#curve-ema").value);
+  view.window = Number($("#curve-smooth").value);
+  writeUrlState();
+}
+
 export function drawCurves() {
   if (!window.Plotly || dash.tab !== "curves") return;
   const kind = $("#curve-kind").value;
   const band = $("#curve-band").value;
   const w = Number($("#curve-smooth").value);
   $("#curve-smooth-out").textContent = w <= 1 ? "off" : `${w} points`;
+  $("#curve-ema-out").textContent = view.ema > 0 ? view.ema.toFixed(2) : "off";
   const traces = [], compTraces = [], shapes = [], annotations = [], satTraces = [], calTraces = [];
   let total = 0, multiComponent = false, satTotal = 0, xmax = 0, actorRuns = 0, calTotal = 0, evals = 0;
   const ids = dash.runs.map((r) => r.id).filter((id) => dash.plotted.has(id)).reverse(); // oldest first
@@ -167,7 +225,7 @@ export function drawCurves() {
     const pts = [...curve.points.values()].sort((a, b) => a.episode - b.episode);
     total += pts.length;
     const color = colorOf(id);
-    const x = pts.map((p) => episodeNumber(p.episode)); // episodes trained when the point was taken
+    const x = xOf(run, pts); // episodes (steps, minutes) trained when the point was taken
     traces.push(...curveTraces(x, pts.map((p) => p.value), { name: runLabel(run), color, band, w, group: id, hover: "return" }));
     const comps = curve.components || [];
     if (comps.length > 1) {
@@ -181,7 +239,9 @@ export function drawCurves() {
     // overlaid runs: each run's stage labels on a row of their own (issue 13 item 6), its
     // marker lines in its colour with a dash of its own, so that switches at one episode
     // stay readable
-    (curve.stage_starts || []).slice(1).forEach((s, k) => {
+    (curve.stage_starts || []).slice(1).forEach((start, k) => {
+      const s = stageX(run, start, pts, x);
+      if (s === null) return;
       shapes.push({ type: "line", x0: s, x1: s, yref: "paper", y0: 0, y1: 1, line: { color, dash: MARKER_DASH[r % MARKER_DASH.length], width: 1.5 } });
       annotations.push({
         x: s, y: 1, yref: "paper", yanchor: "top", xanchor: "left", yshift: -2 - 15 * r, xshift: 2,
@@ -197,7 +257,7 @@ export function drawCurves() {
     const train = curveOf(id, "train");
     if (!train.loaded && !train.loading) loadCurve(id, "train");
     const tpts = [...train.points.values()].filter((p) => p.saturated).sort((a, b) => a.episode - b.episode);
-    const tx = tpts.map((p) => episodeNumber(p.episode));
+    const tx = xOf(run, tpts);
     if (tx.length) xmax = Math.max(xmax, tx[tx.length - 1]);
     satTraces.push(...curveTraces(tx, tpts.map((p) => p.saturated), { name: `${runLabel(run)} · saturated fraction`, color, band: "none", w, group: `${id}/sat`, hover: "saturated" }));
     satTraces.push(...curveTraces(tx, tpts.map((p) => p.preact_abs), { name: `${runLabel(run)} · mean |pre-tanh|`, color, band: "none", w, dash: "dot", group: `${id}/z`, hover: "mean |z|" }).map((t) => ({ ...t, yaxis: "y2" })));
@@ -208,7 +268,7 @@ export function drawCurves() {
     if (!ev.loaded && !ev.loading) loadCurve(id, "eval");
     evals += ev.points.size;
     const cpts = [...ev.points.values()].filter((p) => p.q_ratio).sort((a, b) => a.episode - b.episode);
-    const cx = cpts.map((p) => episodeNumber(p.episode));
+    const cx = xOf(run, cpts);
     if (cx.length) xmax = Math.max(xmax, cx[cx.length - 1]);
     calTraces.push(...curveTraces(cx, cpts.map((p) => p.q_ratio), { name: `${runLabel(run)} · mean Q / mean return`, color, band: "none", w: 1, group: `${id}/qratio`, hover: "Q / return" }));
     calTraces.push(...curveTraces(cx, cpts.map((p) => p.q_pearson), { name: `${runLabel(run)} · Pearson r`, color, band: "none", w: 1, dash: "dot", group: `${id}/qr`, hover: "r" }).map((t) => ({ ...t, yaxis: "y2" })));
@@ -219,6 +279,9 @@ export function drawCurves() {
   node.dataset.points = String(total);
   const what = kind === "eval" ? "evaluation return" : "training return";
   const bandText = band === "std" ? ", band ± std" : band === "minmax" ? ", band min–max" : "";
+  // the smoothing is named in the title (issue 41 §5), so a saved plot says what it shows
+  const smoothText = [w > 1 ? `window ${w}` : "", view.ema > 0 ? `EMA ${view.ema.toFixed(2)}` : ""].filter(Boolean).join(", ");
+  const smoothed = smoothText ? `, smoothed: ${smoothText}` : "";
   // the plots one above the other share their x range and their left and right margins,
   // so episode N sits at the same pixel in each (issue 21 §5); the legends go in the right
   // margin, which is as wide as the longest legend entry needs (not pushed per plot)
@@ -239,8 +302,8 @@ export function drawCurves() {
   const layout = (title, yTitle, notes = annotations) => ({
     title: { text: title, font: { size: 14 } },
     margin: margin(50, 50),
-    xaxis: xaxis("training episodes completed"),
-    yaxis: { title: { text: yTitle }, zeroline: false },
+    xaxis: xaxis(X_TITLES[view.x]),
+    yaxis: { title: { text: yTitle }, zeroline: false, type: view.log ? "log" : "linear" },
     legend,
     shapes, annotations: notes, hovermode: "closest",
   });
@@ -254,7 +317,7 @@ export function drawCurves() {
   const empty = ids.length > 0 && total === 0;
   node.dataset.waiting = String(empty);
   const notes = empty ? waiting(kind === "eval" ? "waiting for the first evaluation" : "waiting for the first training episode") : annotations;
-  Plotly.react(node, traces, layout(`${what}${evalNote}: mean over experiments${bandText}`, `${what} [Σ reward per episode]`, notes), plotConfig(`curves-${kind}`));
+  Plotly.react(node, traces, layout(`${what}${evalNote}: mean over experiments${bandText}${smoothed}`, `${what} [Σ reward per episode]${view.log ? " (log; ≤ 0 not drawn)" : ""}`, notes), plotConfig(`curves-${kind}`));
   const compNode = $("#curve-components-plot");
   const showComps = $("#curve-components").checked && multiComponent;
   compNode.hidden = !showComps;
@@ -309,7 +372,13 @@ export function forgetCurves(id) {
 export function wireCurves() {
   // says so when a ticked run has no actor to saturate (issue 21 §4)
   $("#curve-saturation").after(el("p", { id: "curve-saturation-note", class: "hint" }));
-  for (const id of ["#curve-kind", "#curve-band", "#curve-smooth", "#curve-components"]) $(id).addEventListener("input", drawCurves);
+  const c = dash.curves; // as the address asked (url.js), then as the controls move
+  $("#curve-x").value = c.x;
+  $("#curve-log").checked = c.log;
+  $("#curve-ema").value = String(c.ema);
+  $("#curve-smooth").value = String(c.window);
+  for (const id of ["#curve-x", "#curve-log", "#curve-ema", "#curve-smooth"]) $(id).addEventListener("input", readView);
+  for (const id of ["#curve-kind", "#curve-band", "#curve-smooth", "#curve-components", "#curve-x", "#curve-log", "#curve-ema"]) $(id).addEventListener("input", drawCurves);
   $("#curve-csv").addEventListener("click", downloadCsv);
 }
 

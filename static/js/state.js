@@ -23,4 +23,5 @@ export const dash = {
   colors: {}, // run id -> colour
   tab: null,
   firstPoll: true,
+  curves: { x: "episode", log: false, ema: 0, window: 1 }, // the curves' view (issue 41 §5)
 };

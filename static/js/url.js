@@ -22,6 +22,13 @@ export function readUrlState() {
     const [id, hex] = pair.split(":");
     if (ID.test(id || "") && /^[0-9a-fA-F]{6}$/.test(hex || "")) fromUrl.colors[id] = `#${hex.toLowerCase()}`;
   }
+  // the curves' view (issue 41 §5): x axis, log y, EMA weight, window
+  if (["steps", "wall"].includes(p.get("x"))) dash.curves.x = p.get("x");
+  dash.curves.log = p.get("log") === "1";
+  const ema = Number(p.get("ema"));
+  if (ema > 0 && ema < 1) dash.curves.ema = Math.round(ema * 100) / 100;
+  const win = Number(p.get("win"));
+  if (Number.isInteger(win) && win > 1 && win <= 25) dash.curves.window = win;
   for (const id of fromUrl.plotted) dash.plotted.add(id);
   if (fromUrl.current) dash.current = fromUrl.current;
   Object.assign(dash.colors, fromUrl.colors);
@@ -44,6 +51,11 @@ export function writeUrlState() {
     const shown = new Set([...plotted, dash.current].filter(Boolean));
     const colors = [...shown].filter((id) => dash.colors[id]).map((id) => `${id}:${dash.colors[id].slice(1)}`);
     if (colors.length) p.set("colors", colors.join(","));
+    const c = dash.curves;
+    if (c.x !== "episode") p.set("x", c.x);
+    if (c.log) p.set("log", "1");
+    if (c.ema > 0) p.set("ema", String(c.ema));
+    if (c.window > 1) p.set("win", String(c.window));
     const query = p.toString().replace(/%2C/g, ",").replace(/%3A/g, ":");
     const url = location.pathname + (query ? `?${query}` : "") + location.hash;
     if (url !== location.pathname + location.search + location.hash) history.replaceState(null, "", url);
