@@ -77,12 +77,15 @@ def create_app(settings: Settings) -> FastAPI:
         app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.trusted_hosts))
     app.add_exception_handler(RequestValidationError, validation_error_handler)
     openapi.document(
-        app, [m.router for m in API_ROUTERS] + [metrics.kinds_router, runs.imports_router]
+        app,
+        [m.router for m in API_ROUTERS]
+        + [metrics.kinds_router, metrics.curves_router, runs.imports_router],
     )
     for module in API_ROUTERS:
         app.include_router(module.router, dependencies=[Depends(require_token)])
     app.include_router(metrics.kinds_router, dependencies=[Depends(require_token)])
     app.include_router(runs.imports_router, dependencies=[Depends(require_token)])
+    app.include_router(metrics.curves_router, dependencies=[Depends(require_token)])
     app.include_router(pages.router)
     app.include_router(viewer_proxy.router)  # checks the token itself (query or cookie)
     app.mount("/static", StaticFiles(directory=settings.static_dir), name="static")

@@ -132,6 +132,17 @@ class PresetOut(BaseModel):
     stages: list[StageRow]
 
 
+class RunAnnotate(BaseModel):
+    """A run's tags and note (issue 41 §3); a field left out is left as it is."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    tags: list[Annotated[str, Field(min_length=1, max_length=40)]] | None = Field(
+        None, max_length=20, description="labels: letters, digits and -_.:/+, at most 20"
+    )
+    note: str | None = Field(None, max_length=10_000, description="free text")
+
+
 class RunCreate(BaseModel):
     """A new run: a preset (with optional field overrides) or a full config."""
 

@@ -533,6 +533,56 @@ def test_curves_over_steps_and_wall_time_log_and_ema_kept_in_the_address(lab, pa
     page.screenshot(path=str(SHOTS / "curves-wall-log-ema.png"))
 
 
+def test_runs_filtered_tagged_compared_by_config_and_exported_together(lab, page):
+    """Issue 41 §3: the filter narrows the list by words and fields; tags and a note are
+    stored (and come back with the run); the ticked runs' differing fields are tabled;
+    every ticked curve downloads at once as CSV and as a self-contained HTML file."""
+    from playwright.sync_api import expect
+
+    srv, _, ids = lab
+    flex, cart = ids["flex"], ids["cart"]
+    page.goto(f"{srv.url}/?plot={flex},{cart}&run={flex}&tab=curves")
+    card = page.locator(f'.run[data-run="{flex}"]')
+    expect(card).to_be_visible(timeout=20_000)
+    card.get_by_role("button", name="Tags & note").click()
+    card.locator('[aria-label="tags"]').fill("baseline, pendulum-2stage")
+    card.locator('[aria-label="note"]').fill("angular velocity hidden until episode 4")
+    card.get_by_role("button", name="Save").click()
+    expect(card.locator(".tag")).to_have_count(2)
+    expect(card.locator(".run-note")).to_contain_text("angular velocity hidden")
+    stored = srv.api("GET", f"/api/runs/{flex}").json()
+    assert stored["tags"] == ["baseline", "pendulum-2stage"] and stored["note"].startswith(
+        "angular"
+    )
+    bad = srv.api("PATCH", f"/api/runs/{flex}", json={"tags": ["has space"]})
+    assert bad.status_code == 422 and "no spaces" in bad.text
+
+    page.fill("#runs-filter", "tag:baseline")
+    expect(page.locator(f'.run[data-run="{cart}"]')).to_be_hidden()
+    expect(card).to_be_visible()
+    page.fill("#runs-filter", "cartpole status:finished")
+    expect(card).to_be_hidden()
+    expect(page.locator(f'.run[data-run="{cart}"]')).to_be_visible()
+    page.fill("#runs-filter", "")
+
+    diff = page.locator("#curve-diff")
+    expect(diff).to_be_visible()
+    header = page.eval_on_selector_all("#curve-diff-table th", "ths => ths.map(t => t.textContent)")
+    assert {"task", "episodes", "curriculum", "tags"} <= set(header), header
+    assert "name" not in header and "batch_size" not in header  # the same in both
+    page.screenshot(path=str(SHOTS / "runs-compared.png"), full_page=True)
+    with page.expect_download() as dl:
+        page.click("#curve-csv-all")
+    rows = Path(dl.value.path()).read_text().splitlines()
+    assert rows[0].startswith("run_id,run_name,episode,episode_index")
+    assert {r.split(",")[0] for r in rows[1:]} == {flex, cart}
+    with page.expect_download() as dl:
+        page.click("#curve-html-all")
+    html = Path(dl.value.path()).read_text()
+    assert "<script src=" not in html.replace('src=""', "") and "Plotly" in html  # inlined
+    assert f"flex ({flex})" in html and f"cart ({cart})" in html
+
+
 def test_the_form_shows_every_problem_at_once_at_its_field(lab, page):
     """Item 3: experiments = 0 does not hide the stages' problems; each stage's problem is
     under its row, at the input it is about."""

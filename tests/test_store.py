@@ -1,6 +1,7 @@
 """The run store on real SQLite files and real checkpoint files (flexrl_core/store.py)."""
 
 import hashlib
+import json
 import sqlite3
 import subprocess
 import sys
@@ -388,7 +389,7 @@ def test_a_version_2_database_is_rebuilt_for_imported_runs_and_loses_nothing(tmp
     conn.close()
 
     with RunStore(tmp_path) as store:
-        assert store.schema_version() == SCHEMA_VERSION == 3
+        assert store.schema_version() == SCHEMA_VERSION >= 3
         run = store.get_run("abcd0002")
         assert (run.name, run.status, run.study) == ("old", "finished", "fig7-x")
         assert store.evaluations(run.id)[0].returns == (7.0,)
@@ -452,3 +453,25 @@ def test_stores_opened_at_once_on_a_new_folder_all_open(tmp_path):
         assert not errors, f"trial {trial}: {errors[0]}"
         with RunStore(folder) as store:
             assert len(store.list_runs()) == 18 and store.journal_mode == "wal"
+
+
+def test_tags_and_a_note_are_stored_checked_and_kept_by_export(tmp_path):
+    """Issue 41 §3: a run's tags and note live in the store, are checked, and come back in
+    every record (flexrl export's JSON holds run.to_dict())."""
+    result = train(tiny_config(episodes=1), data_dir=tmp_path)
+    with RunStore(tmp_path) as store:
+        run = store.annotate(result.run_id, ["baseline", "baseline", " seed-0 "], "first try")
+        assert run.tags == ("baseline", "seed-0") and run.note == "first try"
+        assert store.get_run(run.id).to_dict()["tags"] == ["baseline", "seed-0"]
+        assert store.annotate(run.id, note="second").tags == ("baseline", "seed-0")
+        with pytest.raises(ValueError, match="no spaces"):
+            store.annotate(run.id, ["two words"])
+        with pytest.raises(ValueError, match="at most 20"):
+            store.annotate(run.id, [f"t{i}" for i in range(21)])
+        assert store.get_run(run.id).note == "second"  # a refused change changed nothing
+    out = subprocess.run(
+        [sys.executable, "-m", "flexrl_core.cli", "--data", str(tmp_path), "export",
+         result.run_id, "--format", "json"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert json.loads(out.stdout)["run"]["tags"] == ["baseline", "seed-0"]

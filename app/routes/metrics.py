@@ -19,12 +19,12 @@ import asyncio
 import csv
 import io
 from collections.abc import AsyncIterable, Sequence
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from anyio import to_thread
-from fastapi import APIRouter, Header, Query, Request
-from fastapi.responses import PlainTextResponse
+from fastapi import APIRouter, Header, HTTPException, Query, Request
+from fastapi.responses import HTMLResponse, PlainTextResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from flexrl_app.deps import JobsDep, RunDep, SettingsDep, StoreDep
@@ -37,7 +37,7 @@ from flexrl_core.events import (
     StatusChanged,
     event_kinds,
 )
-from flexrl_core.store import EventRecord, MetricRow, RunStore, StoreError
+from flexrl_core.store import EventRecord, MetricRow, RunRecord, RunStore, StoreError
 
 router = APIRouter(prefix="/api/runs", tags=["metrics"])
 kinds_router = APIRouter(prefix="/api/events", tags=["metrics"])
@@ -334,3 +334,93 @@ async def stream(
             yield ServerSentEvent(event=STREAM_END, data={"status": status})
             return
         await asyncio.sleep(settings.stream_poll_s)
+
+
+# -- several runs' curves at once (issue 41 §3) ------------------------------------------------
+curves_router = APIRouter(tags=["metrics"])
+RunsQuery = Annotated[
+    list[Annotated[str, Query(min_length=1, max_length=64)]],
+    Query(min_length=1, max_length=50, description="run ids (or unique prefixes), one each"),
+]
+
+
+def _runs(store: RunStore, ids: list[str]) -> list[RunRecord]:
+    out = []
+    for rid in ids:
+        try:
+            out.append(store.get_run(rid))
+        except StoreError as exc:
+            raise HTTPException(404, str(exc)) from None
+    return out
+
+
+def _curve_rows(store: RunStore, runs: list[RunRecord], kind: str) -> list[list[Any]]:
+    rows = []
+    for run in runs:
+        for p in points_from_rows(store.metrics(run.id, kind)):
+            v = p.value
+            rows.append([run.id, run.name, episode_number(p.episode), p.episode, p.stage, p.n,
+                         v.mean, v.std, v.min, v.max])  # fmt: skip
+    return rows
+
+
+CURVE_COLUMNS = ["run_id", "run_name", "episode", "episode_index", "stage", "n"]
+CURVE_COLUMNS += ["return_mean", "return_std", "return_min", "return_max"]
+
+
+@curves_router.get(
+    "/api/curves.csv",
+    response_class=PlainTextResponse,
+    responses={200: {"content": {"text/csv": {}}}, 404: {}},
+)
+def curves_csv(store: StoreDep, run: RunsQuery, kind: MetricKind = "eval") -> PlainTextResponse:
+    """The learning curves of several runs in one table, a row per run and point (the
+    page's ticked runs): ``episode`` counts from 1, statistics across experiments."""
+    runs = _runs(store, run)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CURVE_COLUMNS)
+    for row in _curve_rows(store, runs, kind):
+        w.writerow(["" if x is None else x for x in row])
+    return PlainTextResponse(
+        buf.getvalue(),
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="curves-{kind}.csv"'},
+    )
+
+
+@curves_router.get(
+    "/api/curves.html",
+    response_class=HTMLResponse,
+    responses={200: {"content": {"text/html": {}}}, 404: {}},
+)
+def curves_html(store: StoreDep, run: RunsQuery, kind: MetricKind = "eval") -> HTMLResponse:
+    """The same curves as one self-contained HTML file, as the study reports are:
+    plotly.js inlined, so it opens from disk with no network."""
+    import plotly.graph_objects as go
+    import plotly.io as pio
+
+    runs = _runs(store, run)
+    fig = go.Figure()
+    for r in runs:
+        pts = points_from_rows(store.metrics(r.id, kind))
+        x = [episode_number(p.episode) for p in pts]
+        mean = [p.value.mean for p in pts]
+        lo = [None if p.value.mean is None else p.value.mean - (p.value.std or 0) for p in pts]
+        hi = [None if p.value.mean is None else p.value.mean + (p.value.std or 0) for p in pts]
+        label = f"{r.name} ({r.id})"
+        fig.add_scatter(x=x, y=lo, mode="lines", line={"width": 0}, showlegend=False,
+                        legendgroup=r.id, hoverinfo="skip")  # fmt: skip
+        fig.add_scatter(x=x, y=hi, mode="lines", line={"width": 0}, fill="tonexty",
+                        showlegend=False, legendgroup=r.id, hoverinfo="skip")  # fmt: skip
+        fig.add_scatter(x=x, y=mean, mode="lines+markers", name=label, legendgroup=r.id)
+    what = "evaluation return" if kind == "eval" else "training return"
+    fig.update_layout(
+        title=f"{what}: mean ± std over experiments, {len(runs)} runs",
+        xaxis_title="training episodes completed",
+        yaxis_title=f"{what} [Σ reward per episode]",
+    )
+    page = pio.to_html(fig, include_plotlyjs=True, full_html=True)
+    return HTMLResponse(
+        page, headers={"Content-Disposition": f'attachment; filename="curves-{kind}.html"'}
+    )

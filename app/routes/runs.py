@@ -26,7 +26,14 @@ from flexrl_app.deps import (
 )
 from flexrl_app.jobs import JobConflictError, JobManager
 from flexrl_app.routes.presets import stage_rows
-from flexrl_app.schemas import EvaluationOut, JobAction, Progress, RunCreate, RunOut
+from flexrl_app.schemas import (
+    EvaluationOut,
+    JobAction,
+    Progress,
+    RunAnnotate,
+    RunCreate,
+    RunOut,
+)
 from flexrl_core.agents.base import resolve_device
 from flexrl_core.agents.formats import MAX_FILE_BYTES, PolicyFormatError
 from flexrl_core.config import ExperimentConfig
@@ -199,6 +206,17 @@ def list_runs(
 @router.get("/{run_id}", response_model=RunOut, responses=NOT_FOUND)
 def get_run(run: RunDep, store: StoreDep, jobs: JobsDep) -> RunOut:
     return run_out(run, store, jobs)
+
+
+@router.patch("/{run_id}", response_model=RunOut, responses=NOT_FOUND)
+def annotate_run(body: RunAnnotate, run: RunDep, store: StoreDep, jobs: JobsDep) -> RunOut:
+    """Set the run's tags and/or note (issue 41 §3); its training, if any, goes on."""
+    try:
+        updated = store.annotate(run.id, body.tags, body.note)
+    except ValueError as exc:
+        field = "note" if str(exc).startswith("the note") else "tags"
+        raise field_error(["body", field], str(exc)) from None
+    return run_out(updated, store, jobs)
 
 
 @router.post(

@@ -34,9 +34,19 @@ def task_out(spec: TaskSpec) -> TaskOut:
     )
 
 
+_listed: dict[str, TaskOut] = {}  # name -> its view; a spec does not change once registered
+
+
 @router.get("", response_model=list[TaskOut])
 def list_tasks() -> list[TaskOut]:
-    return [task_out(task_spec(n)) for n in task_names()]
+    """Every registered task. Each view is built once (60-odd of them, ~1.2 s in all on a
+    2-core EPYC, and the page asks at every load); a task registered later (a Gymnasium
+    id named since) is added when it first appears."""
+    names = task_names()
+    for n in names:
+        if n not in _listed:
+            _listed[n] = task_out(task_spec(n))
+    return [_listed[n] for n in names]
 
 
 @router.get(

@@ -46,6 +46,8 @@ class RunRecord:
     pid: int | None
     host: str | None
     study: str | None = None  # the study this run belongs to (flexrl_core.studies), if any
+    tags: tuple[str, ...] = ()  # the user's labels (issue 41 §3), kept by export
+    note: str = ""  # the user's free text about the run
 
     def experiment_config(self) -> ExperimentConfig:
         return parse_config(self.config)
@@ -55,6 +57,7 @@ class RunRecord:
         d = asdict(self)
         for key in _TIME_FIELDS:
             d[key] = iso_time(d[key])
+        d["tags"] = list(self.tags)
         return d
 
 

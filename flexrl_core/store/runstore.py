@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import secrets
 import socket
 import sqlite3
@@ -56,6 +57,8 @@ DB_NAME = "flexrl.db"
 DEFAULT_DATA_DIR = "./flexrl-data"
 
 _RUN_SELECT = ", ".join(RUN_COLUMNS)
+TAG_RE = re.compile(r"[A-Za-z0-9_.:/+-]{1,40}")
+MAX_TAGS, MAX_NOTE = 20, 10_000
 
 
 def default_data_dir() -> Path:
@@ -302,7 +305,32 @@ class RunStore(CheckpointsMixin):
     @staticmethod
     def _run_record(row: tuple[Any, ...]) -> RunRecord:
         r = dict(zip(RUN_COLUMNS, row, strict=True))  # columns are RunRecord's fields
-        return RunRecord(**{**r, "config": json.loads(r["config"])})
+        return RunRecord(
+            **{**r, "config": json.loads(r["config"]), "tags": tuple(json.loads(r["tags"]))}
+        )
+
+    def annotate(
+        self, run_id: str, tags: list[str] | None = None, note: str | None = None
+    ) -> RunRecord:
+        """Set a run's tags and/or note (issue 41 §3). A tag is 1-40 characters of letters,
+        digits and ``-_.:/+``; at most 20 tags; a note at most 10 000 characters. Its
+        training is not touched (a running run keeps training)."""
+        run = self.get_run(run_id)
+        if tags is not None:
+            tags = list(dict.fromkeys(t.strip() for t in tags if t.strip()))
+            bad = [t for t in tags if not TAG_RE.fullmatch(t)]
+            if bad:
+                raise ValueError(f"tag {bad[0]!r}: 1-40 letters, digits or -_.:/+ (no spaces)")
+            if len(tags) > MAX_TAGS:
+                raise ValueError(f"{len(tags)} tags; at most {MAX_TAGS}")
+        if note is not None and len(note) > MAX_NOTE:
+            raise ValueError(f"the note has {len(note)} characters; at most {MAX_NOTE}")
+        with self._write() as conn:
+            if tags is not None:
+                conn.execute("UPDATE runs SET tags = ? WHERE id = ?", (json.dumps(tags), run.id))
+            if note is not None:
+                conn.execute("UPDATE runs SET note = ? WHERE id = ?", (note, run.id))
+        return self.get_run(run.id)
 
     def start_run(
         self, run_id: str, resume_after: int | None = None, exact: bool = True

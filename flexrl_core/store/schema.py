@@ -102,7 +102,13 @@ CREATE INDEX IF NOT EXISTS runs_by_status ON runs(status);
 CREATE INDEX IF NOT EXISTS runs_by_study ON runs(study)
 """
 
-MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3)
+# v4: a run's tags (a JSON list of strings) and free-text note (issue 41 §3)
+_V4 = """
+ALTER TABLE runs ADD COLUMN tags TEXT NOT NULL DEFAULT '[]';
+ALTER TABLE runs ADD COLUMN note TEXT NOT NULL DEFAULT ''
+"""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3, _V4)
 """``MIGRATIONS[k]`` takes a database from version k to k + 1 (statements split on ";",
 so no ";" inside the SQL comments)."""
 SCHEMA_VERSION = len(MIGRATIONS)

@@ -14,6 +14,7 @@ import "./maze.js"; // draws when its tab is shown ("tab-shown" on bus.js)
 import "./search.js"; // curriculum searches: studies.js wires them into the Studies tab
 import { wireRollout } from "./rollouts.js";
 import { pollRuns, wireImport } from "./runs.js";
+import { wireRunTable } from "./runtable.js";
 import { catalog, dash, session } from "./state.js";
 import { wireSurfaces } from "./surfaces.js";
 import { showTab, wireTabs } from "./tabs.js";
@@ -37,6 +38,7 @@ async function init() {
   wireTabs(); // clicks, arrow keys, aria-controls
   $("#new-run").addEventListener("click", () => showTab("launch"));
   wireImport(); // the Runs panel's policy upload (issue 38 §3)
+  wireRunTable(); // filter, tags and notes, the ticked runs' differences and export (issue 41 §3)
   wireCurves();
   wireRollout();
   wireSurfaces();

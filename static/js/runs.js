@@ -8,6 +8,7 @@ import { $, el } from "./dom.js";
 import { colorOf, episodeNumber, fmt, fmtDuration, runById, runLabel } from "./format.js";
 import { catalog, dash } from "./state.js";
 import { showTab } from "./tabs.js";
+import { annotationParts, matchesFilter, renderAnnotations, renderDiff } from "./runtable.js";
 import { fromUrl, writeUrlState } from "./url.js";
 
 // chapter 2's learners (config.algorithm), as the thesis names them
@@ -22,6 +23,7 @@ function runCard(run) {
   parts.plot.addEventListener("click", (ev) => ev.stopPropagation());
   parts.plot.addEventListener("change", () => {
     if (parts.plot.checked) dash.plotted.add(run.id); else dash.plotted.delete(run.id);
+    renderDiff();
     dash.plotChosen = true;
     writeUrlState();
     syncStreams();
@@ -38,6 +40,7 @@ function runCard(run) {
     b.addEventListener("click", (ev) => { ev.stopPropagation(); fn(run.id, b); });
     return b;
   };
+  Object.assign(parts, annotationParts(run)); // tags, note and their editor (issue 41 §3)
   parts.cancel = act("Cancel", "", cancelRun);
   parts.resume = act("Resume", "", resumeRun);
   parts.del = act("Delete", "danger", deleteRun);
@@ -48,7 +51,10 @@ function runCard(run) {
     el("div", { class: "bar" }, parts.fill),
     parts.progress,
     parts.error,
-    el("div", { class: "run-actions" }, parts.cancel, parts.resume, parts.del));
+    parts.tags,
+    parts.note,
+    el("div", { class: "run-actions" }, parts.cancel, parts.resume, parts.edit, parts.del),
+    parts.form);
   li.addEventListener("click", () => selectRun(run.id));
   li.addEventListener("keydown", (ev) => {
     if (ev.target !== li || (ev.key !== "Enter" && ev.key !== " ")) return; // its own buttons keep their keys
@@ -74,6 +80,8 @@ export function renderRuns() {
     li.classList.toggle("current", run.id === dash.current);
     li.setAttribute("aria-current", String(run.id === dash.current));
     li.dataset.status = run.status;
+    li.hidden = !matchesFilter(run);
+    renderAnnotations(run, parts);
     parts.plot.checked = dash.plotted.has(run.id);
     // a study's run reads as its variant (issue 41 §12), the study in its title and meta
     const variant = run.study && run.name.startsWith(`${run.study}/`) ? run.name.slice(run.study.length + 1) : null;
@@ -124,6 +132,7 @@ export function renderRuns() {
   }
   $("#runs-empty").hidden = dash.runs.length > 0;
   renderCurrent();
+  renderDiff();
 }
 
 function renderCurrent() {
@@ -260,4 +269,5 @@ export function wireImport() {
 }
 
 on("runs-stale", () => pollRuns());
+on("runs-filter", () => renderRuns());
 on("curves-drawn", () => renderRuns());
