@@ -376,6 +376,12 @@ class SurfaceRequest(BaseModel):
         "checkpoint's surface minus the reference's, on the same grid and fixed entries "
         "(issue 13 item 7: what changed at the switch, e.g. latest − stage-0-end)",
     )
+    reference_run: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9_-]{1,64}$",
+        description="the reference's run, another run on the same task (issue 41 §4: "
+        "flexible minus normal DDPG's final policy); default this run",
+    )
 
 
 SurfaceOut = model_from(
@@ -415,6 +421,10 @@ SurfaceOut = model_from(
         Field(None, description="the reference checkpoint's tag: z is the difference"),
     ),
     reference_stage=(int | None, Field(None, description="the reference checkpoint's stage")),
+    reference_run=(
+        str | None,
+        Field(None, description="the reference's run, where it is another run's checkpoint"),
+    ),
 )
 """A surface: :class:`flexrl_core.inspection.Surface`'s fields (arrays as nested lists),
 with the run and checkpoint it was computed from."""

@@ -106,3 +106,41 @@ def test_snapshot_steps_and_png():
     image = (np.arange(2 * 3 * 3) * 13 % 256).astype(np.uint8).reshape(2, 3, 3)
     np.testing.assert_array_equal(decode(png_bytes(image)), image)
     assert issubclass(FilmstripUnavailableError, RuntimeError)
+
+
+def test_compare_and_minus_take_another_runs_checkpoint_on_the_same_task(client, tmp_path):
+    """Issue 41 §4: B (and a surface's reference) from another run on the same task, e.g.
+    flexible DDPG's final policy against normal DDPG's; another task is refused, naming
+    both tasks."""
+    from flexrl_core.config import ExperimentConfig
+    from flexrl_core.runs import train
+
+    first = client.ids["two_cartpoles"]
+    data = client.app.state.settings.data_dir
+    normal = ExperimentConfig(task="two_cartpoles", experiments=2, episodes=2, episode_steps=40,
+                              actor_hidden=16, critic_hidden=24, batch_size=16, eval_starts=1,
+                              eval_interval=2, device="cpu", seed=9)  # fmt: skip
+    other = train(normal, data_dir=data, name="normal").run_id
+    got = client.get(f"/api/runs/{first}/compare?a=latest&b=latest&b_run={other}&seed=3")
+    assert got.status_code == 200, got.text
+    body = got.json()
+    assert body["a"]["run_id"] == first and body["b"]["run_id"] == other
+    alone = client.get(f"/api/runs/{other}/checkpoints/latest/rollout?seed=3").json()
+    assert body["b"] == alone and body["start_gap"] == 0.0  # one start for both
+    wrong = client.get(f"/api/runs/{first}/compare?b_run={client.ids['pendulum']}")
+    assert wrong.status_code == 422 and "task 'pendulum'" in wrong.text
+
+    base = f"/api/runs/{first}/checkpoints/latest/surface"
+    req = {"x": "cart1/x", "y": "cart2/x", "action": "cart2/force", "grid": 5}
+    mine = client.post(base, json=req).json()
+    theirs = client.post(f"/api/runs/{other}/checkpoints/latest/surface", json=req).json()
+    diff = client.post(base, json={**req, "reference": "latest", "reference_run": other})
+    assert diff.status_code == 200, diff.text
+    d = diff.json()
+    assert d["reference_run"] == other and d["z_name"].startswith("Δ")
+    np.testing.assert_allclose(
+        np.asarray(d["z"]), np.asarray(mine["z"]) - np.asarray(theirs["z"]), atol=1e-9
+    )
+    far = client.post(base, json={**req, "reference": "latest",
+                                  "reference_run": client.ids["pendulum"]})  # fmt: skip
+    assert far.status_code == 422 and "a difference of surfaces needs one task" in far.text

@@ -487,8 +487,27 @@ def test_issue_41_nits_study_names_dead_server_maze_experiment_and_coupling_labe
         expect(card.locator(".run-name")).to_have_text("normal")
         expect(card).to_contain_text("study fig7-smoke-938cac23")
 
+        # §4: Minus takes another run's checkpoint on the same task
+        other = srv.api("POST", "/api/runs", json={"config": {**PENDULUM, "episodes": 2, "seed": 5},
+                                                   "name": "other"}).json()["id"]  # fmt: skip
+        wait_for(lambda: srv.api("GET", f"/api/runs/{other}").json()["status"] == "finished",
+                 timeout=120, what="the second pendulum run")  # fmt: skip
         page.goto(f"{srv.url}/?run={ids['pend']}&tab=surfaces")
         page.wait_for_selector("#sf-checkpoint option", state="attached", timeout=30_000)
+        option = page.locator(f'#sf-reference option[value="{other}::latest"]')
+        expect(option).to_have_count(1, timeout=30_000)
+        draws = "Number(document.querySelector('#sf-plot').dataset.draws)"
+        page.wait_for_function(f"{draws} >= 1", timeout=30_000)
+        before = page.evaluate(draws)
+        page.select_option("#sf-reference", f"{other}::latest")
+        page.wait_for_function(f"n => {draws} > n", arg=before, timeout=30_000)
+        page.wait_for_function(
+            "document.querySelector('#sf-plot').layout.title.text.includes('−')", timeout=30_000
+        )
+        title = page.evaluate("document.querySelector('#sf-plot').layout.title.text")
+        assert f"run {other}'s latest" in title, title
+        page.screenshot(path=str(ARTIFACTS / "page-minus-another-run.png"))
+        page.select_option("#sf-reference", "")
         page.click("#cp-compute")
         page.wait_for_function("Number(document.querySelector('#cp-plot').dataset.draws) >= 1",
                                timeout=60_000)  # fmt: skip
@@ -509,3 +528,6 @@ def test_issue_41_nits_study_names_dead_server_maze_experiment_and_coupling_labe
     finally:
         with RunStore(srv.data) as store:
             store.delete_run(run.id)
+            for r in store.list_runs():
+                if r.name == "other":
+                    store.delete_run(r.id)

@@ -21,7 +21,15 @@ from fastapi import APIRouter, HTTPException, Query
 from pydantic import BaseModel, Field
 
 from flexrl_app.agents import LoadedAgent
-from flexrl_app.deps import AgentsDep, RunDep, StoreDep, Tag, field_error, loaded_agent
+from flexrl_app.deps import (
+    AgentsDep,
+    RunDep,
+    StoreDep,
+    Tag,
+    field_error,
+    find_run,
+    loaded_agent,
+)
 from flexrl_app.labels import checkpoint_label
 from flexrl_app.schemas import (
     CalibrationOut,
@@ -244,7 +252,9 @@ def _difference_bounds(b: tuple[float | None, float | None]) -> tuple[float | No
 
 
 @router.post("/{run_id}/checkpoints/{tag}/surface", response_model=SurfaceOut, responses=NOT_FOUND)
-def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> SurfaceOut:
+def surface(
+    run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep, store: StoreDep
+) -> SurfaceOut:
     """The actor's action, or the critic's value, over a grid of two entries with every
     other entry at ``fixed`` (default 0) — the verification plots of thesis §9-1.
 
@@ -257,8 +267,18 @@ def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> S
     _check_names(body, spec.observation_names, spec.action_names, spec.angles)
     reference = None
     if body.reference is not None:
+        ref_run = run
+        if body.reference_run is not None:
+            ref_run = find_run(body.reference_run, store)
+            if ref_run.task != run.task:
+                raise field_error(
+                    ["body", "reference_run"],
+                    f"run {ref_run.id} is on task {ref_run.task!r}, run {run.id} on "
+                    f"{run.task!r}: a difference of surfaces needs one task",
+                )
+            _check_experiment(ref_run, body.experiment, ["body", "experiment"])
         try:
-            reference = agents.get(run.id, body.reference)
+            reference = agents.get(ref_run.id, body.reference)
         except CheckpointError as exc:
             raise field_error(["body", "reference"], str(exc)) from None
     t0 = time.perf_counter()
@@ -288,6 +308,7 @@ def surface(run: RunDep, tag: Tag, body: SurfaceRequest, agents: AgentsDep) -> S
         z_scale=scale,
         z_unit=unit,
         reference=reference.checkpoint.tag if reference is not None else None,
+        reference_run=body.reference_run if reference is not None else None,
         reference_stage=reference.agent.stage if reference is not None else None,
     )
 

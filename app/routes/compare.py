@@ -16,7 +16,15 @@ from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import Response
 from pydantic import BaseModel, Field
 
-from flexrl_app.deps import TAG_PATTERN, AgentsDep, RunDep, field_error, loaded_agent
+from flexrl_app.deps import (
+    TAG_PATTERN,
+    AgentsDep,
+    RunDep,
+    StoreDep,
+    field_error,
+    find_run,
+    loaded_agent,
+)
 from flexrl_app.filmstrip import EVERY, FilmstripUnavailableError, render_filmstrip
 from flexrl_app.routes.checkpoints import MAX_ROLLOUT_STEPS, NOT_FOUND, rollout
 from flexrl_app.schemas import RolloutOut
@@ -46,6 +54,7 @@ class CompareOut(BaseModel):
 def compare(
     run: RunDep,
     agents: AgentsDep,
+    store: StoreDep,
     a: CheckpointQuery = "stage-0-end",
     b: CheckpointQuery = "latest",
     experiment: Experiment = 0,
@@ -53,11 +62,33 @@ def compare(
     steps: Annotated[
         int | None, Query(ge=1, le=MAX_ROLLOUT_STEPS, description="default: the run's")
     ] = None,
+    b_run: Annotated[
+        str | None,
+        Query(
+            pattern=r"^[A-Za-z0-9_-]{1,64}$",
+            description="B from another run on the same task (issue 41 §4): what does one "
+            "learner's final policy do that the other's does not; default this run",
+        ),
+    ] = None,
+    b_experiment: Annotated[
+        int | None, Query(ge=0, description="B's experiment (default: ``experiment``)")
+    ] = None,
 ) -> CompareOut:
     """The deterministic episode of checkpoint ``a`` and of ``b`` (each at its own stage)
-    from the start drawn with ``seed``."""
+    from the start drawn with ``seed``; ``b`` of ``b_run`` when given."""
+    other = run
+    if b_run is not None:
+        other = find_run(b_run, store)
+        if other.task != run.task:
+            raise field_error(
+                ["query", "b_run"],
+                f"run {other.id} is on task {other.task!r}, run {run.id} on {run.task!r}: "
+                "two policies compare on one task",
+            )
     ra = rollout(run, a, agents, experiment, seed, steps)
-    rb = rollout(run, b, agents, experiment, seed, steps)
+    rb = rollout(
+        other, b, agents, experiment if b_experiment is None else b_experiment, seed, steps
+    )
     gap = float(np.max(np.abs(np.asarray(ra.states[0]) - np.asarray(rb.states[0]))))
     return CompareOut(a=ra, b=rb, start_gap=gap)
 

@@ -5,7 +5,7 @@
 // Builds its own panel at the end of the Rollout tab (main.js calls wireCompare once).
 
 import { api, describeDetail } from "./api.js";
-import { checkpoints } from "./checkpoints.js";
+import { checkpoints, otherGroups, splitChoice } from "./checkpoints.js";
 import { $, el } from "./dom.js";
 import { entryLabel, fmt, PALETTE, PLOT_CONFIG, runById } from "./format.js";
 import { dash, session } from "./state.js";
@@ -35,7 +35,7 @@ function build() {
 // The selects follow the inspected run's checkpoints (A: end of stage 0, B: the newest).
 function syncOptions() {
   const list = checkpoints.list || [];
-  const key = list.map((c) => c.tag).join(",");
+  const key = list.map((c) => c.tag).join(",") + "|" + checkpoints.others.map((o) => `${o.run.id}:${o.list.length}`).join(",");
   const a = $("#cmp-a"), b = $("#cmp-b");
   if (!a || a.dataset.key === `${dash.current}:${key}`) return;
   a.dataset.key = `${dash.current}:${key}`;
@@ -43,24 +43,30 @@ function syncOptions() {
     const keep = s.value;
     s.replaceChildren(...list.map((c) => el("option", { value: c.tag, text: c.label })));
     if (!list.length) s.append(el("option", { value: "", text: "no checkpoint yet" }));
-    s.value = list.some((c) => c.tag === keep) ? keep : fallback ? fallback.tag : "";
+    if (s === b) s.append(...otherGroups()); // B from another run on the task (issue 41 §4)
+    s.value = [...s.options].some((o) => o.value === keep) ? keep : fallback ? fallback.tag : "";
   }
 }
 
 async function doCompare() {
   const run = runById(dash.current);
   const status = $("#cmp-status");
-  const a = $("#cmp-a").value, b = $("#cmp-b").value;
+  const a = $("#cmp-a").value;
+  const { run: bRun, tag: b } = splitChoice($("#cmp-b").value);
   if (!run || !a || !b) { status.textContent = "choose a run with two checkpoints"; return; }
   const experiment = $("#ro-experiment").value || "0", seed = $("#ro-seed").value || "0";
   const params = new URLSearchParams({ a, b, experiment, seed });
+  if (bRun) params.set("b_run", bRun);
   status.textContent = "rolling out both…";
   try {
     const r = await api(`/api/runs/${run.id}/compare?${params}`);
     draw(r);
     const label = (tag) => { const c = checkpoints.list.find((x) => x.tag === tag); return c ? c.label : tag; };
     status.textContent = `A ${label(a)}: return ${fmt(r.a.total_return)} · B ${label(b)}: return ${fmt(r.b.total_return)}` + (r.start_gap > 1e-6 ? ` · the starts differ by up to ${fmt(r.start_gap)}` : " · same start");
-    await strips(run.id, [["A", a], ["B", b]], { experiment, seed, every: $("#cmp-every").value || "10" });
+    const every = $("#cmp-every").value || "10";
+    // another run's B has no row in this run's filmstrip: A's alone, and B says whose it is
+    if (bRun) status.textContent += ` (B is run ${bRun}'s; the snapshots show A)`;
+    await strips(run.id, bRun ? [["A", a]] : [["A", a], ["B", b]], { experiment, seed, every });
   } catch (err) {
     status.textContent = err.status === 422 ? describeDetail(err.detail) : err.message;
   }

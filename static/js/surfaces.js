@@ -9,7 +9,7 @@
 
 import { api, describeDetail } from "./api.js";
 import { on } from "./bus.js";
-import { checkpointOf, refreshCheckpoints } from "./checkpoints.js";
+import { checkpointOf, refreshCheckpoints, splitChoice } from "./checkpoints.js";
 import { $, el } from "./dom.js";
 import { entryLabel, fmt, plotConfig, runById } from "./format.js";
 import { catalog, dash } from "./state.js";
@@ -273,8 +273,9 @@ async function fetchSurface() {
     kind, x, y, experiment: Number($("#sf-experiment").value) || 0, grid: Number($("#sf-grid").value),
     fixed: fixedStates(spec, x, y), x_range: rangeOf(x), y_range: rangeOf(y),
   };
-  const reference = $("#sf-reference").value;
-  if (reference) body.reference = reference;
+  const reference = splitChoice($("#sf-reference").value);
+  if (reference.tag) body.reference = reference.tag;
+  if (reference.tag && reference.run) body.reference_run = reference.run; // another run's
   if (kind === "actor") body.action = $("#sf-output").value;
   else if ($("#sf-output").value === "chosen") {
     body.held_actions = spec.action_names.filter((n) => n !== x && n !== y);
@@ -322,7 +323,8 @@ function drawSurface(s, run) {
   const axisTitle = (name) => ((catalog.tasks[run.task].spec.angles || {})[name] ? `${name} [rad]` : entryLabel(run.task, name));
   const common = { x: s.x_values, y: s.y_values, z, colorscale: "RdBu", reversescale: true, colorbar: { title: { text: zTitle, side: "right" } }, hovertemplate: `${s.x_name} %{x:.3f}<br>${s.y_name} %{y:.3f}<br>${s.z_name} %{z:.4g}${unit ? " " + unit : ""}<extra></extra>` };
   if (zmin !== null && zmax !== null) Object.assign(common, view === "surface" ? { cmin: zmin, cmax: zmax } : { zmin, zmax });
-  const what = s.reference ? `${s.checkpoint} − ${s.reference} (stage ${s.stage} − stage ${s.reference_stage})` : `stage ${s.stage}`;
+  const whose = s.reference_run ? `run ${s.reference_run}'s ` : ""; // another run's (issue 41 §4)
+  const what = s.reference ? `${s.checkpoint} − ${whose}${s.reference} (stage ${s.stage} − stage ${s.reference_stage})` : `stage ${s.stage}`;
   const title = `${s.kind === "actor" ? "Actor" : "Critic"} ${s.z_name}${unit ? ` [${unit}]` : ""} · experiment ${s.experiment} · ${what}`;
   const layout = view === "surface"
     // 3D: the camera a step back and a margin, so that no axis title is cut at the edge
@@ -335,7 +337,7 @@ function drawSurface(s, run) {
   node.dataset.reference = s.reference || "";
   node.dataset.unit = unit;
   let info = `${s.ms.toFixed(0)} ms on the server · checkpoint ${s.checkpoint}`;
-  if (s.reference) info += ` minus ${s.reference}`;
+  if (s.reference) info += ` minus ${whose}${s.reference}`;
   if (s.kind === "actor" && s.z_scale !== 1) info += ` · ${s.z_name} × ${fmt(s.z_scale)} ${s.z_unit} (the motor's gear)`;
   if (s.unobserved.length) info += ` · ${s.unobserved.join(" and ")} not observed at this stage: the surface is flat along it`;
   $("#sf-info").textContent = info;
