@@ -137,7 +137,7 @@ class RunAnnotate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    tags: list[Annotated[str, Field(min_length=1, max_length=40)]] | None = Field(
+    tags: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9_.:/+-]{1,40}$")]] | None = Field(
         None, max_length=20, description="labels: letters, digits and -_.:/+, at most 20"
     )
     note: str | None = Field(None, max_length=10_000, description="free text")

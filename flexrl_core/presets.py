@@ -298,18 +298,10 @@ for _learner, _fields, _paper in (
 # published dm_control numbers use; SAC: Haarnoja et al. 2018 Table 1); no pre-activation
 # penalty (flexrl's DDPG default, issue 10, is in neither paper).
 _PAPER = {
-    "actor_hidden": 256,
-    "actor_layers": 2,
-    "critic_hidden": 256,
-    "critic_layers": 2,
-    "leaky_slope": 0.0,
-    "actor_lr": 3e-4,
-    "critic_lr": 3e-4,
-    "batch_size": 256,
-    "tau": 0.005,
-    "actor_preact_penalty": 0.0,
-    "buffer_size": 1_000_000,
-}
+    "actor_hidden": 256, "actor_layers": 2, "critic_hidden": 256, "critic_layers": 2,
+    "leaky_slope": 0.0, "actor_lr": 3e-4, "critic_lr": 3e-4, "batch_size": 256, "tau": 0.005,
+    "actor_preact_penalty": 0.0, "buffer_size": 1_000_000,
+}  # fmt: skip
 _SWING = {"task": "dmc/cartpole-swingup", "experiments": 5, "episodes": 100, "eval_interval": 10}
 _WALK = {"task": "dmc/walker-walk", "experiments": 5, "episodes": 500, "eval_interval": 10}
 

@@ -555,7 +555,7 @@ def test_runs_filtered_tagged_compared_by_config_and_exported_together(lab, page
         "angular"
     )
     bad = srv.api("PATCH", f"/api/runs/{flex}", json={"tags": ["has space"]})
-    assert bad.status_code == 422 and "no spaces" in bad.text
+    assert bad.status_code == 422 and bad.json()["detail"][0]["loc"][:2] == ["body", "tags"]
 
     page.fill("#runs-filter", "tag:baseline")
     expect(page.locator(f'.run[data-run="{cart}"]')).to_be_hidden()
