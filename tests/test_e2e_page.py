@@ -150,6 +150,14 @@ def test_the_launch_form_shows_the_fields_the_algorithm_reads(lab, page):
     for field in ("batch_size", "ou_sigma", "actor_hidden", "critic_hidden", "trace_lambda"):
         assert not visible(page, field), field
     expect(page.locator("#use-curriculum")).to_be_hidden()
+    # issue 41 §10: a tabular run's own sources and wording, not DDPG's
+    expect(page.locator("#hyper-source")).to_have_text("(defaults: thesis Table A-2)")
+    gamma_help = (
+        page.locator('#launch-form [data-field="gamma"]').locator("xpath=..").locator(".help")
+    )
+    expect(gamma_help).to_contain_text("Tables A-1..A-3")
+    expect(gamma_help).not_to_contain_text("DDPG")
+    expect(page.locator("#task-desc")).to_contain_text("1 action,")
     page.screenshot(path=str(ARTIFACTS / "page-launch-maze.png"), full_page=True)
     page.select_option('[data-field="algorithm"]', "sarsa_lambda")
     assert visible(page, "trace_lambda") and visible(page, "alpha")

@@ -90,6 +90,7 @@ export function evalText(run) {
 // What a run's training return is acted with.
 export function trainText(run) {
   const algo = run.config.algorithm;
+  if (algo === "sac") return "sac: sampling its own policy";
   if (hasActor(algo)) return `${algo}: with exploration noise`;
   if (algo === "mlac") return "mlac: with Gaussian exploration";
   return `${algo}: ε-greedy`;

@@ -314,6 +314,9 @@ export function drawCurves() {
   const kinds = [...new Set(runs.map(kind === "eval" ? evalText : trainText))];
   const evalNote = kinds.length ? ` (${kinds.join("; ")})` : "";
   $("#curve-kind").options[0].textContent = `evaluation return${kinds.length && kind === "eval" ? evalNote : ""}`;
+  // how the training episodes act, by learner: noise, ε-greedy, Gaussian (issue 41 §10)
+  const trains = [...new Set(runs.map(trainText))];
+  $("#curve-kind").options[1].textContent = `training return (${trains.length ? trains.join("; ") : "with exploration"})`;
   const empty = ids.length > 0 && total === 0;
   node.dataset.waiting = String(empty);
   const notes = empty ? waiting(kind === "eval" ? "waiting for the first evaluation" : "waiting for the first training episode") : annotations;

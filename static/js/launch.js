@@ -183,7 +183,29 @@ function showAlgorithmFields() {
   for (const node of [heading, tick.closest("label"), $("#curriculum")]) node.hidden = !curriculum;
   $("#launch-form").dataset.algorithm = algo;
   for (const span of document.querySelectorAll("#launch-form .learner-name")) span.textContent = learnerName();
+  $("#hyper-source").textContent = `(defaults: ${SOURCES[algo] || "thesis Table 4"})`;
+  // γ's own help speaks of the DDPG paper: for chapter 2's learners, the thesis's tables
+  const gamma = document.querySelector('#launch-form [data-field="gamma"]');
+  const help = gamma && gamma.closest(".field").querySelector(".help");
+  if (help) {
+    help.dataset.own = help.dataset.own || help.textContent;
+    help.textContent = GAMMA_HELP[algo] || help.dataset.own;
+  }
 }
+
+// Where each learner's defaults come from (issue 41 §10: a tabular run read "Table 4").
+const SOURCES = {
+  monte_carlo: "thesis Table A-1", sarsa: "thesis Table A-2", sarsa_lambda: "thesis Table A-3",
+  q_learning: "thesis Tables A-2, A-3", dqn: "thesis Table A-4", mlac: "thesis Table A-5",
+  td3: "thesis Table 4 for the shared fields, Fujimoto et al. 2018 for td3.*",
+  sac: "thesis Table 4 for the shared fields, Haarnoja et al. 2018 for sac.*",
+};
+const GAMMA_HELP = {
+  monte_carlo: "Discount (the maze presets: 0.95, thesis Tables A-1..A-3).",
+  sarsa: "Discount (the maze presets: 0.95, thesis Tables A-1..A-3).",
+  sarsa_lambda: "Discount (the maze presets: 0.95, thesis Tables A-1..A-3).",
+  q_learning: "Discount (the maze presets: 0.95, thesis Tables A-1..A-3).",
+};
 
 // The learner a curriculum makes flexible, as the form names it (issue 39).
 function learnerName() {
@@ -200,8 +222,9 @@ function renderTaskInfo() {
   const steps = Number.isFinite(typed) && typed > 0 ? typed : spec.episode_steps;
   const own = steps === spec.episode_steps ? "" : ` (the task's own: ${spec.episode_steps})`;
   const seconds = Number((steps * spec.control_timestep).toPrecision(4));
-  $("#task-desc").textContent = `${spec.description} · ${spec.observation_names.length} states, ` +
-    `${spec.action_names.length} actions, reward components: ${spec.reward_components.join(", ")} · ` +
+  const count = (n, word) => `${n} ${word}${n === 1 ? "" : "s"}`; // "1 action", not "1 actions"
+  $("#task-desc").textContent = `${spec.description} · ${count(spec.observation_names.length, "state")}, ` +
+    `${count(spec.action_names.length, "action")}, reward components: ${spec.reward_components.join(", ")} · ` +
     `${steps} steps of ${spec.control_timestep} s per episode (${seconds} s)${own}`;
   const field = document.querySelector('#launch-form [data-field="episode_steps"]');
   if (field) field.placeholder = `task's own (${spec.episode_steps})`;

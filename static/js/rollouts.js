@@ -18,7 +18,10 @@ async function doRollout() {
     drawRollout(r);
     const comps = r.reward_components.map((c, k) => `${c} ${fmt(r.component_returns[k])}`).join(", ");
     const label = checkpointOf(tag) ? checkpointOf(tag).label : tag;
-    status.textContent = `return ${fmt(r.total_return)}${r.reward_components.length > 1 ? ` (${comps})` : ""} · stage ${r.stage} · ${label}`;
+    // a run evaluated with its behaviour policy (ε-greedy) is rolled out greedily here: say
+    // so, or the two returns read as one (issue 41 §10)
+    const greedy = run.config.eval_policy === "behaviour" ? " · this rollout is greedy; the curves' evaluation acts ε-greedy (its eval_policy)" : "";
+    status.textContent = `return ${fmt(r.total_return)}${r.reward_components.length > 1 ? ` (${comps})` : ""} · stage ${r.stage} · ${label}${greedy}`;
   } catch (err) {
     status.textContent = err.status === 422 ? describeDetail(err.detail) : err.message;
   }

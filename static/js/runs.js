@@ -188,8 +188,10 @@ async function pollHealth() {
   try {
     const h = await api("/api/health");
     const health = $("#health");
-    // the data folder by its name ("data data" read as a typo when it is named data)
-    health.textContent = `${h.running} training · ${h.queued} queued · up to ${h.max_jobs} at once · runs in ${h.data_dir.split("/").pop()}/`;
+    // the whole data folder (issue 41 §17: its last name alone hid which one), its middle
+    // elided when long; "runs in" (not "data"), so a folder named data never reads "data data"
+    const dir = h.data_dir.length > 48 ? `${h.data_dir.slice(0, 16)}…${h.data_dir.slice(-30)}` : h.data_dir;
+    health.textContent = `${h.running} training · ${h.queued} queued · up to ${h.max_jobs} at once · runs in ${dir}`;
     health.title = `data folder ${h.data_dir}`;
   } catch (err) {
     $("#health").textContent = failureText(err);
