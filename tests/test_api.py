@@ -195,6 +195,15 @@ def test_config_validate_reports_every_problem_at_once(client):
     late = [{"start_episode": 0}, {"start_episode": 50}]
     r = client.post("/api/config/validate", json={**TINY, "episodes": -1, "curriculum": late})
     assert locs(r) == [["body", "episodes"]], r.json()
+    # issue 41 §11: an unknown entry in stage 0 no longer hides stage 1's own problem
+    hidden = [
+        {"start_episode": 0, "states": ["pole/nope"], "actions": ["*"]},
+        {"start_episode": 2, "states": ["*"], "actions": [0]},  # controls no action
+    ]
+    r = client.post("/api/config/validate", json={**TINY, "curriculum": hidden})
+    msgs = {tuple(p["loc"]): p["msg"] for p in r.json()["detail"]}
+    assert "pole/nope" in msgs[("body", "curriculum", 0)], msgs
+    assert "controls no action" in msgs[("body", "curriculum", 1)], msgs
     # a valid body still validates
     ok = client.post("/api/config/validate", json={**TINY, "curriculum": stages[:1]})
     assert ok.status_code == 200, ok.text

@@ -627,8 +627,15 @@ def test_the_form_shows_every_problem_at_once_at_its_field(lab, page):
     assert cut.evaluate("e => e.scrollHeight > e.clientHeight + 1")  # clamped at two lines
     cut.click()
     assert cut.evaluate("e => e.scrollHeight <= e.clientHeight + 1")
+    page.evaluate("window.scrollTo(0, document.body.scrollHeight)")
     page.click("#launch")  # refused, and still every problem shown
     expect(page.locator("#launch-status")).to_contain_text("fix the marked fields")
+    # issue 41 §11: the first marked field is scrolled into view
+    in_view = (
+        "() => { const r = document.querySelector('#launch-form .invalid, #curriculum tr.invalid')"
+        ".getBoundingClientRect(); return r.top >= 0 && r.bottom <= innerHeight; }"
+    )
+    page.wait_for_function(in_view, timeout=5_000)
     expect(row1).to_contain_text("closes pole/sin")
     expect(row2).to_contain_text("controls no action")
     page.fill('[data-field="experiments"]', "1")

@@ -145,14 +145,26 @@ def _stage_problems(body: dict[str, Any]) -> list[dict[str, Any]]:
             continue
         # the starts' order is the whole curriculum's check; here the entries only
         pair = [{**prev, "start_episode": 0}, {**stage, "start_episode": 1}]
-        try:
-            Curriculum(spec, pair)
-        except ValueError as exc:
-            msg = str(exc)
-            m = _STAGE_MSG.match(msg)
-            if m is None:
-                continue
-            at = k - 1 + int(m.group(1))
-            msg = _STAGE_MSG.sub(f"curriculum stage {at}", msg, count=1)
-            out.append({"loc": ["body", "curriculum", at], "msg": msg, "type": "value_error"})
+        at = _stage_problem(spec, pair, k - 1, out)
+        if at == k - 1:  # the stage before failed on its own: check this one alone too
+            _stage_problem(spec, [{**stage, "start_episode": 0}], k, out)  # (issue 41 §11)
     return out
+
+
+def _stage_problem(
+    spec: Any, stages: list[dict[str, Any]], first: int, out: list[dict[str, Any]]
+) -> int | None:
+    """The first problem of ``stages`` (stage ``first`` onwards of the body's curriculum),
+    appended to ``out`` at its stage; that stage's index, or None."""
+    try:
+        Curriculum(spec, stages)
+    except ValueError as exc:
+        msg = str(exc)
+        m = _STAGE_MSG.match(msg)
+        if m is None:
+            return None
+        at = first + int(m.group(1))
+        msg = _STAGE_MSG.sub(f"curriculum stage {at}", msg, count=1)
+        out.append({"loc": ["body", "curriculum", at], "msg": msg, "type": "value_error"})
+        return at
+    return None

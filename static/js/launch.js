@@ -363,7 +363,7 @@ function stageInputs(k, loc, msg) {
   return [];
 }
 
-function showErrors(detail) {
+function showErrors(detail, scroll = false) {
   clearErrors();
   const loose = [];
   const list = Array.isArray(detail) ? detail : [{ loc: [], msg: String(detail) }];
@@ -397,6 +397,9 @@ function showErrors(detail) {
     }
     loose.push(`${locLabel(err.loc)}: ${err.msg}`);
   }
+  // the first marked field in view after a failed launch (issue 41 §11)
+  const first = document.querySelector("#launch-form .invalid, #curriculum tr.invalid, #form-errors:not([hidden])");
+  if (first && scroll) first.scrollIntoView({ block: "center", behavior: "instant" });
   if (loose.length) {
     const box = $("#form-errors");
     box.hidden = false;
@@ -443,7 +446,7 @@ async function launch() {
       } catch (v) {
         if (v.status === 422) detail = v.detail;
       }
-      showErrors(detail);
+      showErrors(detail, true); // a failed launch: its first problem in view
     }
   } finally {
     button.disabled = false;
