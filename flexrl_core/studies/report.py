@@ -135,6 +135,10 @@ def _episode_axis(v: dict[str, Any]) -> list[int]:
     return [episode_number(e) for e in v["episodes"]]
 
 
+def _last_episode(variants: list[dict[str, Any]]) -> int:
+    return max((max(_episode_axis(v), default=0) for v in variants), default=0)
+
+
 def learning_curve_figure(summary: dict[str, Any]) -> go.Figure:
     """Thesis Fig. 7 / 8 style: mean evaluation return per variant with 95% CI bands."""
     summary = relabel(summary)
@@ -146,6 +150,8 @@ def learning_curve_figure(summary: dict[str, Any]) -> go.Figure:
     fig.update_layout(
         title=f"{summary['figure']}: {summary['title']} (mean over seeds, 95% CI)",
         xaxis_title="training episodes completed",
+        # whole episodes only: a smoke report of 4 episodes had ticks at 0.5 (issue 41 §17)
+        xaxis={"tickformat": "d", **({"dtick": 1} if _last_episode(variants) <= 10 else {})},
         yaxis_title="evaluation return",
         template="plotly_white",
         height=460,

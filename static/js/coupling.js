@@ -56,8 +56,9 @@ function drawCalibration(k) {
       text: k.points.map((p) => `start ${p[0]}, t = ${p[1]}`), hovertemplate: "%{text}<br>G %{x:.3g} · Q %{y:.3g}<extra></extra>" },
     { type: "scatter", mode: "lines", x: [lo, hi], y: [lo, hi], name: "Q = G", line: { dash: "dot", color: "#888" } },
   ], {
-    title: { text: `Critic calibration (${k.tail}) · ${stats}`, font: { size: 13 } },
-    margin: { l: 60, r: 20, t: 40, b: 50 }, showlegend: false,
+    // the title left of plotly's toolbar, a line above the plot (issue 41 §17)
+    title: { text: `Critic calibration (${k.tail}) · ${stats}`, font: { size: 13 }, x: 0, xanchor: "left", y: 0.98, yanchor: "top" },
+    margin: { l: 60, r: 20, t: 60, b: 50 }, showlegend: false,
     // TD3's and SAC's twin critics: the smaller one, as their targets read them (issue 39)
     xaxis: { title: { text: "discounted Monte-Carlo return G" } }, yaxis: { title: { text: k.value === "V" ? "V(s)" : `${k.value || "Q"}(s, π(s))` } },
   }, plotConfig("calibration"));

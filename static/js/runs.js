@@ -19,7 +19,7 @@ const runEls = new Map(); // run id -> elements of its card, updated in place (c
 
 function runCard(run) {
   const parts = {};
-  parts.plot = el("input", { type: "checkbox", title: "overlay this run's curves", "aria-label": `plot ${run.id}` });
+  parts.plot = el("input", { type: "checkbox", title: "overlay this run's curves", "aria-label": `plot ${run.name} (${run.id})` }); // by its name (issue 41 §17)
   parts.plot.addEventListener("click", (ev) => ev.stopPropagation());
   parts.plot.addEventListener("change", () => {
     if (parts.plot.checked) dash.plotted.add(run.id); else dash.plotted.delete(run.id);
