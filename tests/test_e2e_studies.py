@@ -69,6 +69,9 @@ def test_launch_a_toml_study_from_the_form_and_read_its_verdicts(tmp_path):
             page.goto(srv.url + "/?tab=studies")
             expect(page.locator("#study-launch-name option[value=fig7]")).to_have_count(1)
             expect(page.locator("#study-note")).to_contain_text("No study")
+            # issue 41 §17: no empty dropdowns while there is nothing to choose
+            expect(page.locator("#study-select")).to_be_hidden()
+            expect(page.locator("#search-select")).to_be_hidden()
 
             page.select_option("#study-launch-name", "__toml__")
             expect(page.locator("#study-launch-toml")).to_be_visible()
@@ -84,6 +87,7 @@ def test_launch_a_toml_study_from_the_form_and_read_its_verdicts(tmp_path):
             page.fill("#study-launch-chunk", "2")
             page.click("#study-launch-go")
             expect(status).to_contain_text("launched tinypage-medium-", timeout=20_000)
+            expect(page.locator("#study-select")).to_be_visible(timeout=20_000)
             rows = page.locator("#study-variants tr[data-variant]")
             expect(rows).to_have_count(2, timeout=20_000)
             expect(rows.first).to_contain_text("flexible DDPG, critic_lr 0.001")

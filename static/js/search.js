@@ -66,6 +66,7 @@ export async function refreshSearches() {
     const chosen = select.value;
     const counts = (s) => (s.trials && s.status !== "finished" ? `, ${s.trials.ended}/${s.trials.total} trials ended` : "");
     select.replaceChildren(...searches.map((s) => el("option", { value: s.search_id, text: `${s.search_id} (${s.status}${counts(s)})` })));
+    select.closest("label").hidden = !searches.length; // no empty dropdown (issue 41 §17)
     if (!searches.length) {
       note.textContent = "No curriculum search in this data folder yet: `flexrl search FILE.toml --scale smoke`.";
       $("#search-plot").hidden = $("#search-trials").hidden = $("#search-heldout").hidden = true;

@@ -167,6 +167,7 @@
       const chosen = select.dataset.want || select.value;
       delete select.dataset.want;
       select.replaceChildren(...studies.map((s) => el("option", { value: s.study_id, text: `${s.study_id} (${s.job || s.status})` })));
+      select.closest("label").hidden = !studies.length; // no empty dropdown (issue 41 §17)
       if (!studies.length) {
         note.textContent = "No study in this data folder yet: run one above, or `flexrl study fig7 --scale smoke`.";
         $("study-progress").hidden = true;
