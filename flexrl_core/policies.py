@@ -30,6 +30,7 @@ from flexrl_core.agents.imported import ImportedAgent, network_shapes
 from flexrl_core.commands import EXIT_OK, UsageError, add_data_option
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.events import PolicyImported
+from flexrl_core.inspection import experiment_view
 from flexrl_core.nets import portable
 from flexrl_core.runs import load_agent
 from flexrl_core.store import RunRecord, RunStore
@@ -159,8 +160,6 @@ class DeployedActor(nn.Module):
 
 
 def deployed_actor(agent: Any, experiment: int) -> DeployedActor:
-    from flexrl_core.inspection import experiment_view
-
     if getattr(getattr(agent, "learners", None), "actor", None) is None:
         raise UsageError(
             f"algorithm {agent.config.algorithm!r} has no actor network to export "
@@ -198,7 +197,7 @@ def export_policy(
 
 def _export_onnx(module: nn.Module, example: Tensor, out: Path, agent: Any) -> None:
     try:
-        import onnx  # noqa: F401  (the exporter needs it; say so before torch does)
+        import onnx  # an optional extra: the exporter needs it, said before torch does
     except ImportError:
         raise UsageError("ONNX export needs the onnx extra: pip install 'flexrl[onnx]'") from None
     spec = agent.spec
@@ -214,9 +213,7 @@ def _export_onnx(module: nn.Module, example: Tensor, out: Path, agent: Any) -> N
             dynamic_axes={"observation": {0: "batch"}, "action": {0: "batch"}},
             dynamo=False,
         )
-    import onnx as onnx_lib
-
-    model = onnx_lib.load(str(out))
+    model = onnx.load(str(out))
     for key, value in (
         ("flexrl.task", spec.name),
         ("flexrl.observations", json.dumps(list(spec.observation_names))),
@@ -224,7 +221,7 @@ def _export_onnx(module: nn.Module, example: Tensor, out: Path, agent: Any) -> N
     ):
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
-    onnx_lib.save(model, str(out))
+    onnx.save(model, str(out))
 
 
 # -- the commands -------------------------------------------------------------------------

@@ -101,45 +101,38 @@ def curve_point(
     )
 
 
-def _by_episode(
-    store: RunStore, run_id: str, kind: str, first: str, second: str
-) -> dict[int, tuple[list, list]]:
-    """Episode index -> (data[first], data[second]) of the run's ``kind`` events that carry
-    ``first``. A resumed run trains its later episodes again: the newest event wins."""
-    out: dict[int, tuple[list, list]] = {}
-    for ev in _events_of(store, run_id, kind):
-        if ev.data.get(first):
-            out[ev.data["episode"]] = (ev.data[first], ev.data.get(second) or [])
-    return out
+_EXTRAS = {
+    "train": (EpisodeEnd.kind, "preact_abs", "saturated"),  # issue 10: the actor's tanh
+    "eval": (Evaluation.kind, "q_ratio", "q_pearson"),  # issue 21 §2: the critic's calibration
+}
+"""What a curve's events add to the metrics table (which holds the returns only): per
+point, two per-experiment lists, and (every kind) when the point was recorded."""
 
 
-def _events_of(store: RunStore, run_id: str, kind: str) -> list[EventRecord]:
-    out, seq = [], 0
+def curve_points(store: RunStore, run_id: str, kind: str) -> list[CurvePoint]:
+    """A run's curve of ``kind``: the metrics rows with what the run's ``EpisodeEnd``
+    (train) or ``Evaluation`` (eval) events add, read in one pass over the events. A
+    resumed run trains its later episodes again: the newest event wins."""
+    event, first, second = _EXTRAS[kind]
+    extras: dict[int, tuple[list, list]] = {}
+    times: dict[int, float] = {}
+    seq = 0
     while True:
         events = store.events_after(run_id, seq, 5_000)
-        out += [ev for ev in events if ev.kind == kind]
+        for ev in events:
+            if ev.kind != event:
+                continue
+            episode = ev.data["episode"]
+            times[episode] = ev.created_at  # issue 41 §5: curves over wall time
+            if ev.data.get(first):
+                extras[episode] = (ev.data[first], ev.data.get(second) or [])
         if len(events) < 5_000:
-            return out
+            break
         seq = events[-1].seq
-
-
-def times_by_episode(store: RunStore, run_id: str, kind: str) -> dict[int, float]:
-    """Episode index -> when its ``EpisodeEnd`` (train) or ``Evaluation`` (eval) event was
-    recorded (issue 41 §5: curves over wall time); the newest wins, as above."""
-    event = EpisodeEnd.kind if kind == "train" else Evaluation.kind
-    return {ev.data["episode"]: ev.created_at for ev in _events_of(store, run_id, event)}
-
-
-def saturation_by_episode(store: RunStore, run_id: str) -> dict[int, tuple[list, list]]:
-    """Episode index -> (preact_abs, saturated) per experiment, from the run's
-    ``EpisodeEnd`` events (the metrics table does not hold them; issue 10)."""
-    return _by_episode(store, run_id, EpisodeEnd.kind, "preact_abs", "saturated")
-
-
-def calibration_by_episode(store: RunStore, run_id: str) -> dict[int, tuple[list, list]]:
-    """Episode index -> (q_ratio, q_pearson) per experiment, from the run's ``Evaluation``
-    events (issue 21 §2; the metrics table holds the returns only)."""
-    return _by_episode(store, run_id, Evaluation.kind, "q_ratio", "q_pearson")
+    rows = store.metrics(run_id, kind)  # type: ignore[arg-type]
+    if kind == "train":
+        return points_from_rows(rows, saturation=extras, times=times)
+    return points_from_rows(rows, calibration=extras, times=times)
 
 
 def points_from_rows(
@@ -230,12 +223,7 @@ def get_metrics(
         experiments=run.experiments,
         stage_starts=[s.start_episode for s in config.build_curriculum().stages],
         last_seq=last_seq,
-        points=points_from_rows(
-            store.metrics(run.id, kind),
-            saturation_by_episode(store, run.id) if kind == "train" else None,
-            calibration_by_episode(store, run.id) if kind == "eval" else None,
-            times_by_episode(store, run.id, kind),
-        ),
+        points=curve_points(store, run.id, kind),
     )
 
 
@@ -255,11 +243,7 @@ def get_metrics_csv(
     ``episode_index`` is the stored 0-based index."""
     config = run.experiment_config()
     comps = list(config.task_spec().reward_components)
-    points = points_from_rows(
-        store.metrics(run.id, kind),
-        saturation_by_episode(store, run.id) if kind == "train" else None,
-        calibration_by_episode(store, run.id) if kind == "eval" else None,
-    )
+    points = curve_points(store, run.id, kind)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     stat_names = ("mean", "std", "min", "max")
@@ -357,7 +341,7 @@ def _runs(store: RunStore, ids: list[str]) -> list[RunRecord]:
 def _curve_rows(store: RunStore, runs: list[RunRecord], kind: str) -> list[list[Any]]:
     rows = []
     for run in runs:
-        for p in points_from_rows(store.metrics(run.id, kind)):
+        for p in curve_points(store, run.id, kind):
             v = p.value
             rows.append([run.id, run.name, episode_number(p.episode), p.episode, p.stage, p.n,
                          v.mean, v.std, v.min, v.max])  # fmt: skip
@@ -400,20 +384,21 @@ def curves_html(store: StoreDep, run: RunsQuery, kind: MetricKind = "eval") -> H
     import plotly.graph_objects as go
     import plotly.io as pio
 
+    from flexrl_core.studies.report import COLORS, add_band
+
     runs = _runs(store, run)
     fig = go.Figure()
-    for r in runs:
-        pts = points_from_rows(store.metrics(r.id, kind))
-        x = [episode_number(p.episode) for p in pts]
+    for k, r in enumerate(runs):  # each run drawn as a study report draws a variant
+        pts = curve_points(store, r.id, kind)
         mean = [p.value.mean for p in pts]
-        lo = [None if p.value.mean is None else p.value.mean - (p.value.std or 0) for p in pts]
-        hi = [None if p.value.mean is None else p.value.mean + (p.value.std or 0) for p in pts]
-        label = f"{r.name} ({r.id})"
-        fig.add_scatter(x=x, y=lo, mode="lines", line={"width": 0}, showlegend=False,
-                        legendgroup=r.id, hoverinfo="skip")  # fmt: skip
-        fig.add_scatter(x=x, y=hi, mode="lines", line={"width": 0}, fill="tonexty",
-                        showlegend=False, legendgroup=r.id, hoverinfo="skip")  # fmt: skip
-        fig.add_scatter(x=x, y=mean, mode="lines+markers", name=label, legendgroup=r.id)
+        spread = [p.value.std or 0.0 for p in pts]
+        band = {
+            "mean": mean,
+            "low": [None if m is None else m - d for m, d in zip(mean, spread, strict=True)],
+            "high": [None if m is None else m + d for m, d in zip(mean, spread, strict=True)],
+        }
+        x = [episode_number(p.episode) for p in pts]
+        add_band(fig, x, band, f"{r.name} ({r.id})", COLORS[k % len(COLORS)], True)
     what = "evaluation return" if kind == "eval" else "training return"
     fig.update_layout(
         title=f"{what}: mean ± std over experiments, {len(runs)} runs",

@@ -26,7 +26,9 @@ def plotly_js() -> Path:
 PLOTLY_PATH = "/assets/plotly.min.js"
 
 
+@cache
 def plotly_version() -> str:
+    """The installed plotly's version (read once: every page load asks)."""
     from importlib.metadata import version
 
     return version("plotly")

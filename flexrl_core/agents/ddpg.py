@@ -79,6 +79,9 @@ class DDPGLearners:
         (:mod:`flexrl_core.agents.shared`): elementwise steps run per run, as alone."""
         spec = config.task_spec()
         P, S, A = len(seeds), spec.n_observations, spec.n_actions
+        # what the learners were built from, for the twin critics and α of TD3 and SAC
+        self.layout, self.seeds, self.critic_hidden = layout, seeds, critic_hidden
+        self.segments = segments
         self.P, self.S, self.A, self.device = P, S, A, device
         self.gamma, self.tau, self.batch_size = config.gamma, config.tau, config.batch_size
         # Table A-6: hard target copies every N updates instead of soft tracking (0: soft)

@@ -120,6 +120,12 @@ class _Bounds:
         return 2.0 * ((a - self.low) / (self.high - self.low)) - 1.0
 
 
+def _file_bounds(meta: dict[str, Any]) -> _Bounds | None:
+    """The action bounds the file was trained with, where it says them."""
+    bounds = meta.get("action_bounds")
+    return _Bounds(*(torch.tensor(b, dtype=torch.float32) for b in bounds)) if bounds else None
+
+
 class ImportedActor(nn.Module):
     """states (P, N, S) in the task's order -> actions (P, N, A) normalised to the task's
     bounds, as :class:`flexrl_core.nets.Actor` gives them."""
@@ -129,10 +135,7 @@ class ImportedActor(nn.Module):
         self.net, self.task = net, task
         self.output: str = meta["output"]
         self.order = torch.as_tensor(meta["observation_order"], dtype=torch.long)
-        bounds = meta.get("action_bounds")
-        self.file = (
-            _Bounds(*(torch.tensor(b, dtype=torch.float32) for b in bounds)) if bounds else None
-        )
+        self.file = _file_bounds(meta)
         self.affine = (extra.get("actor.scale"), extra.get("actor.offset"))
 
     def units(self, states: Tensor) -> Tensor:
@@ -168,10 +171,7 @@ class ImportedCritic(nn.Module):
         self.nets, self.kind, self.task = nn.ModuleList(nets), kind, task
         self.order = torch.as_tensor(meta["observation_order"], dtype=torch.long)
         self.actions: str = meta.get("critic_actions", "normalised")
-        bounds = meta.get("action_bounds")
-        self.file = (
-            _Bounds(*(torch.tensor(b, dtype=torch.float32) for b in bounds)) if bounds else None
-        )
+        self.file = _file_bounds(meta)
 
     def each(self, states: Tensor, actions: Tensor) -> Tensor:
         """(K, P, N): every network's value."""
@@ -234,16 +234,11 @@ class ImportedLearners:
         return out
 
     def inspected_modules(self) -> dict[str, torch.nn.Module]:
-        return {"actor": self.actor} | ({"critic": self.critic} if self.critic else {})
+        return {"actor": self.actor} | ({"critic": self.critic} if self.critic is not None else {})
 
     @torch.no_grad()
     def q_value(self, states: Tensor, actions: Tensor) -> Tensor:
-        if self.critic is None:
-            raise NoCriticError(
-                f"the imported {self.meta['format']} policy has no critic: no Q values"
-            )
-        q: Tensor = self.critic(states * self.state_mask, actions * self.action_mask)
-        return q
+        return self.q(states * self.state_mask, actions * self.action_mask)
 
     def state_dict(self) -> dict[str, Tensor]:
         return dict(self._tensors)

@@ -92,29 +92,24 @@ class SACLearners(TwinCriticLearners):
 
     TRACK_ACTOR = False  # SAC has no actor target: its target value samples π itself
 
-    def __init__(
-        self,
-        config: ExperimentConfig,
-        layout: LearnerLayout,
-        seeds: list[int],
-        device: torch.device,
-        critic_hidden: int | None = None,
-        segments: list[slice] | None = None,
-    ) -> None:
+    def __init__(self, config: ExperimentConfig, *args: Any, **kwargs: Any) -> None:
+        """DDPGLearners' arguments (config, layout, seeds, device, critic_hidden, segments)."""
+        super().__init__(config, *args, **kwargs)
         self.section = config.sac or SACConfig()
-        super().__init__(config, layout, seeds, device, critic_hidden, segments)
-        P = self.P
+        P, device = self.P, self.device
         self.log_alpha = torch.full(
             (P,), math.log(self.section.init_alpha), device=device, requires_grad=True
         )
-        self.alpha_opt = FusedAdam([self.log_alpha], lr=self.section.alpha_lr, segments=segments)
+        self.alpha_opt = FusedAdam(
+            [self.log_alpha], lr=self.section.alpha_lr, segments=self.segments
+        )
         self.target_entropy = torch.zeros(P, device=device)
         self.set_masks(np.ones((P, self.S), np.float32), np.ones((P, self.A), np.float32))
 
     def _new_actor(
         self, config: ExperimentConfig, layout: LearnerLayout, zero_init: Tensor
     ) -> Actor:
-        s = self.section
+        s = config.sac or SACConfig()  # called by DDPGLearners.__init__, before self.section
         return GaussianActor(
             self.P,
             self.S,

@@ -34,7 +34,6 @@ from torch import Tensor
 from flexrl_core.agents.ddpg import (
     DDPGAgent,
     DDPGLearners,
-    LearnerLayout,
     UpdateMetrics,
     _clone,
 )
@@ -56,20 +55,14 @@ class TwinCriticLearners(DDPGLearners):
     """DDPG's learners with a second critic (``critic2``) and its target, in the critic's
     optimiser; the twin value is the minimum of the two (TD3's and SAC's)."""
 
-    def __init__(
-        self,
-        config: ExperimentConfig,
-        layout: LearnerLayout,
-        seeds: list[int],
-        device: torch.device,
-        critic_hidden: int | None = None,
-        segments: list[slice] | None = None,
-    ) -> None:
-        super().__init__(config, layout, seeds, device, critic_hidden, segments)
-        self.critic2 = self._new_critic(config, layout, critic_hidden)
+    def __init__(self, config: ExperimentConfig, *args: Any, **kwargs: Any) -> None:
+        """DDPGLearners' arguments (config, layout, seeds, device, critic_hidden, segments)."""
+        super().__init__(config, *args, **kwargs)
+        seeds, segments = self.seeds, self.segments
+        self.critic2 = self._new_critic(config, self.layout, self.critic_hidden)
         gens = [torch.Generator().manual_seed(stream_seed(s, _TWIN)) for s in seeds]
         self.critic2.net.reset_parameters(gens)
-        self.critic2.to(device)
+        self.critic2.to(self.device)
         self.critic2_target = _clone(self.critic2)
         self._critic_params = [*self._critic_params, *self.critic2.parameters()]
         self._critic_target_params = [

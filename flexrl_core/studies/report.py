@@ -47,7 +47,7 @@ def _rgba(hex_color: str, alpha: float) -> str:
     return f"rgba({r},{g},{b},{alpha})"
 
 
-def _band(
+def add_band(
     fig: go.Figure,
     x: list[Any],
     curve: dict[str, Any],
@@ -56,6 +56,8 @@ def _band(
     show: bool,
     **pos: Any,
 ) -> None:
+    """A curve as a shaded band (``curve["low"]``..``["high"]``) under its mean line, in
+    ``color``: the report's variants and the dashboard's ticked runs (``/api/curves.html``)."""
     fig.add_trace(
         go.Scatter(
             x=x + x[::-1],
@@ -145,7 +147,7 @@ def learning_curve_figure(summary: dict[str, Any]) -> go.Figure:
     fig = go.Figure()
     variants = [v for v in summary["variants"] if v.get("evaluations")]
     for k, v in enumerate(variants):
-        _band(fig, _episode_axis(v), v["curve"], v["label"], COLORS[k % len(COLORS)], True)
+        add_band(fig, _episode_axis(v), v["curve"], v["label"], COLORS[k % len(COLORS)], True)
     _switch_lines(fig, variants, None)
     fig.update_layout(
         title=f"{summary['figure']}: {summary['title']} (mean over seeds, 95% CI)",
@@ -174,7 +176,7 @@ def component_figure(summary: dict[str, Any]) -> go.Figure | None:
     for k, v in enumerate(variants):
         for c, comp in enumerate(names):
             if comp in v["component_curves"]:
-                _band(
+                add_band(
                     fig,
                     _episode_axis(v),
                     v["component_curves"][comp],

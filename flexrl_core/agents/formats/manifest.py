@@ -34,7 +34,7 @@ from typing import Any
 
 from torch import Tensor
 
-from flexrl_core.agents.formats import (
+from flexrl_core.agents.formats.common import (
     MANIFEST_NAME,
     MAX_FILE_BYTES,
     ImportedPolicy,

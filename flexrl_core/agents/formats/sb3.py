@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from torch import Tensor
 
-from flexrl_core.agents.formats import (
+from flexrl_core.agents.formats.common import (
     ImportedPolicy,
     PolicyFormatError,
     check_sizes,
