@@ -388,6 +388,7 @@ def curves_html(store: StoreDep, run: RunsQuery, kind: MetricKind = "eval") -> H
 
     runs = _runs(store, run)
     fig = go.Figure()
+    last = 0
     for k, r in enumerate(runs):  # each run drawn as a study report draws a variant
         pts = curve_points(store, r.id, kind)
         mean = [p.value.mean for p in pts]
@@ -398,11 +399,14 @@ def curves_html(store: StoreDep, run: RunsQuery, kind: MetricKind = "eval") -> H
             "high": [None if m is None else m + d for m, d in zip(mean, spread, strict=True)],
         }
         x = [episode_number(p.episode) for p in pts]
+        last = max([last, *x])
         add_band(fig, x, band, f"{r.name} ({r.id})", COLORS[k % len(COLORS)], True)
     what = "evaluation return" if kind == "eval" else "training return"
     fig.update_layout(
         title=f"{what}: mean ± std over experiments, {len(runs)} runs",
         xaxis_title="training episodes completed",
+        xaxis={"tickformat": "d", **({"dtick": 1} if last <= 10 else {})},  # whole episodes
+        template="plotly_white",
         yaxis_title=f"{what} [Σ reward per episode]",
     )
     page = pio.to_html(fig, include_plotlyjs=True, full_html=True)
