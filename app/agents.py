@@ -14,12 +14,17 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 
 from flexrl_core.agents.ddpg import DDPGAgent
-from flexrl_core.inspection import Views
+from flexrl_core.evaluation import Rollout
+from flexrl_core.inspection import Views, rollout_for
 from flexrl_core.runs import load_agent
 from flexrl_core.store import CheckpointError, CheckpointRecord, RunStore
 
 DEFAULT_SIZE = 6
 """Agents kept: the page's checkpoint plus the viewer's two compared ones, with room."""
+ROLLOUTS_KEPT = 16
+"""Rollouts kept per agent: the Rollout tab's, the Compare tab's and its filmstrip's (the
+same episodes again), the slider ranges' three starts, with room (a 1000-step TwoCartpoles
+rollout is ~0.3 MB)."""
 
 
 @dataclass
@@ -31,6 +36,24 @@ class LoadedAgent:
     checkpoint: CheckpointRecord | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
     views: Views = field(default_factory=dict)
+    rollouts: OrderedDict[tuple[int, int, int | None], Rollout] = field(default_factory=OrderedDict)
+
+    def rollout(self, experiment: int, seed: int, steps: int | None = None) -> Rollout:
+        """``rollout_for`` of this agent, recorded once per (experiment, seed, steps): the
+        Compare tab's filmstrip replays the episodes its charts just drew, and the slider
+        ranges the Rollout tab's first starts (issue 41 §2). The policy is deterministic
+        and the checkpoint fixed (the cache is keyed by its file's hash), so a kept
+        rollout is the one that would be recorded again. The caller holds ``lock``."""
+        if steps == self.agent.config.episode_length():
+            steps = None  # the same episode
+        key = (experiment, seed, steps)
+        hit = self.rollouts.get(key)
+        if hit is None:
+            hit = self.rollouts[key] = rollout_for(self.agent, experiment, seed, steps, self.views)
+            while len(self.rollouts) > ROLLOUTS_KEPT:
+                self.rollouts.popitem(last=False)
+        self.rollouts.move_to_end(key)
+        return hit
 
 
 class AgentCache:

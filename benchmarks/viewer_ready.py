@@ -1,8 +1,11 @@
 """Viewer replay ready time: from a browser's connection to the replay on screen.
 
-Target (issue 21.5): a replay ready in <= 5 s (16-20 s were measured on an idle machine).
+Targets: issue 21.5, a replay ready in <= 5 s (16-20 s were measured on an idle machine);
+issue 41 §2, following the dashboard to a checkpoint not loaded yet <= 2 s at p90 (17.4 s
+on the Reacher, ~11 s on TwoCartpoles were seen), the dashboard's 500-step TwoCartpoles
+rollout <= 2 s (8.3 s) and its Compare with the filmstrip <= 4 s (15.9 s).
 Measured on TwoCartpoles at the thesis's network sizes (Table 4) and episode length (1000
-steps), E = 15 experiments, two checkpoints of one run in a real run store, for:
+steps), E = 15 experiments, six checkpoints of one run in a real run store, for:
 
 - the parts, each cold (a fresh agent cache and rollout cache): ``load agent`` (checkpoint
   file to a CPU agent), ``rollout`` (the recorded 1000-step episode), ``scene``
@@ -13,7 +16,13 @@ steps), E = 15 experiments, two checkpoints of one run in a real run store, for:
   rollout cached), ``whole episode in`` (after the cold ready: the preview's 1000-step
   episode recorded in the background and swapped in), and *follow*: the same client
   switched to the other checkpoint in place (``FlexViewer.follow_tab``), as the dashboard
-  does when its selection moves (cold: that checkpoint never shown; warm: shown before).
+  does when its selection moves (cold: five checkpoints never shown, one after the
+  other; warm: one shown before);
+- the dashboard's own views through a real server started fresh (``python -m
+  flexrl_app.serve``, one torch thread): the Rollout tab's 500-step episode (cold: the
+  first request also loads the checkpoint; then another experiment of the loaded agent),
+  and the Compare tab's two episodes, then their filmstrip (``compare with filmstrip``
+  is the two together, as the page asks them).
 
 The browser's own work (viser's page, WebGL) is not in these numbers. Prints a table and
 writes ``benchmarks/results/viewer_ready.json``.
@@ -31,6 +40,7 @@ import platform
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -66,15 +76,22 @@ CAMERA = {  # the first message viser's browser client sends
 }
 
 
-def make_store(data: Path, experiments: int) -> str:
-    """A run with two stored checkpoints (end of stage 0, latest), weights perturbed."""
+FOLLOWED = ["eval-59", "eval-69", "eval-79", "eval-89"]  # more stage-1 checkpoints to follow
+
+
+def make_store(data: Path, experiments: int, more: bool = False) -> str:
+    """A run with two stored checkpoints (end of stage 0, latest), weights perturbed; with
+    ``more`` also the :data:`FOLLOWED` ones, for the follow times' p90."""
     config = ExperimentConfig(
         task="two_cartpoles", curriculum=TABLE_2, episodes=100, experiments=experiments
     )
     with RunStore(data) as store:
         run = store.create_run(config, name="viewer bench")
         gen = torch.Generator().manual_seed(0)
-        for stage, episode, tags in ((0, 49, ["stage-0-end"]), (1, 99, ["latest"])):
+        stored = [(0, 49, ["stage-0-end"]), (1, 99, ["latest"])]
+        if more:
+            stored += [(1, int(tag.split("-")[1]), [tag]) for tag in FOLLOWED]
+        for stage, episode, tags in stored:
             agent = DDPGAgent(config.with_overrides(device="cpu"))
             with torch.no_grad():
                 for module in (agent.learners.actor, agent.learners.critic):
@@ -152,8 +169,8 @@ def shown(session, tag: str, timeout: float) -> None:
         time.sleep(0.01)
 
 
-async def end_to_end(data: Path, run_id: str) -> dict[str, float]:
-    out = {}
+async def end_to_end(data: Path, run_id: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
     viewer = FlexViewer.from_store(data, port=0)
     try:
         base = f"ws://127.0.0.1:{viewer.port}/?run={run_id}&experiment=3&tab=bench"
@@ -167,16 +184,49 @@ async def end_to_end(data: Path, run_id: str) -> dict[str, float]:
         session = viewer.tab_session("bench")
         assert session is not None
         out["whole episode in"] = await asyncio.to_thread(whole_in, session, 120.0)
-        for tag, name in (("latest", "follow, cold"), ("stage-0-end", "follow, warm")):
+        # issue 41 §2: following to a checkpoint never shown <= 2 s at p90 (5 per repeat)
+        for tag in ["latest", *FOLLOWED, "stage-0-end"]:
+            name = "follow, cold" if tag != "stage-0-end" else "follow, warm"
             start = time.perf_counter()
             viewer.follow_tab("bench", run_id=run_id, checkpoint=tag, experiment=3)
             await asyncio.to_thread(shown, session, tag, 120.0)
-            out[name] = time.perf_counter() - start
+            out.setdefault(name, []).append(time.perf_counter() - start)
         assert session.surface_ms is not None
         out["surface (ms)"] = session.surface_ms
         await ws.close()
     finally:
         viewer.close()
+    return out
+
+
+def dashboard(data: Path, run_id: str) -> dict[str, float]:
+    """Issue 41 §2 through a real server (a fresh one: the agent cold), as the page asks:
+    the Rollout tab's 500-step episode, then the Compare tab's two episodes and their
+    filmstrip (``compare.js``: the compare, then the filmstrip of the same two)."""
+    import httpx
+    from page_inspection import serve  # it imports this module: not at the top
+
+    proc, url = serve(data)
+    out = {}
+    base = f"{url}/api/runs/{run_id}"
+    try:
+        with httpx.Client(timeout=300) as c:
+            for name, e in (("rollout 500, cold", 3), ("rollout 500, agent loaded", 4)):
+                t = time.perf_counter()
+                c.get(
+                    f"{base}/checkpoints/latest/rollout?experiment={e}&steps=500"
+                ).raise_for_status()
+                out[name] = time.perf_counter() - t
+            t = time.perf_counter()
+            c.get(f"{base}/compare?a=stage-0-end&b=latest&experiment=5").raise_for_status()
+            out["compare"] = time.perf_counter() - t
+            c.get(
+                f"{base}/filmstrip.png?tag=stage-0-end&tag=latest&experiment=5&every=10"
+            ).raise_for_status()
+            out["compare with filmstrip"] = time.perf_counter() - t
+    finally:
+        proc.terminate()
+        proc.wait(30)
     return out
 
 
@@ -211,17 +261,29 @@ def main() -> None:
     for _ in range(args.repeats):
         with tempfile.TemporaryDirectory() as tmp:
             data = Path(tmp)
-            run_id = make_store(data, args.experiments)
+            run_id = make_store(data, args.experiments, more=True)
             for name, value in {
                 **parts(data, run_id),
                 **asyncio.run(end_to_end(data, run_id)),
+                **dashboard(data, run_id),
             }.items():
-                rows.setdefault(name, []).append(value)
-    table = {k: {"median": float(np.median(v)), "max": float(np.max(v))} for k, v in rows.items()}
+                rows.setdefault(name, []).extend(value if isinstance(value, list) else [value])
+    table = {
+        k: {
+            "median": float(np.median(v)),
+            "p90": float(np.percentile(v, 90)),
+            "max": float(np.max(v)),
+            "n": len(v),
+        }
+        for k, v in rows.items()
+    }
     print(f"{cpu_name()}, {os.cpu_count()} cores; yardstick GEMM 512: {gemm_ms():.2f} ms")
     for name, row in table.items():
         unit = "" if "ms" in name else " s"
-        print(f"{name:18s} median {row['median']:7.2f}{unit}   max {row['max']:7.2f}{unit}")
+        print(
+            f"{name:26s} median {row['median']:7.2f}{unit}   p90 {row['p90']:7.2f}{unit}"
+            f"   max {row['max']:7.2f}{unit}   (n = {row['n']})"
+        )
     RESULTS.parent.mkdir(exist_ok=True)
     RESULTS.write_text(
         json.dumps(

@@ -16,6 +16,7 @@ that one experiment (same weights, same stage) and is what the surfaces evaluate
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from functools import lru_cache
 from typing import Any, Literal, NamedTuple
@@ -365,15 +366,31 @@ def q_bounds(agent: DDPGAgent) -> tuple[float, float]:
 
 
 # -- rollouts -----------------------------------------------------------------------------
-def rollout_for(agent: DDPGAgent, experiment: int, seed: int, steps: int | None = None) -> Rollout:
+def rollout_for(
+    agent: DDPGAgent,
+    experiment: int,
+    seed: int,
+    steps: int | None = None,
+    views: Views | None = None,
+) -> Rollout:
     """A recorded deterministic episode of ``experiment`` at the agent's stage, on a fresh
     one-instance task set to that stage (the Reacher rebuilds itself with the stage's
-    links), from the start drawn with ``seed``."""
+    links), from the start drawn with ``seed``.
+
+    Rolled out on the experiment's one-experiment view (:func:`experiment_view`; ``views``
+    as there), not on the batched agent: a step of the batched agent evaluates every
+    experiment's networks to use one, 15 times the work at E = 15 (issue 41 §2: a 500-step
+    TwoCartpoles rollout took 8.3 s). The view holds the same weights, so the episode is
+    the same policy's."""
     _check_experiment(agent, experiment)
+    view = experiment_view(agent, experiment, views)
     task = make_task(agent.config.task, 1)
-    state_mask, action_mask = agent.stage_masks(agent.stage)
-    task.set_stage(agent.stage, state_mask, action_mask)
-    return record_rollout(agent, task, experiment, seed, steps or agent.config.episode_length())
+    state_mask, action_mask = view.stage_masks(view.stage)
+    task.set_stage(view.stage, state_mask, action_mask)
+    length = steps or agent.config.episode_length()
+    if view is agent:
+        return record_rollout(agent, task, experiment, seed, length)
+    return dataclasses.replace(record_rollout(view, task, 0, seed, length), experiment=experiment)
 
 
 # -- helpers ------------------------------------------------------------------------------

@@ -437,9 +437,10 @@ def test_surfaces_redraw_during_a_drag_keep_axis_titles_and_coupling_curve(lab, 
     page.screenshot(path=str(ARTIFACTS / "page-coupling-curve.png"), full_page=True)
 
 
-def test_the_filmstrip_says_its_true_spacing_and_pages_through_its_snapshots(lab, page):
-    """§5: the filmstrip's caption gives the spacing of the snapshots it shows, and a strip
-    wider than the panel is paged, a panel's width of snapshots at a time."""
+def test_the_filmstrip_says_its_true_spacing_and_shows_every_snapshot_on_one_screen(lab, page):
+    """§5: the filmstrip's caption gives the spacing of the snapshots it shows. Issue 41
+    §8: every snapshot in one grid that fits the window (it was a strip paged two frames
+    at a time), A's frame over B's in each cell, and a click enlarges a cell's frames."""
     from playwright.sync_api import expect
 
     srv, _, ids = lab
@@ -452,19 +453,27 @@ def test_the_filmstrip_says_its_true_spacing_and_pages_through_its_snapshots(lab
     page.click("#cmp-go")
     caption = page.locator("#cmp-strips figcaption")
     expect(caption).to_contain_text("Snapshots at every step", timeout=120_000)
-    steps = page.locator("#cmp-strips img").get_attribute("data-steps").split(",")
+    grid = page.locator("#cmp-strips .strip-grid")
+    steps = grid.get_attribute("data-steps").split(",")
     assert len(steps) >= 15  # 20 steps an episode: one snapshot per step, not thinned
-    label = page.locator("#cmp-strips .strip-page")
-    first = label.inner_text()
-    assert first.strip().startswith("snapshots 1–") and f"of {len(steps)}" in first
-    view = page.locator("#cmp-strips .strip-view").bounding_box()
-    assert view is not None and view["width"] <= page.viewport_size["width"]
-    page.click("#cmp-strips .strip-next")
-    assert label.inner_text() != first
-    shift = page.evaluate("document.querySelector('#cmp-strips img').style.marginLeft")
-    assert shift.startswith("-") and shift != "-0px"
-    ticks = page.locator("#cmp-strips figure > div:last-child span").all_inner_texts()
-    assert ticks and ticks[0] != "step 0"  # the second page starts further on
+    cells = page.locator("#cmp-strips .strip-cell")
+    assert cells.count() == len(steps)
+    assert cells.nth(0).locator(".strip-frame").count() == 2  # A over B
+    assert cells.nth(1).inner_text() == f"step {steps[1]}"
+    box = grid.bounding_box()
+    viewport = page.viewport_size
+    assert box is not None and box["width"] <= viewport["width"]
+    assert box["height"] <= viewport["height"], (box, viewport)  # all on one screen
+    assert int(grid.get_attribute("data-columns")) > 2  # a grid, not a column
+    frame = cells.nth(3).locator(".strip-frame").first  # its own part of the one image
+    position = "f => getComputedStyle(f).backgroundPosition"
+    first = cells.nth(0).locator(".strip-frame").first
+    assert "px" in frame.evaluate(position) and frame.evaluate(position) != first.evaluate(position)
+    cells.nth(3).click()
+    zoom = page.locator("#cmp-strips .strip-zoom")
+    expect(zoom).to_contain_text(f"step {steps[3]} at full size")
+    big = zoom.locator(".strip-frame").first.bounding_box()
+    assert big is not None and big["width"] > frame.bounding_box()["width"]
     page.locator("#cmp-strips").scroll_into_view_if_needed()
     page.screenshot(path=str(ARTIFACTS / "page-filmstrip.png"), full_page=False)
 

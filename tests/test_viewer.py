@@ -313,7 +313,8 @@ def grid_reference(agent: DDPGAgent, e: int, s, fixed: dict[str, float]) -> np.n
     spec = agent.spec
     states = np.zeros((agent.E, s.z.size, spec.n_observations), np.float32)
     for name, value in fixed.items():
-        states[e, :, spec.observation_names.index(name)] = value
+        if name in spec.observation_names:  # a surface's fixed also holds its held actions
+            states[e, :, spec.observation_names.index(name)] = value
     X, Y = np.meshgrid(s.x_values, s.y_values)
     states[e, :, spec.observation_names.index(s.x_name)] = X.ravel()
     states[e, :, spec.observation_names.index(s.y_name)] = Y.ravel()
@@ -335,9 +336,13 @@ def test_surfaces_equal_the_agents_outputs_on_the_same_grid(viewer, runs):
         grid=21,
     )
     assert len(surfaces) == 2 and viewer.surface_ms is not None
+    for name, value in fixed.items():  # the sliders took them, within the rollouts' ranges
+        slider = viewer.gui.entry_sliders[name]
+        want = np.clip(value, slider.min, slider.max)
+        assert surfaces[1].fixed[name] == pytest.approx(want, abs=slider.step)
     for s, r, plot in zip(surfaces, replays, viewer.plots, strict=True):
         assert s.z.shape == (21, 21) and s.experiment == 1 and s.stage == r.checkpoint.stage
-        states = grid_reference(r.agent, 1, s, fixed)
+        states = grid_reference(r.agent, 1, s, s.fixed)
         want = r.agent.act(states)[1, :, 1].reshape(21, 21)
         np.testing.assert_allclose(s.z, want, rtol=1e-5, atol=1e-5)
         # drawn: the GLB's vertices are the plot's height field, labels name the entries
@@ -354,14 +359,14 @@ def test_surfaces_equal_the_agents_outputs_on_the_same_grid(viewer, runs):
     # the critic, Q(s, π(s)) and Q(s, a) with the actions from the sliders
     q = viewer.show_surface("critic", output="policy", fixed={"cart1/force": 0.3})
     for s, r in zip(q, replays, strict=True):
-        states = grid_reference(r.agent, 1, s, fixed)
+        states = grid_reference(r.agent, 1, s, s.fixed)
         want = r.agent.q_value(states, r.agent.act(states))[1].reshape(s.z.shape)
         np.testing.assert_allclose(s.z, want, rtol=1e-4, atol=1e-5)
     q = viewer.show_surface("critic", output="chosen")
     assert viewer.gui.output.value == CRITIC_CHOSEN
     for s, r in zip(q, replays, strict=True):
         assert s.z_name == "Q(s, a)" and s.fixed["cart1/force"] == pytest.approx(0.3, abs=0.01)
-        states = grid_reference(r.agent, 1, s, fixed)
+        states = grid_reference(r.agent, 1, s, s.fixed)
         actions = np.zeros((2, s.z.size, 2), np.float32)
         actions[1] = [s.fixed["cart1/force"], s.fixed["cart2/force"]]
         want = r.agent.q_value(states, actions)[1].reshape(s.z.shape)
@@ -384,7 +389,10 @@ def test_checkpoint_switch_redraws_the_surface(viewer, runs):
     )
     (replay,) = viewer.load(ids["two_cartpoles"], checkpoint="stage-0-end", seed=0)
     (after,) = viewer.surfaces  # redrawn by the load, same settings
-    assert after.stage == 0 and after.fixed["cart2/x"] == pytest.approx(-1.0, abs=0.02)
+    # the same settings; a slider re-ranged to the new rollouts (issue 41 §7) clips its value
+    slider = viewer.gui.entry_sliders["cart2/x"]
+    assert after.stage == 0 and after.fixed["cart1/pole_sin"] == pytest.approx(0.2, abs=0.02)
+    assert after.fixed["cart2/x"] == pytest.approx(max(-1.0, slider.min), abs=slider.step)
     states = grid_reference(replay.agent, 0, after, after.fixed)
     np.testing.assert_allclose(
         after.z, replay.agent.act(states)[0, :, 0].reshape(after.z.shape), atol=1e-5
@@ -413,6 +421,42 @@ def test_an_angle_has_one_slider_setting_its_cos_and_sin(viewer, runs):
     assert not g.angle_sliders["cart2/pole_angle"].visible
     assert g.entry_sliders["cart2/pole_sin"].visible
     assert g.angle_sliders["cart1/pole_angle"].visible
+
+
+def test_an_angle_is_an_axis_and_the_sliders_span_the_rollouts_as_on_the_page(viewer, runs):
+    """Issue 41 §7: as the dashboard's, the viewer's axes offer each declared angle (just
+    before its cos and sin; on an axis it sets both over [-π, π]), and its sliders span
+    what the shown rollouts visit (``rollout_ranges``), not at least ±2."""
+    from flexrl_app.viewer.surfaces import nice_range
+    from flexrl_core.inspection import actor_surface, rollout_ranges
+
+    _, ids = runs
+    (replay,) = viewer.load(ids["two_cartpoles"], checkpoint="latest", seed=0)
+    g, spec = viewer.gui, replay.agent.spec
+    options = list(g.x_entry.options)
+    assert options.index("cart1/pole_angle") == options.index("cart1/pole_cos") - 1
+    (s,) = viewer.show_surface(
+        "actor", "cart1/pole_angle", "cart1/x", "cart1/force", fixed={"cart2/x": 0.25}
+    )
+    assert s.x_name == "cart1/pole_angle"
+    assert s.x_values[0] == pytest.approx(-np.pi) and s.x_values[-1] == pytest.approx(np.pi)
+    with replay.loaded.lock:
+        want = actor_surface(
+            replay.agent, 0, "cart1/pole_angle", "cart1/x", "cart1/force", s.fixed,
+            grid=s.z.shape[::-1], x_range=(-np.pi, np.pi),
+            y_range=(s.y_values[0], s.y_values[-1]),
+        )  # fmt: skip
+    np.testing.assert_allclose(s.z, want.z, atol=1e-6)
+    assert not g.angle_sliders["cart1/pole_angle"].visible  # the grid sets cos and sin
+    assert not g.entry_sliders["cart1/pole_cos"].visible
+    assert g.entry_sliders["cart1/pole_cos"].disabled and g.entry_sliders["cart1/pole_sin"].disabled
+    assert g.angle_sliders["cart2/pole_angle"].visible
+    visited = rollout_ranges(spec, replay.rollout.states)
+    for name in ("cart1/x_vel", "cart2/x", "cart2/pole_ang_vel"):
+        slider = g.entry_sliders[name]
+        lo, hi = visited[name]
+        assert (slider.min, slider.max) == pytest.approx(nice_range(min(lo, 0), max(hi, 0))[:2])
+    assert any(g.entry_sliders[n].max < 2.0 for n in ("cart1/x", "cart2/x"))  # was >= 2
 
 
 def test_use_current_frame_state(viewer, runs):
@@ -575,10 +619,13 @@ def test_viewer_screenshot_in_chromium(flex, viewer, runs):
     viewer.refresh_runs()
     viewer.load(run_id, checkpoint="latest", compare="stage-0-end", seed=0)
     viewer.set_ghosts(True)
+    names = flex.shared.gui.entry_sliders  # every other entry at 0, whatever came before
     (flat, shaped) = viewer.show_surface(
-        "actor", "cart1/pole_cos", "cart1/pole_sin", "cart2/force", grid=41
-    )
-    assert np.all(flat.z == 0.0) and np.ptp(shaped.z) > 0.1
+        "actor", "cart1/pole_angle", "cart1/pole_ang_vel", "cart2/force", grid=41,
+        fixed=dict.fromkeys(names, 0.0),
+    )  # fmt: skip
+    # stage 0 leaves cart 2 uncontrolled (exactly 0); the end's policy varies over the grid
+    assert np.all(flat.z == 0.0) and np.ptp(shaped.z) > 0.01, np.ptp(shaped.z)
     viewer.set_frame(60)
     ARTIFACTS.mkdir(exist_ok=True)
     out = ARTIFACTS / "viewer.png"

@@ -58,7 +58,6 @@ from flexrl_core.inspection import (
     actor_surface,
     critic_surface,
     q_bounds,
-    rollout_for,
     rollout_ranges,
     value_name,
 )
@@ -111,7 +110,7 @@ def rollout(
     loaded = loaded_agent(agents, run, tag)
     record = loaded.checkpoint
     with loaded.lock:
-        r = rollout_for(loaded.agent, experiment, seed, steps)
+        r = loaded.rollout(experiment, seed, steps)
     T = len(r.rewards)
     return RolloutOut(
         run_id=run.id,
@@ -160,7 +159,7 @@ def ranges(
         if key in _ranges_cache:
             return _ranges_cache[key]
     with loaded.lock:
-        rollouts = [rollout_for(loaded.agent, experiment, seed) for seed in range(RANGE_STARTS)]
+        rollouts = [loaded.rollout(experiment, seed) for seed in range(RANGE_STARTS)]
     states = np.concatenate([r.states for r in rollouts])
     spec = loaded.agent.spec
     out = RangesOut(

@@ -28,7 +28,6 @@ from flexrl_app.deps import (
 from flexrl_app.filmstrip import EVERY, FilmstripUnavailableError, render_filmstrip
 from flexrl_app.routes.checkpoints import MAX_ROLLOUT_STEPS, NOT_FOUND, rollout
 from flexrl_app.schemas import RolloutOut
-from flexrl_core.inspection import rollout_for
 
 router = APIRouter(prefix="/api/runs", tags=["checkpoints"])
 MAX_ROWS = 2  # A and B: a strip renders up to 2 x 30 frames, a few seconds on a CPU
@@ -126,7 +125,7 @@ def filmstrip(
     for t in tag:
         loaded = loaded_agent(agents, run, t)
         with loaded.lock:
-            recorded.append(rollout_for(loaded.agent, experiment, seed))
+            recorded.append(loaded.rollout(experiment, seed))
     try:
         strip = render_filmstrip(recorded, every)
     except FilmstripUnavailableError as exc:

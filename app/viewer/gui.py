@@ -12,7 +12,7 @@ from flexrl_app.viewer.clock import SPEEDS
 from flexrl_app.viewer.scene import GHOST_EVERY, Target
 
 NONE = "(none)"
-PANEL_WIDTH = 400
+PANEL_WIDTH = 320  # px; was 400, 42 % of an 960-px iframe (issue 41 §7)
 
 
 class Gui:
@@ -34,7 +34,7 @@ class Gui:
 def build_gui(server: Target) -> Gui:
     """The Run, Playback and Surface folders in a panel docked right of the scene."""
     gui, g = server.gui, Gui()
-    gui.configure_theme(control_width="large", show_share_button=False)  # offline: no share
+    gui.configure_theme(control_width="medium", show_share_button=False)  # offline: no share
     panel = gui.main_panel  # beside the scene, not over it
     panel.dock_right()
     panel.set_width(PANEL_WIDTH)

@@ -361,20 +361,33 @@ def _footprint(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, np.
     return lo, hi
 
 
-def camera_for(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(position, look_at) that frame the box lo..hi from the front (−y), right and above.
+DEFAULT_FOV = float(np.radians(75.0))  # viser's camera (vertical)
 
-    The control panel is docked over the right quarter of the canvas: the camera looks
-    at a point right of the box's centre, so that the box sits in the visible part."""
+
+def camera_for(
+    lo: np.ndarray, hi: np.ndarray, aspect: float = 16 / 9, fov: float = DEFAULT_FOV
+) -> tuple[np.ndarray, np.ndarray]:
+    """(position, look_at) that frame the box lo..hi from the front (−y), right and above,
+    in a canvas of ``aspect`` (width / height) and vertical field of view ``fov`` (rad).
+
+    The control panel is docked beside the canvas, not over it (``gui.build_gui``), so the
+    camera looks at the box's centre, from the distance at which the box's bounding
+    sphere fits the narrower of the two fields of view (issue 41 §7: the carts sat at the
+    left edge when the camera aimed right of the centre, for a panel that once floated
+    over the canvas, and ignored a narrow canvas)."""
     center = (lo + hi) / 2
-    diag = float(np.linalg.norm(hi - lo))
+    radius = max(float(np.linalg.norm(hi - lo)) / 2, 0.25)
     direction = np.array([0.3, -1.0, 0.9])
     direction /= np.linalg.norm(direction)
-    look_at = center + np.array([0.12 * float(hi[0] - lo[0]), 0.0, 0.0])
-    return look_at + direction * max(diag, 0.5) * 0.7, look_at
+    half_v = fov / 2
+    half_h = float(np.arctan(np.tan(half_v) * max(aspect, 0.2)))
+    # 0.8: seen obliquely, a box fills well under its bounding sphere (1.0 left a wide margin)
+    distance = 0.8 * radius / np.sin(min(half_v, half_h))
+    return center + direction * distance, center
 
 
 __all__ = [
+    "DEFAULT_FOV",
     "GHOST_EVERY",
     "MAX_GHOSTS",
     "Copy",

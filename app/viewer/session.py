@@ -12,6 +12,7 @@ methods post the same requests and wait, so tests drive a session without a brow
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -25,6 +26,7 @@ from flexrl_app.viewer.gui import NONE, build_gui, set_play_button
 from flexrl_app.viewer.mailbox import Worker
 from flexrl_app.viewer.readout import error_markdown, readout_html, status_markdown
 from flexrl_app.viewer.scene import (
+    DEFAULT_FOV,
     GHOST_EVERY,
     ReplayScene,
     Target,
@@ -36,6 +38,16 @@ from flexrl_app.viewer.surfaces import CRITIC_CHOSEN, CRITIC_POLICY, SurfacePane
 from flexrl_core.evaluation import Rollout
 from flexrl_core.inspection import Surface
 from flexrl_core.tasks.base import TaskSpec
+
+
+def canvas_of(camera: viser.CameraHandle) -> tuple[float, float]:
+    """(aspect, vertical fov) of a browser's canvas, once it has reported its camera; a
+    common 16:9 canvas before that."""
+    try:
+        aspect, fov = float(camera.aspect), float(camera.fov)
+    except (AssertionError, ZeroDivisionError):  # no camera message from the client yet
+        return 16 / 9, DEFAULT_FOV
+    return aspect, (fov if fov > 0 else DEFAULT_FOV)
 
 
 class ViewerSession:
@@ -405,12 +417,13 @@ class ViewerSession:
         if layout == self._camera_key:
             return
         self._camera_key = layout
-        position, look_at = camera_for(lo, hi)
         if self.client is not None:  # this browser's camera only
             cameras = [self.client.camera]
+            position, look_at = camera_for(lo, hi, *canvas_of(self.client.camera))
         else:  # the shared view: new browsers and every connected one
             server = self.target
             assert isinstance(server, viser.ViserServer)
+            position, look_at = camera_for(lo, hi)  # a common canvas: 16:9
             server.initial_camera.position = position
             server.initial_camera.look_at = look_at
             cameras = [c.camera for c in server.get_clients().values()]
@@ -453,6 +466,8 @@ class ViewerSession:
         values = dict(zip(ro.observation_names, map(float, ro.states[t]), strict=True))
         if t < len(ro.actions):
             values.update(zip(ro.action_names, map(float, ro.actions[t]), strict=True))
+        for angle, (cos_name, sin_name) in self.replays[self.primary].agent.spec.angles.items():
+            values[angle] = math.atan2(values[sin_name], values[cos_name])  # an axis too
         return values
 
     def _draw_surfaces(self) -> list[Surface]:

@@ -26,6 +26,7 @@ from flexrl_core.inspection import (
     critic_surface,
     entry_range,
     q_bounds,
+    rollout_ranges,
 )
 from flexrl_core.tasks.base import TaskSpec
 
@@ -55,6 +56,11 @@ def nice_range(lo: float, hi: float, steps: int = SLIDER_STEPS) -> tuple[float, 
 def step_digits(step: float) -> int:
     """Decimals that show a multiple of ``step`` exactly (0.05 -> 2, 2.0 -> 0)."""
     return max(0, int(-np.floor(np.log10(step) + 1e-9)))
+
+
+def columns_of(spec: TaskSpec, name: str) -> tuple[str, ...]:
+    """The observation columns an axis sets: a declared angle sets its cos and sin."""
+    return tuple(spec.angles[name]) if name in spec.angles else (name,)
 
 
 class SurfacePanel:
@@ -105,22 +111,44 @@ class SurfacePanel:
     # -- controls -------------------------------------------------------------------------
     @staticmethod
     def ranges(spec: TaskSpec, replays: Sequence[Replay]) -> dict[str, tuple[float, float]]:
-        """Every entry's range (``flexrl_core.inspection.entry_range`` over the shown
-        rollouts), rounded outward to its slider's step so the limits read cleanly."""
+        """Every entry's range from the shown rollouts, as the dashboard's sliders take
+        them (``rollout_ranges``: the span visited, padded by 10 %, within the entry's
+        bounds, here widened to 0; issue 41 §7: these were at least ±2, ``entry_range``'s
+        default),
+        rounded outward to the slider's step; actions over their bounds, a declared
+        angle over [−π, π] (an axis of its own, setting its cos and sin)."""
         states = np.concatenate([r.rollout.states for r in replays])
-        return {n: nice_range(*entry_range(spec, n, states))[:2] for n in spec.entry_names()}
+        visited = rollout_ranges(spec, states)
+        # widened to hold 0, each slider's default (so "the others at 0" stays what a
+        # surface shows until a slider moves; the page clips its 0 into the span instead)
+        out = {n: nice_range(min(lo, 0.0), max(hi, 0.0))[:2] for n, (lo, hi) in visited.items()}
+        out.update({a: (-math.pi, math.pi) for a in spec.angles})
+        out.update({a: entry_range(spec, a) for a in spec.action_names})
+        return out
+
+    @staticmethod
+    def axis_names(spec: TaskSpec, critic: bool) -> list[str]:
+        """The entries an axis may take, as on the page: each declared angle just before
+        its cos and sin; the actions too for the critic."""
+        out: list[str] = []
+        for name in spec.observation_names:
+            out += [a for a, (c, _) in spec.angles.items() if c == name]
+            out.append(name)
+        return out + (list(spec.action_names) if critic else [])
 
     def sync_options(self, spec: TaskSpec) -> None:
-        """Axis and output choices for the chosen kind and task."""
+        """Axis and output choices for the chosen kind and task. The default axes, as the
+        page's: the first declared angle, and the next entry that sets other columns."""
         g = self.gui
         critic = g.kind.value == "critic"
-        axes = list(spec.observation_names) + (list(spec.action_names) if critic else [])
+        axes = self.axis_names(spec, critic)
         x, y = g.x_entry.value, g.y_entry.value
         g.x_entry.options = axes
         g.y_entry.options = axes
-        g.x_entry.value = x if x in axes else axes[0]
-        if y not in axes or y == g.x_entry.value:
-            g.y_entry.value = next(n for n in axes if n != g.x_entry.value)
+        g.x_entry.value = x if x in axes else next(iter(spec.angles), axes[0])
+        x_columns = set(columns_of(spec, g.x_entry.value))
+        if y not in axes or x_columns & set(columns_of(spec, y)):
+            g.y_entry.value = next(n for n in axes if not x_columns & set(columns_of(spec, n)))
         outputs = [CRITIC_POLICY, CRITIC_CHOSEN] if critic else list(spec.action_names)
         out = g.output.value
         g.output.options = outputs
@@ -145,15 +173,17 @@ class SurfacePanel:
                     slider.value = float(np.clip(slider.value, lo, hi))
             self.sync_options(spec)
         axes = {g.x_entry.value, g.y_entry.value}
+        set_by_axes = {c for a in axes for c in columns_of(spec, a)}
         chosen = g.kind.value == "critic" and g.output.value == CRITIC_CHOSEN
         for name, slider in g.entry_sliders.items():
             is_action = name in spec.action_names
-            slider.disabled = name in axes or (is_action and not chosen)
+            slider.disabled = name in set_by_axes or (is_action and not chosen)
         for angle, handle in g.angle_sliders.items():
-            on_axis = any(n in axes for n in spec.angles[angle])
-            handle.visible = not on_axis  # else its other component's own slider
-            for n in spec.angles[angle]:
-                g.entry_sliders[n].visible = on_axis
+            component_on_axis = any(n in axes for n in spec.angles[angle])
+            handle.visible = not component_on_axis and angle not in axes
+            handle.disabled = angle in axes  # the grid sets its cos and sin
+            for n in spec.angles[angle]:  # else its other component's own slider
+                g.entry_sliders[n].visible = component_on_axis
 
     def _rebuild_sliders(self, spec: TaskSpec, ranges: dict[str, tuple[float, float]]) -> None:
         """A slider per entry; a declared angle's cos and sin entries get one angle slider

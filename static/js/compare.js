@@ -131,34 +131,50 @@ async function strips(runId, which, params) {
   const url = URL.createObjectURL(await res.blob());
   urls.push(url);
   const steps = (res.headers.get("X-Filmstrip-Steps") || "").split(",").filter(Boolean);
-  const frameWidth = Number((res.headers.get("X-Filmstrip-Frame") || "200x120").split("x")[0]);
-  const names = which.map(([name, tag]) => `${name} (${name === "A" ? "top" : "bottom"}): ${tag}`).join(" · ");
-  caption.textContent = `${spacing(steps.map(Number), params.every)}, steps ${steps[0]}–${steps[steps.length - 1]} (MuJoCo offscreen rendering, one camera) · ${names}`;
-  const img = el("img", { src: url, alt: `snapshots at steps ${steps.join(", ")}: ${names}`, "data-steps": steps.join(","), style: "display:block;max-width:none" });
-  // One page of snapshots at a time, as many as fit the panel (the whole strip of 30 is
-  // ~6000 px wide): the image slides under a window one frame pitch wide per snapshot.
-  const pitch = frameWidth + 2; // a 2-px white line between frames (app/filmstrip.py)
-  const perPage = Math.max(1, Math.min(steps.length, Math.floor((box.clientWidth || 1000) / pitch)));
-  const pages = Math.ceil(steps.length / perPage);
-  const view = el("div", { class: "strip-view", style: `overflow:hidden;width:${perPage * pitch}px;max-width:100%` }, img);
-  const tickRow = el("div", { style: "display:flex" });
-  const label = el("span", { class: "strip-page", "aria-live": "polite" });
-  const prev = el("button", { type: "button", class: "strip-prev", text: "◀ earlier", "aria-label": "earlier snapshots" });
-  const next = el("button", { type: "button", class: "strip-next", text: "later ▶", "aria-label": "later snapshots" });
-  let page = 0;
-  const show = () => {
-    const first = page * perPage, last = Math.min(steps.length, first + perPage);
-    img.style.marginLeft = `-${first * pitch}px`;
-    tickRow.replaceChildren(...steps.slice(first, last).map((s) => el("span", { text: `step ${s}`, style: `flex:none;width:${pitch}px;font-size:11px;color:#555` })));
-    label.textContent = ` snapshots ${first + 1}–${last} of ${steps.length} `;
-    prev.disabled = page === 0;
-    next.disabled = page >= pages - 1;
-  };
-  prev.addEventListener("click", () => { page = Math.max(0, page - 1); show(); });
-  next.addEventListener("click", () => { page = Math.min(pages - 1, page + 1); show(); });
-  show();
-  const pager = pages > 1 ? el("div", { class: "strip-pager" }, prev, label, next) : label;
-  figure.append(pager, view, tickRow);
+  const [frameWidth, frameHeight] = (res.headers.get("X-Filmstrip-Frame") || "200x120").split("x").map(Number);
+  const names = which.map(([name, tag]) => `${name} (${name === "A" ? "upper" : "lower"} frame): ${tag}`).join(" · ");
+  caption.textContent = `${spacing(steps.map(Number), params.every)}, steps ${steps[0]}–${steps[steps.length - 1]} (MuJoCo offscreen rendering, one camera) · ${names} · click a snapshot to enlarge it`;
+  figure.append(grid(url, steps, which.length, frameWidth, frameHeight, box));
+}
+
+// The strip as a grid of snapshots (issue 41 §8), all on one screen: a cell per snapshot,
+// A's frame over B's, each cut from the one image (background-position), scaled so that
+// every row of cells fits the window's height (never above the rendered size). A click
+// on a cell shows its frames at full size above the grid.
+function grid(url, steps, rows, frameWidth, frameHeight, box) {
+  const pitchX = frameWidth + 2, pitchY = frameHeight + 4; // the strip's white lines (app/filmstrip.py)
+  const stripW = steps.length * pitchX - 2, stripH = rows * pitchY - 4;
+  const width = box.clientWidth || 1000, room = Math.max(240, window.innerHeight * 0.8);
+  const gap = 6, label = 14;
+  let columns = 1, scale = 1;
+  for (columns = 1; columns <= steps.length; columns++) {
+    scale = Math.min(1, (width - gap * (columns - 1)) / columns / frameWidth);
+    const cellH = rows * frameHeight * scale + label + gap;
+    if (Math.ceil(steps.length / columns) * cellH <= room) break;
+  }
+  columns = Math.min(columns, steps.length);
+  const frame = (k, r, s) => el("div", { class: "strip-frame", style:
+    `width:${Math.round(frameWidth * s)}px;height:${Math.round(frameHeight * s)}px;` +
+    `background:url(${url}) no-repeat;background-size:${stripW * s}px ${stripH * s}px;` +
+    `background-position:-${k * pitchX * s}px -${r * pitchY * s}px` });
+  const zoom = el("div", { class: "strip-zoom", "aria-live": "polite" });
+  const cells = steps.map((step, k) => {
+    const cell = el("button", { type: "button", class: "strip-cell", "data-step": step, title: `step ${step}: enlarge`,
+      style: `display:flex;flex-direction:column;gap:1px;padding:0;border:0;background:none;cursor:zoom-in` },
+      ...Array.from({ length: rows }, (_, r) => frame(k, r, scale)),
+      el("span", { text: `step ${step}`, style: "font-size:11px;color:#555;text-align:left" }));
+    cell.addEventListener("click", () => {
+      const open = zoom.dataset.step === String(step);
+      zoom.dataset.step = open ? "" : String(step);
+      zoom.replaceChildren(...(open ? [] : [el("div", { text: `step ${step} at full size (click it again to close)`, style: "font-size:12px" }),
+        ...Array.from({ length: rows }, (_, r) => frame(k, r, 1))]));
+    });
+    return cell;
+  });
+  const cellsBox = el("div", { class: "strip-grid", "data-steps": steps.join(","), "data-columns": columns,
+    role: "list", "aria-label": `${steps.length} snapshots`,
+    style: `display:grid;grid-template-columns:repeat(${columns}, max-content);gap:${gap}px` }, ...cells);
+  return el("div", {}, zoom, cellsBox);
 }
 
 // "Snapshots every N steps" only when they are: the server thins long episodes to 30.
