@@ -1,4 +1,7 @@
-"""The ``flexrl`` command line, run as real subprocesses on a real data folder."""
+"""The ``flexrl`` command line on a real data folder: training, signals, the server and the
+entry point as real subprocesses (``flexrl``); listings and refusals in this process
+(``cli``), through the same ``flexrl_core.cli.main`` the entry point calls, without a
+second interpreter's ~4 s of imports each (the suite's time, issue 41's CI limit)."""
 
 import csv
 import io
@@ -34,6 +37,27 @@ def flexrl(*args, data=None, timeout=120, check=None) -> subprocess.CompletedPro
     return proc
 
 
+def cli(*args, data=None, check=None) -> subprocess.CompletedProcess:
+    """``flexrl ARGS`` run by ``flexrl_core.cli.main`` in this process: its exit code (an
+    argparse refusal's ``SystemExit`` too), stdout and stderr, as ``flexrl`` returns them.
+    An unexpected exception is raised here, failing the test as a traceback would."""
+    import contextlib
+
+    from flexrl_core.cli import main
+
+    argv = [*map(str, args)] + (["--data", str(data)] if data is not None else [])
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+    proc = subprocess.CompletedProcess(["flexrl", *argv], code, out.getvalue(), err.getvalue())
+    if check is not None:
+        assert proc.returncode == check, proc.stderr
+    return proc
+
+
 def start_flexrl(*args, data) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "flexrl_core.cli", *map(str, args), "--data", str(data)]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -50,7 +74,7 @@ def train_tiny(data, *extra) -> dict:
 
 
 def test_presets_are_listed_with_descriptions():
-    proc = flexrl("presets", check=0)
+    proc = cli("presets", check=0)
     lines = dict(line.split(None, 1) for line in proc.stdout.strip().splitlines())
     assert set(lines) == set(presets())
     for name in ("pendulum", "pendulum-quick", "two-cartpoles-flexible", "reacher-flexible-80"):
@@ -61,13 +85,13 @@ def test_presets_are_listed_with_descriptions():
         assert f"{name}-quick" in presets() or name.endswith("-quick")
         assert any(w in lines[name] for w in ("Fig", "Table", "§")), lines[name]  # cites
     # a preset printed as TOML reads back as the same config
-    toml_text = flexrl("presets", "two-cartpoles-flexible", check=0).stdout
+    toml_text = cli("presets", "two-cartpoles-flexible", check=0).stdout
     assert tomllib.loads(toml_text)["curriculum"][1]["start_episode"] == 50
 
 
 def test_preset_toml_round_trips_through_train_config(tmp_path):
     path = tmp_path / "flexible.toml"
-    path.write_text(flexrl("presets", "reacher-flexible-50", check=0).stdout)
+    path.write_text(cli("presets", "reacher-flexible-50", check=0).stdout)
     assert load_config(path) == preset("reacher-flexible-50")
 
 
@@ -129,7 +153,7 @@ def test_train_json_line_runs_show_and_export(tmp_path):
     ],
 )
 def test_invalid_set_exits_2_naming_the_field(tmp_path, args, names):
-    proc = flexrl("train", "--preset", "pendulum-quick", *args, data=tmp_path)
+    proc = cli("train", "--preset", "pendulum-quick", *args, data=tmp_path)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     for name in names:
@@ -141,14 +165,14 @@ def test_invalid_set_exits_2_naming_the_field(tmp_path, args, names):
 def test_invalid_toml_exits_2(tmp_path):
     broken = tmp_path / "broken.toml"
     broken.write_text('task = "pendulum\nepisodes = 3\n')
-    proc = flexrl("train", "--config", broken, data=tmp_path)
+    proc = cli("train", "--config", broken, data=tmp_path)
     assert (
         proc.returncode == 2 and "not valid TOML" in proc.stderr and "Traceback" not in proc.stderr
     )
 
     wrong = tmp_path / "wrong.toml"
     wrong.write_text('task = "pendulum"\nalgorithm = "td4"\ncritic_hidden = "big"\n')
-    proc = flexrl("train", "--config", wrong, data=tmp_path)
+    proc = cli("train", "--config", wrong, data=tmp_path)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert (
         "algorithm" in proc.stderr and "'ddpg'" in proc.stderr and "'decentralized'" in proc.stderr
@@ -157,12 +181,12 @@ def test_invalid_toml_exits_2(tmp_path):
 
     extra = tmp_path / "extra.toml"
     extra.write_text('task = "pendulum"\nlearning_rate = 0.1\n')
-    proc = flexrl("train", "--config", extra, data=tmp_path)
+    proc = cli("train", "--config", extra, data=tmp_path)
     assert proc.returncode == 2 and "learning_rate" in proc.stderr and "actor_lr" in proc.stderr
 
     binary = tmp_path / "binary.toml"
     binary.write_bytes(b"\xff\xfetask = 1")
-    proc = flexrl("train", "--config", binary, data=tmp_path)
+    proc = cli("train", "--config", binary, data=tmp_path)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert f"{binary}: not UTF-8 text" in proc.stderr
 
@@ -181,14 +205,14 @@ def test_a_memory_budget_past_any_machine_is_refused_by_the_parser():
 @pytest.mark.parametrize("command", ["show", "resume", "export"])
 def test_unknown_run_id_is_a_clear_error(tmp_path, command):
     RunStore(tmp_path).close()
-    proc = flexrl(command, "deadbeef", data=tmp_path)
+    proc = cli(command, "deadbeef", data=tmp_path)
     assert proc.returncode != 0
     assert "no run 'deadbeef'" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_damaged_store_is_a_clear_error(tmp_path):
     (tmp_path / "flexrl.db").write_bytes(b"\x00garbage" * 100)
-    proc = flexrl("runs", data=tmp_path)
+    proc = cli("runs", data=tmp_path)
     assert (
         proc.returncode == 1 and "left untouched" in proc.stderr and "Traceback" not in proc.stderr
     )
@@ -293,7 +317,7 @@ def test_data_folder_from_environment(tmp_path):
 
 
 def test_set_values_are_toml_or_json_literals(tmp_path):
-    proc = flexrl(
+    proc = cli(
         "train", "--preset", "two-cartpoles-flexible-quick", "--dry-run",
         "--experiments", 3, "--seed", 11,
         "--set", "critic=multi_column",  # a bare word is a string
@@ -357,10 +381,10 @@ def test_the_servers_socket_is_tcp_so_its_answers_are_not_held_back():
 
 
 def test_tasks_lists_the_built_in_and_the_suite_tasks_and_names_a_tasks_entries():
-    proc = flexrl("tasks", "--json", check=0)
+    proc = cli("tasks", "--json", check=0)
     names = {t["name"] for t in json.loads(proc.stdout)}
     assert {"quadcopter2d", "two_cartpoles", "dmc/walker-walk", "dmc/humanoid-run"} <= names
-    one = flexrl("tasks", "dmc/walker-walk", check=0).stdout
+    one = cli("tasks", "dmc/walker-walk", check=0).stdout
     assert "velocity/right_hip  [rad/s]" in one and "right_hip" in one
-    bad = flexrl("tasks", "dmc/walker-fly", check=2)
+    bad = cli("tasks", "dmc/walker-fly", check=2)
     assert "Did you mean dmc/walker-walk" in bad.stderr
