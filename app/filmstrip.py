@@ -5,7 +5,7 @@ How: MuJoCo's own offscreen renderer (``mujoco.Renderer``) on the recorded ``qpo
 each snapshot frame, with ``mj_forward`` — the same model and poses the 3D viewer
 replays, so the strip is the physics' picture, not a re-drawing. It needs an OpenGL
 backend: ``$MUJOCO_GL``'s, else EGL (Mesa renders it on the CPU here, ~0.1-0.3 s a
-frame on this shared 2-core machine), else OSMesa. Without one,
+frame on this shared 2-core machine, without shadows and reflections), else OSMesa. Without one,
 :class:`FilmstripUnavailableError` says so and the page shows that message instead.
 
 The PNG is written with the standard library (zlib), so no imaging package is needed.
@@ -108,6 +108,11 @@ def _render_row(
 
     data = mujoco.MjData(model)
     scene = mujoco.MjvScene(model, maxgeom=max(1000, 2 * model.ngeom))
+    # no shadows and no floor reflection: each is another pass of the scene, and Mesa
+    # draws them on the CPU (issue 41 §2: 30 frames of two rows 3.5 s -> 1.6 s here, the
+    # bodies and the floor's grid drawn as before)
+    scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+    scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
     option, perturb = mujoco.MjvOption(), mujoco.MjvPerturb()
     mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
     try:

@@ -74,6 +74,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "available at start); larger runs are refused, others wait in the queue",
     )
     p.add_argument("--torch-threads", type=_positive, default=1, help="torch threads (default 1)")
+    p.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        default=None,
+        help="send the studies and searches started from the dashboard to this Ray cluster "
+        "(as `flexrl study --ray`; needs `pip install flexrl[ray]`); default: this machine",
+    )
     p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
     add_data_option(p)
 
@@ -122,6 +129,7 @@ def run_serve(args: argparse.Namespace) -> int:
             max_jobs=args.max_jobs,
             torch_threads=args.torch_threads,
             memory_budget=args.memory_budget,
+            ray=args.ray,
         )
     except ValueError as exc:
         print(f"flexrl serve: error: {exc}", file=sys.stderr)

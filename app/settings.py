@@ -54,6 +54,10 @@ class Settings:
     torch_threads: int = 1
     """torch intra-op threads of the server process and its jobs (measured here: two
     OpenMP threads per process on two cores made contended training 30x slower)."""
+    ray: str | None = None
+    """A Ray cluster's address (``flexrl serve --ray``): the studies and searches this
+    server starts train their variants and trials there, as ``flexrl study --ray`` does;
+    ``None``: studies in this machine's worker processes, searches on a local Ray."""
     token: str | None = None
     """When set, every ``/api`` call must carry it (``Authorization: Bearer``, or
     ``?token=`` where a browser cannot set headers: EventSource, the first page load)."""
@@ -87,6 +91,7 @@ def make_settings(
     torch_threads: int = 1,
     token: str | None = None,
     memory_budget: int | None = None,
+    ray: str | None = None,
 ) -> Settings:
     """Settings with the security rule applied: a non-loopback bind takes ``token``, else
     ``$FLEXRL_TOKEN``, else a fresh random token (printed at start); a loopback bind needs
@@ -109,6 +114,7 @@ def make_settings(
         max_jobs=max_jobs,
         torch_threads=torch_threads,
         memory_budget=memory_budget,
+        ray=ray,
         token=token or None,
         trusted_hosts=LOOPBACK_NAMES if loopback else None,
     )

@@ -175,8 +175,11 @@ class StudyJob:
 class StudyJobs:
     """The dashboard's study job: at most one at a time (see the module docstring)."""
 
-    def __init__(self, data_dir: str | Path, torch_threads: int, memory_budget: int) -> None:
+    def __init__(
+        self, data_dir: str | Path, torch_threads: int, memory_budget: int, ray: str | None = None
+    ) -> None:
         self.data_dir = Path(data_dir)
+        self.ray = ray  # a Ray cluster's address (flexrl serve --ray), or None
         self.folder = self.data_dir / JOBS_DIR
         self.torch_threads = torch_threads
         self.memory_budget = memory_budget
@@ -283,6 +286,7 @@ class StudyJobs:
                 "torch_threads": self.torch_threads,
                 "data_dir": str(self.data_dir),
                 "estimate": job.estimate,
+                "ray": self.ray,
             }
             write_json_atomic(spec_path, spec)
             log_path = self.folder / f"{sid}.log"
@@ -493,6 +497,7 @@ def main(argv: list[str]) -> int:
             data_dir=spec["data_dir"],
             chunk=spec["chunk"],
             torch_threads=spec["torch_threads"],
+            ray=spec.get("ray"),
             log=say,
         )
     except StudyError as exc:

@@ -76,7 +76,8 @@ CAMERA = {  # the first message viser's browser client sends
 }
 
 
-FOLLOWED = ["eval-59", "eval-69", "eval-79", "eval-89"]  # more stage-1 checkpoints to follow
+FOLLOWED = ["snap-59", "snap-69", "snap-79", "snap-89"]  # more stage-1 ones (not eval-N:
+# the store keeps the newest three of those)
 
 
 def make_store(data: Path, experiments: int, more: bool = False) -> str:
@@ -279,7 +280,7 @@ def main() -> None:
     }
     print(f"{cpu_name()}, {os.cpu_count()} cores; yardstick GEMM 512: {gemm_ms():.2f} ms")
     for name, row in table.items():
-        unit = "" if "ms" in name else " s"
+        unit = "" if name.endswith("(ms)") else " s"
         print(
             f"{name:26s} median {row['median']:7.2f}{unit}   p90 {row['p90']:7.2f}{unit}"
             f"   max {row['max']:7.2f}{unit}   (n = {row['n']})"

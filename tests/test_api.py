@@ -116,6 +116,8 @@ def test_tasks_name_their_entries_and_reward_components(client):
     assert tc["units"]["cart1/x"] == "m" and tc["units"]["cart1/pole_ang_vel"] == "rad/s"
     assert tc["entry_ranges"]["cart1/pole_cos"] == [-1.0, 1.0]
     assert client.get("/api/tasks/pendulum").json()["units"]["pole/torque"] == "N·m"
+    reacher = client.get("/api/tasks/reacher").json()["units"]  # a scale, not a value (§17)
+    assert reacher["inner/tip_dx"] == "× 0.16 m" and reacher["inner/angle"] == "rad"
     assert client.get("/api/tasks/nope").status_code == 404
     # issue 38: families by name, a slash in the path
     walker = client.get("/api/tasks/dmc/walker-walk").json()

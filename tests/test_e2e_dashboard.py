@@ -62,7 +62,7 @@ def free_port() -> int:
 class Server:
     """``python -m flexrl_app.serve`` in a subprocess (what ``flexrl serve`` runs)."""
 
-    def __init__(self, data: Path, viewer: bool = False) -> None:
+    def __init__(self, data: Path, viewer: bool = False, extra: tuple[str, ...] = ()) -> None:
         self.data = data
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
@@ -77,6 +77,7 @@ class Server:
             str(data),
         ]
         cmd += ["--viewer-port", str(self.viewer_port)] if viewer else ["--no-viewer"]
+        cmd += list(extra)
         self.log = open(data / f"server-{self.port}.log", "w")  # noqa: SIM115 (closed in stop)
         env = {**os.environ, "OMP_NUM_THREADS": "1"}
         self.proc = subprocess.Popen(
@@ -473,6 +474,12 @@ def test_curves_cards_and_checkpoint_labels_count_episodes_alike(lab, page):
     assert xs[-1] == 8 and marker == 4
     expect(page.locator("#curve-saturation")).to_be_visible()
     assert page.evaluate("Number(document.querySelector('#curve-saturation').dataset.points)") == 8
+    # issue 41 §17: the legend below, the curves across the panel (they had 60 % of it)
+    for plot in ("#curve", "#curve-saturation", "#curve-calibration"):
+        node = f"document.querySelector('{plot}')"
+        share = page.evaluate(f"{node}._fullLayout._size.w / {node}.clientWidth")
+        assert share > 0.8, (plot, share)
+        assert page.evaluate(f"{node}.layout.legend.orientation") == "h"
     page.screenshot(path=str(SHOTS / "curves.png"), full_page=True)
     page.click("[data-tab='rollout']")
     page.wait_for_selector("#ro-checkpoint option[value='stage-0-end']", state="attached")

@@ -711,6 +711,11 @@ def test_search_command_refuses_a_bad_file_with_the_field_named(tmp_path, capsys
 
 # -- in the browser (issue 22 §4) ---------------------------------------------------------
 @pytest.mark.slow
+def _overlap(a, b) -> bool:
+    """Whether boxes (left, top, right, bottom) overlap."""
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
 def test_a_search_plot_opens_its_trials_runs_and_its_heldout_study(tiny_search):
     """A curriculum search in the Studies tab (issue 22 §4), in Debian's chromium: a tiny
     finished search (local Ray, two trials) is listed; its plot, drawn by the page's plotly,
@@ -791,6 +796,24 @@ def test_a_search_plot_opens_its_trials_runs_and_its_heldout_study(tiny_search):
             study = summary["heldout"]["study_id"]
             expect(page.locator("#study-select")).to_have_value(study, timeout=10_000)
             expect(page.locator("#study-summary")).to_contain_text("best", timeout=20_000)
+
+            # the report's figure titles clear of the panels' titles (issue 41 §17)
+            report = browser.new_page(viewport={"width": 1400, "height": 1800})
+            report.goto((out.folder / "report.html").as_uri())
+            report.wait_for_selector(".parcoords .axis-title", timeout=20_000)
+            boxes = report.evaluate(
+                """() => [...document.querySelectorAll('.js-plotly-plot')].slice(0, 2).map((p) => {
+                     const box = (e) => { const r = e.getBoundingClientRect();
+                       return [r.left, r.top, r.right, r.bottom]; };
+                     return { title: box(p.querySelector('.gtitle')),
+                              others: [...p.querySelectorAll('.annotation-text, .axis-title')]
+                                .map(box) }; })"""
+            )
+            for plot in boxes:
+                assert plot["others"]
+                for other in plot["others"]:
+                    assert not _overlap(plot["title"], other), (plot["title"], other)
+            report.screenshot(path=str(ARTIFACTS / "search-report.png"))
             browser.close()
     finally:
         srv.stop()

@@ -42,7 +42,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     """Inside the app's own lifespan (FastAPI merges a router's): the job manager exists."""
     settings = app.state.settings
     app.state.studies = StudyJobs(
-        settings.data_dir, settings.torch_threads, app.state.jobs.memory_budget
+        settings.data_dir, settings.torch_threads, app.state.jobs.memory_budget, settings.ray
     )
     try:
         yield

@@ -19,7 +19,8 @@ from flexrl_core.commands import (
     add_data_option,
     print_table,
 )
-from flexrl_core.search.spec import SearchError, load_search
+from flexrl_core.search.builtin import builtin_searches, load_search_or_builtin
+from flexrl_core.search.spec import SearchError
 from flexrl_core.studies.spec import SCALES, StudyError
 
 
@@ -31,7 +32,7 @@ def cmd_search(args: argparse.Namespace) -> int:
             print(msg, file=sys.stderr, flush=True)
 
     try:
-        search = load_search(args.file)
+        search = load_search_or_builtin(args.file)
         runner = SearchRunner(
             search,
             args.scale,
@@ -82,7 +83,12 @@ def add_search(sub: Any) -> None:
         "thesis's flexible DDPG on held-out seeds as a study. Writes "
         "<data>/searches/<search_id>/{search.json,summary.json,report.html}.",
     )
-    p.add_argument("file", metavar="FILE.toml", help='a search file (kind = "search")')
+    p.add_argument(
+        "file",
+        metavar="FILE.toml|NAME",
+        help='a search file (kind = "search"), or a built-in search: '
+        + ", ".join(builtin_searches()),
+    )
     p.add_argument("--scale", choices=SCALES, default="smoke", help="default: smoke")
     p.add_argument("--seed", type=int, default=0, help="fixes the sampled trials and every seed")
     p.add_argument(

@@ -93,7 +93,12 @@ def trace_figure(summary: dict[str, Any]) -> go.Figure | None:
         if labels is not None:
             fig.update_xaxes(tickvals=list(range(len(labels))), ticktext=labels, row=1, col=k)
     fig.update_yaxes(title_text=f"objective ({summary['objective']})", row=1, col=1)
-    fig.update_layout(height=360, margin={"t": 40, "b": 40}, title="Search trace")
+    # the title above the panels' own titles, not on them (issue 41 §17)
+    fig.update_layout(
+        height=390,
+        margin={"t": 80, "b": 40},
+        title={"text": "Search trace", "y": 0.98, "yanchor": "top"},
+    )
     return fig
 
 
@@ -125,7 +130,9 @@ def parallel_figure(summary: dict[str, Any]) -> go.Figure | None:
         )
     )
     fig.update_layout(
-        height=340, margin={"t": 90, "l": 60, "r": 60}, title="Parameters and objective"
+        height=370,
+        margin={"t": 120, "l": 60, "r": 60},
+        title={"text": "Parameters and objective", "y": 0.98, "yanchor": "top"},
     )
     return fig
 

@@ -96,7 +96,8 @@ _SPEC = TaskSpec(
     units={
         **{f"{link}/angle": "rad" for link in ("inner", "outer")},
         # in units of eq. 13's reward radius (issue 10, see the module docstring)
-        **{f"{link}/tip_{d}": "0.16 m" for link in ("inner", "outer") for d in ("dx", "dy")},
+        # the unit is the scale, not a value: tip_dx 1.5 is 1.5 x 0.16 m (issue 41 §17)
+        **{f"{link}/tip_{d}": "× 0.16 m" for link in ("inner", "outer") for d in ("dx", "dy")},
         **{f"{link}/ang_vel": "rad/s" for link in ("inner", "outer")},
         **{f"{link}/torque": "normalised" for link in ("inner", "outer")},  # × the gear
     },

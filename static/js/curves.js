@@ -283,22 +283,15 @@ export function drawCurves() {
   const smoothText = [w > 1 ? `window ${w}` : "", view.ema > 0 ? `EMA ${view.ema.toFixed(2)}` : ""].filter(Boolean).join(", ");
   const smoothed = smoothText ? `, smoothed: ${smoothText}` : "";
   // the plots one above the other share their x range and their left and right margins,
-  // so episode N sits at the same pixel in each (issue 21 §5); the legends go in the right
-  // margin, which is as wide as the longest legend entry needs (not pushed per plot)
-  const names = [...traces, ...satTraces, ...calTraces, ...compTraces].filter((t) => t.showlegend !== false).map((t) => t.name || "");
-  const longest = Math.max(0, ...names.map((n) => n.length));
-  const width = node.clientWidth || 900;
-  // a narrow window (under 900 px) puts the legends below the plots instead
-  const narrow = width < 900;
-  const right = narrow ? 70 : Math.round(Math.min(Math.max(70 + 6.4 * longest + 40, 200), 0.45 * width));
-  const margin = (t, b) => ({ l: 70, r: right, t, b, autoexpand: narrow });
+  // so episode N sits at the same pixel in each (issue 21 §5); the legends go below the
+  // plots, so the curves take the panel's whole width (issue 41 §17: a legend in the right
+  // margin left them 60 % of it)
+  const margin = (t, b) => ({ l: 70, r: 70, t, b, autoexpand: true });
   const xaxis = (title) => ({
     ...(title ? { title: { text: title } } : {}), zeroline: false,
     ...(xmax > 0 ? { range: [0, xmax * 1.02], autorange: false } : { rangemode: "tozero" }),
   });
-  const legend = narrow
-    ? { orientation: "h", x: 0, xanchor: "left", y: -0.2, yanchor: "top", font: { size: 11 } }
-    : { orientation: "v", xref: "container", x: 1, xanchor: "right", y: 1, yanchor: "top", font: { size: 11 } };
+  const legend = { orientation: "h", x: 0, xanchor: "left", y: -0.2, yanchor: "top", font: { size: 11 } };
   const layout = (title, yTitle, notes = annotations) => ({
     title: { text: title, font: { size: 14 } },
     margin: margin(50, 50),
@@ -340,10 +333,10 @@ export function drawCurves() {
       ...layout("", "saturated fraction", satTotal ? annotations : waiting("waiting for the first training episode")),
       yaxis: { title: { text: "saturated fraction" }, range: [0, 1.02], zeroline: false },
       yaxis2: { title: { text: "mean |pre-tanh z|" }, overlaying: "y", side: "right", rangemode: "tozero", zeroline: false, showgrid: false },
-      title: { text: "actor saturation per training episode: share of actions with |tanh z| > 0.99 (solid, left), mean |z| before the tanh (dotted, right)", font: { size: 13 } },
-      margin: margin(40, 40),
+      title: { text: "actor saturation per training episode:<br>share of actions with |tanh z| > 0.99 (solid, left), mean |z| before the tanh (dotted, right)", font: { size: 13 } },
+      margin: margin(60, 40),
       xaxis: xaxis(""),
-      legend, // right-aligned: clear of the right axis's ticks and title
+      legend,
     };
     Plotly.react(satNode, satTraces, satLayout, plotConfig("saturation"));
   }
@@ -358,8 +351,8 @@ export function drawCurves() {
       yaxis: { title: { text: "mean Q / mean return" }, rangemode: "tozero", zeroline: false },
       yaxis2: { title: { text: "Pearson r" }, overlaying: "y", side: "right", range: [-1.05, 1.05], tickmode: "array", tickvals: [-1, -0.5, 0, 0.5, 1], zeroline: false, showgrid: false },
       shapes: [...shapes, { type: "line", xref: "paper", x0: 0, x1: 1, y0: 1, y1: 1, line: { color: "#5f6b7a", width: 1, dash: "dash" } }],
-      title: { text: "critic calibration at each evaluation: mean Q(s, π(s)) / mean discounted return (solid, left; 1 = calibrated, above = overestimates), Pearson r (dotted, right)", font: { size: 13 } },
-      margin: margin(40, 40),
+      title: { text: "critic calibration at each evaluation:<br>mean Q(s, π(s)) / mean discounted return (solid, left; 1 = calibrated, above = overestimates), Pearson r (dotted, right)", font: { size: 13 } },
+      margin: margin(60, 40),
       xaxis: xaxis(""),
       legend,
     };

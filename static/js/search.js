@@ -9,7 +9,7 @@
 // Loaded by studies.js (a classic script) by dynamic import: the same module instances as
 // main.js's, so `dash` and `showTab` are the page's own.
 
-import { api, failureText, withToken } from "./api.js";
+import { api, describeDetail, failureText, withToken } from "./api.js";
 import { $, el } from "./dom.js";
 import { fmt, plotConfig } from "./format.js";
 import { dash } from "./state.js";
@@ -43,6 +43,15 @@ export function wireSearches(section, { showStudy } = {}) {
   section.append(
     el("div", { id: "search-box", class: "search-box" },
       el("h3", { text: "Curriculum searches" }),
+      // issue 41 §6: a search started here, as `flexrl search FILE --scale S --seed N`
+      el("form", { id: "search-launch", class: "controls", novalidate: true },
+        el("label", {}, "Run ", el("select", { id: "search-launch-name", "aria-label": "search to run" })),
+        el("input", { id: "search-launch-file", type: "file", accept: ".toml,text/plain", hidden: true, "aria-label": "search TOML file" }),
+        el("label", {}, "Scale ", el("select", { id: "search-launch-scale", "aria-label": "search scale" })),
+        el("label", {}, "Seed ", el("input", { id: "search-launch-seed", type: "number", min: "0", step: "1", value: "0", style: "width:5em", "aria-label": "search seed" })),
+        el("button", { id: "search-launch-go", type: "submit", class: "primary" }, "Launch search"),
+        el("button", { id: "search-cancel", type: "button", class: "small", hidden: true }, "Cancel search"),
+        el("span", { id: "search-launch-status", class: "hint", "aria-live": "polite" })),
       el("div", { class: "controls" },
         el("label", {}, "Search ", el("select", { id: "search-select", "aria-label": "curriculum search" })),
         el("button", { id: "search-heldout", type: "button", class: "small", hidden: true }, "Show the held-out comparison"),
@@ -51,9 +60,66 @@ export function wireSearches(section, { showStudy } = {}) {
       el("div", { id: "search-plot", class: "plot", hidden: true }),
       el("table", { id: "search-trials", class: "study-table", hidden: true })));
   $("#search-select").addEventListener("change", () => { shown = { id: null, key: null }; refreshSearches(); });
+  wireLaunch();
   $("#search-heldout").addEventListener("click", (ev) => {
     const id = ev.currentTarget.dataset.study;
     if (id && hooks.showStudy) hooks.showStudy(id);
+  });
+}
+
+const UPLOAD = "__upload__";
+const SCALES = ["smoke", "medium", "horizon", "thesis"]; // an uploaded file's: the server checks
+let builtins = [];
+
+async function wireLaunch() {
+  const name = $("#search-launch-name"), scale = $("#search-launch-scale"), file = $("#search-launch-file");
+  const scales = () => {
+    const b = builtins.find((x) => x.name === name.value);
+    const keep = scale.value;
+    const list = b ? b.scales : SCALES;
+    scale.replaceChildren(...list.map((x) => el("option", { value: x, text: x })));
+    scale.value = list.includes(keep) ? keep : list[0];
+    file.hidden = name.value !== UPLOAD;
+  };
+  try {
+    builtins = await api("/api/searches/builtin");
+  } catch (err) {
+    $("#search-launch-status").textContent = failureText(err);
+  }
+  name.replaceChildren(...builtins.map((b) => el("option", { value: b.name, text: `${b.name}: ${b.title}` })),
+    el("option", { value: UPLOAD, text: "a search TOML file…" }));
+  scales();
+  name.addEventListener("change", scales);
+  $("#search-launch").addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const status = $("#search-launch-status");
+    const body = { scale: scale.value, seed: Number($("#search-launch-seed").value || 0) };
+    if (name.value === UPLOAD) {
+      if (!file.files.length) { status.textContent = "choose a search TOML file"; return; }
+      body.toml = await file.files[0].text();
+    } else {
+      body.name = name.value;
+    }
+    status.textContent = "launching…";
+    try {
+      const job = await api("/api/searches", { method: "POST", body });
+      status.textContent = `launched search ${job.search_id} (${job.state}); its trials appear below as they train`;
+      $("#search-select").dataset.want = job.search_id;
+      shown = { id: null, key: null };
+      await refreshSearches();
+    } catch (err) {
+      status.textContent = err.status === 422 || err.status === 409 ? describeDetail(err.detail) : failureText(err);
+    }
+  });
+  $("#search-cancel").addEventListener("click", async () => {
+    const id = $("#search-select").value;
+    try {
+      const job = await api(`/api/searches/${encodeURIComponent(id)}/cancel`, { method: "POST" });
+      $("#search-launch-status").textContent = `search ${id}: ${job.state}; launching it again resumes it`;
+      await refreshSearches();
+    } catch (err) {
+      $("#search-launch-status").textContent = failureText(err);
+    }
   });
 }
 
@@ -68,12 +134,18 @@ export async function refreshSearches() {
     select.replaceChildren(...searches.map((s) => el("option", { value: s.search_id, text: `${s.search_id} (${s.status}${counts(s)})` })));
     select.closest("label").hidden = !searches.length; // no empty dropdown (issue 41 §17)
     if (!searches.length) {
-      note.textContent = "No curriculum search in this data folder yet: `flexrl search FILE.toml --scale smoke`.";
+      note.textContent = "No curriculum search in this data folder yet: launch one above, or `flexrl search FILE.toml --scale smoke`.";
       $("#search-plot").hidden = $("#search-trials").hidden = $("#search-heldout").hidden = true;
       return;
     }
-    select.value = searches.some((s) => s.search_id === chosen) ? chosen : searches[0].search_id;
+    const want = select.dataset.want; // a search just launched here: show it
+    delete select.dataset.want;
+    select.value = [want, chosen].find((id) => id && searches.some((s) => s.search_id === id)) || searches[0].search_id;
+    const job = (searches.find((x) => x.search_id === select.value) || {}).job;
+    $("#search-cancel").hidden = !job || !["starting", "running"].includes(job.state);
+    if (job && job.error) $("#search-launch-status").textContent = `search ${job.search_id} failed: ${job.error}`;
     const s = await api(`/api/searches/${encodeURIComponent(select.value)}`);
+    if (!s.space) { note.textContent = `search ${s.search_id}: ${s.status}, starting…`; return; } // no folder yet
     const key = JSON.stringify([s.status, s.phase, s.best, s.trials.map((t) => [t.run_id, t.objective, t.objective_so_far, t.episodes, t.run_status, t.stopped_early])]);
     if (shown.id === s.search_id && shown.key === key) return;
     shown = { id: s.search_id, key };
