@@ -33,6 +33,7 @@ from viewer_ready import make_store
 from flexrl_core.events import EpisodeEnd, Evaluation
 from flexrl_core.resources import cpu_model
 from flexrl_core.store import RunStore
+from flexrl_core.tasks import task_spec
 
 RESULTS = Path(__file__).resolve().parent / "results" / "page_load.json"
 
@@ -50,11 +51,12 @@ def write_curves(data: Path, run_id: str, episodes: int = 100) -> None:
     records them (``flexrl_core.events``), stage 1 from episode 50."""
     rng = np.random.default_rng(0)
     with RunStore(data) as store:
-        E = store.get_run(run_id).experiments
+        run = store.get_run(run_id)
+        E, C = run.experiments, len(task_spec(run.task).reward_components)
         for episode in range(episodes):
             stage = int(episode >= 50)
             returns = rng.normal(episode, 5.0, E).tolist()
-            components = [[r] for r in returns]
+            components = [[r / C] * C for r in returns]  # each reward component's share
             store.record(run_id, EpisodeEnd(episode, stage, returns, components))
             if episode % 5 == 4:
                 store.record(run_id, Evaluation(episode, stage, returns, [1.0] * E, components))
