@@ -184,11 +184,14 @@ def test_following_the_dashboard_updates_the_session_in_place(flex, store):
             s.client.camera.position = (4.0, -6.0, 2.5)  # the user turned the camera
             camera = np.array(s.client.camera.position)
             first = s.replays
+            signs = s.loading.shown
 
             assert await asyncio.to_thread(flex.follow_tab, "page-1", cartpoles, other)
+            assert s.loading.shown == signs + 1  # the browser told at once (issue 41 §2)
             await asyncio.to_thread(
                 wait, lambda: loaded(s, first) and len(s.replays) == 2, 60, "the follow"
             )
+            assert s.loading.handle is None  # and the sign gone with the new replay on screen
             assert sorted(r.checkpoint.tag for r in s.replays) == sorted(["stage-0-end", other])
             assert s.replays[s.primary].checkpoint.tag == other and s.gui.compare.value
             assert s.last_error is None, s.last_error

@@ -4,8 +4,10 @@ Plain strings from records: no viser, testable without a server."""
 
 from __future__ import annotations
 
+import contextlib
 import html
 from collections.abc import Sequence
+from typing import Any
 
 from flexrl_app.labels import short_label
 from flexrl_app.viewer.choices import Replay
@@ -84,3 +86,28 @@ def surface_info_markdown(
             )
     lines.append(f"redrawn in {ms:.0f} ms")
     return "  \n".join(html.escape(x) for x in lines)
+
+
+class LoadingSign:
+    """A notification with a spinner over one browser's scene while a load runs (issue
+    41 §2: the old replay stayed on screen with nothing to say a new one was coming); the
+    shared view (``client`` None) has no one browser to show it in. ``shown`` counts them."""
+
+    def __init__(self, client: Any) -> None:
+        self.client, self.handle, self.shown = client, None, 0
+
+    def show(self, what: str) -> None:
+        if self.client is None:
+            return
+        self.clear()
+        with contextlib.suppress(Exception):  # the browser may have gone
+            self.handle = self.client.add_notification(
+                "Loading the replay", what, loading=True, with_close_button=False
+            )
+            self.shown += 1
+
+    def clear(self) -> None:
+        handle, self.handle = self.handle, None
+        if handle is not None:
+            with contextlib.suppress(Exception):
+                handle.remove()

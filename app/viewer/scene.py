@@ -386,6 +386,32 @@ def camera_for(
     return center + direction * distance, center
 
 
+def canvas_of(camera: viser.CameraHandle) -> tuple[float, float]:
+    """(aspect, vertical fov) of a browser's canvas, once it has reported its camera; a
+    common 16:9 canvas before that."""
+    try:
+        aspect, fov = float(camera.aspect), float(camera.fov)
+    except (AssertionError, ZeroDivisionError):  # no camera message from the client yet
+        return 16 / 9, DEFAULT_FOV
+    return aspect, (fov if fov > 0 else DEFAULT_FOV)
+
+
+def aim_camera(target: Target, lo: np.ndarray, hi: np.ndarray) -> None:
+    """Frame the box lo..hi (``camera_for``): a browser's own camera for its canvas, or,
+    for the shared view, new browsers' and every connected one's for a common 16:9."""
+    if isinstance(target, viser.ClientHandle):  # this browser's camera only
+        cameras = [target.camera]
+        position, look_at = camera_for(lo, hi, *canvas_of(target.camera))
+    else:
+        position, look_at = camera_for(lo, hi)
+        target.initial_camera.position = position
+        target.initial_camera.look_at = look_at
+        cameras = [c.camera for c in target.get_clients().values()]
+    for camera in cameras:
+        camera.position = position
+        camera.look_at = look_at
+
+
 __all__ = [
     "DEFAULT_FOV",
     "GHOST_EVERY",
@@ -393,7 +419,9 @@ __all__ = [
     "Copy",
     "ReplayScene",
     "Target",
+    "aim_camera",
     "camera_for",
+    "canvas_of",
     "display_xml",
     "remove_mujoco_scene",
 ]

@@ -24,13 +24,12 @@ from flexrl_app.viewer.choices import CheckpointChoice, Replay, RunChoice, Sourc
 from flexrl_app.viewer.clock import SPEEDS, PlaybackClock
 from flexrl_app.viewer.gui import NONE, build_gui, set_play_button
 from flexrl_app.viewer.mailbox import Worker
-from flexrl_app.viewer.readout import error_markdown, readout_html, status_markdown
+from flexrl_app.viewer.readout import LoadingSign, error_markdown, readout_html, status_markdown
 from flexrl_app.viewer.scene import (
-    DEFAULT_FOV,
     GHOST_EVERY,
     ReplayScene,
     Target,
-    camera_for,
+    aim_camera,
     display_xml,
     surface_row,
 )
@@ -38,16 +37,6 @@ from flexrl_app.viewer.surfaces import CRITIC_CHOSEN, CRITIC_POLICY, SurfacePane
 from flexrl_core.evaluation import Rollout
 from flexrl_core.inspection import Surface
 from flexrl_core.tasks.base import TaskSpec
-
-
-def canvas_of(camera: viser.CameraHandle) -> tuple[float, float]:
-    """(aspect, vertical fov) of a browser's canvas, once it has reported its camera; a
-    common 16:9 canvas before that."""
-    try:
-        aspect, fov = float(camera.aspect), float(camera.fov)
-    except (AssertionError, ZeroDivisionError):  # no camera message from the client yet
-        return 16 / 9, DEFAULT_FOV
-    return aspect, (fov if fov > 0 else DEFAULT_FOV)
 
 
 class ViewerSession:
@@ -66,6 +55,7 @@ class ViewerSession:
         self._camera_key: tuple | None = None
         self._frame = 0
         self._asked_frame = 0
+        self.loading = LoadingSign(self.client)  # "loading" over the scene while a load runs
         self.clock = PlaybackClock()
         self.gui = build_gui(target)
         self.panel = SurfacePanel(target, self.gui, self._on_entry_slider)
@@ -159,6 +149,7 @@ class ViewerSession:
         if keep and checkpoint not in tags:
             checkpoint = None  # the page's list not refreshed yet for the new run: newest
         g.status.content = f"Loading `{run_id}` (the dashboard's selection) …"
+        self.loading.show(f"run {run_id}, {checkpoint or 'the newest checkpoint'}")
         self._post("load", lambda: self._do_load(run_id, e, checkpoint, s, compare))
 
     def set_frame(self, t: int, timeout: float = 30.0) -> int:
@@ -266,6 +257,7 @@ class ViewerSession:
         self._mail.post(kind, fn)
 
     def _report_error(self, exc: BaseException) -> None:
+        self.loading.clear()
         self.last_error = f"{type(exc).__name__}: {exc}"
         with contextlib.suppress(Exception):  # the server may be stopping
             self.gui.status.content = error_markdown(exc)
@@ -329,6 +321,7 @@ class ViewerSession:
             replays.append(Replay(run_id, ck, experiment, seed, loaded, rollout))
         self._show(replays, shown.index(primary))
         self._reflect_load(run_id, experiment, primary, seed, compare)
+        self.loading.clear()  # the new replay is on screen
         if previews:  # the whole episodes, recorded beside the worker, then swapped in
             n = len(replays[previews[0]].rollout.rewards)
             self.gui.status.content += f"\n\n*Recording the episode: {n} steps shown so far.*"
@@ -417,19 +410,7 @@ class ViewerSession:
         if layout == self._camera_key:
             return
         self._camera_key = layout
-        if self.client is not None:  # this browser's camera only
-            cameras = [self.client.camera]
-            position, look_at = camera_for(lo, hi, *canvas_of(self.client.camera))
-        else:  # the shared view: new browsers and every connected one
-            server = self.target
-            assert isinstance(server, viser.ViserServer)
-            position, look_at = camera_for(lo, hi)  # a common canvas: 16:9
-            server.initial_camera.position = position
-            server.initial_camera.look_at = look_at
-            cameras = [c.camera for c in server.get_clients().values()]
-        for camera in cameras:
-            camera.position = position
-            camera.look_at = look_at
+        aim_camera(self.target, lo, hi)
 
     # -- frames ---------------------------------------------------------------------------
     def _show_frame(self, t: int) -> int:
@@ -584,6 +565,7 @@ class ViewerSession:
         other = self._checkpoints.get(g.compare_with.value) if g.compare.value else None
         experiment, seed = int(g.experiment.value), int(g.seed.value)
         g.status.content = f"Loading `{run.id}` …"
+        self.loading.show(f"run {run.id}, {chosen.label}")
         compare = other.tag if other is not None else None
         self._post("load", lambda: self._do_load(run.id, experiment, chosen.tag, seed, compare))
 
