@@ -1,4 +1,4 @@
-"""The built-in curriculum searches: the TOML files in ``builtin/`` (issue 22's two, whose
+"""The built-in curriculum searches: the TOML files in ``builtin_files/`` (issue 22's two, whose
 committed reports are ``docs/beyond/search-*``; ``docs/beyond/search-*.toml`` link here),
 installed with the package so that ``flexrl search NAME`` and the dashboard's search form
 (issue 41 §6) find them from a wheel too."""
@@ -12,7 +12,7 @@ from flexrl_core.search.spec import Search, SearchError, load_search, search_fro
 
 
 def _folder() -> Any:
-    return resources.files("flexrl_core.search").joinpath("builtin")
+    return resources.files("flexrl_core.search").joinpath("builtin_files")
 
 
 def builtin_searches() -> list[str]:
