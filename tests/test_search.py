@@ -6,7 +6,6 @@ so does a search whose whole driver (``flexrl search``) was SIGKILLed."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
@@ -474,10 +473,15 @@ def test_a_sigkilled_search_driver_resumes_where_it_stopped(local_ray, tmp_path)
         while time.monotonic() < deadline and driver.poll() is None:
             time.sleep(0.1)
             family |= _descendants(driver.pid)
-            with contextlib.suppress(Exception), RunStore(data) as store:
-                done = [r.episodes_done for r in store.list_runs()]
-                if done and max(done) >= 2 and max(done) < 9:
-                    break
+            # killed mid-run once Tune's own records of both trials exist (their
+            # result.json, which the driver writes, and checkpoints): killed by the store's
+            # count alone, a trial whose result.json was not written yet could not be
+            # restored ("both result.json and progress.csv were not found") and started
+            # over from 0 (seen twice on a loaded machine)
+            progress = tune_trial_progress(data.glob("searches/*/ray/*/trial-*"))
+            done = [d for d, _ in progress]
+            if len(done) == 2 and min(done) >= 2 and max(done) < 9:
+                break
         assert driver.poll() is None, driver.stderr.read().decode()[-3000:]
         family |= _descendants(driver.pid)
         driver.kill()
