@@ -56,6 +56,9 @@ def create_app(settings: Settings) -> FastAPI:
             )
             app.state.jobs.adopt_queued()  # runs a crashed server left queued (issue 12.5)
             app.state.agents = AgentCache(app.state.jobs.store)
+            # the task catalog's views (~1 s of CPU) built beside the start-up, so that the
+            # page's first GET /api/tasks does not pay them, nor a job's API calls wait
+            threading.Thread(target=tasks.list_tasks, name="flexrl-tasks", daemon=True).start()
             app.state.viewer = await to_thread.run_sync(open_viewer, settings, app.state.agents)
             try:
                 yield
