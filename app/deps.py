@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import logging
 import secrets
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Path, Request
@@ -17,9 +19,11 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
 from flexrl_app.agents import AgentCache, LoadedAgent
+from flexrl_app.child_jobs import StudyConflictError
 from flexrl_app.jobs import JobConflictError, JobManager
 from flexrl_app.settings import Settings
 from flexrl_core.config import validation_problems
+from flexrl_core.resources import PrecisionError, TooLargeError
 from flexrl_core.store import CheckpointError, RunRecord, RunStore, UnknownRunError
 
 
@@ -114,6 +118,21 @@ def conflict(exc: JobConflictError) -> HTTPException:
 def field_error(loc: list[str | int], msg: str, kind: str = "value_error") -> HTTPException:
     """A 422 shaped like FastAPI's own validation errors, so the page reads one format."""
     return HTTPException(status_code=422, detail=[{"loc": loc, "msg": msg, "type": kind}])
+
+
+@contextmanager
+def launch_refusals() -> Iterator[None]:
+    """A study's or a search's launch refused as HTTP: 409 while one runs here (or the
+    server stops), 422 at ``scale`` for a run too large for the machine or a precision
+    the CPU lacks."""
+    try:
+        yield
+    except StudyConflictError as exc:
+        raise HTTPException(status_code=409, detail=str(exc)) from None
+    except TooLargeError as exc:
+        raise field_error(["body", "scale"], str(exc), "too_large") from None
+    except PrecisionError as exc:
+        raise field_error(["body", "scale"], str(exc)) from None
 
 
 def describe_errors(

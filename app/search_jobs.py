@@ -17,18 +17,14 @@ budget, or its TOML names no valid search; the refusal names the field.
 from __future__ import annotations
 
 import logging
-import os
-import signal
-import subprocess
 import sys
-import threading
-import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from flexrl_app.study_jobs import StudyConflictError, _tail, check_runnable
+from flexrl_app.child_jobs import ChildJob, ChildJobs, child_env
+from flexrl_app.study_jobs import check_runnable
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.search.builtin import builtin_search_text
 from flexrl_core.search.runner import SearchRunner
@@ -37,7 +33,6 @@ from flexrl_core.search.spec import Search, SearchError, search_from_dict
 log = logging.getLogger("flexrl.searches")
 
 JOBS_DIR = "search-jobs"
-EXIT_INTERRUPTED = 130
 
 
 def search_of(name: str | None, toml: str | None) -> tuple[Search, str]:
@@ -55,17 +50,14 @@ def search_of(name: str | None, toml: str | None) -> tuple[Search, str]:
 
 
 @dataclass
-class SearchJob:
+class SearchJob(ChildJob):
     search_id: str
     scale: str
     seed: int
-    state: str = "starting"  # starting -> running -> (stopping) -> ended
-    started_at: float = field(default_factory=time.time)
-    proc: subprocess.Popen[bytes] | None = None
-    thread: threading.Thread | None = None
-    cancel: threading.Event = field(default_factory=threading.Event)
-    returncode: int | None = None
-    error: str | None = None
+
+    @property
+    def key(self) -> str:
+        return self.search_id
 
     def view(self) -> dict[str, Any]:
         return {
@@ -79,25 +71,18 @@ class SearchJob:
         }
 
 
-class SearchJobs:
+class SearchJobs(ChildJobs[SearchJob]):
     """The dashboard's search job: at most one at a time (see the module docstring)."""
+
+    what = "search"
 
     def __init__(
         self, data_dir: str | Path, torch_threads: int, memory_budget: int, ray: str | None
     ) -> None:
+        super().__init__()
         self.data_dir = Path(data_dir)
         self.folder = self.data_dir / JOBS_DIR
         self.torch_threads, self.memory_budget, self.ray = torch_threads, memory_budget, ray
-        self._lock = threading.Lock()
-        self.active: SearchJob | None = None
-        self.last: dict[str, SearchJob] = {}  # search id -> its latest job in this server
-        self._closed = False
-
-    def job(self, sid: str) -> SearchJob | None:
-        with self._lock:
-            if self.active is not None and self.active.search_id == sid:
-                return self.active
-            return self.last.get(sid)
 
     def launch(self, runner: SearchRunner, text: str) -> SearchJob:
         """Start (or continue) the search in the background; ``StudyConflictError`` while
@@ -106,48 +91,7 @@ class SearchJobs:
             f"trial {i}": ExperimentConfig.model_validate(c) for i, c in enumerate(runner.configs)
         }
         check_runnable(trials, self.memory_budget)
-        with self._lock:
-            if self._closed:
-                raise StudyConflictError("the server is shutting down")
-            if self.active is not None:
-                raise StudyConflictError(
-                    f"search {self.active.search_id} is {self.active.state} here; one search "
-                    "runs at a time: cancel it or wait for it to end"
-                )
-            job = SearchJob(runner.search_id, runner.scale, runner.seed)
-            self.active = job
-            job.thread = threading.Thread(
-                target=self._work, args=(job, text), name=f"flexrl-search-{job.search_id}",
-                daemon=True,
-            )  # fmt: skip
-            job.thread.start()
-        return job
-
-    def cancel(self, sid: str) -> str:
-        """Stop the search's child as Ctrl-C stops ``flexrl search``: "stopping"."""
-        with self._lock:
-            job = self.active
-            if job is None or job.search_id != sid:
-                raise StudyConflictError(f"search {sid} is not running in this server")
-            job.cancel.set()
-            if job.proc is not None and job.proc.poll() is None:
-                job.proc.send_signal(signal.SIGINT)
-            job.state = "stopping"
-            return job.state
-
-    def shutdown(self, timeout: float = 60.0) -> None:
-        """Stop the running search (it stays resumable) and wait for its child."""
-        with self._lock:
-            self._closed = True
-            job = self.active
-        if job is None:
-            return
-        self.cancel(job.search_id)
-        if job.thread is not None:
-            job.thread.join(timeout)
-        if job.proc is not None and job.proc.poll() is None:
-            log.warning("search %s did not stop within %.0f s; killing it", job.search_id, timeout)
-            job.proc.kill()
+        return self._start(SearchJob(runner.search_id, runner.scale, runner.seed), self._work, text)
 
     def _work(self, job: SearchJob, text: str) -> None:
         sid = job.search_id
@@ -155,31 +99,18 @@ class SearchJobs:
             self.folder.mkdir(parents=True, exist_ok=True)
             path = self.folder / f"{sid}.toml"
             path.write_text(text)
-            log_path = self.folder / f"{sid}.log"
             cmd = [
                 sys.executable, "-m", "flexrl_core.cli", "--data", str(self.data_dir),
                 "search", str(path), "--scale", job.scale, "--seed", str(job.seed),
                 "--torch-threads", str(self.torch_threads), "--ray", self.ray or "auto",
             ]  # fmt: skip
-            env = {**os.environ, "OMP_NUM_THREADS": str(self.torch_threads)}
+            env = child_env(self.torch_threads)
             if self.ray is None:
                 env.pop("RAY_ADDRESS", None)  # "auto": this machine's own Ray
-            with self._lock:
-                if job.cancel.is_set():
-                    job.state, job.error = "ended", "cancelled before it started"
-                    return
-                with open(log_path, "ab") as out:
-                    job.proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
-                job.state = "running"
-            job.returncode = job.proc.wait()
-            if job.returncode not in (0, EXIT_INTERRUPTED, -signal.SIGINT):
-                job.error = _tail(log_path)
+            # `flexrl search` exits 1 when the search did not finish: its log says why
+            self._run_child(job, cmd, env, self.folder / f"{sid}.log", ok=(0,))
         except Exception as exc:  # the job dies, never the server
             log.exception("search %s failed to start", sid)
             job.error = f"{type(exc).__name__}: {exc}"
         finally:
-            with self._lock:
-                job.state = "ended"
-                self.last[sid] = job
-                if self.active is job:
-                    self.active = None
+            self._ended(job)

@@ -23,16 +23,21 @@ import _thread
 import json
 import logging
 import os
-import signal
-import subprocess
 import sys
 import threading
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from flexrl_app.child_jobs import (
+    EXIT_INTERRUPTED,
+    ChildJob,
+    ChildJobs,
+    StudyConflictError,
+    child_env,
+)
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.resources import check_fits, check_precision
 from flexrl_core.store import RunStore, UnknownRunError
@@ -51,12 +56,7 @@ log = logging.getLogger("flexrl.studies")
 
 JOBS_DIR = "study-jobs"
 EXIT_STUDY_ERROR = 2
-EXIT_INTERRUPTED = 130
 NOT_STARTED = "study {sid} stopped before this run started; resuming the study starts it"
-
-
-class StudyConflictError(Exception):
-    """The request does not fit the state of the study or of the server (HTTP 409)."""
 
 
 # -- what to run --------------------------------------------------------------------------
@@ -154,46 +154,35 @@ def estimated_seconds(
 
 # -- the job ------------------------------------------------------------------------------
 @dataclass
-class StudyJob:
+class StudyJob(ChildJob):
     plan: Plan
     chunk: int | None
-    state: str = "starting"  # starting -> running -> (stopping) -> ended
-    started_at: float = field(default_factory=time.time)
     estimate: dict[str, Any] | None = None
     pace: float | None = None  # measured seconds / estimated seconds, latest seen
-    proc: subprocess.Popen[bytes] | None = None
-    thread: threading.Thread | None = None
-    cancel: threading.Event = field(default_factory=threading.Event)
-    returncode: int | None = None
-    error: str | None = None
 
     @property
     def study_id(self) -> str:
         return self.plan.study_id
 
+    @property
+    def key(self) -> str:
+        return self.plan.study_id
 
-class StudyJobs:
+
+class StudyJobs(ChildJobs[StudyJob]):
     """The dashboard's study job: at most one at a time (see the module docstring)."""
+
+    what = "study"
 
     def __init__(
         self, data_dir: str | Path, torch_threads: int, memory_budget: int, ray: str | None = None
     ) -> None:
+        super().__init__()
         self.data_dir = Path(data_dir)
         self.ray = ray  # a Ray cluster's address (flexrl serve --ray), or None
         self.folder = self.data_dir / JOBS_DIR
         self.torch_threads = torch_threads
         self.memory_budget = memory_budget
-        self._lock = threading.Lock()
-        self.active: StudyJob | None = None
-        self.last: dict[str, StudyJob] = {}  # study id -> its latest job in this server
-        self._closed = False
-
-    # -- what the API asks ----------------------------------------------------------------
-    def job(self, sid: str) -> StudyJob | None:
-        with self._lock:
-            if self.active is not None and self.active.study_id == sid:
-                return self.active
-            return self.last.get(sid)
 
     def spec(self, sid: str) -> dict[str, Any] | None:
         """What this server stored when it launched the study (source, chunk, estimate)."""
@@ -210,21 +199,7 @@ class StudyJobs:
             raise StudyError(f"chunk must be >= 1 episode, got {chunk}")
         check_runnable(plan.configs, self.memory_budget)
         self._check_not_busy(plan.study_id)
-        with self._lock:
-            if self._closed:
-                raise StudyConflictError("the server is shutting down")
-            if self.active is not None:
-                raise StudyConflictError(
-                    f"study {self.active.study_id} is {self.active.state} here; one study "
-                    "runs at a time: cancel it or wait for it to end"
-                )
-            job = StudyJob(plan, chunk)
-            self.active = job
-            job.thread = threading.Thread(
-                target=self._work, args=(job,), name=f"flexrl-study-{plan.study_id}", daemon=True
-            )
-            job.thread.start()
-        return job
+        return self._start(StudyJob(plan, chunk), self._work)
 
     def _check_not_busy(self, sid: str) -> None:
         from flexrl_core.studies.records import read_study_record
@@ -245,32 +220,6 @@ class StudyJobs:
                         f"process (pid {run.pid} on {run.host}); stop it there first"
                     )
 
-    def cancel(self, sid: str) -> str:
-        """Stop the study's child as Ctrl-C stops ``flexrl study``: "stopping"."""
-        with self._lock:
-            job = self.active
-            if job is None or job.study_id != sid:
-                raise StudyConflictError(f"study {sid} is not running in this server")
-            job.cancel.set()
-            if job.proc is not None and job.proc.poll() is None:
-                job.proc.send_signal(signal.SIGINT)
-            job.state = "stopping"
-            return job.state
-
-    def shutdown(self, timeout: float = 60.0) -> None:
-        """Stop the running study (it stays resumable) and wait for its child."""
-        with self._lock:
-            self._closed = True
-            job = self.active
-        if job is None:
-            return
-        self.cancel(job.study_id)
-        if job.thread is not None:
-            job.thread.join(timeout)
-        if job.proc is not None and job.proc.poll() is None:
-            log.warning("study %s did not stop within %.0f s; killing it", job.study_id, timeout)
-            job.proc.kill()  # its run stays `running`; the next store to open reaps it
-
     # -- the thread -----------------------------------------------------------------------
     def _work(self, job: StudyJob) -> None:
         sid = job.study_id
@@ -290,28 +239,14 @@ class StudyJobs:
             }
             write_json_atomic(spec_path, spec)
             log_path = self.folder / f"{sid}.log"
-            with self._lock:
-                if job.cancel.is_set():
-                    job.state, job.error = "ended", "cancelled before it started"
-                    return
-                cmd = [sys.executable, "-m", "flexrl_app.study_jobs", str(spec_path)]
-                env = {**os.environ, "OMP_NUM_THREADS": str(self.torch_threads)}
-                with open(log_path, "ab") as out:
-                    job.proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
-                job.state = "running"
-            job.returncode = job.proc.wait()
-            if job.returncode not in (0, 1, EXIT_INTERRUPTED, -signal.SIGINT):
-                job.error = _tail(log_path)
-            self._park_queued(sid)
+            cmd = [sys.executable, "-m", "flexrl_app.study_jobs", str(spec_path)]
+            if self._run_child(job, cmd, child_env(self.torch_threads), log_path):
+                self._park_queued(sid)
         except Exception as exc:  # the job dies, never the server
             log.exception("study %s failed to start", sid)
             job.error = f"{type(exc).__name__}: {exc}"
         finally:
-            with self._lock:
-                job.state = "ended"
-                self.last[sid] = job
-                if self.active is job:
-                    self.active = None
+            self._ended(job)
 
     def _park_queued(self, sid: str) -> None:
         """A stopped study's runs that never started are ``queued`` in the store: mark them
@@ -330,13 +265,6 @@ class StudyJobs:
                         store.set_status(run_id, "interrupted", NOT_STARTED.format(sid=sid))
                 except UnknownRunError:
                     continue
-
-
-def _tail(path: Path, lines: int = 12) -> str:
-    try:
-        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
-    except OSError:
-        return ""
 
 
 # -- progress -----------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, Server  # tests/ on sys.path
-from test_search import tiny  # tests/ on sys.path
+from test_search import _descendants, tiny  # tests/ on sys.path
 
 BIN = Path(sys.executable).parent
 
@@ -27,24 +27,16 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _descendants(pid: int) -> dict[int, str]:
-    """Every live descendant of ``pid``: its command line."""
-    children: dict[int, list[int]] = {}
-    lines: dict[int, str] = {}
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
-            continue
+def _trials_under(pid: int) -> set[str]:
+    """Command lines of Ray Tune trial processes among ``pid``'s live descendants."""
+    out = set()
+    for child in _descendants(pid):
         try:
-            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            lines[int(proc.name)] = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except (OSError, ValueError, IndexError):
+            line = (Path("/proc") / str(child) / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
             continue
-        children.setdefault(ppid, []).append(int(proc.name))
-    out, todo = {}, [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            out[child] = lines.get(child, "")
-            todo.append(child)
+        if "ImplicitFunc" in line:
+            out.add(line)
     return out
 
 
@@ -139,7 +131,7 @@ def test_a_search_launched_from_the_page_trains_on_the_servers_ray_cluster(clust
             on_cluster: set[str] = set()
             deadline = time.monotonic() + 300
             while time.monotonic() < deadline:
-                on_cluster |= {c for c in _descendants(head.pid).values() if "ImplicitFunc" in c}
+                on_cluster |= _trials_under(head.pid)
                 view = srv.api("GET", f"/api/searches/{sid}").json()
                 job = view.get("job") or {}
                 if job.get("state") == "ended":  # its child exited (the record says why)

@@ -19,10 +19,10 @@ from anyio import to_thread
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Request
 from pydantic import BaseModel, ConfigDict, Field
 
-from flexrl_app.deps import SettingsDep, field_error
+from flexrl_app.deps import SettingsDep, field_error, launch_refusals
 from flexrl_app.search_jobs import SearchJobs, search_of
 from flexrl_app.study_jobs import StudyConflictError
-from flexrl_core.resources import PrecisionError, TooLargeError, default_budget
+from flexrl_core.resources import default_budget
 from flexrl_core.search import listing
 from flexrl_core.search.builtin import builtin_catalog
 from flexrl_core.search.runner import SearchRunner
@@ -119,17 +119,8 @@ def launch_search(
         raise HTTPException(
             status_code=409, detail=f"search {runner.search_id} is finished already: see its report"
         )
-    try:
+    with launch_refusals():
         job = searches.launch(runner, text)
-    except StudyConflictError as exc:
-        raise HTTPException(status_code=409, detail=str(exc)) from None
-    except TooLargeError as exc:
-        raise HTTPException(
-            status_code=422,
-            detail=[{"loc": ["body", "scale"], "msg": str(exc), "type": "too_large"}],
-        ) from None
-    except PrecisionError as exc:
-        raise field_error(["body", "scale"], str(exc)) from None
     return job.view()
 
 

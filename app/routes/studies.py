@@ -18,7 +18,7 @@ from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Request
 from fastapi.responses import HTMLResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from flexrl_app.deps import JobsDep, SettingsDep, StoreDep, field_error
+from flexrl_app.deps import JobsDep, SettingsDep, StoreDep, field_error, launch_refusals
 from flexrl_app.study_jobs import (
     Plan,
     StudyConflictError,
@@ -28,7 +28,6 @@ from flexrl_app.study_jobs import (
     plan_study,
     study_progress,
 )
-from flexrl_core.resources import PrecisionError, TooLargeError
 from flexrl_core.store import RunStore, UnknownRunError
 from flexrl_core.studies.analysis import summarize
 from flexrl_core.studies.builtin import builtin_studies
@@ -175,16 +174,8 @@ def _plan(body: StudyLaunch) -> Plan:
 
 def _launch(studies: StudyJobs, plan: Plan, chunk: int | None) -> None:
     try:
-        studies.launch(plan, chunk)
-    except StudyConflictError as exc:
-        raise HTTPException(status_code=409, detail=str(exc)) from None
-    except TooLargeError as exc:
-        raise HTTPException(
-            status_code=422,
-            detail=[{"loc": ["body", "scale"], "msg": str(exc), "type": "too_large"}],
-        ) from None
-    except PrecisionError as exc:
-        raise field_error(["body", "scale"], str(exc)) from None
+        with launch_refusals():
+            studies.launch(plan, chunk)
     except StudyError as exc:
         raise field_error(["body", "chunk"], str(exc)) from None
 
