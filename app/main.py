@@ -57,13 +57,16 @@ def create_app(settings: Settings) -> FastAPI:
             app.state.jobs.adopt_queued()  # runs a crashed server left queued (issue 12.5)
             app.state.agents = AgentCache(app.state.jobs.store)
             # the task catalog's views (~1 s of CPU) built beside the start-up, so that the
-            # page's first GET /api/tasks does not pay them, nor a job's API calls wait
-            threading.Thread(target=tasks.list_tasks, name="flexrl-tasks", daemon=True).start()
+            # page's first GET /api/tasks does not pay them, nor a job's API calls wait;
+            # joined at shutdown (a daemon thread still in MuJoCo at exit can segfault)
+            catalog = threading.Thread(target=tasks.list_tasks, name="flexrl-tasks")
+            catalog.start()
             app.state.viewer = await to_thread.run_sync(open_viewer, settings, app.state.agents)
             try:
                 yield
             finally:
                 app.state.closing.set()
+                await to_thread.run_sync(catalog.join)
                 if app.state.viewer is not None:
                     await to_thread.run_sync(app.state.viewer.close)
                 await to_thread.run_sync(app.state.jobs.shutdown, settings.shutdown_timeout_s)
