@@ -313,10 +313,11 @@ class ExperimentConfig(BaseModel):
                 f"eval_policy 'behaviour' is for chapter 2's learners ({', '.join(CHAPTER_2)}); "
                 f"algorithm {self.algorithm!r} evaluates its deterministic policy (greedy)"
             )
-        if self.algorithm == "decentralized":
+        if self.is_decentralized:
+            what = self.learner_label
             if not spec.subtasks:
                 raise ValueError(
-                    f"algorithm 'decentralized' needs a task whose reward splits into "
+                    f"{what} needs a task whose reward splits into "
                     f"sub-tasks; {self.task!r} has none"
                 )
             idle = [
@@ -326,14 +327,14 @@ class ExperimentConfig(BaseModel):
             ]
             if idle:
                 raise ValueError(
-                    f"algorithm 'decentralized' gives each sub-task a learner of its own, but "
+                    f"{what} gives each sub-task a learner of its own, but "
                     f"{self.task!r}'s sub-task {', '.join(map(repr, idle))} owns no action (its "
                     "sub-tasks are coupled)"
                 )
             if self.curriculum is not None:
-                raise ValueError("algorithm 'decentralized' takes no curriculum")
+                raise ValueError(f"{what} takes no curriculum")
             if self.critic != "single":
-                raise ValueError("algorithm 'decentralized' uses its own single critics")
+                raise ValueError(f"{what} uses its own single critics")
         self.build_action_columns()
         self._check_methods(curriculum)
         defaults = type(self).model_fields
@@ -402,6 +403,23 @@ class ExperimentConfig(BaseModel):
             raise ValueError(
                 f"teacher: task {self.task!r} has no scripted teacher; tasks with one: {known}"
             )
+
+    @property
+    def is_decentralized(self) -> bool:
+        """One learner per sub-task: ``algorithm = "decentralized"`` (DDPG, thesis §3-3),
+        or TD3 or SAC with ``decentralized = true`` in their section."""
+        if self.algorithm == "decentralized":
+            return True
+        section = getattr(self, self.algorithm) if self.algorithm in LEARNER_SECTIONS else None
+        return section is not None and section.decentralized
+
+    @property
+    def learner_label(self) -> str:
+        """How errors name the learner: ``algorithm 'decentralized'``, ``decentralized
+        TD3 (td3.decentralized)``, ``algorithm 'sac'``."""
+        if self.is_decentralized and self.algorithm != "decentralized":
+            return f"decentralized {self.algorithm.upper()} ({self.algorithm}.decentralized)"
+        return f"algorithm {self.algorithm!r}"
 
     def task_spec(self) -> TaskSpec:
         return task_spec(self.task)

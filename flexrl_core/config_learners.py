@@ -20,7 +20,15 @@ class _Section(BaseModel):
     )
 
 
-class TD3Config(_Section):
+class _LearnerSection(_Section):
+    decentralized: bool = False
+    """True: one independent learner per sub-task, each acting only its own actions and
+    learning from its own reward component, as decentralized DDPG does (thesis §3-3,
+    Fig. 7; ``algorithm = "decentralized"``), with the critic width of Table 4's
+    decentralized critics (``critic_column_hidden``). No curriculum, single critics."""
+
+
+class TD3Config(_LearnerSection):
     """TD3 (Fujimoto, van Hoof & Meger 2018), its §5 and Table 3."""
 
     policy_delay: int = Field(2, ge=1, le=1000)
@@ -31,7 +39,7 @@ class TD3Config(_Section):
     """The smoothing noise clipped to ±c (c = 0.5, §5.3)."""
 
 
-class SACConfig(_Section):
+class SACConfig(_LearnerSection):
     """SAC with its temperature tuned automatically (Haarnoja et al. 2018, "Soft
     Actor-Critic Algorithms and Applications", §5 and Table 1)."""
 

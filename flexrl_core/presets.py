@@ -280,10 +280,31 @@ for _learner, _fields, _paper in (
         {**_TC_QUICK, "curriculum": _table_2(15)},
     )
     _add_pair(
+        f"two-cartpoles-decentralized-{_learner}",
+        f"decentralized {_name}, one agent per cartpole, critics 3x100 (thesis Fig. 7, §3-3)",
+        {**_TC, **_fields, _learner: {"decentralized": True}},
+        _TC_QUICK,
+    )
+    _add_pair(
         f"reacher-{_learner}",
         f"normal {_name} ({_paper}) on the two-link Reacher, Table 4's networks (Fig. 8)",
         {**_RE, **_fields},
         _RE_QUICK,
+    )
+    # issue 40 §2: Helmer's quadcopter with the modern learners, its DDPG presets' settings
+    _add_pair(
+        f"quadcopter2d-{_learner}",
+        f"normal {_name} ({_paper}) on Helmer et al.'s planar quadcopter (beyond the "
+        "thesis: its summary, §1)",
+        {**_QC, **_fields},
+        _QC_QUICK,
+    )
+    _add_pair(
+        f"quadcopter2d-flexible-{_learner}",
+        f"flexible {_name} on the quadcopter, Helmer's curriculum: altitude, then everything "
+        f"at episode {QC_SWITCH} (beyond the thesis: its summary, §1)",
+        {**_QC, **_fields, "curriculum": _helmer(QC_SWITCH)},
+        {**_QC_QUICK, "curriculum": _helmer(10)},
     )
     _add_pair(
         f"reacher-flexible-{_learner}-50",

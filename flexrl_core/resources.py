@@ -66,13 +66,13 @@ def estimate_memory(config: ExperimentConfig) -> MemoryEstimate:
     """Bytes the run will allocate at most, by part (see the module docstring)."""
     spec = config.task_spec()
     S, A = spec.n_observations, spec.n_actions
-    G = len(spec.subtasks) if config.algorithm == "decentralized" else 1
+    G = len(spec.subtasks) if config.is_decentralized else 1
     P = config.experiments * G  # learners
     steps = config.episode_length()
 
     actor_cols = len(config.build_action_columns())
     actor = actor_cols * _mlp_params(S, config.actor_hidden, config.actor_layers, A)
-    if config.critic == "single" and config.algorithm != "decentralized":
+    if config.critic == "single" and not config.is_decentralized:
         critic_cols, critic_h = 1, config.critic_hidden
     else:
         critic_cols = config.build_curriculum().num_stages if config.critic != "single" else 1

@@ -9,6 +9,7 @@ import torch
 from flexrl_core.agents.ddpg import DDPGAgent
 from flexrl_core.config import ExperimentConfig
 from flexrl_core.runs import train
+from flexrl_core.trainers import make_trainer
 from flexrl_core.trainers.ddpg import DDPGTrainer
 
 # small networks keep these tests fast; the invariants do not depend on sizes
@@ -183,26 +184,41 @@ def test_same_seed_same_run():
     assert a.evaluations[-1].returns == b.evaluations[-1].returns
 
 
-def test_decentralized_agents_see_only_their_subtask():
-    """Thesis §3-3: one DDPG per reward component, each with its own states and actions."""
+DECENTRALIZED = {
+    "ddpg": dict(algorithm="decentralized"),
+    # issue 39 §3: decentralized TD3 and SAC, the same split through their sections
+    "td3": dict(algorithm="td3", td3={"decentralized": True}),
+    "sac": dict(algorithm="sac", sac={"decentralized": True}),
+}
+
+
+@pytest.mark.parametrize("learner", list(DECENTRALIZED))
+def test_decentralized_agents_see_only_their_subtask(learner):
+    """Thesis §3-3: one learner per reward component, each with its own states and actions."""
     cfg = ExperimentConfig(
-        task="twin_pendulums", algorithm="decentralized", episodes=2, experiments=2, **SMALL
+        task="twin_pendulums", episodes=2, experiments=2, **DECENTRALIZED[learner], **SMALL
     )
-    trainer = DDPGTrainer(cfg)
+    trainer = make_trainer(cfg)
     result = trainer.run(lambda e: None)
     assert result.status == "finished"
     agent = trainer.agent
     assert agent.P == 4 and agent.G == 2
     w_actor = agent.learners.actor.net.weights[0].detach()  # (P, C, S, H)
-    w_critic = agent.learners.critic.net.weights[0].detach()
-    assert w_critic.shape[-1] == 12  # Table 4: 100 (here: critic_column_hidden) units
+    critics = [agent.learners.critic] + [getattr(agent.learners, "critic2", None)] * (
+        learner != "ddpg"
+    )
     p1_entries, p2_entries = [0, 1, 4], [2, 3, 5]
-    for e in range(2):
-        learner1, learner2 = e * 2, e * 2 + 1
-        assert torch.count_nonzero(w_actor[learner1][:, p2_entries]) == 0
-        assert torch.count_nonzero(w_actor[learner2][:, p1_entries]) == 0
-        assert torch.count_nonzero(w_critic[learner1][:, [*p2_entries, 7]]) == 0
-        assert torch.count_nonzero(w_critic[learner2][:, [*p1_entries, 6]]) == 0
+    for critic in critics:
+        w_critic = critic.net.weights[0].detach()
+        assert w_critic.shape[-1] == 12  # Table 4: 100 (here: critic_column_hidden) units
+        for e in range(2):
+            learner1, learner2 = e * 2, e * 2 + 1
+            assert torch.count_nonzero(w_actor[learner1][:, p2_entries]) == 0
+            assert torch.count_nonzero(w_actor[learner2][:, p1_entries]) == 0
+            assert torch.count_nonzero(w_critic[learner1][:, [*p2_entries, 7]]) == 0
+            assert torch.count_nonzero(w_critic[learner2][:, [*p1_entries, 6]]) == 0
+    if learner == "sac":  # each sub-agent's entropy target counts its own one action
+        assert agent.learners.target_entropy.tolist() == [-1.0] * 4
     # each learner is trained on its own component: learner (e, g)'s stored rewards are,
     # step by step, component g of experiment e as the task returned it (not the total)
     n = len(trainer.replay)

@@ -138,6 +138,7 @@ CASES = {
     # a checkpoint carries
     "flexible td3": twin(algorithm="td3", td3={"policy_delay": 2}),
     "flexible sac": twin(algorithm="sac"),
+    "decentralized sac": twin(algorithm="sac", sac={"decentralized": True}, curriculum=None),
     "dqn (chapter 2)": ExperimentConfig(
         task="pendulum",
         algorithm="dqn",

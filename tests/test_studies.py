@@ -86,6 +86,8 @@ def test_builtin_studies_expand_at_every_scale():
         "beyond-twocartpoles",
         "beyond-reacher",
         "helmer-quadcopter",
+        "fig7-modern",
+        "fig8-modern",
     }
     for study in builtin_studies().values():
         for scale in ("smoke", "medium", "thesis"):

@@ -509,7 +509,7 @@ def _subtasks(config: ExperimentConfig) -> _Subtasks:
     """Decentralized DDPG's sub-tasks (one learner each), or one that owns everything."""
     spec = config.task_spec()
     S, A = spec.n_observations, spec.n_actions
-    if config.algorithm != "decentralized":
+    if not config.is_decentralized:
         return _Subtasks([], np.ones((1, S), np.float32), np.ones((1, A), np.float32), None, None)
     # Sub-task g owns the entries its patterns match (thesis §3-3).
     names = list(spec.subtasks)
@@ -520,7 +520,7 @@ def _subtasks(config: ExperimentConfig) -> _Subtasks:
         sub_s[g] = [n in owned for n in spec.observation_names]
         sub_a[g] = [n in owned for n in spec.action_names]
     reward_index = np.array([spec.reward_components.index(n) for n in names])
-    # Table 4: a critic of 100 units in decentralized DDPG
+    # Table 4: a critic of 100 units in decentralized DDPG (and decentralized TD3 and SAC)
     return _Subtasks(names, sub_s, sub_a, reward_index, config.critic_column_hidden)
 
 

@@ -62,7 +62,7 @@ def batch_key(config: ExperimentConfig) -> tuple[Any, ...]:
     curriculum = config.build_curriculum()
     critic_hidden = (
         config.critic_column_hidden
-        if config.algorithm == "decentralized" or config.critic != "single"
+        if config.is_decentralized or config.critic != "single"
         else config.critic_hidden
     )
     # a multi-column critic's columns follow the curriculum's groups of its inputs

@@ -13,6 +13,7 @@ from __future__ import annotations
 import difflib
 
 from flexrl_core.studies.helmer import HELMER_QUADCOPTER
+from flexrl_core.studies.modern import FIG7_MODERN, FIG8_MODERN
 from flexrl_core.studies.spec import Claim, Scale, Study, StudyError, Sweep, Variant
 
 _RETAINED = (
@@ -488,6 +489,8 @@ _BUILTIN: dict[str, Study] = {
         BEYOND_TWOCARTPOLES,
         BEYOND_REACHER,
         HELMER_QUADCOPTER,
+        FIG7_MODERN,
+        FIG8_MODERN,
     )
 }
 
