@@ -109,5 +109,5 @@ FIG8_MODERN = Study(
         "medium": Scale(
             seeds=5, episodes=120, episode_steps=250, eval_interval=5, note=FIG8_MODERN_NOTE
         )
-    },  # fmt: skip
+    },
 )
