@@ -198,7 +198,13 @@ def test_the_launch_form_shows_the_fields_the_algorithm_reads(lab, page):
         assert visible(page, field), field
     for field in ("ou_sigma", "ou_theta", "td3.policy_delay", "noise_schedule"):
         assert not visible(page, field), field
+    # issue 39 §3: decentralized SAC is SAC with its section's flag, no curriculum
+    page.select_option("#preset", "two-cartpoles-decentralized-sac-quick")
+    assert visible(page, "sac.decentralized") and not visible(page, "td3.decentralized")
+    expect(page.locator('[data-field="sac.decentralized"]')).to_be_checked()
+    expect(page.locator("#use-curriculum")).not_to_be_checked()
     page.select_option("#preset", "two-cartpoles-td3-quick")
+    expect(page.locator('[data-field="td3.decentralized"]')).not_to_be_checked()
     page.fill('[data-field="td3.policy_delay"]', "0")
     page.click("#launch")
     expect(page.locator('[data-error-for="td3.policy_delay"]')).to_contain_text("greater")

@@ -477,10 +477,12 @@ def test_a_sigkilled_search_driver_resumes_where_it_stopped(local_ray, tmp_path)
             # result.json, which the driver writes, and checkpoints): killed by the store's
             # count alone, a trial whose result.json was not written yet could not be
             # restored ("both result.json and progress.csv were not found") and started
-            # over from 0 (seen twice on a loaded machine)
+            # over from 0 (seen twice on a loaded machine). One trial may already have
+            # ended (a trial started late under load: the other ran all 12 episodes
+            # first, and a kill only once both were mid-run never came): the other is cut
             progress = tune_trial_progress(data.glob("searches/*/ray/*/trial-*"))
             done = [d for d, _ in progress]
-            if len(done) == 2 and min(done) >= 2 and max(done) < 9:
+            if len(done) == 2 and min(done) >= 2 and any(d < 9 for d in done):
                 break
         assert driver.poll() is None, driver.stderr.read().decode()[-3000:]
         family |= _descendants(driver.pid)
