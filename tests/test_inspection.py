@@ -22,6 +22,7 @@ from flexrl_core.inspection import (
     rollout_ranges,
 )
 from flexrl_core.tasks import task_spec
+from flexrl_core.trainers.ddpg import AGENTS
 
 SMALL = dict(actor_hidden=16, critic_hidden=24, critic_column_hidden=12, batch_size=16)
 
@@ -130,16 +131,23 @@ def test_critic_surface_over_an_action_axis(twin_curriculum):
     np.testing.assert_allclose(s.z, agent.q_value(states, actions)[2].reshape(5, 5), atol=1e-5)
 
 
-def test_decentralized_agent_surfaces(twin_curriculum):
-    config = ExperimentConfig(
-        task="twin_pendulums", algorithm="decentralized", episodes=2, experiments=2, **SMALL
-    )
-    agent = DDPGAgent(config, device=torch.device("cpu"))
+@pytest.mark.parametrize(
+    "learner",
+    [
+        dict(algorithm="decentralized"),
+        # issue 39 §3: decentralized TD3 and SAC, their Q the sub-agents' min(Q1, Q2) summed
+        dict(algorithm="td3", td3={"decentralized": True}),
+        dict(algorithm="sac", sac={"decentralized": True}),
+    ],
+    ids=["ddpg", "td3", "sac"],
+)
+def test_decentralized_agent_surfaces(learner):
+    config = ExperimentConfig(task="twin_pendulums", episodes=2, experiments=2, **learner, **SMALL)
+    agent = AGENTS[config.algorithm](config, device=torch.device("cpu"))
     with torch.no_grad():
-        for p in agent.learners.actor.parameters():
-            p.add_(torch.randn_like(p) * 0.3)
-        for p in agent.learners.critic.parameters():
-            p.add_(torch.randn_like(p) * 0.3)
+        for module in agent.learners.inspected_modules().values():  # and TD3's, SAC's twin
+            for p in module.parameters():
+                p.add_(torch.randn_like(p) * 0.3)
     s = actor_surface(agent, 1, "p1/cos", "p2/cos", "p2/torque", grid=7)
     states = grid_states(agent, 1, "p1/cos", "p2/cos", s.x_values, s.y_values)
     np.testing.assert_allclose(s.z, agent.act(states)[1, :, 1].reshape(7, 7), atol=1e-5)
