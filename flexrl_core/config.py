@@ -15,7 +15,7 @@ from typing import Any, Literal, NamedTuple, Protocol, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-from flexrl_core.config_learners import SACConfig, TD3Config
+from flexrl_core.config_learners import SACConfig, TD3Config, check_decentralized
 from flexrl_core.config_sections import SECTION_OF, unread_fields
 from flexrl_core.curriculum import Curriculum
 from flexrl_core.tasks import task_names, task_spec
@@ -314,27 +314,7 @@ class ExperimentConfig(BaseModel):
                 f"algorithm {self.algorithm!r} evaluates its deterministic policy (greedy)"
             )
         if self.is_decentralized:
-            what = self.learner_label
-            if not spec.subtasks:
-                raise ValueError(
-                    f"{what} needs a task whose reward splits into "
-                    f"sub-tasks; {self.task!r} has none"
-                )
-            idle = [
-                name
-                for name, patterns in spec.subtasks.items()
-                if not {n for p in patterns for n in spec.match(p)} & set(spec.action_names)
-            ]
-            if idle:
-                raise ValueError(
-                    f"{what} gives each sub-task a learner of its own, but "
-                    f"{self.task!r}'s sub-task {', '.join(map(repr, idle))} owns no action (its "
-                    "sub-tasks are coupled)"
-                )
-            if self.curriculum is not None:
-                raise ValueError(f"{what} takes no curriculum")
-            if self.critic != "single":
-                raise ValueError(f"{what} uses its own single critics")
+            check_decentralized(self.learner_label, self, spec)
         self.build_action_columns()
         self._check_methods(curriculum)
         defaults = type(self).model_fields
@@ -408,16 +388,14 @@ class ExperimentConfig(BaseModel):
     def is_decentralized(self) -> bool:
         """One learner per sub-task: ``algorithm = "decentralized"`` (DDPG, thesis §3-3),
         or TD3 or SAC with ``decentralized = true`` in their section."""
-        if self.algorithm == "decentralized":
-            return True
         section = getattr(self, self.algorithm) if self.algorithm in LEARNER_SECTIONS else None
-        return section is not None and section.decentralized
+        return self.algorithm == "decentralized" or bool(section and section.decentralized)
 
     @property
     def learner_label(self) -> str:
-        """How errors name the learner: ``algorithm 'decentralized'``, ``decentralized
-        TD3 (td3.decentralized)``, ``algorithm 'sac'``."""
-        if self.is_decentralized and self.algorithm != "decentralized":
+        """How errors name the learner: ``algorithm 'ddpg'``, ``decentralized TD3
+        (td3.decentralized)``."""
+        if self.is_decentralized and self.algorithm in LEARNER_SECTIONS:
             return f"decentralized {self.algorithm.upper()} ({self.algorithm}.decentralized)"
         return f"algorithm {self.algorithm!r}"
 

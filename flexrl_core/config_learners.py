@@ -11,6 +11,8 @@ the presets set them to each paper's values.
 
 from __future__ import annotations
 
+from typing import Any
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -56,3 +58,26 @@ class SACConfig(_LearnerSection):
     log_std_min: float = Field(-20.0, ge=-100, le=0)
     """The policy's log σ is clipped to [min, max] (−20, 2: the authors' code)."""
     log_std_max: float = Field(2.0, ge=-10, le=10)
+
+
+def check_decentralized(what: str, config: Any, spec: Any) -> None:
+    """Raise if ``config`` (an ``ExperimentConfig``, named ``what`` in the errors) cannot
+    give each sub-task of ``spec`` (its task's ``TaskSpec``) a learner of its own."""
+    if not spec.subtasks:
+        raise ValueError(
+            f"{what} needs a task whose reward splits into sub-tasks; {config.task!r} has none"
+        )
+    idle = [
+        name
+        for name, patterns in spec.subtasks.items()
+        if not {n for p in patterns for n in spec.match(p)} & set(spec.action_names)
+    ]
+    if idle:
+        raise ValueError(
+            f"{what} gives each sub-task a learner of its own, but {config.task!r}'s sub-task "
+            f"{', '.join(map(repr, idle))} owns no action (its sub-tasks are coupled)"
+        )
+    if config.curriculum is not None:
+        raise ValueError(f"{what} takes no curriculum")
+    if config.critic != "single":
+        raise ValueError(f"{what} uses its own single critics")
