@@ -262,56 +262,34 @@ _add_pair(
 # (Fujimoto et al. 2018 §6.1): flexrl's OU noise with θ = 1. SAC explores by its policy.
 _TD3 = {"algorithm": "td3", "ou_theta": 1.0, "ou_sigma": 0.1}
 _SAC = {"algorithm": "sac"}
+_BEYOND = "(beyond the thesis: its summary, §1)"
 for _learner, _fields, _paper in (
     ("td3", _TD3, "Fujimoto et al. 2018"),
     ("sac", _SAC, "Haarnoja et al. 2018"),
 ):
-    _name = _learner.upper()
-    _add_pair(
-        f"two-cartpoles-{_learner}",
-        f"normal {_name} ({_paper}) on TwoCartpoles, Table 4's networks (thesis Fig. 7)",
-        {**_TC, **_fields},
-        _TC_QUICK,
-    )
-    _add_pair(
-        f"two-cartpoles-flexible-{_learner}",
-        f"flexible {_name} on TwoCartpoles, Table 2 curriculum, switch at 50 (thesis Fig. 7)",
-        {**_TC, **_fields, "curriculum": _table_2(50)},
-        {**_TC_QUICK, "curriculum": _table_2(15)},
-    )
-    _add_pair(
-        f"two-cartpoles-decentralized-{_learner}",
-        f"decentralized {_name}, one agent per cartpole, critics 3x100 (thesis Fig. 7, §3-3)",
-        {**_TC, **_fields, _learner: {"decentralized": True}},
-        _TC_QUICK,
-    )
-    _add_pair(
-        f"reacher-{_learner}",
-        f"normal {_name} ({_paper}) on the two-link Reacher, Table 4's networks (Fig. 8)",
-        {**_RE, **_fields},
-        _RE_QUICK,
-    )
-    # issue 40 §2: Helmer's quadcopter with the modern learners, its DDPG presets' settings
-    _add_pair(
-        f"quadcopter2d-{_learner}",
-        f"normal {_name} ({_paper}) on Helmer et al.'s planar quadcopter (beyond the "
-        "thesis: its summary, §1)",
-        {**_QC, **_fields},
-        _QC_QUICK,
-    )
-    _add_pair(
-        f"quadcopter2d-flexible-{_learner}",
-        f"flexible {_name} on the quadcopter, Helmer's curriculum: altitude, then everything "
-        f"at episode {QC_SWITCH} (beyond the thesis: its summary, §1)",
-        {**_QC, **_fields, "curriculum": _helmer(QC_SWITCH)},
-        {**_QC_QUICK, "curriculum": _helmer(10)},
-    )
-    _add_pair(
-        f"reacher-flexible-{_learner}-50",
-        f"flexible {_name} on the flexible Reacher, Table 3 curriculum, switch at 50 (Fig. 8)",
-        {**_RE, **_fields, "curriculum": _table_3(50)},
-        {**_RE_QUICK, "curriculum": _table_3(10)},
-    )
+    _n = _learner.upper()
+    for _name, _what, _full, _quick in (
+        ("two-cartpoles-{}", f"normal {_n} ({_paper}) on TwoCartpoles, Table 4's networks "
+         "(thesis Fig. 7)", _TC, _TC_QUICK),
+        ("two-cartpoles-flexible-{}", f"flexible {_n} on TwoCartpoles, Table 2 curriculum, "
+         "switch at 50 (thesis Fig. 7)", {**_TC, "curriculum": _table_2(50)},
+         {**_TC_QUICK, "curriculum": _table_2(15)}),
+        ("two-cartpoles-decentralized-{}", f"decentralized {_n}, one agent per cartpole, "
+         "critics 3x100 (thesis Fig. 7, §3-3)", {**_TC, _learner: {"decentralized": True}},
+         _TC_QUICK),
+        ("reacher-{}", f"normal {_n} ({_paper}) on the two-link Reacher, Table 4's networks "
+         "(Fig. 8)", _RE, _RE_QUICK),
+        ("reacher-flexible-{}-50", f"flexible {_n} on the flexible Reacher, Table 3 "
+         "curriculum, switch at 50 (Fig. 8)", {**_RE, "curriculum": _table_3(50)},
+         {**_RE_QUICK, "curriculum": _table_3(10)}),
+        # issue 40 §2: Helmer's quadcopter with the modern learners, the DDPG presets' settings
+        ("quadcopter2d-{}", f"normal {_n} ({_paper}) on Helmer et al.'s planar quadcopter "
+         + _BEYOND, _QC, _QC_QUICK),
+        ("quadcopter2d-flexible-{}", f"flexible {_n} on the quadcopter, Helmer's curriculum: "
+         f"altitude, then everything at episode {QC_SWITCH} " + _BEYOND,
+         {**_QC, "curriculum": _helmer(QC_SWITCH)}, {**_QC_QUICK, "curriculum": _helmer(10)}),
+    ):  # fmt: skip
+        _add_pair(_name.format(_learner), _what, {**_full, **_fields}, _quick)
 
 # The papers' own settings, for the dm_control suite (issue 38's tasks) and the benchmark
 # against published returns (benchmarks/modern_learners.py): two hidden layers of 256 ReLU
