@@ -22,14 +22,26 @@ from flexrl_core.studies.spec import Claim, Scale, Study, Variant
 
 LEARNERS = {"td3": "TD3", "sac": "SAC"}
 
-# How the scales were found: PROBE
+# How the scales were found (issue 39 §3: "at a scale where the normal learner learns").
+# The Reacher: a probe of normal TD3 (the preset, 3 seeds x 120 episodes of 250 steps,
+# fig8's medium scale, where normal DDPG learns: 48 -> 141) rose from 48.8 at episode 10
+# to 78.8 at 120, still rising (2-core AMD EPYC, AVX2, beside the test suite): it learns
+# there, more slowly than DDPG, so fig8's medium scale it is. TwoCartpoles: fig7's medium
+# scale is the shortest in which normal DDPG learns (flat through episode 160 of a
+# 200-episode probe); a probe of normal TD3 there reached 171.8 at episode 10 and was
+# stopped at 15 (3 seeds x 1000 steps: hours of CPU for each of TD3 and SAC). The study
+# runs at fig7's scale, so that its curves compare with fig7's DDPG, and its normal
+# variants are the check: if they do not learn in 250 episodes, stats version 3 calls
+# every claim against them inconclusive, and the scale must grow.
 FIG7_MODERN_NOTE = (
     "fig7's medium scale: 5 seeds (thesis 15) x 250 episodes (thesis 500) of 1000 steps, "
-    "switch at episode 50, evaluation every 10 episodes from 10 starts."
+    "switch at episode 50, evaluation every 10 episodes from 10 starts: the shortest in "
+    "which normal DDPG learns; normal TD3 and SAC are checked by their own curves."
 )
 FIG8_MODERN_NOTE = (
     "fig8's medium scale: 5 seeds (thesis 30) x 120 episodes (thesis 300) of 250 steps "
-    "(5 s), switch kept at 50, evaluation every 5 episodes from 10 starts."
+    "(5 s), switch kept at 50, evaluation every 5 episodes from 10 starts; a probe of "
+    "normal TD3 (3 seeds) rose from 49 to 79 there."
 )
 
 
