@@ -203,6 +203,13 @@ def test_the_launch_form_shows_the_fields_the_algorithm_reads(lab, page):
     assert visible(page, "sac.decentralized") and not visible(page, "td3.decentralized")
     expect(page.locator('[data-field="sac.decentralized"]')).to_be_checked()
     expect(page.locator("#use-curriculum")).not_to_be_checked()
+    expect(page.locator("#use-curriculum")).to_be_hidden()  # no curriculum to tick
+    expect(page.locator("#curriculum")).to_contain_text("Decentralized SAC: one learner per")
+    page.locator('[data-field="sac.decentralized"]').scroll_into_view_if_needed()
+    page.screenshot(path=str(ARTIFACTS / "page-launch-sac-decentralized.png"))
+    page.uncheck('[data-field="sac.decentralized"]')
+    expect(page.locator("#use-curriculum")).to_be_visible()
+    expect(page.locator("#curriculum")).to_contain_text("Normal SAC: one stage")
     page.select_option("#preset", "two-cartpoles-td3-quick")
     expect(page.locator('[data-field="td3.decentralized"]')).not_to_be_checked()
     page.fill('[data-field="td3.policy_delay"]', "0")

@@ -123,8 +123,9 @@ export function buildForm() {
   });
   $("#launch-form").addEventListener("input", (ev) => {
     if (ev.target.closest("#curriculum")) return; // handled by the table
-    if (ev.target.dataset.field === "algorithm") showAlgorithmFields();
-    if (ev.target.dataset.field === "episode_steps") renderTaskInfo();
+    const changed = ev.target.dataset.field || "";
+    if (changed === "algorithm" || changed.endsWith(".decentralized")) showAlgorithmFields();
+    if (changed === "episode_steps") renderTaskInfo();
     validateSoon();
   });
   $("#launch-form").addEventListener("submit", (ev) => {
@@ -175,12 +176,12 @@ function showAlgorithmFields() {
   }
   const curriculum = takesCurriculum(algo);
   const tick = $("#use-curriculum");
-  if (!curriculum && tick.checked) {
-    tick.checked = false;
-    renderCurriculum();
-  }
+  const split = decentralizedTicked();
+  if ((!curriculum || split) && tick.checked) tick.checked = false;
+  renderCurriculum();
   const heading = tick.closest("label").previousElementSibling;
   for (const node of [heading, tick.closest("label"), $("#curriculum")]) node.hidden = !curriculum;
+  tick.closest("label").hidden = !curriculum || split;
   $("#launch-form").dataset.algorithm = algo;
   for (const span of document.querySelectorAll("#launch-form .learner-name")) span.textContent = learnerName();
   $("#hyper-source").textContent = `(defaults: ${SOURCES[algo] || "thesis Table 4"})`;
@@ -211,6 +212,14 @@ const GAMMA_HELP = {
 function learnerName() {
   const select = document.querySelector('#launch-form [data-field="algorithm"]');
   return { td3: "TD3", sac: "SAC" }[select ? select.value : ""] || "DDPG";
+}
+
+// One learner per sub-task (thesis §3-3): decentralized DDPG, or TD3/SAC with their
+// section's flag ticked (issue 39 §3). It takes no curriculum.
+function decentralizedTicked() {
+  const algo = document.querySelector('#launch-form [data-field="algorithm"]')?.value;
+  const flag = document.querySelector(`#launch-form [data-field="${algo}.decentralized"]`);
+  return Boolean(flag && flag.checked && !flag.closest(".field").hidden);
 }
 
 function renderTaskInfo() {
@@ -253,7 +262,10 @@ function renderCurriculum() {
   box.replaceChildren();
   const use = $("#use-curriculum").checked;
   if (!use) {
-    box.append(el("p", { class: "hint", text: `Normal ${learnerName()}: one stage that observes every state and controls every action.` }));
+    const text = decentralizedTicked()
+      ? `Decentralized ${learnerName()}: one learner per sub-task (thesis §3-3), each observing and controlling its own entries and learning from its own reward component; no curriculum.`
+      : `Normal ${learnerName()}: one stage that observes every state and controls every action.`;
+    box.append(el("p", { class: "hint", text }));
     return;
   }
   const taskName = $("#task").value;
