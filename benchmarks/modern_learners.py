@@ -37,6 +37,7 @@ written to ``benchmarks/results/`` instead).
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import platform
 import resource
@@ -188,7 +189,7 @@ def _sb3_final(learner: str, seed: int, steps: int, config: ExperimentConfig) ->
 
 def part_sb3(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for learner in ("td3", "sac"):
+    for learner in [x for x in ("td3", "sac") if x in args.learners]:
         base = preset(f"cartpole-swingup-{learner}")
         config = base.with_overrides(task="cartpole", experiments=args.seeds, torch_threads=1,
                                      device="cpu", eval_starts=10)  # fmt: skip
@@ -272,17 +273,25 @@ def main() -> None:
     out = args.out or (QUICK_OUT if args.quick else OUT)
     parts = {"returns": part_returns, "sb3": part_sb3, "throughput": part_throughput}
     result = parts[args.part](args)
-    data = json.loads(out.read_text()) if out.exists() else {}
-    data[args.part] = {
-        "cpu": cpu_name(),
-        "cpu_flags": cpu_flags(),
-        "torch": torch.__version__,
-        "quick": args.quick,
-        "measured": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-        "results": result,
-    }
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(data, indent=1) + "\n")
+    with open(out.with_suffix(".lock"), "w") as lock:  # learners of a part run in parallel
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        data = json.loads(out.read_text()) if out.exists() else {}
+        entry = {
+            "cpu": cpu_name(),
+            "cpu_flags": cpu_flags(),
+            "torch": torch.__version__,
+            "quick": args.quick,
+            "measured": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        }
+        earlier = data.get(args.part, {})
+        same_machine = all(earlier.get(k) == entry[k] for k in ("cpu", "cpu_flags", "torch"))
+        # a part's learners measured by separate processes on the same machine merge, learner
+        # by learner; on another machine the part starts over (never mixed across CPUs)
+        results = {**earlier.get("results", {}), **result} if same_machine else result
+        data[args.part] = {**entry, "results": results}
+        out.write_text(json.dumps(data, indent=1) + "\n")
+    out.with_suffix(".lock").unlink(missing_ok=True)
     print(f"wrote {out}")
 
 
