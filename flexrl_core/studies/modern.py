@@ -45,6 +45,15 @@ FIG8_MODERN_NOTE = (
 )
 
 
+def _variants(**presets: str) -> tuple[Variant, ...]:
+    """``kind-learner`` variants, for each learner, of the presets ``kind="name-{}"``."""
+    return tuple(
+        Variant(f"{kind}-{learner}", preset.format(learner), label=f"{kind} {name}")
+        for learner, name in LEARNERS.items()
+        for kind, preset in presets.items()
+    )
+
+
 def _sooner_and_as_high(learner: str, name: str) -> tuple[Claim, ...]:
     flexible, normal = f"flexible-{learner}", f"normal-{learner}"
     return (
@@ -87,14 +96,10 @@ FIG7_MODERN = Study(
     figure="Fig. 7, modern learners",
     comparison="normal, flexible (Table 2 curriculum, switch at episode 50) and "
     "decentralized TD3 and SAC on TwoCartpoles, Table 4's networks",
-    variants=tuple(
-        Variant(f"{kind}-{learner}", preset, label=f"{kind} {name}")
-        for learner, name in LEARNERS.items()
-        for kind, preset in (
-            ("normal", f"two-cartpoles-{learner}"),
-            ("flexible", f"two-cartpoles-flexible-{learner}"),
-            ("decentralized", f"two-cartpoles-decentralized-{learner}"),
-        )
+    variants=_variants(
+        normal="two-cartpoles-{}",
+        flexible="two-cartpoles-flexible-{}",
+        decentralized="two-cartpoles-decentralized-{}",
     ),
     claims=tuple(c for learner, name in LEARNERS.items() for c in _fig7_claims(learner, name)),
     scales={"medium": Scale(seeds=5, episodes=250, eval_interval=10, note=FIG7_MODERN_NOTE)},
@@ -106,14 +111,7 @@ FIG8_MODERN = Study(
     figure="Fig. 8, modern learners",
     comparison="normal and flexible (Table 3 curriculum, switch at episode 50) TD3 and SAC "
     "on the two-link Reacher, Table 4's networks",
-    variants=tuple(
-        Variant(f"{kind}-{learner}", preset, label=f"{kind} {name}")
-        for learner, name in LEARNERS.items()
-        for kind, preset in (
-            ("normal", f"reacher-{learner}"),
-            ("flexible", f"reacher-flexible-{learner}-50"),
-        )
-    ),
+    variants=_variants(normal="reacher-{}", flexible="reacher-flexible-{}-50"),
     claims=tuple(
         c for learner, name in LEARNERS.items() for c in _sooner_and_as_high(learner, name)
     ),
