@@ -41,6 +41,7 @@ import fcntl
 import json
 import platform
 import resource
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -274,7 +275,10 @@ def main() -> None:
     parts = {"returns": part_returns, "sb3": part_sb3, "throughput": part_throughput}
     result = parts[args.part](args)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out.with_suffix(".lock"), "w") as lock:  # learners of a part run in parallel
+    # learners of a part may run in parallel processes: one read-merge-write at a time (a
+    # lock file outside the checkout, never removed, so every process locks the same one)
+    lock_path = Path(tempfile.gettempdir()) / f"flexrl-{out.name}.lock"
+    with open(lock_path, "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         data = json.loads(out.read_text()) if out.exists() else {}
         entry = {
@@ -291,7 +295,6 @@ def main() -> None:
         results = {**earlier.get("results", {}), **result} if same_machine else result
         data[args.part] = {**entry, "results": results}
         out.write_text(json.dumps(data, indent=1) + "\n")
-    out.with_suffix(".lock").unlink(missing_ok=True)
     print(f"wrote {out}")
 
 

@@ -314,7 +314,7 @@ class ExperimentConfig(BaseModel):
                 f"algorithm {self.algorithm!r} evaluates its deterministic policy (greedy)"
             )
         if self.is_decentralized:
-            check_decentralized(self.learner_label, self, spec)
+            check_decentralized(self, spec)
         self.build_action_columns()
         self._check_methods(curriculum)
         defaults = type(self).model_fields

@@ -60,9 +60,11 @@ class SACConfig(_LearnerSection):
     log_std_max: float = Field(2.0, ge=-10, le=10)
 
 
-def check_decentralized(what: str, config: Any, spec: Any) -> None:
-    """Raise if ``config`` (an ``ExperimentConfig``, named ``what`` in the errors) cannot
-    give each sub-task of ``spec`` (its task's ``TaskSpec``) a learner of its own."""
+def check_decentralized(config: Any, spec: Any) -> None:
+    """Raise if ``config`` (an ``ExperimentConfig``; its ``learner_label`` names it in the
+    errors) cannot give each sub-task of ``spec`` (its task's ``TaskSpec``) a learner of
+    its own."""
+    what = config.learner_label
     if not spec.subtasks:
         raise ValueError(
             f"{what} needs a task whose reward splits into sub-tasks; {config.task!r} has none"

@@ -226,6 +226,17 @@ def test_the_launch_form_shows_the_fields_the_algorithm_reads(lab, page):
     assert launched["config"]["algorithm"] == "td3"
     assert launched["config"]["td3"]["policy_delay"] == 3
     assert launched["config"]["td3"]["target_noise"] == 0.2  # the section's defaults with it
+    # its card names the learner as launched; a decentralized SAC's says so (not "SAC")
+    expect(page.locator("#runs")).to_contain_text("two_cartpoles · TD3 · 1 exp.")
+    page.click('[data-tab="launch"]')  # a launch shows its curves
+    page.select_option("#preset", "two-cartpoles-decentralized-sac-quick")
+    for field, value in (("episodes", "1"), ("episode_steps", "20"), ("experiments", "1")):
+        page.fill(f'[data-field="{field}"]', value)
+    page.fill("#run-name", "split-sac")
+    page.click("#launch")
+    card = page.locator("#runs li", has_text="split-sac")
+    expect(card).to_contain_text("decentralized SAC", timeout=30_000)
+    card.screenshot(path=str(ARTIFACTS / "page-card-decentralized-sac.png"))
 
 
 def test_page_nits_narrow_window_colours_keyboard_header_and_axes(lab, page):

@@ -91,7 +91,9 @@ export function renderRuns() {
     parts.status.className = `status ${run.status}`;
     const cfg = run.config;
     const learner = { td3: "TD3", sac: "SAC" }[cfg.algorithm] || "DDPG";
-    const algo = CHAPTER_2[cfg.algorithm] || (cfg.algorithm === "decentralized" ? "decentralized DDPG" : run.stages.length > 1 ? `flexible ${learner}` : learner);
+    // one learner per sub-task: decentralized DDPG, or TD3/SAC with their section's flag
+    const split = cfg.algorithm === "decentralized" || Boolean((cfg[cfg.algorithm] || {}).decentralized);
+    const algo = CHAPTER_2[cfg.algorithm] || (split ? `decentralized ${learner}` : run.stages.length > 1 ? `flexible ${learner}` : learner);
     const p = run.progress;
     const src = run.source; // an imported policy: its file and format, no training
     parts.fill.parentElement.hidden = Boolean(src);
