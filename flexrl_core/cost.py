@@ -63,10 +63,11 @@ def count_matmul_flops(fn: Callable[[], object]) -> int:
 
 def step_flops(config: ExperimentConfig) -> int:
     """Matmul FLOPs of one training step of every learner of ``config`` (DDPG and its
-    variants: ``updates_per_step`` updates plus acting; chapter 2's learners: 0, their
+    variants, TD3 and SAC: ``updates_per_step`` updates plus acting; chapter 2's learners: 0, their
     updates are not matmuls worth counting)."""
-    if config.algorithm not in ("ddpg", "decentralized"):
+    if config.algorithm not in ("ddpg", "decentralized", "td3", "sac"):
         return 0
+    from flexrl_core.config_learners import TD3Config
     from flexrl_core.trainers.ddpg import DDPGTrainer
 
     trainer = DDPGTrainer(config.with_overrides(device="cpu", buffer_size=config.batch_size))
@@ -75,7 +76,9 @@ def step_flops(config: ExperimentConfig) -> int:
     replay.size, replay._next = replay.capacity, 0  # zeros are as good as data for counting
     learners = trainer.agent.learners
     batch = replay.sample(config.batch_size)
-    update = count_matmul_flops(lambda: learners.update(batch))
+    # TD3 moves its actor once every policy_delay updates: the mean over one such cycle
+    cycle = (config.td3 or TD3Config()).policy_delay if config.algorithm == "td3" else 1
+    update = count_matmul_flops(lambda: [learners.update(batch) for _ in range(cycle)]) // cycle
     state = replay.states[:, :1]
     act = count_matmul_flops(lambda: learners.act(state))
     return update * config.updates_per_step + act

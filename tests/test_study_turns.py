@@ -75,3 +75,20 @@ def test_matmul_flops_are_counted_exactly_on_a_known_network():
     assert count_matmul_flops(lambda: torch.bmm(x, w)) == forward
     # the backward of a bmm is two bmms of the same size
     assert count_matmul_flops(lambda: torch.bmm(x, w).sum().backward()) == 3 * forward
+
+
+def test_td3_and_sac_steps_are_counted_with_their_twin_critics():
+    """A study's time estimate counts TD3's and SAC's matmuls (they counted as 0 before):
+    with DDPG's networks, a twin critic costs more per step; TD3's actor moves every
+    ``policy_delay`` updates, so its step is the mean over one such cycle."""
+    from flexrl_core.cost import step_flops
+    from flexrl_core.presets import preset
+
+    small = dict(experiments=2, episode_steps=20)
+    ddpg, td3, sac = (
+        step_flops(preset(f"two-cartpoles-{name}").with_overrides(**small))
+        for name in ("ddpg", "td3", "sac")
+    )
+    assert 0 < ddpg < td3 < sac
+    lazy = preset("two-cartpoles-td3").with_overrides(td3={"policy_delay": 4}, **small)
+    assert step_flops(lazy) < td3  # the actor updated half as often
