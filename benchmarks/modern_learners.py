@@ -95,24 +95,28 @@ def welch(a: list[float], b: list[float]) -> tuple[float, float, float]:
 
 
 # -- returns ---------------------------------------------------------------------------------
-def _train_or_resume(config: ExperimentConfig, data: Path | None, name: str) -> list[Any]:
-    """The run's evaluations: trained here, or (with ``--data``) the stored run of that
-    name reused when finished and resumed when interrupted, so that an hours-long part
-    stopped with its session goes on where it stopped."""
+def _train_or_resume(
+    config: ExperimentConfig, data: Path | None, name: str
+) -> tuple[list[Any], int]:
+    """The run's evaluations, and how many of its episodes were trained before this
+    process: trained here (0), or (with ``--data``) the stored run of that name reused when
+    finished and resumed when interrupted, so that an hours-long part stopped with its
+    session goes on where it stopped."""
     if data is None:
-        return list(train(config).evaluations)
+        return list(train(config).evaluations), 0
     from flexrl_core.store import RunStore
 
     with RunStore(data) as store:
         runs = [r for r in store.list_runs() if r.name == name]
     run_id = runs[0].id if runs else None
+    done_before = runs[0].episodes_done if runs else 0
     if runs and runs[0].status != "finished":
         train(None, data_dir=data, run_id=run_id)
     elif not runs:
         run_id = train(config, data_dir=data, name=name).run_id
     with RunStore(data) as store:
         assert run_id is not None
-        return list(store.evaluations(run_id))
+        return list(store.evaluations(run_id)), done_before
 
 
 def part_returns(args: argparse.Namespace) -> dict[str, Any]:
@@ -124,7 +128,7 @@ def part_returns(args: argparse.Namespace) -> dict[str, Any]:
         if args.quick:
             config = config.with_overrides(episode_steps=100, eval_interval=1, eval_starts=2)
         t0, c0 = time.perf_counter(), cpu_seconds()
-        evaluations = _train_or_resume(
+        evaluations, done_before = _train_or_resume(
             config, args.data, f"modern-{learner}-{args.episodes}x{args.seeds}"
         )
         per_seed = [float(r) for r in evaluations[-1].returns]
@@ -136,8 +140,11 @@ def part_returns(args: argparse.Namespace) -> dict[str, Any]:
             "final_mean": float(np.mean(per_seed)),
             "final_std": float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else 0.0,
             "curve": [[e.episode + 1, float(np.mean(e.returns))] for e in evaluations],
-            "wall_s": time.perf_counter() - t0,
-            "cpu_s": cpu_seconds() - c0,
+            # this process's share only: a run resumed from a stored one (or reused whole)
+            # was partly trained by earlier processes, whose time no store keeps
+            "episodes_trained_before": done_before,
+            "wall_s_this_process": time.perf_counter() - t0,
+            "cpu_s_this_process": cpu_seconds() - c0,
         }
         if learner in TARGETS:
             entry["target"] = TARGETS[learner]
