@@ -59,7 +59,6 @@ from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
-from scipy import stats as sps
 
 # Bumped whenever a rule's meaning changes (an interval's method, a verdict's rule): every
 # summary carries the version that made it, and tests/test_committed_summaries.py fails on
@@ -84,10 +83,19 @@ class Interval(NamedTuple):
         return {"point": self.point, "low": self.low, "high": self.high}
 
 
+def _sps() -> Any:
+    """``scipy.stats``, imported on first use: importing it costs about 1.5 s of CPU (it
+    parses its docstrings), which every server start and every CLI call that imports the
+    studies would pay without computing a single interval."""
+    from scipy import stats
+
+    return stats
+
+
 def iqm(scores: np.ndarray) -> float:
     """Interquartile mean: the mean of the middle 50% of all scores (25% trimmed from each
     end; rliable's ``aggregate_iqm``)."""
-    return float(sps.trim_mean(np.asarray(scores, dtype=float).ravel(), IQM_TRIM))
+    return float(_sps().trim_mean(np.asarray(scores, dtype=float).ravel(), IQM_TRIM))
 
 
 def mean(scores: np.ndarray) -> float:
@@ -111,7 +119,7 @@ def _t_bounds(
     se2 = sum(parts, np.zeros_like(parts[0]))
     spread = sum((v**2 / d for v, d in zip(parts, dfs, strict=True)), np.zeros_like(se2))
     with np.errstate(invalid="ignore", divide="ignore"):  # se2 = 0: the point, below
-        half = sps.t.ppf(0.5 + confidence / 2, se2**2 / spread) * np.sqrt(se2)
+        half = _sps().t.ppf(0.5 + confidence / 2, se2**2 / spread) * np.sqrt(se2)
     half = np.where(se2 > 0, half, 0.0)
     p = np.asarray(point, dtype=float)
     return p, p - half, p + half
@@ -149,7 +157,7 @@ def trimmed_mean_ci(
     s = np.sort(x, axis=-1)
     winsorized = np.clip(x, s[..., g : g + 1], s[..., n - g - 1 : n - g])
     se = winsorized.std(axis=-1, ddof=1) / ((1 - 2 * trim) * np.sqrt(n))
-    point = np.asarray(sps.trim_mean(x, trim, axis=-1))
+    point = np.asarray(_sps().trim_mean(x, trim, axis=-1))
     return _t_bounds(point, [se**2], [n - 2 * g - 1], confidence)
 
 
@@ -158,7 +166,7 @@ def trimmed_mean_ci(
 # known aggregates along that last axis (one call instead of ``n_resamples`` Python calls:
 # 98 s -> about 1 s for fig7's medium summary). Any other aggregate goes row by row.
 _ALONG_LAST_AXIS: dict[Callable[[np.ndarray], float], Callable[[np.ndarray], np.ndarray]] = {
-    iqm: lambda x: np.asarray(sps.trim_mean(x, IQM_TRIM, axis=-1)),
+    iqm: lambda x: np.asarray(_sps().trim_mean(x, IQM_TRIM, axis=-1)),
     mean: lambda x: np.asarray(np.mean(x, axis=-1)),
 }
 
@@ -186,7 +194,7 @@ def _percentile_bootstrap(
     """(low, high) of ``statistic``'s percentile-bootstrap CI over ``data`` (each sample
     resampled on its own; the statistic takes every resample at once). NaN bounds mean
     every resample gave the same value."""
-    res = sps.bootstrap(
+    res = _sps().bootstrap(
         data,
         statistic,
         vectorized=True,
