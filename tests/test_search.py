@@ -19,7 +19,13 @@ from pathlib import Path
 
 import pytest
 from conftest import own_ray_trial_pids, tune_trial_progress  # tests/ on sys.path
-from test_e2e_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_FLAGS, Server  # tests/ on sys.path
+from test_e2e_dashboard import (  # tests/ on sys.path
+    ARTIFACTS,
+    CHROMIUM,
+    CHROMIUM_FLAGS,
+    Server,
+    wait_for,
+)
 
 from flexrl_core import train
 from flexrl_core.config import parse_config
@@ -795,7 +801,17 @@ def test_a_search_plot_opens_its_trials_runs_and_its_heldout_study(tiny_search):
 
             # the held-out comparison: the study view of the Studies tab
             page.click("#tab-button-studies")
-            page.locator("#search-trials").scroll_into_view_if_needed()
+
+            # the study view above the searches loads on its own and grows the page: scroll
+            # the trials into sight until the study picker is out of it (one scroll, made
+            # before that load, left the picker in sight: a flaky failure, 24 Dec 2026)
+            def picker_out_of_sight() -> bool:
+                page.locator("#search-trials").evaluate("e => e.scrollIntoView({block: 'end'})")
+                return page.locator("#study-select").evaluate(
+                    "e => e.getBoundingClientRect().bottom <= 0"
+                )
+
+            wait_for(picker_out_of_sight, 30, "the study picker to scroll out of sight")
             expect(page.locator("#study-select")).not_to_be_in_viewport()
             page.click("#search-heldout")
             expect(page.locator("#study-select")).to_be_in_viewport(timeout=10_000)
