@@ -26,6 +26,10 @@ import numpy as np
 import torch
 
 from flexrl_core.config import ExperimentConfig
+from flexrl_core.config_learners import TD3Config
+from flexrl_core.config_sections import DDPG, MODERN
+
+ACTOR_CRITICS = DDPG + MODERN  # the learners DDPGTrainer runs: their steps are matmuls
 
 _MATMULS = {
     torch.ops.aten.mm.default: "mm",
@@ -65,9 +69,8 @@ def step_flops(config: ExperimentConfig) -> int:
     """Matmul FLOPs of one training step of every learner of ``config`` (DDPG and its
     variants, TD3 and SAC: ``updates_per_step`` updates plus acting; chapter 2's learners: 0, their
     updates are not matmuls worth counting)."""
-    if config.algorithm not in ("ddpg", "decentralized", "td3", "sac"):
+    if config.algorithm not in ACTOR_CRITICS:
         return 0
-    from flexrl_core.config_learners import TD3Config
     from flexrl_core.trainers.ddpg import DDPGTrainer
 
     trainer = DDPGTrainer(config.with_overrides(device="cpu", buffer_size=config.batch_size))
@@ -136,14 +139,14 @@ def calibrate(config: ExperimentConfig, steps: int = 40) -> Calibration:
     """Time ``steps`` steps of training, warm-up and evaluation of ``config``'s networks at
     its E, on the CPU, with the torch threads now set (a few seconds at the thesis's
     sizes). Chapter 2's learners: their whole episode, as training steps."""
-    replayed = config.algorithm in ("ddpg", "decentralized", "td3", "sac", "dqn")  # a replay
+    replayed = config.algorithm in (*ACTOR_CRITICS, "dqn")  # a replay
     short = config.with_overrides(
         device="cpu",
         episode_steps=steps,
         **({"buffer_size": max(config.batch_size, 4 * steps)} if replayed else {}),
     )
     threads = torch.get_num_threads()
-    if config.algorithm not in ("ddpg", "decentralized", "td3", "sac"):
+    if config.algorithm not in ACTOR_CRITICS:
         from flexrl_core.trainers import make_trainer
 
         trainer: Any = make_trainer(short)
@@ -200,7 +203,7 @@ def shape_key(config: ExperimentConfig) -> str:
         "precision",
     )
     d = config.model_dump()
-    ddpg = config.algorithm in ("ddpg", "decentralized", "td3", "sac")
+    ddpg = config.algorithm in ACTOR_CRITICS
     columns = len(config.build_action_columns()) if ddpg else 0
     stages = config.build_curriculum().num_stages
     return "|".join(f"{f}={d.get(f)}" for f in fields) + f"|columns={columns}|stages={stages}"
